@@ -1,0 +1,164 @@
+"""Convex certificate: the global optimum Ψ* of a fixed-layout scenario (SPEC §6).
+
+With the contacts fixed, minimising ``Ψ = Σ Q_i f_zi²`` subject to ``G f = w``, the
+friction cones ``‖f_t‖ ≤ μ f_z``, the caps ``‖f_t‖ ≤ f_m``, ``f_min ≤ f_z ≤ f_g`` and
+the linear actuator limits ``|A_i f_i| ≤ e_max`` is a second-order-cone program. It is
+solved with cvxpy + Clarabel through one parametrised (DPP) problem per shape, so a
+solve only swaps parameter values.
+
+``gap = (Ψ − Ψ*) / max(Ψ*, PSI_FLOOR)``: Ψ* is 0 for a zero wrench with f_min = 0, so
+the gap is relative with a floor of 1e-6 N² (then it is an absolute gap in N²).
+
+An infeasible scenario is *certified* infeasible, and the reason is found by solving
+relaxations in turn: wrench outside range(G); no force inside the friction cones
+balances the wrench; the bruise limits (f_g, f_m) are too low; f_min cannot be met;
+the actuator limits are too low.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import numpy as np
+
+PSI_FLOOR = 1e-6
+_BIG = 1e6  # stands for "no limit" in a relaxation (N, N·m)
+
+
+class Certificate(NamedTuple):
+    status: str  # "optimal" | "infeasible" | "error"
+    psi_star: float  # nan unless optimal
+    force_contact: np.ndarray  # (k, 3) optimal forces (nan unless optimal)
+    reason: str  # why infeasible ("" when optimal)
+
+
+@functools.lru_cache(maxsize=16)
+def _socp(k: int, a: int, objective: str = "psi"):
+    import cvxpy as cp
+
+    f = cp.Variable((k, 3))
+    G = cp.Parameter((6, 3 * k))
+    w = cp.Parameter(6)
+    sqrt_q = cp.Parameter(k, nonneg=True)
+    mu = cp.Parameter(nonneg=True)
+    fm = cp.Parameter(nonneg=True)
+    fg = cp.Parameter(nonneg=True)
+    fmin = cp.Parameter()
+    A = cp.Parameter((k * a, 3 * k))
+    emax = cp.Parameter(k * a, nonneg=True)
+    fvec = cp.reshape(f, (3 * k,), order="C")
+    cons = [G @ fvec == w, f[:, 2] <= fg, f[:, 2] >= fmin, cp.abs(A @ fvec) <= emax]
+    for i in range(k):
+        cons += [cp.norm(f[i, :2]) <= mu * f[i, 2], cp.norm(f[i, :2]) <= fm]
+    if objective == "psi":
+        goal = cp.sum_squares(cp.multiply(sqrt_q, f[:, 2]))
+    elif objective == "max_normal":
+        goal = cp.max(f[:, 2])
+    else:
+        raise ValueError(f"objective = {objective!r}: allowed 'psi', 'max_normal'")
+    prob = cp.Problem(cp.Minimize(goal), cons)
+    return prob, dict(f=f, G=G, w=w, sqrt_q=sqrt_q, mu=mu, fm=fm, fg=fg, fmin=fmin, A=A, emax=emax)
+
+
+def _block_effort(effort_map: np.ndarray) -> np.ndarray:
+    k, a, _ = effort_map.shape
+    A = np.zeros((k * a, 3 * k))
+    for i in range(k):
+        A[i * a : (i + 1) * a, 3 * i : 3 * i + 3] = effort_map[i]
+    return A
+
+
+def certify(G, wrench, friction, grasp_limit, manipulation_limit, min_normal=0.0, weights=None,
+            effort_map=None, effort_limit=None, range_tol: float = 1e-6, diagnose: bool = True,
+            objective: str = "psi") -> Certificate:
+    """Global optimum of one fixed-layout scenario (NumPy inputs, float64 inside).
+
+    ``objective`` is ``"psi"`` (Ψ, the default) or ``"max_normal"`` (the largest
+    normal force, as in the ``grasp.mod`` test problem).
+
+    Args:
+      G: ``(6, 3k)`` grasp matrix; wrench ``(6,)`` the net contact wrench.
+      effort_map: ``(k, a, 3)`` and effort_limit ``(k, a)`` (inf entries = no limit).
+    """
+    import cvxpy as cp
+
+    G = np.asarray(G, dtype=float)
+    w = np.asarray(wrench, dtype=float)
+    k = G.shape[1] // 3
+    emap = np.zeros((k, 1, 3)) if effort_map is None else np.asarray(effort_map, dtype=float)
+    elim = np.full(emap.shape[:2], np.inf) if effort_limit is None else np.asarray(effort_limit, dtype=float)
+    elim = np.where(np.isfinite(elim), elim, _BIG)
+    weights = np.ones(k) if weights is None else np.asarray(weights, dtype=float)
+    prob, p = _socp(k, emap.shape[1], objective)
+    p["G"].value, p["w"].value = G, w
+    p["sqrt_q"].value = np.sqrt(weights)
+    p["mu"].value = float(friction)
+    p["A"].value = _block_effort(emap)
+
+    def solve(fg, fm, fmin, emax):
+        p["fg"].value, p["fm"].value, p["fmin"].value, p["emax"].value = fg, fm, fmin, np.ravel(emax)
+        try:
+            prob.solve(solver=cp.CLARABEL)
+        except cp.error.SolverError:
+            return "error"
+        return prob.status
+
+    status = solve(float(grasp_limit), float(manipulation_limit), float(min_normal), elim)
+    if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+        return Certificate("optimal", float(prob.value), np.asarray(p["f"].value), "")
+    if status not in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+        return Certificate("error", float("nan"), np.full((k, 3), np.nan), f"solver status {status}")
+    reason = "infeasible"
+    if diagnose:
+        resid = np.linalg.norm(G @ np.linalg.lstsq(G, w, rcond=None)[0] - w)
+        big = np.full_like(elim, _BIG)
+        if resid > range_tol * (1.0 + np.linalg.norm(w)):
+            reason = f"stage wrench outside range(G): no contact forces at this layout produce it (residual {resid:.3g})"
+        elif solve(_BIG, _BIG, -_BIG, big) not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            reason = f"no forces inside the friction cones (mu = {float(friction):g}) balance the stage wrench at this layout"
+        elif solve(float(grasp_limit), float(manipulation_limit), -_BIG, big) not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            reason = (f"bruise limits too low: grasp_limit = {float(grasp_limit):g} N / manipulation_limit = "
+                      f"{float(manipulation_limit):g} N cannot hold the stage wrench")
+        elif solve(float(grasp_limit), float(manipulation_limit), float(min_normal), big) not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            reason = f"min_normal = {float(min_normal):g} N cannot be met within the other limits"
+        else:
+            reason = "actuator effort limits too low for the required contact forces"
+    return Certificate("infeasible", float("nan"), np.full((k, 3), np.nan), reason)
+
+
+def relative_gap(psi, psi_star):
+    """``(Ψ − Ψ*) / max(Ψ*, PSI_FLOOR)``."""
+    psi, psi_star = np.asarray(psi, dtype=float), np.asarray(psi_star, dtype=float)
+    return (psi - psi_star) / np.maximum(psi_star, PSI_FLOOR)
+
+
+def grasp_mod():
+    """Vanderbei's ``grasp.mod`` (Lobo, Vandenberghe, Boyd & Lebret 1998), SPEC §6,
+    solved through the same path as every certificate (grasp matrix + :func:`certify`).
+
+    Five contacts p_j = (0.3 + cos(2πj/5), sin(2πj/5), p₁² + p₂²) on the paraboloid
+    z = x² + y², unit normals v_j = (−2p₁, −2p₂, 1)/‖·‖ (the direction of the normal
+    force), μ = 0.3, external force (0, 0, −1), so the contacts exert (0, 0, 1) and no
+    torque; minimise the largest normal force. Returns ``(optimum, certificate)``;
+    the published optimum is 0.49109288.
+    """
+    import jax.numpy as jnp
+
+    from .grasp import grasp_matrix
+
+    j = np.arange(1, 6)
+    px = 0.3 + np.cos(2 * np.pi * j / 5)
+    py = np.sin(2 * np.pi * j / 5)
+    P = np.stack([px, py, px**2 + py**2], 1)
+    V = np.stack([-2 * px, -2 * py, np.ones(5)], 1)
+    V /= np.linalg.norm(V, axis=1, keepdims=True)
+    # Contact frames with z = v_j (the normal force direction), x ⊥ z, y = z × x.
+    X = np.cross([0.0, 0.0, 1.0], V)
+    X /= np.linalg.norm(X, axis=1, keepdims=True)
+    Y = np.cross(V, X)
+    R = np.stack([X, Y, V], axis=-1)
+    G = np.asarray(grasp_matrix(jnp.asarray(P), jnp.asarray(R)))
+    cert = certify(G, [0, 0, 1, 0, 0, 0], friction=0.3, grasp_limit=_BIG, manipulation_limit=_BIG,
+                   min_normal=0.0, objective="max_normal")
+    return cert.psi_star, cert

@@ -1,0 +1,246 @@
+"""NSGA-II (Deb, Pratap, Agarwal & Meyarivan 2002) with fixed shapes, for jit and vmap.
+
+Pure functions in the optax/evosax style:
+
+* :func:`init` ``(X, F, CV) -> State`` ranks an evaluated initial population;
+* :func:`ask` ``(key, state, params, lower, upper) -> X`` makes offspring by binary
+  tournament on (rank, crowding), SBX crossover and polynomial mutation;
+* :func:`tell` ``(X, F, CV, state) -> State`` keeps the best N of parents ∪ offspring.
+
+:func:`run` is one whole run as a ``lax.scan``; vmap it over scenarios.
+
+Constrained domination (Deb 2002, §VI): a feasible individual beats an infeasible one;
+two infeasible ones compare by total violation CV; two feasible ones by Pareto
+dominance. Feasible fronts are peeled from an (N, N) dominance matrix in a bounded
+``while_loop``. Infeasible individuals ordered by CV form a total order (one front
+each); peeling them one by one would cost O(N³), so they are ranked by counting the
+infeasible individuals of smaller CV instead (SPEC §6).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+class Params(NamedTuple):
+    """Variation hyperparameters (traced; may be vmapped).
+
+    ``mutation_prob`` is the probability that an offspring is mutated at all; each of
+    its variables then mutates with probability 1/D (pymoo's convention).
+    """
+
+    crossover_prob: float = 0.8
+    mutation_prob: float = 0.5
+    eta_crossover: float = 15.0
+    eta_mutation: float = 20.0
+
+
+class State(NamedTuple):
+    X: jnp.ndarray  # (N, D)
+    F: jnp.ndarray  # (N, M) objectives, minimised
+    CV: jnp.ndarray  # (N,) total constraint violation
+    rank: jnp.ndarray  # (N,) int, 0 = first feasible front
+    crowding: jnp.ndarray  # (N,)
+    generation: jnp.ndarray  # ()
+
+
+def rank_population(F: jnp.ndarray, CV: jnp.ndarray) -> jnp.ndarray:
+    """Constrained non-dominated ranks ``(N,)``: feasible fronts 0, 1, …, then infeasible by CV."""
+    n = F.shape[0]
+    feasible = CV <= 0.0
+    le = jnp.all(F[:, None, :] <= F[None, :, :], axis=-1)
+    lt = jnp.any(F[:, None, :] < F[None, :, :], axis=-1)
+    dom = le & lt & feasible[:, None] & feasible[None, :]  # dom[i, j]: i dominates j
+    dom_f = dom.astype(F.dtype)
+
+    def cond(c):
+        return jnp.any(c[1])
+
+    def body(c):
+        rank, remaining, r = c
+        counts = remaining.astype(F.dtype) @ dom_f  # remaining dominators of each j
+        front = remaining & (counts == 0)
+        return jnp.where(front, r, rank), remaining & ~front, r + 1
+
+    rank, _, num_fronts = jax.lax.while_loop(cond, body, (jnp.full(n, n, dtype=jnp.int32), feasible, jnp.int32(0)))
+    worse_cv = jnp.sum(~feasible[None, :] & (CV[None, :] < CV[:, None]), axis=1).astype(jnp.int32)
+    return jnp.where(feasible, rank, num_fronts + worse_cv)
+
+
+def crowding_distance(F: jnp.ndarray, rank: jnp.ndarray, CV: jnp.ndarray) -> jnp.ndarray:
+    """Crowding distance within each feasible front (boundary points inf, infeasible 0)."""
+    n, m = F.shape
+    crowd = jnp.zeros(n, dtype=F.dtype)
+    for j in range(m):
+        order = jnp.lexsort((F[:, j], rank))
+        r = rank[order]
+        f = F[order, j]
+        same_prev = jnp.concatenate([jnp.array([False]), r[1:] == r[:-1]])
+        same_next = jnp.concatenate([r[:-1] == r[1:], jnp.array([False])])
+        f_prev = jnp.concatenate([f[:1], f[:-1]])
+        f_next = jnp.concatenate([f[1:], f[-1:]])
+        seg = jnp.clip(r, 0, 2 * n)
+        fmax = jax.ops.segment_max(f, seg, num_segments=2 * n + 1)[seg]
+        fmin = jax.ops.segment_min(f, seg, num_segments=2 * n + 1)[seg]
+        span = jnp.where(fmax - fmin > 0, fmax - fmin, 1.0)
+        d = jnp.where(same_prev & same_next, (f_next - f_prev) / span, jnp.inf)
+        crowd = crowd.at[order].add(d)
+    return jnp.where(CV <= 0.0, crowd, 0.0)
+
+
+def _state(X, F, CV, generation) -> State:
+    rank = rank_population(F, CV)
+    return State(X, F, CV, rank, crowding_distance(F, rank, CV), generation)
+
+
+def init(X: jnp.ndarray, F: jnp.ndarray, CV: jnp.ndarray) -> State:
+    """State of an evaluated initial population."""
+    return _state(X, F, CV, jnp.int32(0))
+
+
+def _better(state: State, a, b):
+    """Binary tournament winner on (rank, crowding); ties go to ``a``."""
+    ra, rb = state.rank[a], state.rank[b]
+    ca, cb = state.crowding[a], state.crowding[b]
+    a_wins = (ra < rb) | ((ra == rb) & (ca >= cb))
+    return jnp.where(a_wins, a, b)
+
+
+def _sbx_pair(key, p1, p2, lower, upper, params: Params):
+    """SBX with bounds (Deb & Agrawal 1995; the bounded form used by NSGA-II's C code)."""
+    k_do, k_var, k_u, k_swap = jax.random.split(key, 4)
+    d = p1.shape[0]
+    eta = params.eta_crossover
+    do = jax.random.uniform(k_do) < params.crossover_prob
+    var = jax.random.uniform(k_var, (d,)) < 0.5
+    u = jax.random.uniform(k_u, (d,))
+    y1, y2 = jnp.minimum(p1, p2), jnp.maximum(p1, p2)
+    diff = y2 - y1
+    ok = diff > 1e-14
+    safe = jnp.where(ok, diff, 1.0)
+
+    def betaq(beta):
+        alpha = 2.0 - beta ** (-(eta + 1.0))
+        return jnp.where(u <= 1.0 / alpha, (u * alpha) ** (1.0 / (eta + 1.0)),
+                         (1.0 / (2.0 - u * alpha)) ** (1.0 / (eta + 1.0)))
+
+    c1 = 0.5 * ((y1 + y2) - betaq(1.0 + 2.0 * (y1 - lower) / safe) * diff)
+    c2 = 0.5 * ((y1 + y2) + betaq(1.0 + 2.0 * (upper - y2) / safe) * diff)
+    c1, c2 = jnp.clip(c1, lower, upper), jnp.clip(c2, lower, upper)
+    swap = jax.random.uniform(k_swap, (d,)) < 0.5
+    c1, c2 = jnp.where(swap, c2, c1), jnp.where(swap, c1, c2)
+    apply = do & var & ok
+    return jnp.where(apply, c1, p1), jnp.where(apply, c2, p2)
+
+
+def _polynomial_mutation(key, x, lower, upper, params: Params):
+    """Bounded polynomial mutation (Deb & Goyal 1996)."""
+    k_do, k_var, k_u = jax.random.split(key, 3)
+    d = x.shape[0]
+    eta = params.eta_mutation
+    span = upper - lower
+    safe = jnp.where(span > 0, span, 1.0)
+    d1 = (x - lower) / safe
+    d2 = (upper - x) / safe
+    u = jax.random.uniform(k_u, (d,))
+    p = 1.0 / (eta + 1.0)
+    lo_val = 2.0 * u + (1.0 - 2.0 * u) * (1.0 - d1) ** (eta + 1.0)
+    hi_val = 2.0 * (1.0 - u) + 2.0 * (u - 0.5) * (1.0 - d2) ** (eta + 1.0)
+    dq = jnp.where(u < 0.5, lo_val**p - 1.0, 1.0 - hi_val**p)
+    y = jnp.clip(x + dq * span, lower, upper)
+    mutate = (jax.random.uniform(k_do) < params.mutation_prob) & (jax.random.uniform(k_var, (d,)) < 1.0 / d)
+    return jnp.where(mutate & (span > 0), y, x)
+
+
+def ask(key, state: State, params: Params, lower, upper) -> jnp.ndarray:
+    """Offspring ``(N, D)``: tournament selection, SBX, polynomial mutation."""
+    n = state.X.shape[0]
+    half = (n + 1) // 2
+    k_sel, k_x, k_m = jax.random.split(key, 3)
+    cand = jax.random.randint(k_sel, (2, 2 * half), 0, n)
+    parents = _better(state, cand[0], cand[1]).reshape(2, half)
+    c1, c2 = jax.vmap(lambda k, a, b: _sbx_pair(k, state.X[a], state.X[b], lower, upper, params))(
+        jax.random.split(k_x, half), parents[0], parents[1])
+    children = jnp.concatenate([c1, c2])[:n]
+    return jax.vmap(lambda k, x: _polynomial_mutation(k, x, lower, upper, params))(
+        jax.random.split(k_m, n), children)
+
+
+def tell(X: jnp.ndarray, F: jnp.ndarray, CV: jnp.ndarray, state: State) -> State:
+    """Environmental selection: the best N of parents ∪ offspring by (rank, −crowding)."""
+    n = state.X.shape[0]
+    Xa = jnp.concatenate([state.X, X])
+    Fa = jnp.concatenate([state.F, F])
+    Ca = jnp.concatenate([state.CV, CV])
+    rank = rank_population(Fa, Ca)
+    crowd = crowding_distance(Fa, rank, Ca)
+    keep = jnp.lexsort((-crowd, rank))[:n]
+    # As in Deb's NSGA-II and pymoo, survivors keep the rank and crowding computed on
+    # the merged population; the tournament of the next generation uses them.
+    return State(Xa[keep], Fa[keep], Ca[keep], rank[keep], crowd[keep], state.generation + 1)
+
+
+class History(NamedTuple):
+    """Per-generation convergence record."""
+
+    best_psi: jnp.ndarray  # (G,) smallest feasible Ψ (inf while none is feasible)
+    feasible_fraction: jnp.ndarray  # (G,)
+    min_cv: jnp.ndarray  # (G,)
+
+
+def run(key, evaluate_fn: Callable, lower, upper, *, population_size: int = 120, generations: int = 2000,
+        params: Params = Params()):
+    """One NSGA-II run as a ``lax.scan``.
+
+    Args:
+      key: PRNG key (one per scenario: vmap over it with the scenario data).
+      evaluate_fn: ``X (N, D) -> (F (N, M), CV (N,))``.
+      lower, upper: ``(D,)`` bounds.
+      population_size, generations: static sizes.
+
+    Returns:
+      ``(State, History)`` of the final population.
+    """
+    k0, k_run = jax.random.split(key)
+    d = lower.shape[0]
+    X0 = lower + (upper - lower) * jax.random.uniform(k0, (population_size, d), dtype=lower.dtype)
+    F0, CV0 = evaluate_fn(X0)
+    state = init(X0, F0, CV0)
+
+    def step(state, k):
+        Xo = ask(k, state, params, lower, upper)
+        Fo, CVo = evaluate_fn(Xo)
+        state = tell(Xo, Fo, CVo, state)
+        feas = state.CV <= 0
+        log = History(jnp.min(jnp.where(feas, state.F[:, 0], jnp.inf)), jnp.mean(feas), jnp.min(state.CV))
+        return state, log
+
+    return jax.lax.scan(step, state, jax.random.split(k_run, generations))
+
+
+def select(state: State, how: str = "min_psi") -> jnp.ndarray:
+    """Index of one solution of the first feasible front.
+
+    ``min_psi``: smallest Ψ; ``min_phi``: smallest Φ; ``knee``: smallest distance to
+    the ideal point after normalising each objective to [0, 1] over the front.
+    Without a feasible individual, the one of least CV is returned.
+    """
+    front = (state.rank == 0) & (state.CV <= 0)
+    any_front = jnp.any(front)
+    if how == "min_psi":
+        score = state.F[:, 0] + 1e-12 * state.F[:, 1]
+    elif how == "min_phi":
+        score = state.F[:, 1] + 1e-12 * state.F[:, 0]
+    elif how == "knee":
+        big = jnp.inf
+        fmin = jnp.min(jnp.where(front[:, None], state.F, big), axis=0)
+        fmax = jnp.max(jnp.where(front[:, None], state.F, -big), axis=0)
+        span = jnp.where(fmax - fmin > 0, fmax - fmin, 1.0)
+        score = jnp.linalg.norm((state.F - fmin) / span, axis=-1)
+    else:
+        raise ValueError(f"solver.select = {how!r}: allowed 'min_psi', 'knee', 'min_phi'")
+    score = jnp.where(front, score, jnp.inf)
+    return jnp.where(any_front, jnp.argmin(score), jnp.argmin(state.CV))

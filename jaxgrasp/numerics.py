@@ -1,0 +1,42 @@
+"""Numerically safe helpers shared by every module.
+
+Each helper is finite *and has finite gradients* at its singular point, using the
+"double where" trick: the unsafe branch is fed a harmless input where it would be
+singular, so that neither its value nor its derivative is NaN there.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+
+def safe_norm(x: jnp.ndarray, axis: int = -1) -> jnp.ndarray:
+    """Euclidean norm over ``axis`` with gradient 0 (a subgradient) at x = 0."""
+    sq = jnp.sum(x * x, axis=axis)
+    positive = sq > 0
+    safe_sq = jnp.where(positive, sq, 1.0)
+    return jnp.where(positive, jnp.sqrt(safe_sq), 0.0)
+
+
+def safe_atan2(y: jnp.ndarray, x: jnp.ndarray) -> jnp.ndarray:
+    """atan2(y, x) that returns 0 with zero gradient at (0, 0)."""
+    zero = (x == 0) & (y == 0)
+    safe_x = jnp.where(zero, 1.0, x)
+    safe_y = jnp.where(zero, 0.0, y)
+    return jnp.where(zero, 0.0, jnp.arctan2(safe_y, safe_x))
+
+
+def sinc_coefficients(phi: jnp.ndarray):
+    """The three SE(3)-exponential coefficients of a rotation angle ``phi`` >= 0.
+
+    Returns ``(A, B, C) = (sin φ/φ, (1 − cos φ)/φ², (φ − sin φ)/φ³)`` with
+    fourth-order Taylor branches below φ = 1e-3 (relative error < 1e-13 there), so
+    values and gradients stay finite at φ = 0 (pure translations, zero angles).
+    """
+    small = phi < 1e-3
+    p = jnp.where(small, 1.0, phi)  # harmless input for the exact branch
+    p2 = phi * phi
+    a = jnp.where(small, 1.0 - p2 / 6.0 + p2 * p2 / 120.0, jnp.sin(p) / p)
+    b = jnp.where(small, 0.5 - p2 / 24.0 + p2 * p2 / 720.0, (1.0 - jnp.cos(p)) / (p * p))
+    c = jnp.where(small, 1.0 / 6.0 - p2 / 120.0 + p2 * p2 / 5040.0, (p - jnp.sin(p)) / (p * p * p))
+    return a, b, c

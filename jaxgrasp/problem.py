@@ -1,0 +1,260 @@
+"""Problem assembly: one scenario-stage as arrays, its decision vector and evaluation.
+
+A *scenario* is one fruit (radius, mass, friction, limits), one contact layout (or
+its search bounds) and one stage wrench. Scenarios are :class:`Scenario` pytrees of
+arrays; stack them along a leading axis and ``jax.vmap`` every function here.
+
+Decision vectors (``Spec.formulation``):
+
+* ``"nullspace"`` (default, exact): ``x = λ``, the internal forces, and
+  ``f = G⁺ w + N λ`` satisfies ``G f = w`` to rounding for every individual.
+* ``"penalty"`` (seed 1's literal formulation, for comparison): ``x = f``, the 3k
+  contact-force components inside the box of the contact model; equilibrium enters
+  as six constraints ``|G f − w|_j − tol ≤ 0``. Seed 1 wrote it ``F_p − F_e ≤ 0``;
+  a componentwise inequality on signed wrench components has no physical meaning, so
+  it is treated as this equality with a tolerance.
+
+With ``Spec.search_layout`` the vector starts with the contact coordinates
+``(lat_1..k, lon_1..k)`` (rad) inside their bounds, and the grasp matrix, its null
+space and the separation constraints are computed per individual.
+
+Objectives ``(Ψ, Φ)`` and constraints ``g ≤ 0`` follow SPEC §4–§5 (see
+:mod:`jaxgrasp.objectives`); actuator limits ``|A_i f_i| ≤ e_max`` enter through
+the effort maps that :func:`jaxgrasp.hand.layout_effort_maps` computes from the hand's IK
+and Jacobians at a fixed layout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import objectives as obj
+from .contact import angular_separation, contact_frame, contact_normal, contact_pos
+from .grasp import Equilibrium, equilibrium, generic_rank, grasp_matrix
+
+GRAVITY = 9.81
+
+
+@dataclass(frozen=True)
+class Spec:
+    """Static settings of a problem (hashable; changing one recompiles).
+
+    Attributes:
+      num_contacts: k.
+      num_actuators: actuators per finger in the effort maps (1 when no hand).
+      search_layout: search contact coordinates as well as forces.
+      formulation: ``"nullspace"`` or ``"penalty"``.
+      equilibrium_tol: per-component tolerance of the penalty formulation (N, N·m).
+      range_tol: allowed ``‖G G⁺ w − w‖`` before a wrench counts as outside range(G).
+    """
+
+    num_contacts: int
+    num_actuators: int = 1
+    search_layout: bool = False
+    formulation: str = "nullspace"
+    equilibrium_tol: float = 1e-3
+    range_tol: float = 1e-4
+
+    def __post_init__(self):
+        generic_rank(self.num_contacts)
+        if self.formulation not in ("nullspace", "penalty"):
+            raise ValueError(f"formulation = {self.formulation!r}: allowed 'nullspace', 'penalty'")
+
+    @property
+    def null_dim(self) -> int:
+        return 3 * self.num_contacts - generic_rank(self.num_contacts)
+
+    @property
+    def num_vars(self) -> int:
+        k = self.num_contacts
+        force = self.null_dim if self.formulation == "nullspace" else 3 * k
+        return force + (2 * k if self.search_layout else 0)
+
+    @property
+    def num_constraints(self) -> int:
+        k = self.num_contacts
+        n = 4 * k + k * self.num_actuators + 2  # contacts, actuators, range, degenerate
+        if self.formulation == "penalty":
+            n += 6
+        if self.search_layout:
+            n += k * (k - 1) // 2
+        return n
+
+
+class Scenario(NamedTuple):
+    """One scenario-stage (add leading axes for a batch). SI units, radians.
+
+    ``wrench`` is the net wrench the contacts exert on the fruit in {O}, gravity
+    already added when the stage asks for it (:func:`stage_wrench`).
+    """
+
+    radius: jnp.ndarray  # ()
+    mass: jnp.ndarray  # ()
+    friction: jnp.ndarray  # ()
+    grasp_limit: jnp.ndarray  # () f_g
+    manipulation_limit: jnp.ndarray  # () f_m
+    min_normal: jnp.ndarray  # () f_min
+    weights: jnp.ndarray  # (k,) diagonal of Q
+    wrench: jnp.ndarray  # (6,)
+    lat: jnp.ndarray  # (k,) fixed layout (ignored when searching)
+    lon: jnp.ndarray  # (k,)
+    lat_lower: jnp.ndarray  # (k,) search bounds
+    lat_upper: jnp.ndarray
+    lon_lower: jnp.ndarray
+    lon_upper: jnp.ndarray
+    min_separation: jnp.ndarray  # () rad
+    effort_map: jnp.ndarray  # (k, a, 3) actuator effort per unit contact force (contact frame)
+    effort_limit: jnp.ndarray  # (k, a)
+
+
+def stage_wrench(wrench, mass, include_gravity) -> jnp.ndarray:
+    """``w ← w + (0, 0, m g, 0, 0, 0)`` when gravity is included (z up, SPEC §3)."""
+    w = jnp.asarray(wrench, dtype=float)
+    g = jnp.asarray(include_gravity, dtype=w.dtype) * jnp.asarray(mass) * GRAVITY
+    return w.at[..., 2].add(g)
+
+
+def make_scenario(*, radius, mass, friction, grasp_limit, manipulation_limit, wrench, lat, lon,
+                  min_normal=0.0, weights=None, include_gravity=False, lat_bounds=None, lon_bounds=None,
+                  min_separation=0.0, effort_map=None, effort_limit=None) -> Scenario:
+    """Build one unbatched :class:`Scenario` from plain numbers (radians)."""
+    lat = jnp.asarray(lat, dtype=float)
+    lon = jnp.asarray(lon, dtype=float)
+    k = lat.shape[-1]
+    f = lambda v: jnp.asarray(v, dtype=float)  # noqa: E731
+    lat_lo, lat_hi = lat_bounds if lat_bounds is not None else (lat, lat)
+    lon_lo, lon_hi = lon_bounds if lon_bounds is not None else (lon, lon)
+    return Scenario(
+        radius=f(radius), mass=f(mass), friction=f(friction), grasp_limit=f(grasp_limit),
+        manipulation_limit=f(manipulation_limit), min_normal=f(min_normal),
+        weights=f(jnp.ones(k) if weights is None else weights),
+        wrench=stage_wrench(wrench, mass, include_gravity),
+        lat=lat, lon=lon,
+        lat_lower=jnp.broadcast_to(f(lat_lo), (k,)), lat_upper=jnp.broadcast_to(f(lat_hi), (k,)),
+        lon_lower=jnp.broadcast_to(f(lon_lo), (k,)), lon_upper=jnp.broadcast_to(f(lon_hi), (k,)),
+        min_separation=f(min_separation),
+        effort_map=f(jnp.zeros((k, 1, 3)) if effort_map is None else effort_map),
+        effort_limit=f(jnp.full((k, 1), jnp.inf) if effort_limit is None else effort_limit),
+    )
+
+
+def layout_grasp(radius, lat, lon):
+    """Contact positions, frames and grasp matrix of a layout: ``(k,) -> G (6, 3k)``."""
+    pos = contact_pos(radius, lat, lon)
+    frame = contact_frame(lat, lon)
+    return pos, frame, grasp_matrix(pos, frame)
+
+
+def prepare(sc: Scenario) -> Equilibrium:
+    """Exact-equilibrium data of a fixed layout (compute once, outside the solver loop)."""
+    _, _, G = layout_grasp(sc.radius, sc.lat, sc.lon)
+    return equilibrium(G, sc.wrench)
+
+
+def force_scale(sc: Scenario) -> jnp.ndarray:
+    """Largest contact-force vector norm the limits allow, over all contacts (N)."""
+    k = sc.lat.shape[-1]
+    return jnp.sqrt(k * (sc.grasp_limit**2 + sc.manipulation_limit**2))
+
+
+def bounds(sc: Scenario, spec: Spec):
+    """Box bounds ``(lower, upper)`` of the decision vector, ``(D,)`` each.
+
+    λ lies in ``[−s, s]`` with ``s = √(k (f_g² + f_m²))``: ``‖f‖² = ‖G⁺w‖² + ‖λ‖²`` for an
+    orthonormal N, so no feasible force lies outside. Penalty forces lie in the
+    contact model's box ``|f_x|, |f_y| ≤ f_m``, ``0 ≤ f_z ≤ f_g``.
+    """
+    k = spec.num_contacts
+    if spec.formulation == "nullspace":
+        s = force_scale(sc)
+        lo = -jnp.full((spec.null_dim,), 1.0) * s
+        hi = -lo
+    else:
+        fm, fg = sc.manipulation_limit, sc.grasp_limit
+        lo = jnp.tile(jnp.stack([-fm, -fm, 0.0 * fg]), k)
+        hi = jnp.tile(jnp.stack([fm, fm, fg]), k)
+    if spec.search_layout:
+        lo = jnp.concatenate([sc.lat_lower, sc.lon_lower, lo])
+        hi = jnp.concatenate([sc.lat_upper, sc.lon_upper, hi])
+    return lo, hi
+
+
+class Evaluation(NamedTuple):
+    objectives: jnp.ndarray  # (2,) Ψ, Φ
+    constraints: jnp.ndarray  # (m,) g ≤ 0
+    cv: jnp.ndarray  # () Σ max(0, g)
+    force_contact: jnp.ndarray  # (k, 3) in contact frames
+    force_fruit: jnp.ndarray  # (k, 3) in the fruit frame
+    lat: jnp.ndarray  # (k,)
+    lon: jnp.ndarray  # (k,)
+    residual: jnp.ndarray  # () ‖G f − w‖
+
+
+def evaluate(x: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec) -> Evaluation:
+    """Objectives, constraints and forces of one decision vector ``x (D,)``.
+
+    ``eq`` is :func:`prepare`'s result (used for fixed layouts; ignored when searching).
+    """
+    k = spec.num_contacts
+    if spec.search_layout:
+        lat, lon, xf = x[:k], x[k : 2 * k], x[2 * k :]
+    else:
+        lat, lon, xf = sc.lat, sc.lon, x
+    pos, frame, G = layout_grasp(sc.radius, lat, lon)
+    if spec.search_layout and spec.formulation == "nullspace":
+        eq = equilibrium(G, sc.wrench)
+    if spec.formulation == "nullspace":
+        f = eq.particular + eq.basis @ xf
+    else:
+        f = xf
+    wrench_err = G @ f - sc.wrench
+    residual = jnp.linalg.norm(wrench_err)
+    fc = f.reshape(k, 3)
+    g_contact = obj.contact_violations(fc, sc.friction, sc.manipulation_limit, sc.grasp_limit, sc.min_normal)
+    effort = jnp.einsum("kaj,kj->ka", sc.effort_map, fc)
+    g_act = jnp.abs(effort) - sc.effort_limit
+    g_act = jnp.where(jnp.isinf(sc.effort_limit), -1.0, g_act)  # padding actuators: no constraint
+    parts = [g_contact.reshape(-1), g_act.reshape(-1)]
+    scale = 1.0 + jnp.linalg.norm(sc.wrench)
+    if spec.formulation == "nullspace":
+        parts.append((eq.residual - spec.range_tol * scale)[None])
+        parts.append(jnp.where(eq.degenerate, 1.0, -1.0)[None])
+    else:
+        parts.append((jnp.abs(wrench_err) - spec.equilibrium_tol).reshape(-1))
+        parts.append(jnp.array([-1.0]))
+        parts.append(jnp.where(equilibrium(G, sc.wrench).degenerate, 1.0, -1.0)[None]
+                     if spec.search_layout else jnp.array([-1.0]))
+    if spec.search_layout:
+        sep = angular_separation(contact_normal(lat, lon))
+        iu = jnp.triu_indices(k, 1)
+        parts.append(sc.min_separation - sep[iu])
+    g = jnp.concatenate(parts)
+    psi = obj.grasping_force(fc, sc.weights)
+    phi = obj.stability(fc, sc.friction)
+    force_fruit = jnp.einsum("kij,kj->ki", frame, fc)
+    return Evaluation(jnp.stack([psi, phi]), g, obj.total_violation(g), fc, force_fruit, lat, lon, residual)
+
+
+def evaluate_population(X: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec) -> Evaluation:
+    """:func:`evaluate` over a population ``X (N, D)`` of one scenario."""
+    return jax.vmap(lambda x: evaluate(x, sc, eq, spec))(X)
+
+
+def psi_upper_bound(sc: Scenario) -> jnp.ndarray:
+    """Ψ of any feasible force is at most ``Σ Q f_g²``; used to scalarise Deb's rules."""
+    return jnp.sum(sc.weights) * sc.grasp_limit**2
+
+
+def scalar_fitness(ev: Evaluation, sc: Scenario) -> jnp.ndarray:
+    """Deb's (2000) feasibility rules as one scalar to minimise.
+
+    Feasible: Ψ. Infeasible: ``Ψ_max + CV``, with Ψ_max = :func:`psi_upper_bound`, so
+    every feasible point beats every infeasible one and infeasible points compare by
+    violation: exactly Deb's ordering, usable by any scalar minimiser (evosax's DE,
+    scipy's ``differential_evolution``, the adaptive DE here).
+    """
+    return jnp.where(ev.cv <= 0.0, ev.objectives[..., 0], psi_upper_bound(sc) + 1.0 + ev.cv)
