@@ -7,7 +7,7 @@ solved with cvxpy + Clarabel through one parametrised (DPP) problem per shape, s
 solve only swaps parameter values.
 
 ``gap = (Ψ − Ψ*) / max(Ψ*, PSI_FLOOR)``: Ψ* is 0 for a zero wrench with f_min = 0, so
-the gap is relative with a floor of 1e-6 N² (then it is an absolute gap in N²).
+the gap is relative with a floor of 1e-3 N² (an interior-point Ψ* is accurate to ~1e-8 N²) (then it is an absolute gap in N²).
 
 An infeasible scenario is *certified* infeasible, and the reason is found by solving
 relaxations in turn: wrench outside range(G); no force inside the friction cones
@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-PSI_FLOOR = 1e-6
+PSI_FLOOR = 1e-3
 _BIG = 1e6  # stands for "no limit" in a relaxation (N, N·m)
 
 

@@ -7,7 +7,8 @@ arrays; stack them along a leading axis and ``jax.vmap`` every function here.
 Decision vectors (``Spec.formulation``):
 
 * ``"nullspace"`` (default, exact): ``x = λ``, the internal forces, and
-  ``f = G⁺ w + N λ`` satisfies ``G f = w`` to rounding for every individual.
+  ``f = G⁺ w + N λ`` satisfies ``G f = w`` to rounding for every individual. With a
+  searched layout N is made continuous in the layout (:func:`continuous_null_basis`).
 * ``"penalty"`` (seed 1's literal formulation, for comparison): ``x = f``, the 3k
   contact-force components inside the box of the contact model; equilibrium enters
   as six constraints ``|G f − w|_j − tol ≤ 0``. Seed 1 wrote it ``F_p − F_e ≤ 0``;
@@ -31,6 +32,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from . import objectives as obj
 from .contact import angular_separation, contact_frame, contact_normal, contact_pos
@@ -71,8 +73,11 @@ class Spec:
     @property
     def num_vars(self) -> int:
         k = self.num_contacts
-        force = self.null_dim if self.formulation == "nullspace" else 3 * k
-        return force + (2 * k if self.search_layout else 0)
+        return self.num_force_vars + (2 * k if self.search_layout else 0)
+
+    @property
+    def num_force_vars(self) -> int:
+        return self.null_dim if self.formulation == "nullspace" else 3 * self.num_contacts
 
     @property
     def num_constraints(self) -> int:
@@ -142,6 +147,20 @@ def make_scenario(*, radius, mass, friction, grasp_limit, manipulation_limit, wr
     )
 
 
+def continuous_null_basis(basis: jnp.ndarray) -> jnp.ndarray:
+    """An orthonormal basis of span(``basis``) that varies continuously with it.
+
+    QR of ``N Nᵀ E`` with R's diagonal made positive, E a fixed generic matrix (a
+    seeded random orthonormal one): unique, hence continuous wherever ``Nᵀ E`` stays
+    invertible, unlike the SVD's columns. ``(*, 3k, d) -> (*, 3k, d)``.
+    """
+    n, d = basis.shape[-2:]
+    E = np.linalg.qr(np.random.default_rng(12345).normal(size=(n, d)))[0]
+    Q, R = jnp.linalg.qr(basis @ (jnp.swapaxes(basis, -1, -2) @ jnp.asarray(E, dtype=basis.dtype)))
+    sign = jnp.where(jnp.diagonal(R, axis1=-2, axis2=-1) < 0, -1.0, 1.0)
+    return Q * sign[..., None, :]
+
+
 def layout_grasp(radius, lat, lon):
     """Contact positions, frames and grasp matrix of a layout: ``(k,) -> G (6, 3k)``."""
     pos = contact_pos(radius, lat, lon)
@@ -171,7 +190,7 @@ def bounds(sc: Scenario, spec: Spec):
     k = spec.num_contacts
     if spec.formulation == "nullspace":
         s = force_scale(sc)
-        lo = -jnp.full((spec.null_dim,), 1.0) * s
+        lo = -jnp.full((spec.num_force_vars,), 1.0) * s
         hi = -lo
     else:
         fm, fg = sc.manipulation_limit, sc.grasp_limit
@@ -206,8 +225,12 @@ def evaluate(x: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec) -> Evalu
         lat, lon, xf = sc.lat, sc.lon, x
     pos, frame, G = layout_grasp(sc.radius, lat, lon)
     if spec.search_layout and spec.formulation == "nullspace":
+        # The SVD's basis N flips sign and order as the layout moves, so the same λ
+        # would mean unrelated forces for neighbouring layouts. A basis continuous in
+        # the layout: orthonormalise the projection N Nᵀ E of a fixed generic E.
         eq = equilibrium(G, sc.wrench)
-    if spec.formulation == "nullspace":
+        f = eq.particular + continuous_null_basis(eq.basis) @ xf
+    elif spec.formulation == "nullspace":
         f = eq.particular + eq.basis @ xf
     else:
         f = xf

@@ -1,0 +1,191 @@
+"""Adaptive differential evolution: JADE (Zhang & Sanderson 2009), in evosax's shape.
+
+``AdaptiveDE`` follows evosax 0.3's ask/tell contract, so that evosax's own
+algorithms and this one run on the same problems through the same runner
+(:func:`run_scalar`):
+
+* ``init(key, population, fitness, params) -> state``
+* ``ask(key, state, params) -> (population, state)``
+* ``tell(key, population, fitness, state, params) -> (state, metrics)``
+
+All three are pure; the object holds only static sizes (no jitted methods, so no
+stale compiled code). JADE: current-to-pbest/1 mutation with an optional archive of
+replaced parents, per-individual ``F_i ~ Cauchy(μ_F, 0.1)`` and
+``CR_i ~ N(μ_CR, 0.1)``, with ``μ_CR ← (1−c) μ_CR + c·mean(S_CR)`` and
+``μ_F ← (1−c) μ_F + c·Lehmer mean(S_F)`` over the successful values.
+
+Constraints enter through the fitness: :func:`jaxgrasp.problem.scalar_fitness`
+encodes Deb's (2000) feasibility rules exactly as one scalar, so selection here (and
+in any evosax algorithm) follows them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+class Params(NamedTuple):
+    lower: jnp.ndarray  # (D,) bounds, used by JADE's midpoint repair
+    upper: jnp.ndarray
+    c: float = 0.1  # adaptation rate
+    archive: bool = True
+    mu_f_init: float = 0.5
+    # JADE's paper starts μ_CR at 0.5. The grasp problems couple every variable
+    # (layout and internal forces move the same contact forces), and DE on
+    # non-separable problems wants high CR: starting at 0.9 halved the median best Ψ
+    # on seed 2's problem (experiments/seed2_min_normal.md), so it is the default.
+    mu_cr_init: float = 0.9
+    clip_bounds: bool = False  # False: JADE's midpoint repair; True: clip to the bounds
+
+
+class State(NamedTuple):
+    population: jnp.ndarray  # (N, D)
+    fitness: jnp.ndarray  # (N,)
+    mu_f: jnp.ndarray  # ()
+    mu_cr: jnp.ndarray  # ()
+    f: jnp.ndarray  # (N,) F_i used by the last ask
+    cr: jnp.ndarray  # (N,) CR_i used by the last ask
+    archive: jnp.ndarray  # (N, D), valid entries first
+    archive_size: jnp.ndarray  # ()
+    best_solution: jnp.ndarray  # (D,)
+    best_fitness: jnp.ndarray  # ()
+    generation_counter: jnp.ndarray  # ()
+
+
+def _clean(fitness):
+    return jnp.where(jnp.isnan(fitness), jnp.inf, fitness)
+
+
+@dataclass(frozen=True)
+class AdaptiveDE:
+    """JADE with ``population_size`` members of ``num_dims`` variables; pbest is drawn
+    from the best ``p_best`` fraction (static)."""
+
+    population_size: int
+    num_dims: int
+    p_best: float = 0.2  # JADE recommends 0.05-0.2; 0.2 was better on seed 2's problem
+
+    def default_params(self, lower, upper, **kwargs) -> Params:
+        return Params(jnp.asarray(lower), jnp.asarray(upper), **kwargs)
+
+    def init(self, key, population, fitness, params: Params) -> State:
+        fitness = _clean(fitness)
+        n = self.population_size
+        best = jnp.argmin(fitness)
+        dtype = population.dtype
+        return State(population, fitness, jnp.asarray(params.mu_f_init, dtype), jnp.asarray(params.mu_cr_init, dtype),
+                     jnp.zeros(n, dtype), jnp.zeros(n, dtype), jnp.zeros_like(population), jnp.int32(0),
+                     population[best], fitness[best], jnp.int32(0))
+
+    def ask(self, key, state: State, params: Params):
+        n, d = self.population_size, self.num_dims
+        k_f, k_cr, k_pb, k_r1, k_r2, k_r2b, k_j, k_u = jax.random.split(key, 8)
+        # F_i ~ Cauchy(μ_F, 0.1), truncated to 1 and regenerated while ≤ 0 (4 tries, then μ_F).
+        cand = state.mu_f + 0.1 * jax.random.cauchy(k_f, (4, n), dtype=state.mu_f.dtype)
+        pos = cand > 0
+        first = jnp.argmax(pos, axis=0)
+        f = jnp.where(jnp.any(pos, axis=0), cand[first, jnp.arange(n)], state.mu_f)
+        f = jnp.minimum(f, 1.0)
+        cr = jnp.clip(state.mu_cr + 0.1 * jax.random.normal(k_cr, (n,), dtype=state.mu_cr.dtype), 0.0, 1.0)
+        # current-to-pbest/1 with archive.
+        top = max(1, int(round(self.p_best * n)))
+        order = jnp.argsort(state.fitness)
+        pbest = order[jax.random.randint(k_pb, (n,), 0, top)]
+        idx = jnp.arange(n)
+        r1 = (idx + jax.random.randint(k_r1, (n,), 1, n)) % n
+        pool = jnp.concatenate([state.population, state.archive])
+        pool_size = n + jnp.where(params.archive, state.archive_size, 0)
+        r2a = jax.random.randint(k_r2, (n,), 0, pool_size)
+        r2b = jax.random.randint(k_r2b, (n,), 0, pool_size)
+        clash = (r2a == idx) | (r2a == r1)
+        r2 = jnp.where(clash, r2b, r2a)
+        x = state.population
+        v = x + f[:, None] * (x[pbest] - x) + f[:, None] * (x[r1] - pool[r2])
+        jrand = jax.random.randint(k_j, (n,), 0, d)
+        take = (jax.random.uniform(k_u, (n, d)) < cr[:, None]) | (jnp.arange(d)[None, :] == jrand[:, None])
+        u = jnp.where(take, v, x)
+        # JADE's repair: halfway between the parent and the violated bound.
+        # (Clipping instead reaches optima that lie on a bound, e.g. a latitude limit.)
+        lo_fix = jnp.where(params.clip_bounds, params.lower, 0.5 * (params.lower + x))
+        hi_fix = jnp.where(params.clip_bounds, params.upper, 0.5 * (params.upper + x))
+        u = jnp.where(u < params.lower, lo_fix, u)
+        u = jnp.where(u > params.upper, hi_fix, u)
+        return u, state._replace(f=f, cr=cr)
+
+    def tell(self, key, population, fitness, state: State, params: Params):
+        n = self.population_size
+        fitness = _clean(fitness)
+        replace = fitness <= state.fitness
+        success = fitness < state.fitness
+        ns = jnp.sum(success)
+        w = success.astype(state.f.dtype)
+        mean_cr = jnp.sum(w * state.cr) / jnp.maximum(ns, 1)
+        lehmer_f = jnp.sum(w * state.f**2) / jnp.maximum(jnp.sum(w * state.f), 1e-12)
+        mu_cr = jnp.where(ns > 0, (1 - params.c) * state.mu_cr + params.c * mean_cr, state.mu_cr)
+        mu_f = jnp.where(ns > 0, (1 - params.c) * state.mu_f + params.c * lehmer_f, state.mu_f)
+        # Archive: add replaced parents, then keep a random subset of at most N.
+        cand = jnp.concatenate([state.archive, state.population])
+        valid = jnp.concatenate([jnp.arange(n) < state.archive_size, success])
+        prio = jnp.where(valid, jax.random.uniform(key, (2 * n,)), -1.0)
+        keep = jnp.argsort(-prio)[:n]
+        archive = cand[keep]
+        archive_size = jnp.minimum(jnp.sum(valid), n).astype(jnp.int32)
+        pop = jnp.where(replace[:, None], population, state.population)
+        fit = jnp.where(replace, fitness, state.fitness)
+        b = jnp.argmin(fit)
+        better = fit[b] < state.best_fitness
+        best_solution = jnp.where(better, pop[b], state.best_solution)
+        best_fitness = jnp.where(better, fit[b], state.best_fitness)
+        state = State(pop, fit, mu_f, mu_cr, state.f, state.cr, archive, archive_size, best_solution, best_fitness,
+                      state.generation_counter + 1)
+        return state, {"best_fitness": best_fitness, "mu_f": mu_f, "mu_cr": mu_cr}
+
+
+class ScalarHistory(NamedTuple):
+    best_fitness: jnp.ndarray  # (G,) best-so-far scalar fitness
+
+
+def run_scalar(strategy, key, fitness_fn: Callable, lower, upper, params, *, generations: int):
+    """Run any evosax-shaped strategy on a box-bounded scalar problem in one ``lax.scan``.
+
+    Candidates are clipped to the bounds before evaluation (evosax's algorithms do
+    not know bounds; JADE's own repair keeps its trials inside already). The
+    best-so-far solution is tracked here, identically for every strategy.
+
+    Returns ``(best_x (D,), best_fitness (), ScalarHistory)``.
+    """
+    k0, k_init, k_run = jax.random.split(key, 3)
+    n = strategy.population_size
+    d = lower.shape[0]
+    X0 = lower + (upper - lower) * jax.random.uniform(k0, (n, d), dtype=lower.dtype)
+    f0 = _clean(fitness_fn(X0))
+    state = strategy.init(k_init, X0, f0, params)
+    b = jnp.argmin(f0)
+
+    def step(carry, k):
+        state, bx, bf = carry
+        k_ask, k_tell = jax.random.split(k)
+        X, state = strategy.ask(k_ask, state, params)
+        X = jnp.clip(X, lower, upper)
+        fit = _clean(fitness_fn(X))
+        state, _ = strategy.tell(k_tell, X, fit, state, params)
+        i = jnp.argmin(fit)
+        better = fit[i] < bf
+        bx = jnp.where(better, X[i], bx)
+        bf = jnp.where(better, fit[i], bf)
+        return (state, bx, bf), bf
+
+    (state, bx, bf), hist = jax.lax.scan(step, (state, X0[b], f0[b]), jax.random.split(k_run, generations))
+    return bx, bf, ScalarHistory(hist)
+
+
+def evosax_de(population_size: int, num_dims: int):
+    """evosax's classic ``DifferentialEvolution`` (no adaptation) and its default params."""
+    from evosax.algorithms import DifferentialEvolution
+
+    de = DifferentialEvolution(population_size=population_size, solution=jnp.zeros(num_dims))
+    return de, de.default_params

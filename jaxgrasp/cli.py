@@ -1,0 +1,48 @@
+"""Command line: ``jaxgrasp solve CONFIG.toml --out DIR``.
+
+Errors in the input end with a one-line message on stderr and exit code 2 (no
+traceback); an infeasible scenario is a row of the output, not an error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="jaxgrasp", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("solve", help="optimise the contact forces of every stage of one fruit")
+    s.add_argument("config", help="TOML config ([fruit], [contacts], [[stages]], [objective], [solver], [hand])")
+    s.add_argument("--out", required=True, help="output directory (created if missing)")
+    s.add_argument("--no-certificate", action="store_true", help="skip the SOCP certificate (faster)")
+    s.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    return p
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    from .config import ConfigError, load_config
+
+    log = (lambda *a, **k: None) if args.quiet else print
+    try:
+        if args.command == "solve":
+            from .solve import run_solve
+
+            cfg = load_config(args.config)
+            run_solve(cfg, args.out, certificate=False if args.no_certificate else None, log=log)
+    except ConfigError as e:
+        print(f"jaxgrasp: config error: {e}", file=sys.stderr)
+        return 2
+    except ValueError as e:  # other input validation (hand files, ...)
+        print(f"jaxgrasp: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"jaxgrasp: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,270 @@
+"""The TOML config of ``jaxgrasp solve``: parsing and validation at the boundary.
+
+Every problem with a config raises :class:`ConfigError` (a ``ValueError``) whose
+message names the section and key, the value given and what is allowed. Units: SI;
+angles in degrees where the key ends in ``_deg``. See ``docs/config.md``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+
+class ConfigError(ValueError):
+    """A config value is missing, unknown, of the wrong type or out of range."""
+
+
+def _num(section, key, value, *, lo=None, hi=None, lo_open=False, integer=False, unit=""):
+    where = f"[{section}] {key} = {value!r}"
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{where}: must be a {'whole ' if integer else ''}number{' (' + unit + ')' if unit else ''}")
+    if integer and not float(value).is_integer():
+        raise ConfigError(f"{where}: must be a whole number")
+    if not math.isfinite(value):
+        raise ConfigError(f"{where}: must be finite")
+    if lo is not None and (value <= lo if lo_open else value < lo):
+        raise ConfigError(f"{where}: must be {'>' if lo_open else '>='} {lo}{' ' + unit if unit else ''}")
+    if hi is not None and value > hi:
+        raise ConfigError(f"{where}: must be <= {hi}{' ' + unit if unit else ''}")
+    return int(value) if integer else float(value)
+
+
+def _list(section, key, value, n=None, **kw):
+    if not isinstance(value, list):
+        raise ConfigError(f"[{section}] {key} = {value!r}: must be a list of numbers")
+    if n is not None and len(value) != n:
+        raise ConfigError(f"[{section}] {key}: has {len(value)} numbers, needs {n}")
+    return [_num(section, f"{key}[{i}]", v, **kw) for i, v in enumerate(value)]
+
+
+def _check_keys(section, table, allowed):
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{section}]: must be a table")
+    for key in table:
+        if key not in allowed:
+            raise ConfigError(f"[{section}] {key}: unknown key; allowed: {', '.join(sorted(allowed))}")
+
+
+@dataclass(frozen=True)
+class Fruit:
+    radius: float
+    mass: float
+    friction: float
+    grasp_limit: float
+    manipulation_limit: float
+    min_normal: float = 0.0
+
+
+@dataclass(frozen=True)
+class Contacts:
+    count: int
+    lat_deg: tuple = ()
+    lon_deg: tuple = ()
+    search: bool = False
+    lat_bounds_deg: tuple = (-60.0, 60.0)
+    lon_bounds_deg: tuple = (-180.0, 180.0)
+    min_separation_deg: float = 30.0
+
+
+@dataclass(frozen=True)
+class Stage:
+    name: str
+    wrench: tuple
+    include_gravity: bool = False
+
+
+@dataclass(frozen=True)
+class Solver:
+    algorithm: str = "nsga2"
+    population: int = 120
+    generations: int = 2000
+    crossover_prob: float = 0.8
+    mutation_prob: float = 0.5
+    seed: int = 0
+    select: str = "min_psi"
+    formulation: str = "nullspace"
+    certificate: bool = True
+    refine: bool = True
+
+
+@dataclass(frozen=True)
+class HandConfig:
+    model: str
+    fingers: tuple
+    position: tuple = (0.0, 0.0, 0.0)
+    rpy_deg: tuple = (0.0, 0.0, 0.0)
+    parameters: tuple = ()  # (name, value) overrides of the hand file's [parameters]
+
+
+@dataclass(frozen=True)
+class Config:
+    fruit: Fruit
+    contacts: Contacts
+    stages: tuple
+    weights: tuple
+    solver: Solver
+    hand: HandConfig | None = None
+    source: dict = field(default_factory=dict, compare=False, hash=False)
+
+    def digest(self) -> str:
+        """SHA-256 of the config's canonical JSON (identifies results)."""
+        return hashlib.sha256(json.dumps(self.source, sort_keys=True).encode()).hexdigest()
+
+
+SECTIONS = {"fruit", "contacts", "stages", "objective", "solver", "hand", "sweep", "output"}
+
+
+def parse_config(data: dict) -> Config:
+    """Validate a parsed TOML document and build a :class:`Config`."""
+    _check_keys("top level", data, SECTIONS)
+    for sec in ("fruit", "contacts", "stages"):
+        if sec not in data:
+            raise ConfigError(f"[{sec}]: missing section (required: [fruit], [contacts], [[stages]])")
+
+    fr = data["fruit"]
+    _check_keys("fruit", fr, {"radius", "mass", "friction", "grasp_limit", "manipulation_limit", "min_normal"})
+    for key in ("radius", "mass", "friction", "grasp_limit", "manipulation_limit"):
+        if key not in fr:
+            raise ConfigError(f"[fruit] {key}: missing (required)")
+    fruit = Fruit(
+        radius=_num("fruit", "radius", fr["radius"], lo=0, lo_open=True, hi=1.0, unit="m"),
+        mass=_num("fruit", "mass", fr["mass"], lo=0, lo_open=True, unit="kg"),
+        friction=_num("fruit", "friction", fr["friction"], lo=0, lo_open=True, hi=10.0),
+        grasp_limit=_num("fruit", "grasp_limit", fr["grasp_limit"], lo=0, lo_open=True, unit="N"),
+        manipulation_limit=_num("fruit", "manipulation_limit", fr["manipulation_limit"], lo=0, lo_open=True, unit="N"),
+        min_normal=_num("fruit", "min_normal", fr.get("min_normal", 0.0), lo=0, unit="N"),
+    )
+    if fruit.min_normal > fruit.grasp_limit:
+        raise ConfigError(f"[fruit] min_normal = {fruit.min_normal}: must be <= grasp_limit = {fruit.grasp_limit} N")
+
+    ct = data["contacts"]
+    _check_keys("contacts", ct, {"count", "lat_deg", "lon_deg", "search", "lat_bounds_deg", "lon_bounds_deg",
+                                 "min_separation_deg"})
+    if "count" not in ct:
+        raise ConfigError("[contacts] count: missing (required, >= 2)")
+    k = _num("contacts", "count", ct["count"], lo=2, hi=10, integer=True)
+    search = ct.get("search", False)
+    if not isinstance(search, bool):
+        raise ConfigError(f"[contacts] search = {search!r}: must be true or false")
+    if search:
+        latb = _list("contacts", "lat_bounds_deg", ct.get("lat_bounds_deg", [-60.0, 60.0]), 2, lo=-90, hi=90, unit="deg")
+        lonb = _list("contacts", "lon_bounds_deg", ct.get("lon_bounds_deg", [-180.0, 180.0]), 2, lo=-360, hi=360, unit="deg")
+        if not (latb[0] < latb[1] and lonb[0] < lonb[1]):
+            raise ConfigError("[contacts] lat_bounds_deg / lon_bounds_deg: each must be [lower, upper] with lower < upper")
+        sep = _num("contacts", "min_separation_deg", ct.get("min_separation_deg", 30.0), lo=0, hi=180, unit="deg")
+        contacts = Contacts(k, search=True, lat_bounds_deg=tuple(latb), lon_bounds_deg=tuple(lonb),
+                            min_separation_deg=sep)
+    else:
+        for key in ("lat_deg", "lon_deg"):
+            if key not in ct:
+                raise ConfigError(f"[contacts] {key}: missing; give lat_deg and lon_deg lists of {k}, or search = true")
+        lat = _list("contacts", "lat_deg", ct["lat_deg"], k, lo=-90, hi=90, unit="deg")
+        lon = _list("contacts", "lon_deg", ct["lon_deg"], k, lo=-360, hi=360, unit="deg")
+        _check_distinct(lat, lon)
+        contacts = Contacts(k, lat_deg=tuple(lat), lon_deg=tuple(lon))
+
+    st = data["stages"]
+    if not isinstance(st, list) or not st:
+        raise ConfigError("[[stages]]: must be one or more [[stages]] tables")
+    stages, names = [], set()
+    for i, s in enumerate(st):
+        sec = f"stages[{i}]"
+        _check_keys(sec, s, {"name", "wrench", "include_gravity"})
+        name = s.get("name", f"stage{i + 1}")
+        if not isinstance(name, str) or not name or name in names:
+            raise ConfigError(f"[{sec}] name = {name!r}: must be a non-empty string, unique among stages")
+        names.add(name)
+        if "wrench" not in s:
+            raise ConfigError(f"[{sec}] wrench: missing; 6 numbers (fx, fy, fz in N, tx, ty, tz in N·m), fruit frame")
+        w = _list(sec, "wrench", s["wrench"], 6)
+        g = s.get("include_gravity", False)
+        if not isinstance(g, bool):
+            raise ConfigError(f"[{sec}] include_gravity = {g!r}: must be true or false")
+        stages.append(Stage(name, tuple(w), g))
+
+    ob = data.get("objective", {})
+    _check_keys("objective", ob, {"weights"})
+    weights = tuple(_list("objective", "weights", ob.get("weights", [1.0] * k), k, lo=0, lo_open=True))
+
+    sv = data.get("solver", {})
+    _check_keys("solver", sv, set(Solver.__dataclass_fields__))
+    d = Solver()
+    algorithm = sv.get("algorithm", d.algorithm)
+    if algorithm not in ("nsga2", "ade"):
+        raise ConfigError(f"[solver] algorithm = {algorithm!r}: allowed 'nsga2', 'ade'")
+    select = sv.get("select", d.select)
+    if select not in ("min_psi", "knee", "min_phi"):
+        raise ConfigError(f"[solver] select = {select!r}: allowed 'min_psi', 'knee', 'min_phi'")
+    formulation = sv.get("formulation", d.formulation)
+    if formulation not in ("nullspace", "penalty"):
+        raise ConfigError(f"[solver] formulation = {formulation!r}: allowed 'nullspace', 'penalty'")
+    for key in ("certificate", "refine"):
+        if not isinstance(sv.get(key, True), bool):
+            raise ConfigError(f"[solver] {key} = {sv[key]!r}: must be true or false")
+    solver = Solver(
+        algorithm=algorithm,
+        population=_num("solver", "population", sv.get("population", d.population), lo=8, hi=100000, integer=True),
+        generations=_num("solver", "generations", sv.get("generations", d.generations), lo=1, hi=10**6, integer=True),
+        crossover_prob=_num("solver", "crossover_prob", sv.get("crossover_prob", d.crossover_prob), lo=0, hi=1),
+        mutation_prob=_num("solver", "mutation_prob", sv.get("mutation_prob", d.mutation_prob), lo=0, hi=1),
+        seed=_num("solver", "seed", sv.get("seed", d.seed), lo=0, hi=2**31 - 1, integer=True),
+        select=select, formulation=formulation,
+        certificate=sv.get("certificate", True), refine=sv.get("refine", True),
+    )
+
+    hand = None
+    if "hand" in data:
+        hd = data["hand"]
+        _check_keys("hand", hd, {"model", "fingers", "position", "rpy_deg", "parameters"})
+        if "model" not in hd or not isinstance(hd["model"], str):
+            raise ConfigError("[hand] model: missing; a shipped hand ('rh56dfx', 'seed_three_finger') or a TOML path")
+        fingers = hd.get("fingers")
+        if not isinstance(fingers, list) or len(fingers) != k or not all(isinstance(f, str) for f in fingers):
+            raise ConfigError(f"[hand] fingers = {fingers!r}: must list {k} finger names, one per contact")
+        if len(set(fingers)) != k:
+            raise ConfigError(f"[hand] fingers = {fingers!r}: a finger can hold only one contact")
+        if search:
+            raise ConfigError("[hand] with [contacts] search = true: actuator limits need a fixed layout "
+                              "(IK per candidate layout is not supported); give lat_deg/lon_deg")
+        params = hd.get("parameters", {})
+        _check_keys("hand.parameters", params, set(params))
+        hand = HandConfig(
+            model=hd["model"], fingers=tuple(fingers),
+            position=tuple(_list("hand", "position", hd.get("position", [0.0, 0.0, 0.0]), 3, unit="m")),
+            rpy_deg=tuple(_list("hand", "rpy_deg", hd.get("rpy_deg", [0.0, 0.0, 0.0]), 3, unit="deg")),
+            parameters=tuple(sorted((n, _num("hand.parameters", n, v)) for n, v in params.items())),
+        )
+    return Config(fruit, contacts, tuple(stages), weights, solver, hand, source=data)
+
+
+def _check_distinct(lat, lon):
+    from math import cos, radians, sin
+
+    def n(a, b):
+        a, b = radians(a), radians(b)
+        return (cos(a) * cos(b), cos(a) * sin(b), sin(a))
+
+    normals = [n(a, b) for a, b in zip(lat, lon)]
+    for i in range(len(normals)):
+        for j in range(i):
+            d = sum((x - y) ** 2 for x, y in zip(normals[i], normals[j])) ** 0.5
+            if d < 1e-6:
+                raise ConfigError(f"[contacts] contacts {j + 1} and {i + 1} coincide "
+                                  f"(lat {lat[j]}/{lat[i]}, lon {lon[j]}/{lon[i]} deg): contacts must be distinct")
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate a TOML config file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file {str(path)!r}: not found")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"config file {str(path)!r}: not valid TOML ({e})") from None
+    return parse_config(data)
