@@ -50,7 +50,9 @@ def refine(x0: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec, *, steps:
         psi, g = parts(z)
         return psi - t * jnp.sum(jnp.log(jnp.maximum(-g, 1e-30)))
 
-    opt = optax.adam(learning_rate)
+    # A short second-moment memory (b2 = 0.9): the barrier gradient is huge while a start
+    # sits next to a constraint and must not freeze the step size for thousands of steps.
+    opt = optax.adam(learning_rate, b2=0.9)
 
     def step(carry, i):
         z, st, eta = carry

@@ -1,0 +1,157 @@
+"""Contacts, grasp matrix, exact equilibrium, objectives and quality, in float64."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxgrasp import objectives as O
+from jaxgrasp import quality as Q
+from jaxgrasp.contact import contact_frame, contact_normal, contact_pos
+from jaxgrasp.grasp import equilibrium, grasp_matrix
+
+pytestmark = pytest.mark.usefixtures("x64")
+
+
+@pytest.mark.parametrize("batch", [(), (1,), (3, 2)])
+def test_contact_frame_is_right_handed_and_points_inward(batch):
+    rng = np.random.default_rng(0)
+    lat = rng.uniform(-1.4, 1.4, batch)
+    lon = rng.uniform(-3, 3, batch)
+    R = np.asarray(contact_frame(lat, lon))
+    assert R.shape == batch + (3, 3)
+    n = np.asarray(contact_normal(lat, lon))
+    assert np.allclose(np.einsum("...ji,...jk->...ik", R, R), np.eye(3), atol=1e-12)
+    assert np.allclose(np.linalg.det(R), 1.0)
+    assert np.allclose(R[..., :, 2], -n)  # z into the fruit
+    assert np.allclose(R[..., :, 0], np.stack([-np.sin(lon), np.cos(lon), 0 * lon], -1))  # x east
+
+
+@pytest.mark.parametrize("batch", [(), (1,), (3, 2)])
+def test_grasp_matrix_equals_explicit_sum_of_forces_and_moments(batch):
+    rng = np.random.default_rng(1)
+    k = 4
+    lat = rng.uniform(-1.2, 1.2, batch + (k,))
+    lon = rng.uniform(-3, 3, batch + (k,))
+    r = 0.05
+    p = np.asarray(contact_pos(r, lat, lon))
+    R = np.asarray(contact_frame(lat, lon))
+    G = np.asarray(grasp_matrix(jnp.asarray(p), jnp.asarray(R)))
+    assert G.shape == batch + (6, 3 * k)
+    f = rng.normal(size=batch + (k, 3))
+    F = np.einsum("...kij,...kj->...ki", R, f)  # fruit frame
+    expect = np.concatenate([F.sum(-2), np.cross(p, F).sum(-2)], -1)
+    got = np.einsum("...ij,...j->...i", G, f.reshape(batch + (3 * k,)))
+    assert np.allclose(got, expect, atol=1e-12)
+
+
+def test_equilibrium_basis_is_exact_and_orthonormal():
+    rng = np.random.default_rng(2)
+    lat, lon = np.array([0.1, -0.2, 0.5]), np.array([0.0, 2.0, 4.0])
+    G = grasp_matrix(contact_pos(0.06, lat, lon), contact_frame(lat, lon))
+    w = jnp.asarray(rng.normal(size=6))
+    eq = equilibrium(G, w)
+    assert eq.basis.shape == (9, 3) and not bool(eq.degenerate)
+    assert np.allclose(np.asarray(eq.basis.T @ eq.basis), np.eye(3), atol=1e-12)
+    assert np.allclose(np.asarray(G @ eq.basis), 0, atol=1e-12)
+    for lam in rng.normal(size=(5, 3)):
+        assert np.allclose(np.asarray(G @ (eq.particular + eq.basis @ lam)), np.asarray(w), atol=1e-10)
+    assert float(eq.residual) < 1e-10
+
+
+def test_two_contacts_cannot_twist_about_their_axis():
+    """An antipodal pair has rank 5: a torque about the line joining them is outside range(G)."""
+    lat, lon = np.array([0.0, 0.0]), np.array([0.0, np.pi])
+    G = grasp_matrix(contact_pos(0.05, lat, lon), contact_frame(lat, lon))
+    ok = equilibrium(G, jnp.array([0.0, 0, 1, 0, 0, 0]))
+    bad = equilibrium(G, jnp.array([0.0, 0, 0, 0.1, 0, 0]))  # torque about x, the contact axis
+    assert ok.basis.shape == (6, 1) and float(ok.residual) < 1e-12
+    assert float(bad.residual) == pytest.approx(0.1)
+
+
+def test_coincident_contacts_are_degenerate():
+    lat, lon = np.array([0.3, 0.3, 0.3]), np.array([1.0, 1.0, 1.0])
+    G = grasp_matrix(contact_pos(0.05, lat, lon), contact_frame(lat, lon))
+    assert bool(equilibrium(G, jnp.zeros(6)).degenerate)
+
+
+def test_objectives_values():
+    f = jnp.array([[0.0, 0.0, 2.0], [0.3, 0.4, 1.0]])
+    assert float(O.grasping_force(f, jnp.array([1.0, 2.0]))) == pytest.approx(4.0 + 2.0)
+    mu = 0.5
+    a = np.arctan(mu)
+    b = np.arctan2(0.5, 1.0)  # on the cone's edge: Φ_i = 0
+    assert float(O.stability(f, mu)) == pytest.approx(0.5 * (-1.0 + (b - a) / (b + a)))
+    assert float(O.stability(jnp.array([[0.5, 0.0, 1.0]]), mu)) == pytest.approx(0.0, abs=1e-12)
+    g = O.contact_violations(f, mu, 3.5, 7.5, 0.5)
+    assert np.allclose(np.asarray(g[1]), [0.5 - 0.5, 0.5 - 3.5, 1.0 - 7.5, 0.5 - 1.0])
+
+
+@pytest.mark.parametrize("f", [[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [1e-9, 0.0, 1.0], [0.3, -0.2, 0.0], [0.2, 0.1, 1.5]])
+def test_phi_gradient_finite_and_matches_finite_differences(f):
+    f = jnp.array([f])
+    phi = lambda x: O.stability(x, 0.51)  # noqa: E731
+    g = np.asarray(jax.grad(phi)(f))
+    assert np.all(np.isfinite(g)) and np.isfinite(float(phi(f)))
+    ft = float(jnp.linalg.norm(f[0, :2]))
+    if ft > 1e-6 and abs(float(f[0, 2])) > 1e-6:  # smooth there: check against central differences
+        eps = 1e-6
+        for i in range(3):
+            d = np.zeros((1, 3))
+            d[0, i] = eps
+            fd = (float(phi(f + d)) - float(phi(f - d))) / (2 * eps)
+            assert g[0, i] == pytest.approx(fd, rel=1e-5, abs=1e-8)
+    if ft == 0 and float(f[0, 2]) > 0:  # along the normal: Φ is smallest, gradient along f_z is 0
+        assert g[0, 2] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_tangential_norm_gradient_zero_at_origin():
+    g = jax.grad(lambda x: O.tangential(x))(jnp.zeros(3))
+    assert np.all(np.asarray(g) == 0)
+
+
+def equator(k, r=0.05):
+    lat = np.zeros(k)
+    lon = 2 * np.pi * np.arange(k) / k
+    return np.asarray(grasp_matrix(contact_pos(r, lat, lon), contact_frame(lat, lon)))
+
+
+def test_force_closure_on_hand_computable_grasps():
+    # Antipodal pair with friction, point contacts: no torque about the joining line -> not closure.
+    assert not Q.force_closure(equator(2), 0.5, length_scale=0.05)
+    assert Q.ferrari_canny(equator(2), 0.5, length_scale=0.05) == 0.0
+    # Frictionless contacts on a sphere push through the centre: never closure.
+    assert not Q.force_closure(equator(2), 0.0, length_scale=0.05)
+    assert not Q.force_closure(equator(4), 0.0, length_scale=0.05)
+    # Three contacts at 120° with friction: closure, and ε grows with μ.
+    e1 = Q.ferrari_canny(equator(3), 0.3, length_scale=0.05)
+    e2 = Q.ferrari_canny(equator(3), 0.8, length_scale=0.05)
+    assert 0 < e1 < e2
+
+
+def test_ferrari_canny_is_the_support_function_minimum():
+    """ε = min over unit directions u of max_j u·w_j; check the hull answer against sampled u."""
+    G = equator(3)
+    eps = Q.ferrari_canny(G, 0.5, num_edges=8, length_scale=0.05)
+    W = Q.primitive_wrenches(G, 0.5, 8, 0.05)
+    u = np.random.default_rng(0).normal(size=(20000, 6))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    h = (u @ W.T).max(axis=1)
+    assert h.min() >= eps - 1e-9  # no direction has a closer supporting plane
+    assert h.min() <= eps * 1.5  # and sampling gets close to it
+
+
+def test_ferrari_canny_invariant_to_rotating_the_layout():
+    lat = np.zeros(3)
+    lon = 2 * np.pi * np.arange(3) / 3
+    G1 = grasp_matrix(contact_pos(0.05, lat, lon), contact_frame(lat, lon))
+    G2 = grasp_matrix(contact_pos(0.05, lat, lon + 0.4), contact_frame(lat, lon + 0.4))
+    e1 = Q.ferrari_canny(G1, 0.5, 16, 0.05)
+    e2 = Q.ferrari_canny(G2, 0.5, 16, 0.05)
+    assert e1 == pytest.approx(e2, rel=0.05)  # cone linearisation rotates with the layout
+
+
+def test_sigma_min_is_scale_free_with_radius_scaling():
+    s1 = float(Q.sigma_min(jnp.asarray(equator(3, 0.03)), 0.03))
+    s2 = float(Q.sigma_min(jnp.asarray(equator(3, 0.08)), 0.08))
+    assert s1 == pytest.approx(s2, rel=1e-9) and s1 > 0

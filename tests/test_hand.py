@@ -1,0 +1,123 @@
+"""Hand files, IK and effort maps."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxgrasp import kinematics as K
+from jaxgrasp.hand import SHIPPED_HANDS, inverse_kinematics, load_hand, pad_position
+
+pytestmark = pytest.mark.usefixtures("x64")
+
+
+@pytest.mark.parametrize("name", SHIPPED_HANDS)
+def test_shipped_hands_load(name):
+    h = load_hand(name)
+    assert len(h.finger_names) >= 3
+    w = h.joint_screw[..., :3]
+    real = np.linalg.norm(w, axis=-1) > 0
+    assert np.allclose(np.linalg.norm(w, axis=-1)[real], 1.0)
+
+
+def test_rh56_index_pad_matches_table_at_zero_and_coupling():
+    h = load_hand("rh56dfx")
+    i = h.finger_index("index")
+    assert np.allclose(np.asarray(pad_position(h, i, jnp.array([0.0]))),
+                       [-0.006449 + 0.0, -0.212033, -0.028889], atol=2e-3)  # intermediate offset −0.045 rad
+    th = np.asarray(h.joint_angles(i, jnp.array([1.0])))
+    assert np.allclose(th[:2], [1.0, 1.06399 - 0.04545]) and h.joint_count[i] == 2
+
+
+def test_seed_hand_link_lengths_are_parameters():
+    a = load_hand("seed_three_finger")
+    b = load_hand("seed_three_finger", L2=0.06)
+    ta = np.asarray(pad_position(a, 0, jnp.zeros(4)))
+    tb = np.asarray(pad_position(b, 0, jnp.zeros(4)))
+    assert np.linalg.norm(ta - tb) == pytest.approx(0.015)
+
+
+def test_ik_reaches_reachable_points_and_reports_unreachable():
+    h = load_hand("seed_three_finger")
+    rng = np.random.default_rng(0)
+    acts = rng.uniform(h.act_lower[1], h.act_upper[1], size=(6, 4)) * 0.8
+    targets = np.asarray(pad_position(h, 1, jnp.asarray(acts)))
+    act, err, ok = inverse_kinematics(h, 1, jnp.asarray(targets))
+    assert np.all(np.asarray(ok)) and np.asarray(err).max() < 1e-4
+    assert np.allclose(np.asarray(pad_position(h, 1, act)), targets, atol=1e-4)
+    lo, hi = h.act_lower[1], h.act_upper[1]
+    assert np.all(np.asarray(act) >= lo - 1e-12) and np.all(np.asarray(act) <= hi + 1e-12)
+    _, err, ok = inverse_kinematics(h, 1, jnp.array([[1.0, 0.0, 0.0], [0.0, 0.0, 0.5]]))  # 1 m away
+    assert not np.any(np.asarray(ok)) and np.asarray(err).min() > 0.3
+
+
+def test_effort_map_matches_virtual_work(tmp_path):
+    from jaxgrasp.hand import finger_effort_map
+
+    h = load_hand("rh56dfx")
+    i = h.finger_index("thumb")
+    act = jnp.array([0.5, 0.3])
+    R = jnp.eye(3)
+    A = np.asarray(finger_effort_map(h, i, act, R, R))  # contact frame = base frame here
+    f = np.array([0.3, -1.0, 2.0])
+    eps = 1e-6
+    for a in range(2):
+        d = np.zeros(2)
+        d[a] = eps
+        dp = (np.asarray(pad_position(h, i, act + d)) - np.asarray(pad_position(h, i, act - d))) / (2 * eps)
+        assert (A @ f)[a] == pytest.approx(f @ dp, abs=1e-7)
+
+
+BAD = """
+name = "bad"
+[[actuators]]
+name = "a"
+lower = 0.0
+upper = 1.0
+effort_limit = 1.0
+[[fingers]]
+name = "f1"
+joint_axes = [AXIS]
+joint_points = [[0, 0, 0]]
+home_rot = [[1, 0, 0], [0, 1, 0], [0, 0, 1]]
+home_pos = [0, 0, 0.1]
+actuators = ["a"]
+joint_actuator = [0]
+joint_coeff = [1.0]
+[[fingers]]
+name = "f2"
+joint_axes = [[0, 0, 1]]
+joint_points = [[0, 0, 0]]
+home_rot = [[1, 0, 0], [0, 1, 0], [0, 0, 1]]
+home_pos = [0, 0, 0.1]
+actuators = ["a"]
+joint_actuator = [0]
+joint_coeff = [1.0]
+"""
+
+
+@pytest.mark.parametrize("axis,match", [("[0, 0, 2]", "unit vector"), ("[0, 0]", "list of 3"),
+                                        ('[0, 0, "nan"]', "expression|finite|unknown")])
+def test_bad_hand_file_names_the_field(tmp_path, axis, match):
+    p = tmp_path / "h.toml"
+    p.write_text(BAD.replace("AXIS", axis))
+    with pytest.raises(ValueError, match=match) as e:
+        load_hand(p)
+    assert "joint_axes" in str(e.value)
+
+
+def test_hand_file_missing_key(tmp_path):
+    p = tmp_path / "h.toml"
+    p.write_text(BAD.replace("AXIS", "[0, 0, 1]").replace('home_pos = [0, 0, 0.1]\nactuators = ["a"]\njoint_actuator = [0]\njoint_coeff = [1.0]\n[[fingers]]', '[[fingers]]', 1))
+    with pytest.raises(ValueError, match="missing key 'home_pos'"):
+        load_hand(p)
+
+
+def test_unknown_hand_name():
+    with pytest.raises(ValueError, match="hand.model"):
+        load_hand("no_such_hand")
+
+
+def test_adjoint_used_for_base_transform():
+    h = load_hand("seed_three_finger")
+    T = h.finger_base[1]
+    assert np.allclose(np.asarray(K.inverse_transform(jnp.asarray(T))) @ T, np.eye(4), atol=1e-12)
