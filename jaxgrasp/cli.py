@@ -1,4 +1,4 @@
-"""Command line: ``jaxgrasp solve CONFIG.toml --out DIR``.
+"""Command line: ``jaxgrasp solve CONFIG.toml --out DIR``, ``jaxgrasp export DIR --out TABLE.json``.
 
 Errors in the input end with a one-line message on stderr and exit code 2 (no
 traceback); an infeasible scenario is a row of the output, not an error.
@@ -18,6 +18,12 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="output directory (created if missing)")
     s.add_argument("--no-certificate", action="store_true", help="skip the SOCP certificate (faster)")
     s.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    e = sub.add_parser("export", help="turn a solve/sweep output into the hand driver's force table")
+    e.add_argument("run_dir", help="a directory written by `jaxgrasp solve` or `jaxgrasp sweep`")
+    e.add_argument("--out", required=True, help="force table JSON to write")
+    e.add_argument("--fingers", help="comma-separated finger per contact (default: the config's [hand] fingers, "
+                                     "else thumb,index,middle,…)")
+    e.add_argument("--quiet", action="store_true", help="print nothing but errors")
     return p
 
 
@@ -28,10 +34,16 @@ def main(argv=None) -> int:
     log = (lambda *a, **k: None) if args.quiet else print
     try:
         if args.command == "solve":
+            cfg = load_config(args.config)  # validate before importing JAX: bad input fails fast
             from .solve import run_solve
 
-            cfg = load_config(args.config)
             run_solve(cfg, args.out, certificate=False if args.no_certificate else None, log=log)
+        elif args.command == "export":
+            from .export import export_table
+
+            fingers = args.fingers.split(",") if args.fingers else None
+            t = export_table(args.run_dir, args.out, fingers)
+            log(f"wrote {args.out}: {len(t['rows'])} rows, channels {t['channels']}")
     except ConfigError as e:
         print(f"jaxgrasp: config error: {e}", file=sys.stderr)
         return 2

@@ -1,21 +1,26 @@
-"""Gradient polish of evolutionary answers with optax (log-barrier, feasible steps).
+"""Gradient polish of evolutionary answers: a log-barrier interior-point method.
 
 The model is differentiable, so the selected solution of each scenario is polished
 over the internal forces λ at its layout (equilibrium stays exact) by minimising
 
-    B(λ; t) = Ψ(λ)/s² − t Σ_j log(−g_j(λ)/s),
+    B(λ; t) = Ψ(λ)/s² − t Σ_j log(−g_j(λ)/s)
 
-with Adam steps and t falling geometrically from ``t_start`` to ``t_end`` (s is the
-scenario's force scale). A step is taken only if it stays strictly feasible and does
-not increase B; otherwise it is retried at half the step size (the scale recovers by
-×1.2 after each accepted step). The polish therefore never leaves the feasible set
-and never returns a worse Ψ than it was given; it needs a strictly feasible start,
-so an infeasible evolutionary answer is returned unchanged.
+for a falling sequence t = 10⁻², 10⁻³, … (``stages`` values), each with ``iters``
+damped Newton steps (gradient and Hessian by autodiff, d × d with d = 3k − 6) and a
+backtracking line search that keeps every iterate strictly feasible and satisfies
+Armijo's condition (Boyd & Vandenberghe 2004, §11.3). s is the scenario's force
+scale. Ψ and every constraint are convex in λ at a fixed layout, so this follows the
+central path to the global optimum; the evolutionary answer supplies the strictly
+feasible start a barrier needs (an infeasible answer is returned unchanged). A
+polished point replaces the evolutionary one only if it is feasible and has a lower
+Ψ: the polish never makes an answer worse.
 
-Measured (``tests/test_solvers.py``, ``experiments/``): on the seed-1 picking stage
-it takes NSGA-II's answer after 300 generations from 0.36 % above Ψ* to 0.005 %.
-An augmented-Lagrangian form was tried first and abandoned: with Adam it wandered
-out of the feasible set and ended above the evolutionary Ψ.
+Why not an optax optimiser (the issue asked for one): three were tried and measured
+on the same starts (``experiments/refine_methods.md``): an augmented Lagrangian with
+Adam wandered out of the feasible set and ended above the evolutionary Ψ; a barrier
+with Adam steps stalled 1.9 % above Ψ* from some starts; a barrier with optax's
+L-BFGS and zoom line search failed (no improvement) on 4 of 8 random scenarios.
+Newton on a 3 × 3 system is cheap and did not fail on any of them.
 
 Contact coordinates are not polished (the null-space basis comes from an SVD with
 full matrices, whose derivative JAX does not provide).
@@ -25,14 +30,13 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import optax
 
 from .grasp import Equilibrium
 from .problem import Evaluation, Scenario, Spec, evaluate, force_scale
 
 
-def refine(x0: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec, *, steps: int = 1500,
-           learning_rate: float = 1e-2, t_start: float = 1e-2, t_end: float = 1e-9):
+def refine(x0: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec, *, stages: int = 6, iters: int = 12,
+           t_start: float = 1e-2, halvings: int = 24):
     """Polish one nullspace decision vector ``x0 (D,)`` of a fixed-layout scenario.
 
     Returns ``(x, Evaluation, improved)``: the better of ``x0`` and the polished
@@ -42,34 +46,41 @@ def refine(x0: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec, *, steps:
         raise ValueError("refine: needs a fixed layout and the nullspace formulation")
     s = force_scale(sc) / jnp.sqrt(spec.num_contacts)
 
-    def parts(z):
-        ev = evaluate(z * s, sc, eq, spec)
-        return ev.objectives[0] / s**2, ev.constraints / s
-
     def barrier(z, t):
-        psi, g = parts(z)
-        return psi - t * jnp.sum(jnp.log(jnp.maximum(-g, 1e-30)))
+        ev = evaluate(z * s, sc, eq, spec)
+        g = ev.constraints / s
+        inside = jnp.all(g < 0)
+        value = ev.objectives[0] / s**2 - t * jnp.sum(jnp.log(jnp.where(g < 0, -g, 1.0)))
+        return jnp.where(inside, value, jnp.inf)
 
-    # A short second-moment memory (b2 = 0.9): the barrier gradient is huge while a start
-    # sits next to a constraint and must not freeze the step size for thousands of steps.
-    opt = optax.adam(learning_rate, b2=0.9)
+    steps_alpha = 0.5 ** jnp.arange(halvings, dtype=x0.dtype)
 
-    def step(carry, i):
-        z, st, eta = carry
-        t = t_start * (t_end / t_start) ** (i / steps)
-        b, grad = jax.value_and_grad(barrier)(z, t)
-        u, st_new = opt.update(grad, st, z)
-        z_new = z + eta * u
-        _, g_new = parts(z_new)
-        ok = jnp.all(g_new < 0) & (barrier(z_new, t) <= b)
-        keep = lambda a, c: jnp.where(ok, a, c)  # noqa: E731
-        return (keep(z_new, z), jax.tree.map(keep, st_new, st), jnp.where(ok, jnp.minimum(1.2 * eta, 1.0), 0.5 * eta)), None
+    def newton(z, t):
+        b = barrier(z, t)
+        grad = jax.grad(barrier)(z, t)
+        hess = jax.hessian(barrier)(z, t)
+        d = z.shape[0]
+        dz = -jnp.linalg.solve(hess + 1e-9 * jnp.trace(jnp.abs(hess)) / d * jnp.eye(d, dtype=z.dtype), grad)
+        dz = jnp.where(jnp.all(jnp.isfinite(dz)) & (grad @ dz < 0), dz, -grad)  # fall back to steepest descent
+        trial = jax.vmap(lambda a: barrier(z + a * dz, t))(steps_alpha)
+        ok = jnp.isfinite(trial) & (trial <= b + 0.25 * steps_alpha * (grad @ dz))
+        a = jnp.where(jnp.any(ok), steps_alpha[jnp.argmax(ok)], 0.0)
+        return z + a * dz
+
+    def stage(carry, t):
+        # Keep the best point that is feasible as evaluated in newtons: near the end of
+        # the path the iterates sit within float32 rounding of active constraints.
+        z, best = carry
+        z, _ = jax.lax.scan(lambda z, _: (newton(z, t), None), z, None, length=iters)
+        ev_z, ev_b = evaluate(z * s, sc, eq, spec), evaluate(best * s, sc, eq, spec)
+        better = (ev_z.cv <= 0.0) & ((ev_b.cv > 0.0) | (ev_z.objectives[0] < ev_b.objectives[0]))
+        return (z, jnp.where(better, z, best)), None
 
     z0 = x0 / s
-    _, g0 = parts(z0)
-    strictly_feasible = jnp.all(g0 < 0)
-    (z, _, _), _ = jax.lax.scan(step, (z0, opt.init(z0), jnp.asarray(1.0, z0.dtype)),
-                                jnp.arange(steps, dtype=z0.dtype))
+    strictly_feasible = jnp.isfinite(barrier(z0, 1.0))
+    # t down to 1e-7: the barrier's gap bound m·t is then below float32's resolution of Ψ/s².
+    ts = t_start * (0.1 ** jnp.arange(stages, dtype=z0.dtype))
+    (_, z), _ = jax.lax.scan(stage, (z0, z0), ts)
     ev0 = evaluate(x0, sc, eq, spec)
     ev1 = evaluate(z * s, sc, eq, spec)
     take = strictly_feasible & (ev1.cv <= 0.0) & (ev1.objectives[0] < ev0.objectives[0])

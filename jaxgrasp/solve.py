@@ -365,6 +365,7 @@ def run_solve(cfg: Config, out_dir: str | Path, *, certificate: bool | None = No
                                                                    "equilibrium_residual", "reason")}}
                           for i, n in enumerate(names)],
     }
+    _atomic_write(out / "config.json", lambda tmp: tmp.write_text(json.dumps(cfg.source, indent=1)))
     _atomic_write(out / "summary.json", lambda tmp: tmp.write_text(json.dumps(summary, indent=2, default=float)))
     for r in summary["stages_detail"]:
         gap = f", gap {100 * r['gap']:.3f} % to Ψ* = {r['psi_star']:.6g}" if math.isfinite(r["gap"]) else ""

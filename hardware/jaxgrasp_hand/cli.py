@@ -1,0 +1,72 @@
+"""``jaxgrasp-hand``: emulate a hand, read its state, or grasp from a force table."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="jaxgrasp-hand", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+    e = sub.add_parser("emulate", help="serve an emulated RH56 on a pseudo-terminal until interrupted")
+    e.add_argument("--hand-id", type=int, default=1)
+    e.add_argument("--contact-angle", type=int, default=600, help="angle units where each finger meets the fruit")
+    e.add_argument("--seconds", type=float, default=None, help="stop after this long (default: run until Ctrl-C)")
+    s = sub.add_parser("status", help="read angles, forces, status, errors and temperatures")
+    s.add_argument("--port", required=True)
+    s.add_argument("--hand-id", type=int, default=1)
+    g = sub.add_parser("grasp", help="grasp with the forces of a jaxgrasp force table")
+    g.add_argument("table")
+    g.add_argument("--radius", type=float, required=True, help="measured fruit radius (m)")
+    g.add_argument("--stage", required=True)
+    g.add_argument("--calibration", required=True, help="per-finger calibration JSON")
+    g.add_argument("--port", help="serial port (not needed with --dry-run)")
+    g.add_argument("--hand-id", type=int, default=1)
+    g.add_argument("--ceiling", type=float, default=None, help="hard force ceiling (N), at most the driver's 10 N")
+    g.add_argument("--speed", type=int, default=25)
+    g.add_argument("--mode", choices=("interpolate", "nearest"), default="interpolate")
+    g.add_argument("--dry-run", action="store_true", help="print the exact bytes instead of sending them")
+    args = p.parse_args(argv)
+
+    from .driver import RH56, CommError, GraspError
+    from .safety import HARD_CEILING_N, Calibration, SafetyError
+    from .table import ForceTable
+
+    try:
+        if args.command == "emulate":
+            from .emulator import EmulatedHand
+
+            hand = EmulatedHand(hand_id=args.hand_id, contact_angle=[args.contact_angle] * 6).start()
+            print(hand.port, flush=True)
+            try:
+                t0 = time.monotonic()
+                while args.seconds is None or time.monotonic() - t0 < args.seconds:
+                    time.sleep(0.1)
+            except KeyboardInterrupt:
+                pass
+            hand.stop()
+        elif args.command == "status":
+            with RH56(args.port, hand_id=args.hand_id) as hand:
+                for name, fn in (("angle", hand.angles), ("force", hand.force_units), ("status", hand.status),
+                                 ("error", hand.errors), ("temperature", hand.temperatures)):
+                    print(f"{name:<12} {fn()}")
+        elif args.command == "grasp":
+            table = ForceTable.load(args.table)
+            cal = Calibration.load(args.calibration)
+            forces = table.forces_for(args.radius, args.stage, args.mode)
+            print("planned normal forces (N): " + ", ".join(f"{k} {v:.3f}" for k, v in forces.items()))
+            with RH56(args.port, hand_id=args.hand_id, dry_run=args.dry_run) as hand:
+                measured = hand.grasp(forces, cal, table.grasp_limit,
+                                      hard_ceiling_n=args.ceiling or HARD_CEILING_N, speed=args.speed)
+            if measured is not None:
+                print("measured forces (N): " + ", ".join(f"{k} {v:.3f}" for k, v in measured.items()))
+    except (SafetyError, ValueError, CommError, GraspError) as e:
+        print(f"jaxgrasp-hand: {type(e).__name__}: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,241 @@
+"""An emulated RH56 hand on a pseudo-terminal, with fault injection.
+
+The emulator serves Inspire's register protocol on the master side of a pty; a
+driver opens the slave path (``port``) like a real serial port. It keeps the
+register file, answers reads and writes (with the real frame format and
+checksums), and moves its six channels: a commanded channel moves toward its
+ANGLE_SET at a rate set by SPEED_SET; a channel with an object (``contact_angle``)
+builds force once it passes the contact angle (``stiffness`` force units per angle
+unit) and stops when the force reaches FORCE_SET ("force reached", status 3), with
+an overshoot that grows with speed (SPEC §9: limit 500 peaked at 1556 at speed 1000
+and at 524 at speed 25). Without an object it stops at its target (status 2).
+STATUS reads 255 until a channel is first commanded.
+
+Faults (:class:`Faults`): dropped replies, corrupted checksums, delays, garbage bytes
+before replies, a disconnect after N frames, and stuck channels that stall before
+reaching their force.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import struct
+import threading
+import time
+import tty
+from dataclasses import dataclass, field
+
+from . import protocol as P
+
+
+@dataclass
+class Faults:
+    drop_replies: set = field(default_factory=set)  # indices (0-based) of requests left unanswered
+    corrupt_replies: set = field(default_factory=set)  # indices whose reply checksum is corrupted
+    garbage_before: set = field(default_factory=set)  # indices whose reply is preceded by garbage
+    delay_s: float = 0.0  # added before every reply
+    disconnect_after: int | None = None  # close the line after this many requests
+    stuck_channels: set = field(default_factory=set)  # channel indices that stall before their force
+
+
+def _overshoot(speed: int) -> float:
+    # Linear through the two public points (speed 25 -> ×1.048, speed 1000 -> ×3.112).
+    return 1.048 + (3.112 - 1.048) * (speed - 25) / 975
+
+
+class EmulatedHand:
+    def __init__(self, hand_id: int = 1, contact_angle=(None,) * 6, stiffness: float = 4.0,
+                 faults: Faults | None = None, tick_s: float = 0.005):
+        P._check_id(hand_id)
+        self.hand_id = hand_id
+        self.contact_angle = list(contact_angle)
+        self.stiffness = stiffness
+        self.faults = faults or Faults()
+        self.tick_s = tick_s
+        self.regs = bytearray(2048)
+        self.angle = [1000.0] * 6
+        self.force = [0.0] * 6
+        self.commanded = [False] * 6
+        self.moving = [False] * 6
+        self.requests = 0
+        self.log = []  # (request bytes, reply bytes or None)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._set16(P.HAND_ID, [hand_id], 1)
+        self._set16(P.ANGLE_SET, [1000] * 6)
+        self._set16(P.FORCE_SET, [1000] * 6)
+        self._set16(P.SPEED_SET, [1000] * 6)
+        self.regs[P.STATUS:P.STATUS + 6] = bytes([255] * 6)
+        self.regs[P.TEMP:P.TEMP + 6] = bytes([32] * 6)
+        self._sync_regs()
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        self.port = os.ttyname(self.slave)
+        self._threads = [threading.Thread(target=self._serve, daemon=True),
+                         threading.Thread(target=self._physics, daemon=True)]
+
+    # ------------------------------------------------------------ registers
+    def _set16(self, addr, values, n=None):
+        data = P.pack_int16(values)
+        self.regs[addr:addr + len(data)] = data
+
+    def _get16(self, addr, n=6):
+        return [int(v) for v in P.unpack_int16(bytes(self.regs[addr:addr + 2 * n]))]
+
+    def _sync_regs(self):
+        self._set16(P.ANGLE_ACT, [round(a) for a in self.angle])
+        self._set16(P.FORCE_ACT, [round(min(f, 32767)) for f in self.force])
+        self._set16(P.CURRENT, [round(50 + 0.4 * f) for f in self.force])
+
+    # ------------------------------------------------------------ lifecycle
+    def start(self) -> "EmulatedHand":
+        for t in self._threads:
+            t.start()
+        return self
+
+    def stop(self):
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=1.0)
+        for fd in (self.master, self.slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()
+
+    # ------------------------------------------------------------ physics
+    def _physics(self):
+        last = time.monotonic()
+        while not self._stop.is_set():
+            time.sleep(self.tick_s)
+            now = time.monotonic()
+            dt, last = now - last, now
+            with self._lock:
+                self._step(dt)
+
+    def _step(self, dt):
+        targets = self._get16(P.ANGLE_SET)
+        speeds = self._get16(P.SPEED_SET)
+        limits = self._get16(P.FORCE_SET)
+        status = list(self.regs[P.STATUS:P.STATUS + 6])
+        for i in range(6):
+            if not self.commanded[i] or not self.moving[i]:
+                continue
+            target = targets[i]
+            rate = 50.0 + 4000.0 * speeds[i] / 1000.0  # angle units per second
+            contact = self.contact_angle[i]
+            if i in self.faults.stuck_channels and contact is not None and self.angle[i] <= contact + 40:
+                status[i] = 1  # grasping, forever: the finger stalls before its force
+                continue
+            step = min(rate * dt, abs(target - self.angle[i]))
+            direction = -1.0 if target < self.angle[i] else 1.0
+            new = self.angle[i] + direction * step
+            if contact is not None and direction < 0 and new < contact:
+                f = self.stiffness * (contact - new)
+                if f >= limits[i]:
+                    self.force[i] = limits[i] * _overshoot(speeds[i])
+                    self.angle[i] = contact - limits[i] / self.stiffness
+                    self.moving[i] = False
+                    status[i] = P.STATUS_FORCE_REACHED
+                    continue
+                self.force[i] = f
+            elif direction > 0:
+                self.force[i] = 0.0 if contact is None or new >= contact else self.stiffness * (contact - new)
+            self.angle[i] = new
+            if abs(self.angle[i] - target) < 1e-9:
+                self.moving[i] = False
+                status[i] = 2  # position reached
+            else:
+                status[i] = 1 if direction < 0 else 0
+        self.regs[P.STATUS:P.STATUS + 6] = bytes(status)
+        self._sync_regs()
+
+    # ------------------------------------------------------------ protocol
+    def _serve(self):
+        reader = P.FrameReader(self._read_master, header=P.REQUEST_HEADER)
+        while not self._stop.is_set():
+            try:
+                req = reader.next_frame()
+            except P.ReplyTimeout:
+                continue
+            except P.ProtocolError:
+                continue  # a corrupted request is ignored, as a real hand would
+            except OSError:
+                return
+            n = self.requests
+            self.requests += 1
+            reply = self._handle(req)
+            f = self.faults
+            if f.disconnect_after is not None and n >= f.disconnect_after:
+                self.log.append((req, None))
+                os.close(self.master)
+                return
+            if reply is None or n in f.drop_replies:
+                self.log.append((req, None))
+                continue
+            if n in f.corrupt_replies:
+                reply = reply[:-1] + bytes([(reply[-1] + 1) & 0xFF])
+            if n in f.garbage_before:
+                reply = b"\x00\xeb\x90\x13\x37" + reply
+            if f.delay_s:
+                time.sleep(f.delay_s)
+            self.log.append((req, reply))
+            try:
+                os.write(self.master, reply)
+            except OSError:
+                return
+
+    def _read_master(self, n: int) -> bytes:
+        r, _, _ = select.select([self.master], [], [], 0.05)
+        if not r:
+            return b""
+        return os.read(self.master, n)
+
+    def _handle(self, req: P.Reply):
+        if req.hand_id != self.hand_id:
+            return None  # not addressed to this hand
+        with self._lock:
+            if req.cmd == P.CMD_READ and len(req.payload) == 3:
+                addr, nbytes = struct.unpack("<HB", req.payload)
+                data = bytes(self.regs[addr:addr + nbytes])
+                return P.frame(self.hand_id, P.CMD_READ, req.payload[:2] + data, header=P.REPLY_HEADER)
+            if req.cmd == P.CMD_WRITE and len(req.payload) >= 3:
+                addr = struct.unpack("<H", req.payload[:2])[0]
+                data = req.payload[2:]
+                ok = self._write(addr, data)
+                return P.frame(self.hand_id, P.CMD_WRITE, req.payload[:2] + bytes([P.ACK_OK if ok else 0]),
+                               header=P.REPLY_HEADER)
+        return None
+
+    def _write(self, addr, data) -> bool:
+        if addr + len(data) > len(self.regs):
+            return False
+        if addr == P.ANGLE_SET and len(data) == 12:
+            vals = [int(v) for v in P.unpack_int16(data)]
+            cur = self._get16(P.ANGLE_SET)
+            for i, v in enumerate(vals):
+                if v == -1:
+                    continue
+                if not 0 <= v <= 1000:
+                    return False
+                cur[i] = v
+                self.commanded[i] = True
+                self.moving[i] = True
+            self._set16(P.ANGLE_SET, cur)
+            return True
+        if addr in (P.FORCE_SET, P.SPEED_SET) and len(data) == 12:
+            vals = [int(v) for v in P.unpack_int16(data)]
+            if any(not 0 <= v <= 1000 for v in vals):
+                return False
+        if addr == P.CLEAR_ERROR:
+            self.regs[P.ERROR:P.ERROR + 6] = bytes(6)
+            return True
+        self.regs[addr:addr + len(data)] = data
+        return True

@@ -1,0 +1,105 @@
+"""`jaxgrasp solve`: outputs, and bad configs ending with a clear message and exit code 2."""
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxgrasp.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+PEACH = (ROOT / "experiments" / "peach_fixed.toml").read_text()
+
+
+def small(text=PEACH, generations=60):
+    return text.replace("population = 120", "population = 40").replace("generations = 2000", f"generations = {generations}")
+
+
+def write(tmp_path, text):
+    p = tmp_path / "c.toml"
+    p.write_text(text)
+    return p
+
+
+def test_solve_writes_documented_outputs(tmp_path):
+    cfg = write(tmp_path, small())
+    assert main(["solve", str(cfg), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    out = tmp_path / "out"
+    rows = list(csv.DictReader(open(out / "forces.csv")))
+    assert [r["stage"] for r in rows] == ["pre_picking", "picking", "post_picking"]
+    need = ["stage", "radius", "mass", "friction", "status", "psi", "phi", "cv", "equilibrium_residual", "psi_star", "gap"]
+    for i in (1, 2, 3):
+        need += [f"{c}_{i}" for c in ("lat_deg", "lon_deg", "fx", "fy", "fz", "Fx", "Fy", "Fz")]
+    assert all(c in rows[0] for c in need)
+    assert all(r["status"] == "feasible" for r in rows)
+    pick = rows[1]
+    assert abs(float(pick["gap"])) < 0.005
+    # The fruit-frame forces balance the stage wrench.
+    F = np.array([[float(pick[f"{c}_{i}"]) for c in ("Fx", "Fy", "Fz")] for i in (1, 2, 3)])
+    assert np.allclose(F.sum(0), [0, -3, -5.2], atol=1e-4)
+    fronts = np.load(out / "fronts.npz")
+    assert fronts["objectives"].shape[:2] == (3, 40) and fronts["mask"].any(axis=1).all()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["counts"]["feasible"] == 3 and summary["device"]["platform"] == "cpu"
+    assert (out / "fronts.png").stat().st_size > 1000
+
+
+BAD = [
+    ("unknown key", lambda t: t.replace("radius = 0.062", "radius = 0.062\ncolour = 'red'"), "[fruit] colour: unknown key"),
+    ("wrong type", lambda t: t.replace("radius = 0.062", "radius = 'big'"), "[fruit] radius = 'big': must be a number"),
+    ("negative radius", lambda t: t.replace("radius = 0.062", "radius = -0.062"), "[fruit] radius = -0.062: must be > 0"),
+    ("mu <= 0", lambda t: t.replace("friction = 0.51", "friction = 0.0"), "[fruit] friction = 0.0: must be > 0"),
+    ("negative limit", lambda t: t.replace("grasp_limit = 7.5", "grasp_limit = -7.5"), "grasp_limit = -7.5: must be > 0"),
+    ("nan", lambda t: t.replace("mass = 0.112", "mass = nan"), "[fruit] mass = nan: must be finite"),
+    ("wrench length", lambda t: t.replace("wrench = [0, 0, 1.12, 0, 0, 0]", "wrench = [0, 0, 1.12]"), "wrench: has 3 numbers, needs 6"),
+    ("nan wrench", lambda t: t.replace("wrench = [0, 0, 1.12, 0, 0, 0]", "wrench = [0, 0, nan, 0, 0, 0]"), "must be finite"),
+    ("coincident", lambda t: t.replace("lon_deg = [0.0, 120.0, 240.0]", "lon_deg = [0.0, 0.0, 240.0]"), "coincide"),
+    ("unholdable stage", lambda t: t.replace("wrench = [0, 0, 1.12, 0, 0, 0]", "wrench = [0, 0, 100, 0, 0, 0]"),
+     "no layout can hold it"),
+    ("bad algorithm", lambda t: t.replace('algorithm = "nsga2"', 'algorithm = "pso"'), "allowed 'nsga2', 'ade'"),
+    ("not toml", lambda t: t + "\n[[[", "not valid TOML"),
+]
+
+
+@pytest.mark.parametrize("name,edit,message", BAD, ids=[b[0] for b in BAD])
+def test_bad_config_clear_message_exit_2_no_traceback(tmp_path, name, edit, message):
+    cfg = write(tmp_path, edit(small()))
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "forces.csv").write_text("previous results\n")
+    r = subprocess.run([sys.executable, "-m", "jaxgrasp.cli", "solve", str(cfg), "--out", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    assert message in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
+    assert (out / "forces.csv").read_text() == "previous results\n"  # nothing written is lost
+
+
+def test_unreachable_hand_layout_is_a_clear_error(tmp_path):
+    text = small() + '\n[hand]\nmodel = "seed_three_finger"\nfingers = ["thumb", "index", "middle"]\nposition = [0, 0, 2.0]\n'
+    r = subprocess.run([sys.executable, "-m", "jaxgrasp.cli", "solve", str(write(tmp_path, text)), "--out",
+                        str(tmp_path / "o")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "unreachable layout" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_export_table_feeds_the_driver_dry_run(tmp_path):
+    from jaxgrasp_hand.driver import RH56
+    from jaxgrasp_hand.safety import Calibration
+    from jaxgrasp_hand.table import ForceTable
+
+    cfg = write(tmp_path, small(generations=30))
+    assert main(["solve", str(cfg), "--out", str(tmp_path / "run"), "--quiet", "--no-certificate"]) == 0
+    assert main(["export", str(tmp_path / "run"), "--out", str(tmp_path / "t.json"), "--quiet"]) == 0
+    table = ForceTable.load(tmp_path / "t.json")
+    assert table.channels == ("thumb_bend", "index", "middle") and table.grasp_limit == 7.5
+    assert len(table.provenance["config_sha256"]) == 64
+    forces = table.forces_for(0.062, "post_picking")
+    cal = Calibration.load(ROOT / "hardware" / "jaxgrasp_hand" / "examples" / "calibration_public_fit.json")
+    # Post-picking forces are small (≈0.7 N): the index channel's calibrated range starts at 0.04 N.
+    hand = RH56(dry_run=True)
+    hand.grasp({k: max(v, 0.1) for k, v in forces.items()}, cal, table.grasp_limit)
+    assert len(hand.sent) == 3

@@ -1,0 +1,214 @@
+"""Solvers: contracts, certificates and answers against the convex optimum (float32)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxgrasp import ade, nsga2
+from jaxgrasp import problem as P
+from jaxgrasp.certificate import certify, grasp_mod, relative_gap
+from jaxgrasp.solve import FEASIBILITY_TOL, Settings, batch_solver, classify, scenario_keys
+
+SETTINGS = Settings(population=60, generations=200)
+SPEC = P.Spec(num_contacts=3)
+
+
+def peach_picking(lon=(0.0, 120.0, 240.0), lat=(0.0, 0.0, 0.0), friction=0.51, wrench=(0, -3, -5.2, 0, -0.1, -0.17)):
+    return P.make_scenario(radius=0.062, mass=0.112, friction=friction, grasp_limit=7.5, manipulation_limit=3.5,
+                           wrench=wrench, lat=np.deg2rad(lat), lon=np.deg2rad(lon))
+
+
+def stack(scs):
+    return jax.tree.map(lambda *a: jnp.stack(a), *scs)
+
+
+def random_feasible_batch(n, seed=0):
+    """Random three-finger layouts, frictions and wrench scales, kept where the SOCP is feasible."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < n:
+        lon = np.sort(rng.uniform(0, 360, 3))
+        lat = rng.uniform(-40, 40, 3)
+        sc = peach_picking(lon=lon, lat=lat, friction=rng.uniform(0.4, 0.9),
+                           wrench=np.array([0, -3, -5.2, 0, -0.1, -0.17]) * rng.uniform(0.2, 1.0))
+        _, _, G = P.layout_grasp(sc.radius, sc.lat, sc.lon)
+        c = certify(np.asarray(G, np.float64), np.asarray(sc.wrench, np.float64), float(sc.friction), 7.5, 3.5)
+        if c.status == "optimal" and c.psi_star > 1.0:
+            out.append(sc)
+    return stack(out)
+
+
+@pytest.fixture(scope="module")
+def random_results():
+    scs = random_feasible_batch(8)
+    res = jax.tree.map(np.asarray, batch_solver(SPEC, SETTINGS)(scenario_keys(0, np.arange(8)), scs))
+    return scs, res, classify(res, scs, SPEC)
+
+
+def test_min_psi_within_half_percent_of_convex_optimum(random_results):
+    scs, res, rows = random_results
+    gaps = np.array([r["gap"] for r in rows])
+    assert all(r["status"] == "feasible" for r in rows)
+    assert np.all(gaps <= 0.005), gaps
+    assert np.all(gaps >= -1e-4), gaps  # never below the global optimum (to rounding)
+    assert np.all(res.evaluation.constraints <= FEASIBILITY_TOL)
+    assert np.all(res.evaluation.residual <= 1e-5)  # exact equilibrium, float32
+
+
+def test_polish_closes_the_gap(random_results):
+    scs, res, rows = random_results
+    before = relative_gap(res.psi_evolution, [r["psi_star"] for r in rows])
+    after = np.array([r["gap"] for r in rows])
+    assert np.all(after <= before + 1e-7)
+    assert np.median(after) < np.median(before)
+
+
+def test_grasp_mod_reproduced():
+    opt, cert = grasp_mod()
+    assert cert.status == "optimal"
+    assert opt == pytest.approx(0.49109288, rel=1e-4)
+
+
+def test_certificate_reports_infeasibility_with_reason():
+    sc = peach_picking(friction=0.05)
+    _, _, G = P.layout_grasp(sc.radius, sc.lat, sc.lon)
+    c = certify(np.asarray(G, np.float64), np.asarray(sc.wrench, np.float64), 0.05, 7.5, 3.5)
+    # With μ = 0.05 the cones could hold it only by squeezing far beyond f_g: the limits are the reason.
+    assert c.status == "infeasible" and "bruise limits" in c.reason
+    # Two contacts cannot produce a torque about their axis: outside range(G).
+    lat, lon = jnp.zeros(2), jnp.array([0.0, np.pi])
+    _, _, G2 = P.layout_grasp(0.05, lat, lon)
+    c2 = certify(np.asarray(G2, np.float64), np.array([0, 0, 0, 0.1, 0, 0.0]), 0.5, 7.5, 3.5)
+    assert c2.status == "infeasible" and "range(G)" in c2.reason
+
+
+def test_infeasible_scenario_is_a_row_not_a_crash():
+    scs = stack([peach_picking(), peach_picking(friction=0.05), peach_picking()])
+    res = jax.tree.map(np.asarray, batch_solver(SPEC, Settings(population=40, generations=50))(
+        scenario_keys(0, np.arange(3)), scs))
+    rows = classify(res, scs, SPEC)
+    assert [r["status"] for r in rows] == ["feasible", "infeasible", "feasible"]
+    assert "bruise limits" in rows[1]["reason"]
+
+
+def test_nsga2_contract_scan_determinism_no_recompile_and_batch_independence():
+    scs = stack([peach_picking(), peach_picking(lon=(10, 130, 250)), peach_picking(friction=0.7)])
+    st = Settings(population=40, generations=50)
+    fn = batch_solver(SPEC, st)
+    keys = scenario_keys(3, np.arange(3))
+    a = fn(keys, scs)
+    n_compiled = fn._cache_size()
+    b = fn(keys, scs)
+    assert np.array_equal(np.asarray(a.x), np.asarray(b.x))  # same seed, same answer
+    c = fn(scenario_keys(3, np.arange(3)), jax.tree.map(lambda v: v * 1.01, scs))  # new data, same shapes
+    assert fn._cache_size() == n_compiled  # no recompilation
+    assert not np.array_equal(np.asarray(c.x), np.asarray(a.x))
+    # A scenario's answer does not depend on the batch it was solved in.
+    one = fn(scenario_keys(3, [1, 1, 1]), jax.tree.map(lambda v: jnp.stack([v[1]] * 3), scs))
+    assert np.array_equal(np.asarray(one.x[0]), np.asarray(a.x[1]))
+
+
+def test_nsga2_init_ask_tell_shapes_and_ranking():
+    F = jnp.array([[1.0, 2.0], [2.0, 1.0], [2.0, 2.0], [0.5, 0.5], [3.0, 3.0]])
+    CV = jnp.array([0.0, 0.0, 0.0, 0.2, 0.1])
+    r = np.asarray(nsga2.rank_population(F, CV))
+    assert r[0] == r[1] == 0 and r[2] == 1  # feasible fronts
+    assert r[4] == 2 and r[3] == 3  # infeasible after, by CV (smaller first)
+    st = nsga2.init(jnp.zeros((5, 2)), F, CV)
+    X = nsga2.ask(jax.random.key(0), st, nsga2.Params(), jnp.zeros(2), jnp.ones(2))
+    assert X.shape == (5, 2) and np.all((np.asarray(X) >= 0) & (np.asarray(X) <= 1))
+    st2 = nsga2.tell(X, F, CV, st)
+    assert st2.X.shape == (5, 2) and int(st2.generation) == 1
+    cd = np.asarray(nsga2.crowding_distance(F, jnp.asarray(r), CV))
+    assert np.isinf(cd[0]) and np.isinf(cd[1]) and cd[3] == 0
+
+
+def test_nsga2_front_trades_psi_against_phi():
+    sc = peach_picking()
+    eq = P.prepare(sc)
+    lo, hi = P.bounds(sc, SPEC)
+
+    def ev(X):
+        e = P.evaluate_population(X, sc, eq, SPEC)
+        return e.objectives, e.cv
+
+    state, hist = jax.jit(lambda k: nsga2.run(k, ev, lo, hi, population_size=40, generations=60))(jax.random.key(0))
+    m = np.asarray((state.rank == 0) & (state.CV <= 0))
+    F = np.asarray(state.F)[m]
+    o = np.argsort(F[:, 0])
+    assert m.sum() > 5 and np.all(np.diff(F[o, 1]) <= 1e-6)  # Φ falls as Ψ rises along the front
+    assert np.all(np.diff(np.asarray(hist.best_psi)[np.isfinite(hist.best_psi)]) <= 1e-4)
+    for how in ("min_psi", "knee", "min_phi"):
+        i = int(nsga2.select(state, how))
+        assert m[i]
+
+
+def test_penalty_formulation_side_by_side():
+    """Seed 1's literal formulation (equilibrium as constraints) on the same scenarios."""
+    scs = random_feasible_batch(4, seed=1)
+    spec_pen = P.Spec(num_contacts=3, formulation="penalty")
+    st = Settings(population=60, generations=200, refine=False)
+    res = jax.tree.map(np.asarray, batch_solver(spec_pen, st)(scenario_keys(0, np.arange(4)), scs))
+    rows = classify(res, scs, spec_pen)
+    feasible = [r for r in rows if r["status"] == "feasible"]
+    # With a 1e-3 tolerance on |Gf - w| it is rarely feasible; when it is, its residual is not exact.
+    assert all(r["status"] in ("feasible", "unsolved") for r in rows)
+    for s, r in enumerate(rows):
+        if r["status"] == "feasible":
+            assert res.evaluation.residual[s] > 1e-6
+    assert len(feasible) < 4 or np.median([r["gap"] for r in feasible]) > 0.0
+
+
+# ------------------------------------------------------------------ adaptive DE
+
+def seed2_problem():
+    sc = P.make_scenario(radius=0.03, mass=0.1, friction=0.3, grasp_limit=10, manipulation_limit=10,
+                         wrench=[0] * 6, include_gravity=True, lat=np.zeros(3), lon=np.zeros(3),
+                         lat_bounds=(np.deg2rad(-80), np.deg2rad(80)), lon_bounds=(-np.pi, np.pi),
+                         min_separation=np.deg2rad(30))
+    spec = P.Spec(num_contacts=3, search_layout=True)
+    return sc, spec, P.prepare(sc)
+
+
+def test_adaptive_de_contract_and_evosax_through_the_same_runner():
+    sc, spec, eq = seed2_problem()
+    lo, hi = P.bounds(sc, spec)
+    fit = lambda X: P.scalar_fitness(P.evaluate_population(X, sc, eq, spec), sc)  # noqa: E731
+    jade = ade.AdaptiveDE(30, lo.shape[0])
+    p = jade.default_params(lo, hi)
+    X0 = lo + (hi - lo) * jax.random.uniform(jax.random.key(0), (30, lo.shape[0]))
+    st = jade.init(jax.random.key(1), X0, fit(X0), p)
+    X, st = jade.ask(jax.random.key(2), st, p)
+    assert X.shape == X0.shape and np.all(np.asarray(X) >= np.asarray(lo)) and np.all(np.asarray(X) <= np.asarray(hi))
+    st, metrics = jade.tell(jax.random.key(3), X, fit(X), st, p)
+    assert float(st.best_fitness) <= float(jnp.min(fit(X0)))
+    run = jax.jit(lambda k: ade.run_scalar(jade, k, fit, lo, hi, p, generations=40))
+    bx1, bf1, h = run(jax.random.key(5))
+    bx2, bf2, _ = run(jax.random.key(5))
+    assert np.array_equal(np.asarray(bx1), np.asarray(bx2))  # deterministic
+    assert np.all(np.diff(np.asarray(h.best_fitness)) <= 0)  # best-so-far never worsens
+    de, dp = ade.evosax_de(30, lo.shape[0])
+    bx, bf, _ = jax.jit(lambda k: ade.run_scalar(de, k, fit, lo, hi, dp, generations=40))(jax.random.key(5))
+    assert np.isfinite(float(bf))
+
+
+def test_scalar_fitness_is_debs_rules():
+    sc = peach_picking()
+    spec = SPEC
+    eq = P.prepare(sc)
+    lo, hi = P.bounds(sc, spec)
+    def ev2(X):
+        e = P.evaluate_population(X, sc, eq, spec)
+        return e.objectives, e.cv
+
+    state, _ = jax.jit(lambda k: nsga2.run(k, ev2, lo, hi, population_size=40, generations=30))(jax.random.key(0))
+    X = lo + (hi - lo) * jax.random.uniform(jax.random.key(0), (400, lo.shape[0]))
+    X = jnp.concatenate([X, state.X])
+    ev = P.evaluate_population(X, sc, eq, spec)
+    f = np.asarray(P.scalar_fitness(ev, sc))
+    feas = np.asarray(ev.cv) <= 0
+    assert feas.any() and (~feas).any()
+    assert f[feas].max() < f[~feas].min()  # every feasible beats every infeasible
+    cv = np.asarray(ev.cv)[~feas]
+    assert np.all(np.argsort(f[~feas], kind="stable") == np.argsort(cv, kind="stable"))
