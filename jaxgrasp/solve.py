@@ -255,6 +255,10 @@ def solve_batch(scenarios: Scenario, spec: Spec, settings: Settings, seed: int =
 
 # ------------------------------------------------------------------ outputs
 
+def _f32(v) -> float:
+    return float(f"{float(v):.7g}")
+
+
 def force_table(scenarios: Scenario, res: BatchResult, rows, stage_names, k: int, scenario_index=None):
     """The rows of ``forces.csv`` (list of dicts, column order fixed; see the README)."""
     ev = res.evaluation
@@ -263,9 +267,10 @@ def force_table(scenarios: Scenario, res: BatchResult, rows, stage_names, k: int
         row = {
             "scenario": int(s if scenario_index is None else scenario_index[s]),
             "stage": stage_names[s],
-            "radius": float(scenarios.radius[s]), "mass": float(scenarios.mass[s]),
-            "friction": float(scenarios.friction[s]), "grasp_limit": float(scenarios.grasp_limit[s]),
-            "manipulation_limit": float(scenarios.manipulation_limit[s]), "min_normal": float(scenarios.min_normal[s]),
+            # Inputs are held in float32: written back at float32 precision (0.062, not 0.061999999).
+            "radius": _f32(scenarios.radius[s]), "mass": _f32(scenarios.mass[s]),
+            "friction": _f32(scenarios.friction[s]), "grasp_limit": _f32(scenarios.grasp_limit[s]),
+            "manipulation_limit": _f32(scenarios.manipulation_limit[s]), "min_normal": _f32(scenarios.min_normal[s]),
             "status": info["status"],
             "psi": float(ev.objectives[s, 0]), "phi": float(ev.objectives[s, 1]), "cv": float(ev.cv[s]),
             "equilibrium_residual": float(ev.residual[s]),

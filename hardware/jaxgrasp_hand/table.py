@@ -69,7 +69,8 @@ class ForceTable:
         if not rows:
             raise ValueError(f"stage {stage!r}: not in the table; stages: {self.stages()}")
         lo, hi = rows[0]["radius"], rows[-1]["radius"]
-        if not lo - 1e-12 <= radius <= hi + 1e-12:
+        tol = 1e-6 * hi  # radii travel through float32 in jaxgrasp
+        if not lo - tol <= radius <= hi + tol:
             raise ValueError(f"radius {radius} m is outside the table's range [{lo}, {hi}] m for stage {stage!r}")
         if mode == "nearest":
             pick = [min(rows, key=lambda r: abs(r["radius"] - radius))]
