@@ -99,7 +99,9 @@ def certify(G, wrench, friction, grasp_limit, manipulation_limit, min_normal=0.0
     def solve(fg, fm, fmin, emax):
         p["fg"].value, p["fm"].value, p["fmin"].value, p["emax"].value = fg, fm, fmin, np.ravel(emax)
         try:
-            prob.solve(solver=cp.CLARABEL)
+            # warm_start=False: a solve must not depend on the previous one (resumed sweeps
+            # are compared bit for bit with uninterrupted ones).
+            prob.solve(solver=cp.CLARABEL, warm_start=False)
         except cp.error.SolverError:
             return "error"
         return prob.status

@@ -18,6 +18,13 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="output directory (created if missing)")
     s.add_argument("--no-certificate", action="store_true", help="skip the SOCP certificate (faster)")
     s.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    w = sub.add_parser("sweep", help="solve a [sweep] grid or sample of scenarios in checkpointed chunks")
+    w.add_argument("config", help="a solve config with a [sweep] section")
+    w.add_argument("--out", required=True, help="output directory")
+    w.add_argument("--resume", action="store_true", help="continue an interrupted sweep in --out")
+    w.add_argument("--chunk", type=int, default=None, help="rows per compiled call (default: [sweep] chunk, or by device)")
+    w.add_argument("--no-certificate", action="store_true", help="skip the SOCP certificate")
+    w.add_argument("--quiet", action="store_true")
     e = sub.add_parser("export", help="turn a solve/sweep output into the hand driver's force table")
     e.add_argument("run_dir", help="a directory written by `jaxgrasp solve` or `jaxgrasp sweep`")
     e.add_argument("--out", required=True, help="force table JSON to write")
@@ -38,6 +45,12 @@ def main(argv=None) -> int:
             from .solve import run_solve
 
             run_solve(cfg, args.out, certificate=False if args.no_certificate else None, log=log)
+        elif args.command == "sweep":
+            cfg = load_config(args.config)
+            from .sweep import run_sweep
+
+            run_sweep(cfg, args.out, resume=args.resume, chunk=args.chunk,
+                      certificate=False if args.no_certificate else None, log=log)
         elif args.command == "export":
             from .export import export_table
 

@@ -1,0 +1,332 @@
+"""``jaxgrasp sweep CONFIG.toml --out DIR [--resume]``: thousands of scenarios in chunks.
+
+The ``[sweep]`` section turns ``[fruit]`` values (and the layout angles, and a stage
+wrench scale) into scenarios:
+
+* a grid: each key a list or ``{start, stop, num}``; the cartesian product is taken;
+* or ``mode = "random"`` with ``samples = N`` and each key ``{low, high}``.
+
+Keys: ``radius``, ``mass``, ``friction``, ``grasp_limit``, ``manipulation_limit``,
+``min_normal``, ``wrench_scale`` (multiplies every stage wrench), ``lat_offset_deg`` and
+``lon_offset_deg`` (added to every contact of a fixed layout); ``density`` (kg/m³,
+optional) sets each fruit's mass from its radius, ``m = ρ 4/3 π r³``; ``chunk`` (rows
+per compiled call) and ``seed``.
+
+Rows are scenario × stage, row ``i = scenario · S + stage``. Row i's PRNG key is
+``fold_in(key(seed), i)``, so its answer is the same whatever the chunk size, the
+device or an interruption. Each finished chunk is saved with orbax-checkpoint (atomic:
+orbax writes a temporary directory and renames it when complete) beside a manifest
+holding the config hash and versions. ``--resume`` continues after a crash or
+``kill -9`` and refuses a changed config. The final table is assembled from the
+checkpoints in both cases, so it is bit-for-bit the table of an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import shutil
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import __version__
+from .config import Config, ConfigError, _num
+from .problem import Scenario, Spec
+from .solve import (BatchResult, Settings, _atomic_write, batch_solver, classify, device_info, force_table,
+                    scenario_keys, write_csv)
+
+FRUIT_KEYS = ("radius", "mass", "friction", "grasp_limit", "manipulation_limit", "min_normal")
+GRID_KEYS = FRUIT_KEYS + ("wrench_scale", "lat_offset_deg", "lon_offset_deg")
+SWEEP_KEYS = set(GRID_KEYS) | {"mode", "samples", "chunk", "seed", "density"}
+RANGES = {"radius": (0, 1.0, True), "mass": (0, None, True), "friction": (0, 10.0, True),
+          "grasp_limit": (0, None, True), "manipulation_limit": (0, None, True), "min_normal": (0, None, False),
+          "wrench_scale": (None, None, False), "lat_offset_deg": (-90, 90, False), "lon_offset_deg": (-360, 360, False)}
+
+
+def _values(key, spec):
+    lo, hi, lo_open = RANGES[key]
+    kw = dict(lo=lo, hi=hi, lo_open=lo_open)
+    if isinstance(spec, list):
+        if not spec:
+            raise ConfigError(f"[sweep] {key}: empty list")
+        return [_num("sweep", f"{key}[{i}]", v, **kw) for i, v in enumerate(spec)]
+    if isinstance(spec, dict) and set(spec) == {"start", "stop", "num"}:
+        n = _num("sweep", f"{key}.num", spec["num"], lo=1, hi=10**7, integer=True)
+        a = _num("sweep", f"{key}.start", spec["start"], **kw)
+        b = _num("sweep", f"{key}.stop", spec["stop"], **kw)
+        return list(np.linspace(a, b, n))
+    raise ConfigError(f"[sweep] {key} = {spec!r}: a grid value is a list or {{start, stop, num}}")
+
+
+def expand(cfg: Config) -> list[dict]:
+    """One dict of overrides per fruit scenario, in a fixed order."""
+    sw = cfg.source.get("sweep")
+    if not isinstance(sw, dict):
+        raise ConfigError("[sweep]: missing; `jaxgrasp sweep` needs a [sweep] section (see docs/config.md)")
+    for key in sw:
+        if key not in SWEEP_KEYS:
+            raise ConfigError(f"[sweep] {key}: unknown key; allowed: {', '.join(sorted(SWEEP_KEYS))}")
+    if cfg.contacts.search and ("lat_offset_deg" in sw or "lon_offset_deg" in sw):
+        raise ConfigError("[sweep] lat_offset_deg/lon_offset_deg: need a fixed layout (contacts.search = false)")
+    mode = sw.get("mode", "grid")
+    keys = [k for k in GRID_KEYS if k in sw]
+    if mode == "grid":
+        grids = [_values(k, sw[k]) for k in keys]
+        combos = [dict(zip(keys, c)) for c in itertools.product(*grids)] if keys else [{}]
+    elif mode == "random":
+        n = _num("sweep", "samples", sw.get("samples", 0), lo=1, hi=10**7, integer=True)
+        rng = np.random.default_rng(_num("sweep", "seed", sw.get("seed", cfg.solver.seed), lo=0, integer=True))
+        cols = {}
+        for k in keys:
+            r = sw[k]
+            if not (isinstance(r, dict) and set(r) == {"low", "high"}):
+                raise ConfigError(f"[sweep] {k} = {r!r}: in random mode each key is {{low, high}}")
+            lo, hi = (_num("sweep", f"{k}.{b}", r[b], lo=RANGES[k][0], hi=RANGES[k][1], lo_open=RANGES[k][2])
+                      for b in ("low", "high"))
+            if not lo <= hi:
+                raise ConfigError(f"[sweep] {k}: low = {lo} must be <= high = {hi}")
+            cols[k] = rng.uniform(lo, hi, n)
+        combos = [{k: float(cols[k][i]) for k in keys} for i in range(n)]
+    else:
+        raise ConfigError(f"[sweep] mode = {mode!r}: allowed 'grid', 'random'")
+    if "density" in sw:
+        rho = _num("sweep", "density", sw["density"], lo=0, lo_open=True, unit="kg/m³")
+        if "mass" in sw:
+            raise ConfigError("[sweep] density and mass: give one (density sets the mass from the radius)")
+        for c in combos:
+            r = c.get("radius", cfg.fruit.radius)
+            c["mass"] = rho * 4.0 / 3.0 * math.pi * r**3
+    for c in combos:
+        fmin = c.get("min_normal", cfg.fruit.min_normal)
+        if fmin > c.get("grasp_limit", cfg.fruit.grasp_limit):
+            raise ConfigError(f"[sweep] a scenario has min_normal = {fmin} above its grasp_limit")
+    return combos
+
+
+def build_rows(cfg: Config, combos: list[dict]):
+    """Scenario arrays for every row (fruit scenario × stage) and the problem Spec (NumPy)."""
+    from .solve import build_scenarios
+
+    base, spec = build_scenarios(_without_unholdable(cfg))
+    base = jax.tree.map(np.asarray, base)  # (S, …)
+    S = len(cfg.stages)
+    n = len(combos) * S
+    cols = {f: np.empty((n,) + np.shape(getattr(base, f))[1:], np.float32) for f in Scenario._fields}
+    fruit = cfg.fruit
+    for j, c in enumerate(combos):
+        vals = {k: c.get(k, getattr(fruit, k)) for k in FRUIT_KEYS}
+        for s, st in enumerate(cfg.stages):
+            i = j * S + s
+            for f in Scenario._fields:
+                cols[f][i] = getattr(base, f)[s]
+            for k in FRUIT_KEYS:
+                cols[k][i] = vals[k]
+            w = np.asarray(st.wrench, float) * c.get("wrench_scale", 1.0)
+            if st.include_gravity:
+                w = w + np.array([0, 0, vals["mass"] * 9.81, 0, 0, 0])
+            cols["wrench"][i] = w
+            cols["lat"][i] = base.lat[s] + np.deg2rad(c.get("lat_offset_deg", 0.0))
+            cols["lon"][i] = base.lon[s] + np.deg2rad(c.get("lon_offset_deg", 0.0))
+    if cfg.hand is not None and any(k in c for c in combos for k in ("radius", "lat_offset_deg", "lon_offset_deg")):
+        _hand_maps(cfg, cols, combos, S)
+    return Scenario(**cols), spec
+
+
+def _without_unholdable(cfg: Config) -> Config:
+    # In a sweep an unholdable stage is a row with status infeasible, not a config error:
+    # build the base scenarios with a scaled-down copy and put the true wrenches in after.
+    from dataclasses import replace
+
+    return replace(cfg, stages=tuple(replace(s, wrench=(0.0,) * 6, include_gravity=False) for s in cfg.stages))
+
+
+def _hand_maps(cfg, cols, combos, S):
+    from .hand import layout_effort_maps, load_hand
+    from .solve import _rpy_matrix
+
+    hand = load_hand(cfg.hand.model, **dict(cfg.hand.parameters))
+    T = np.eye(4)
+    T[:3, :3] = _rpy_matrix(np.deg2rad(cfg.hand.rpy_deg))
+    T[:3, 3] = cfg.hand.position
+    for j in range(len(combos)):
+        i = j * S
+        emap, elim, err, ok = layout_effort_maps(hand, cfg.hand.fingers, T, float(cols["radius"][i]), cols["lat"][i],
+                                                 cols["lon"][i])
+        emap, elim = np.asarray(emap), np.asarray(elim)
+        if not bool(np.all(ok)):
+            elim = np.zeros_like(elim)  # unreachable: no force can be applied (reported infeasible)
+        for s in range(S):
+            cols["effort_map"][i + s] = emap
+            cols["effort_limit"][i + s] = elim
+
+
+def default_chunk() -> int:
+    """Rows per compiled call: enough to fill the device, small enough to checkpoint often."""
+    d = jax.devices()[0]
+    return 4096 if d.platform == "gpu" else 32
+
+
+def _manifest(cfg: Config, n_rows: int, chunk: int, settings: Settings, spec: Spec) -> dict:
+    return {"config_sha256": cfg.digest(), "rows": n_rows, "chunk": chunk, "jaxgrasp": __version__,
+            "jax": jax.__version__, "settings": settings.__dict__, "spec": spec.__dict__}
+
+
+_STATUS = ("feasible", "infeasible", "unsolved")
+
+
+def _save_chunk(ck_dir: Path, c: int, res: BatchResult, rows):
+    import orbax.checkpoint as ocp
+
+    info = ck_dir / f"chunk_{c:06d}.json"
+    _atomic_write(info, lambda tmp: tmp.write_text(json.dumps(rows)))
+    arrays = {k: np.asarray(v) for k, v in res._asdict().items() if k != "evaluation"}
+    arrays.update({f"evaluation_{k}": np.asarray(v) for k, v in res.evaluation._asdict().items()})
+    path = (ck_dir / f"chunk_{c:06d}").resolve()
+    ckpt = ocp.StandardCheckpointer()
+    ckpt.save(path, arrays)
+    ckpt.wait_until_finished()
+
+
+def _load_chunk(ck_dir: Path, c: int):
+    import orbax.checkpoint as ocp
+
+    from .problem import Evaluation
+
+    path = (ck_dir / f"chunk_{c:06d}").resolve()
+    try:
+        arrays = ocp.StandardCheckpointer().restore(path)
+        rows = json.loads((ck_dir / f"chunk_{c:06d}.json").read_text())
+    except Exception as e:  # orbax raises many types for damaged files
+        raise ConfigError(f"checkpoint {path} is corrupt or incomplete ({type(e).__name__}: {str(e)[:200]}); "
+                          f"delete that directory and rerun with --resume to recompute it") from None
+    ev = Evaluation(**{k: arrays[f"evaluation_{k}"] for k in Evaluation._fields})
+    res = BatchResult(evaluation=ev, **{k: arrays[k] for k in BatchResult._fields if k != "evaluation"})
+    return res, rows
+
+
+def _done_chunks(ck_dir: Path):
+    done = set()
+    for p in ck_dir.glob("chunk_*"):
+        if p.is_dir() and "tmp" not in p.name and (ck_dir / f"{p.name}.json").exists():
+            done.add(int(p.name.split("_")[1]))
+    return done
+
+
+def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None = None, certificate=None,
+              log=print) -> dict:
+    out = Path(out_dir)
+    t_start = time.perf_counter()
+    combos = expand(cfg)
+    scenarios, spec = build_rows(cfg, combos)
+    settings = Settings.from_config(cfg)
+    S = len(cfg.stages)
+    n = len(combos) * S
+    sw = cfg.source["sweep"]
+    chunk = int(chunk or sw.get("chunk", 0) or default_chunk())
+    if chunk < 1:
+        raise ConfigError(f"[sweep] chunk = {chunk}: must be >= 1")
+    seed = int(sw.get("seed", cfg.solver.seed))
+    cert_on = cfg.solver.certificate if certificate is None else certificate
+    manifest = _manifest(cfg, n, chunk, settings, spec) | {"seed": seed, "certificate": cert_on}
+    ck_dir = out / "checkpoints"
+    man_path = out / "manifest.json"
+    if man_path.exists():
+        old = json.loads(man_path.read_text())
+        if not resume:
+            raise ConfigError(f"{out} already holds a sweep (manifest.json); pass --resume to continue it, "
+                              f"or choose another --out")
+        changed = [k for k in manifest if k != "chunk" and old.get(k) != manifest[k]]
+        if changed:
+            raise ConfigError(f"--resume: {out} was started with a different {', '.join(changed)}; refusing to mix "
+                              f"results (use a new --out)")
+        chunk = old["chunk"]  # the chunking of the interrupted run decides the file names
+    else:
+        if resume and ck_dir.exists():
+            raise ConfigError(f"--resume: {out} has checkpoints but no manifest.json; cannot verify them")
+        out.mkdir(parents=True, exist_ok=True)
+        ck_dir.mkdir(exist_ok=True)
+        _atomic_write(man_path, lambda tmp: tmp.write_text(json.dumps(manifest, indent=1)))
+    num_chunks = math.ceil(n / chunk)
+    done = _done_chunks(ck_dir)
+    # orbax's unfinished temporary directories from a killed run: remove, they are recomputed.
+    for p in ck_dir.glob("*tmp*"):
+        shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+    log(f"jaxgrasp sweep: {len(combos)} scenarios × {S} stages = {n} rows in {num_chunks} chunks of {chunk}; "
+        f"{settings.algorithm} {settings.population} × {settings.generations} on {jax.devices()[0].platform}"
+        + (f"; resuming with {len(done)} chunks done" if done else ""))
+    fn = batch_solver(spec, settings)
+    t_solve = 0.0
+    t_cert = 0.0
+    todo = [c for c in range(num_chunks) if c not in done]
+    rows_done = sum(min(chunk, n - c * chunk) for c in done)
+    t0 = time.perf_counter()
+    for m, c in enumerate(todo):
+        lo, hi = c * chunk, min(n, (c + 1) * chunk)
+        idx = np.arange(lo, lo + chunk)
+        idx = np.minimum(idx, hi - 1)  # pad the last chunk with its last row (same shapes, one compilation)
+        part = jax.tree.map(lambda a: jnp.asarray(a[idx]), scenarios)
+        ts = time.perf_counter()
+        res = jax.block_until_ready(fn(scenario_keys(seed, idx), part))
+        t_solve += time.perf_counter() - ts
+        res = jax.tree.map(lambda a: np.asarray(a)[: hi - lo], res)
+        part_np = jax.tree.map(lambda a: np.asarray(a)[: hi - lo], part)
+        tc = time.perf_counter()
+        rows = classify(res, part_np, spec, cert_on)
+        t_cert += time.perf_counter() - tc
+        _save_chunk(ck_dir, c, res, rows)
+        rows_done += hi - lo
+        rate = (rows_done - sum(min(chunk, n - d * chunk) for d in done)) / (time.perf_counter() - t0)
+        eta = (n - rows_done) / rate if rate > 0 else float("inf")
+        log(f"  chunk {c + 1}/{num_chunks}: {rows_done}/{n} rows, {rate:.2f} rows/s, ETA {_fmt(eta)}")
+    summary = _assemble(cfg, out, ck_dir, scenarios, spec, combos, num_chunks, chunk, n)
+    summary["seconds"] = {"solve_this_run": t_solve, "certificate_this_run": t_cert,
+                          "total_this_run": time.perf_counter() - t_start}
+    summary["rows_per_second_this_run"] = (len(todo) and sum(min(chunk, n - c * chunk) for c in todo) / max(t_solve, 1e-9))
+    summary["device"] = device_info()
+    summary["resumed"] = bool(done)
+    _atomic_write(out / "summary.json", lambda tmp: tmp.write_text(json.dumps(summary, indent=2, default=float)))
+    log(f"  {summary['counts']}; wrote {out}/forces.csv, forces.parquet, fronts.npz, summary.json, plots "
+        f"({_fmt(summary['seconds']['total_this_run'])})")
+    return summary
+
+
+def _fmt(s: float) -> str:
+    if not math.isfinite(s):
+        return "?"
+    m, s = divmod(int(round(s)), 60)
+    return f"{m}m {s:02d}s" if m else f"{s}s"
+
+
+def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks, chunk, n) -> dict:
+    parts = [_load_chunk(ck_dir, c) for c in range(num_chunks)]
+    res = jax.tree.map(lambda *a: np.concatenate(a), *[p[0] for p in parts])
+    rows = [r for p in parts for r in p[1]]
+    S = len(cfg.stages)
+    names = [cfg.stages[i % S].name for i in range(n)]
+    table = force_table(scenarios, res, rows, names, spec.num_contacts, scenario_index=[i // S for i in range(n)])
+    write_csv(out / "forces.csv", table)
+    _write_parquet(out / "forces.parquet", table)
+
+    def fronts(tmp):
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, stage=np.array(names), scenario=np.arange(n) // S,
+                                objectives=res.front_objectives, mask=res.front_mask, best_psi=res.best_psi)
+    _atomic_write(out / "fronts.npz", fronts)
+    _atomic_write(out / "config.json", lambda tmp: tmp.write_text(json.dumps(cfg.source, indent=1)))
+    from .plots import sweep_plots
+
+    sweep_plots(out, table, res, cfg)
+    return {"config_sha256": cfg.digest(), "scenarios": len(combos), "stages": [s.name for s in cfg.stages],
+            "rows": n, "chunk": chunk, "counts": {st: sum(r["status"] == st for r in rows) for st in _STATUS}}
+
+
+def _write_parquet(path: Path, table):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    _atomic_write(path, lambda tmp: pq.write_table(pa.Table.from_pylist(table), tmp))

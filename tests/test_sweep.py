@@ -1,0 +1,168 @@
+"""Sweeps: expansion, determinism across chunkings, kill -9 and resume bit for bit, refusals."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from jaxgrasp.config import ConfigError, parse_config
+from jaxgrasp.sweep import expand
+
+CONFIG = """
+[fruit]
+radius = 0.031
+mass = 0.112
+friction = 0.51
+grasp_limit = 7.5
+manipulation_limit = 3.5
+[contacts]
+count = 3
+lat_deg = [0.0, 0.0, 0.0]
+lon_deg = [0.0, 120.0, 240.0]
+[[stages]]
+name = "picking"
+wrench = [0, -3, -5.2, 0, -0.1, -0.17]
+[[stages]]
+name = "post_picking"
+wrench = [0, 0, 0, 0, 0, 0]
+include_gravity = true
+[solver]
+population = 16
+generations = 20
+[sweep]
+radius = {start = 0.026, stop = 0.08, num = 4}
+friction = [0.41, 0.61]
+density = 900.0
+chunk = CHUNK
+"""
+
+
+def parse(text):
+    import tomllib
+
+    return parse_config(tomllib.loads(text))
+
+
+def test_grid_and_random_expansion():
+    cfg = parse(CONFIG.replace("CHUNK", "4"))
+    combos = expand(cfg)
+    assert len(combos) == 8
+    assert combos[0]["radius"] == pytest.approx(0.026) and combos[-1]["radius"] == pytest.approx(0.08)
+    assert combos[0]["mass"] == pytest.approx(900 * 4 / 3 * 3.141592653589793 * 0.026**3)
+    rnd = parse(CONFIG.replace("CHUNK", "4").replace('radius = {start = 0.026, stop = 0.08, num = 4}\nfriction = [0.41, 0.61]',
+                                                     'mode = "random"\nsamples = 50\nradius = {low = 0.03, high = 0.05}'))
+    combos = expand(rnd)
+    assert len(combos) == 50 and all(0.03 <= c["radius"] <= 0.05 for c in combos)
+    assert expand(rnd) == combos  # the sample is seeded
+
+
+@pytest.mark.parametrize("edit,msg", [
+    (lambda t: t.replace("density = 900.0", "densty = 900.0"), "[sweep] densty: unknown key"),
+    (lambda t: t.replace("friction = [0.41, 0.61]", "friction = [0.41, -0.61]"), "must be > 0"),
+    (lambda t: t.replace("num = 4", "num = 0"), "must be >= 1"),
+    (lambda t: t.replace("friction = [0.41, 0.61]", "friction = 0.4"), "a grid value is a list"),
+])
+def test_bad_sweep_sections(edit, msg):
+    with pytest.raises(ConfigError, match=msg.replace("[", r"\[").replace("]", r"\]")):
+        expand(parse(edit(CONFIG.replace("CHUNK", "4"))))
+
+
+def run(args, **kw):
+    return subprocess.run([sys.executable, "-m", "jaxgrasp.cli", "sweep", *args], capture_output=True, text=True,
+                          timeout=600, **kw)
+
+
+def read(path):
+    return Path(path, "forces.csv").read_text()
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    d = tmp_path_factory.mktemp("sweep")
+    cfg = d / "c.toml"
+    cfg.write_text(CONFIG.replace("CHUNK", "4"))
+    r = run([str(cfg), "--out", str(d / "ref"), "--quiet"])
+    assert r.returncode == 0, r.stderr
+    return cfg, d
+
+
+def test_sweep_outputs(reference):
+    cfg, d = reference
+    rows = list(csv.DictReader(open(d / "ref" / "forces.csv")))
+    assert len(rows) == 16 and [r["scenario"] for r in rows[:4]] == ["0", "0", "1", "1"]
+    assert {r["status"] for r in rows} <= {"feasible", "infeasible", "unsolved"}
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(d / "ref" / "forces.parquet")
+    assert t.num_rows == 16 and "fz_3" in t.column_names
+    for png in ("sweep_maps.png", "sweep_fronts.png", "sweep_convergence.png"):
+        assert (d / "ref" / png).stat().st_size > 1000
+
+
+def test_same_table_whatever_the_chunk_size(reference, tmp_path):
+    cfg, d = reference
+    other = tmp_path / "c.toml"
+    other.write_text(CONFIG.replace("CHUNK", "6"))
+    r = run([str(other), "--out", str(tmp_path / "o"), "--quiet"])
+    assert r.returncode == 0, r.stderr
+    assert read(tmp_path / "o") == read(d / "ref")
+
+
+def _kill_when(proc, predicate, timeout=300):
+    t0 = time.time()
+    while not predicate():
+        if proc.poll() is not None:
+            raise AssertionError(f"sweep ended before the kill: {proc.stderr.read()}")
+        if time.time() - t0 > timeout:
+            raise AssertionError("timed out waiting to kill")
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+
+
+def test_kill_between_and_mid_chunk_then_resume_bit_for_bit(reference, tmp_path):
+    cfg, d = reference
+    out = tmp_path / "k"
+    ck = out / "checkpoints"
+    cmd = [sys.executable, "-m", "jaxgrasp.cli", "sweep", str(cfg), "--out", str(out), "--quiet"]
+    # 1. kill -9 right after the first chunk's checkpoint is complete (between chunks)
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _kill_when(p, lambda: (ck / "chunk_000000").is_dir() and (ck / "chunk_000000.json").exists())
+    assert not (out / "forces.csv").exists()
+    # 2. resume, and kill -9 mid-chunk: as soon as chunk 2's result file starts existing, before its checkpoint
+    p = subprocess.Popen(cmd + ["--resume"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _kill_when(p, lambda: (ck / "chunk_000001.json").exists() or (ck / "chunk_000002").is_dir())
+    # 3. resume to the end
+    r = run([str(cfg), "--out", str(out), "--quiet", "--resume"])
+    assert r.returncode == 0, r.stderr
+    assert read(out) == read(d / "ref")
+
+
+def test_resume_refuses_a_changed_config(reference, tmp_path):
+    cfg, d = reference
+    changed = tmp_path / "c.toml"
+    changed.write_text(CONFIG.replace("CHUNK", "4").replace("generations = 20", "generations = 21"))
+    r = run([str(changed), "--out", str(d / "ref"), "--resume"])
+    assert r.returncode == 2 and "different config_sha256" in r.stderr and "Traceback" not in r.stderr
+    r = run([str(cfg), "--out", str(d / "ref")])
+    assert r.returncode == 2 and "--resume" in r.stderr
+
+
+def test_corrupt_checkpoint_is_a_clear_error(reference, tmp_path):
+    import shutil
+
+    cfg, d = reference
+    out = tmp_path / "c"
+    shutil.copytree(d / "ref", out)
+    for f in (out / "checkpoints" / "chunk_000001").rglob("*"):
+        if f.is_file() and f.stat().st_size > 0:
+            f.write_bytes(b"garbage")
+    before = read(out)
+    r = run([str(cfg), "--out", str(out), "--resume"])
+    assert r.returncode == 2 and "corrupt" in r.stderr and "Traceback" not in r.stderr
+    assert read(out) == before  # nothing already written is lost
