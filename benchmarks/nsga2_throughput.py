@@ -1,0 +1,147 @@
+"""NSGA-II throughput on the seed-1 picking stage: jaxgrasp (any device) vs pymoo (CPU).
+
+Same problem, same exact-equilibrium formulation (the null-space parameterisation:
+3 variables, objectives Ψ and Φ, the constraints of SPEC §4), population 120, the
+same number of generations, in the same run. Prints one JSON line per measurement
+and a table of ratios.
+
+    python -m benchmarks.nsga2_throughput --batches 1,8,64 --generations 2000 [--pymoo 3]
+
+On the GPU: ``--batches 1,64,1024,4096,16384`` (no pymoo there).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxgrasp import problem as P
+from jaxgrasp.certificate import certify
+from jaxgrasp.solve import Settings, batch_solver, scenario_keys
+
+WRENCH = np.array([0, -3, -5.2, 0, -0.1, -0.17])
+
+
+def scenarios(n, seed=0):
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        lon = np.deg2rad([0, 120, 240]) + rng.uniform(-0.2, 0.2, 3)
+        out.append(P.make_scenario(radius=0.062, mass=0.112, friction=rng.uniform(0.45, 0.7), grasp_limit=7.5,
+                                   manipulation_limit=3.5, wrench=WRENCH, lat=rng.uniform(-0.1, 0.1, 3), lon=lon))
+    return jax.tree.map(lambda *a: jnp.stack(a), *out)
+
+
+def hypervolume(F, ref):
+    """2-D hypervolume of the points F (minimised) against ``ref``."""
+    F = F[np.all(F < ref, axis=1)]
+    if not len(F):
+        return 0.0
+    F = F[np.argsort(F[:, 0])]
+    hv, best_y = 0.0, ref[1]
+    for x, y in F:
+        if y < best_y:
+            hv += (ref[0] - x) * (best_y - y)
+            best_y = y
+    return hv
+
+
+def bench_jaxgrasp(batch, generations, repeats, refine=False):
+    st = Settings(population=120, generations=generations, refine=refine)
+    spec = P.Spec(num_contacts=3)
+    fn = batch_solver(spec, st)
+    scs = scenarios(batch)
+    t = time.perf_counter()
+    res = jax.block_until_ready(fn(scenario_keys(0, np.arange(batch)), scs))
+    first = time.perf_counter() - t
+    times = []
+    for r in range(repeats):
+        t = time.perf_counter()
+        res = jax.block_until_ready(fn(scenario_keys(r + 1, np.arange(batch)), scs))
+        times.append(time.perf_counter() - t)
+    med = float(np.median(times))
+    return dict(solver="jaxgrasp", batch=batch, generations=generations, first_call_s=first,
+                compile_s=max(first - med, 0.0), median_s=med, scenarios_per_s=batch / med), res, scs
+
+
+def bench_pymoo(generations, repeats, sc):
+    from pymoo.algorithms.moo.nsga2 import NSGA2
+    from pymoo.core.problem import Problem
+    from pymoo.operators.crossover.sbx import SBX
+    from pymoo.operators.mutation.pm import PM
+    from pymoo.optimize import minimize
+
+    spec = P.Spec(num_contacts=3)
+    eq = P.prepare(sc)
+    lo, hi = (np.asarray(v, float) for v in P.bounds(sc, spec))
+    ev = jax.jit(lambda X: P.evaluate_population(X, sc, eq, spec))
+
+    class Grasp(Problem):
+        def __init__(self):
+            super().__init__(n_var=3, n_obj=2, n_ieq_constr=spec.num_constraints, xl=lo, xu=hi)
+
+        def _evaluate(self, X, out, *a, **k):
+            e = ev(jnp.asarray(X, jnp.float32))
+            out["F"] = np.asarray(e.objectives, float)
+            out["G"] = np.asarray(e.constraints, float)
+
+    times, fronts = [], []
+    for r in range(repeats):
+        alg = NSGA2(pop_size=120, crossover=SBX(prob=0.8, eta=15), mutation=PM(prob=0.5, eta=20))
+        t = time.perf_counter()
+        res = minimize(Grasp(), alg, ("n_gen", generations), seed=r, verbose=False)
+        times.append(time.perf_counter() - t)
+        fronts.append(np.atleast_2d(res.F) if res.F is not None else np.zeros((0, 2)))
+    return dict(solver="pymoo", batch=1, generations=generations, median_s=float(np.median(times)),
+                scenarios_per_s=1.0 / float(np.median(times))), fronts
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--batches", default="1,8,64")
+    ap.add_argument("--generations", type=int, default=2000)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--pymoo", type=int, default=0, help="pymoo repeats (0: skip)")
+    args = ap.parse_args()
+    d = jax.devices()[0]
+    print(json.dumps({"device": d.platform, "kind": d.device_kind, "jax": jax.__version__}), flush=True)
+    rows = []
+    last = None
+    for b in [int(x) for x in args.batches.split(",")]:
+        row, res, scs = bench_jaxgrasp(b, args.generations, args.repeats)
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+        last = (res, scs)
+    # Front quality of the first scenario: hypervolume and min Ψ against Ψ*.
+    res, scs = last
+    sc0 = jax.tree.map(lambda a: a[0], scs)
+    _, _, G = P.layout_grasp(sc0.radius, sc0.lat, sc0.lon)
+    try:
+        star = certify(np.asarray(G, float), np.asarray(sc0.wrench, float), float(sc0.friction), 7.5, 3.5).psi_star
+    except ImportError:  # no cvxpy on this machine (the GPU machine): report the front's min Ψ only
+        star = float("nan")
+    ref = np.array([2 * star if np.isfinite(star) else 200.0, 0.0])
+    Fj = np.asarray(res.front_objectives[0])[np.asarray(res.front_mask[0])]
+    quality = {"psi_star": star, "jaxgrasp_min_psi_gap": float((Fj[:, 0].min() - star) / star),
+               "jaxgrasp_hv": hypervolume(Fj, ref)}
+    if args.pymoo:
+        prow, fronts = bench_pymoo(args.generations, args.pymoo, sc0)
+        print(json.dumps(prow), flush=True)
+        quality["pymoo_min_psi_gap"] = float(np.median([(f[:, 0].min() - star) / star for f in fronts if len(f)]))
+        quality["pymoo_hv"] = float(np.median([hypervolume(f, ref) for f in fronts]))
+        for r in rows:
+            r["ratio_vs_pymoo"] = r["scenarios_per_s"] / prow["scenarios_per_s"]
+    print(json.dumps(quality), flush=True)
+    print("\n| batch | median s | scenarios/s | compile s |" + (" × pymoo |" if args.pymoo else ""))
+    for r in rows:
+        print(f"| {r['batch']} | {r['median_s']:.3f} | {r['scenarios_per_s']:.2f} | {r['compile_s']:.1f} |"
+              + (f" {r['ratio_vs_pymoo']:.1f} |" if args.pymoo else ""))
+
+
+if __name__ == "__main__":
+    main()
