@@ -79,16 +79,33 @@ def bench_pymoo(generations, repeats, sc):
     spec = P.Spec(num_contacts=3)
     eq = P.prepare(sc)
     lo, hi = (np.asarray(v, float) for v in P.bounds(sc, spec))
-    ev = jax.jit(lambda X: P.evaluate_population(X, sc, eq, spec))
+    ev = jax.jit(lambda X: P.evaluate_population(X, sc, eq, spec))  # used to check the NumPy twin
+
+    f0, N = np.asarray(eq.particular, float), np.asarray(eq.basis, float)
+    mu, fm, fg = float(sc.friction), float(sc.manipulation_limit), float(sc.grasp_limit)
+    alpha = np.arctan(mu)
+
+    def numpy_eval(X):
+        """The same formulation in NumPy (pymoo's native way): f = G⁺w + Nλ, SPEC §4-§5."""
+        f = (f0[None, :] + X @ N.T).reshape(-1, 3, 3)
+        ft = np.hypot(f[..., 0], f[..., 1])
+        fz = f[..., 2]
+        G = np.concatenate([ft - mu * fz, ft - fm, fz - fg, -fz], axis=1)
+        beta = np.arctan2(ft, fz)
+        F = np.stack([np.sum(fz**2, 1), np.mean((beta - alpha) / (beta + alpha), 1)], 1)
+        return F, G
 
     class Grasp(Problem):
         def __init__(self):
-            super().__init__(n_var=3, n_obj=2, n_ieq_constr=spec.num_constraints, xl=lo, xu=hi)
+            super().__init__(n_var=3, n_obj=2, n_ieq_constr=12, xl=lo, xu=hi)
 
         def _evaluate(self, X, out, *a, **k):
-            e = ev(jnp.asarray(X, jnp.float32))
-            out["F"] = np.asarray(e.objectives, float)
-            out["G"] = np.asarray(e.constraints, float)
+            out["F"], out["G"] = numpy_eval(X)
+
+    # The NumPy evaluation agrees with jaxgrasp's (same problem for both solvers).
+    Xt = lo + (hi - lo) * np.random.default_rng(0).uniform(size=(50, 3))
+    e = ev(jnp.asarray(Xt, jnp.float32))
+    assert np.allclose(numpy_eval(Xt)[0], np.asarray(e.objectives), rtol=1e-4, atol=1e-4)
 
     times, fronts = [], []
     for r in range(repeats):
@@ -107,6 +124,7 @@ def main():
     ap.add_argument("--generations", type=int, default=2000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--pymoo", type=int, default=0, help="pymoo repeats (0: skip)")
+    ap.add_argument("--pymoo-only", action="store_true", help="measure pymoo and the batch-1 quality only")
     args = ap.parse_args()
     d = jax.devices()[0]
     print(json.dumps({"device": d.platform, "kind": d.device_kind, "jax": jax.__version__}), flush=True)

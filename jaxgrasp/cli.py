@@ -25,6 +25,11 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--chunk", type=int, default=None, help="rows per compiled call (default: [sweep] chunk, or by device)")
     w.add_argument("--no-certificate", action="store_true", help="skip the SOCP certificate")
     w.add_argument("--quiet", action="store_true")
+    v = sub.add_parser("validate", help="simulate every feasible row of a solve/sweep output in MuJoCo MJX")
+    v.add_argument("run_dir")
+    v.add_argument("--force-scale", type=float, default=1.0, help="multiply the planned normal forces (margin)")
+    v.add_argument("--batch", type=int, default=256, help="rows per vmapped MJX call")
+    v.add_argument("--quiet", action="store_true")
     e = sub.add_parser("export", help="turn a solve/sweep output into the hand driver's force table")
     e.add_argument("run_dir", help="a directory written by `jaxgrasp solve` or `jaxgrasp sweep`")
     e.add_argument("--out", required=True, help="force table JSON to write")
@@ -51,6 +56,10 @@ def main(argv=None) -> int:
 
             run_sweep(cfg, args.out, resume=args.resume, chunk=args.chunk,
                       certificate=False if args.no_certificate else None, log=log)
+        elif args.command == "validate":
+            from .validate import run_validate
+
+            run_validate(args.run_dir, force_scale=args.force_scale, batch=args.batch, log=log)
         elif args.command == "export":
             from .export import export_table
 

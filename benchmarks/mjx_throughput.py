@@ -1,0 +1,64 @@
+"""MJX validation rollouts per second over batch size (environment steps per second).
+
+    python -m benchmarks.mjx_throughput --batches 64,1024,4096
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxgrasp.validate import SimOptions, _models, rollout_fn
+
+
+def rows(n, seed=0):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        lon = np.deg2rad([0, 120, 240]) + rng.uniform(-0.2, 0.2, 3)
+        lat = rng.uniform(-0.3, 0.0, 3)
+        normals = np.stack([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)], 1)
+        out.append(dict(radius=rng.uniform(0.026, 0.08), mass=0.15, friction=0.5, normals=normals,
+                        fz=[3.0, 3.0, 3.0], wrench=np.array([0, 0, 1.5, 0, 0, 0.0])))
+    return out
+
+
+def main():
+    from mujoco import mjx
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--batches", default="16,64")
+    ap.add_argument("--repeats", type=int, default=2)
+    args = ap.parse_args()
+    opt = SimOptions()
+    fn = rollout_fn(opt, 3)
+    d = jax.devices()[0]
+    print(json.dumps({"device": d.platform, "kind": d.device_kind, "steps_per_rollout": opt.steps}), flush=True)
+    for b in [int(x) for x in args.batches.split(",")]:
+        r = rows(b)
+        _, mxs = _models(r, opt)
+        mx = jax.tree.map(lambda *a: jnp.stack(a), *mxs)
+        dx0 = mjx.make_data(mxs[0], impl="jax")
+        dx = jax.tree.map(lambda a: jnp.broadcast_to(a, (b,) + a.shape), dx0)
+        ctrl = jnp.full((b, 3), 3.0, jnp.float32)
+        load = -jnp.asarray([x["wrench"] for x in r], jnp.float32)
+        t = time.perf_counter()
+        jax.block_until_ready(fn(mx, dx, ctrl, load))
+        first = time.perf_counter() - t
+        ts = []
+        for _ in range(args.repeats):
+            t = time.perf_counter()
+            jax.block_until_ready(fn(mx, dx, ctrl, load))
+            ts.append(time.perf_counter() - t)
+        med = float(np.median(ts))
+        print(json.dumps({"batch": b, "first_call_s": first, "median_s": med, "rollouts_per_s": b / med,
+                          "env_steps_per_s": b * opt.steps / med}), flush=True)
+
+
+if __name__ == "__main__":
+    main()

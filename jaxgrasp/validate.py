@@ -1,0 +1,275 @@
+"""Physics validation of force tables in MuJoCo MJX (SPEC §10).
+
+Scene (generated from the same data the optimiser uses): the fruit is a free sphere
+with its radius, mass and friction; one spherical fingertip of the pad radius per
+contact, on a slide joint aimed at the fruit centre and placed touching the fruit at
+the planned contact point; a ``motor`` actuator on each slide whose control is the
+planned normal force f_z. Gravity is off in the model: the stage wrench w (gravity
+already in it when the stage asks) is applied to the fruit as the external load
+−w through ``xfrc_applied``, ramped in after the grip settles. Fingertips collide
+only with the fruit. The simulated normal force of finger i is the constraint force
+on its slide joint (friction acts across the slide axis and does not enter it).
+
+Success (``held``): the fruit's centre moves less than ``slip_tol_mm`` and it turns
+less than ``rot_tol_deg`` over the rollout.
+
+Contact defaults and why (``tests/test_validate.py`` holds a fruit with a known
+Coulomb margin and drops it below): elliptic cones, condim 3 (point contact with
+friction, as in the optimiser's model), ``impratio = 10`` so that the soft
+tangential constraint approaches the hard Coulomb cone, ``solref = (0.002, 1)`` and
+``solimp = (0.95, 0.99, 0.001)`` for a stiff, barely penetrating contact, timestep
+0.5 ms. Soft contacts still creep under tangential load, so forces near the cone's
+edge (the min-Ψ solutions sit on it, Φ ≈ 0) need a margin: ``force_scale`` multiplies
+the planned normals (SPEC §10 saw about 25 % needed).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    timestep: float = 0.0005
+    settle_s: float = 0.05
+    ramp_s: float = 0.05
+    hold_s: float = 0.2
+    impratio: float = 10.0
+    solref: tuple = (0.002, 1.0)
+    solimp: tuple = (0.95, 0.99, 0.001)
+    cone: str = "elliptic"
+    tip_mass: float = 0.01
+    tip_damping: float = 2.0
+    pad_radius: float = 0.005
+    slip_tol_mm: float = 2.0
+    rot_tol_deg: float = 5.0
+    force_scale: float = 1.0
+
+    @property
+    def steps(self) -> int:
+        return int(round((self.settle_s + self.ramp_s + self.hold_s) / self.timestep))
+
+
+def scene_xml(radius: float, mass: float, friction: float, contact_normals, opt: SimOptions = SimOptions()) -> str:
+    """MJCF of one validation scene; ``contact_normals (k, 3)`` outward unit normals."""
+    n = np.asarray(contact_normals, float)
+    inertia = 0.4 * mass * radius**2
+    tips = []
+    for i, ni in enumerate(n):
+        pos = (radius + opt.pad_radius) * ni
+        axis = -ni
+        tips.append(
+            f'<body name="tip{i}" pos="{pos[0]:.9g} {pos[1]:.9g} {pos[2]:.9g}">'
+            f'<joint name="slide{i}" type="slide" axis="{axis[0]:.9g} {axis[1]:.9g} {axis[2]:.9g}" '
+            f'damping="{opt.tip_damping}"/>'
+            f'<geom type="sphere" size="{opt.pad_radius}" mass="{opt.tip_mass}" contype="2" conaffinity="1" '
+            f'friction="{friction} 0.0 0.0"/></body>')
+    acts = "".join(f'<motor joint="slide{i}" gear="1"/>' for i in range(len(n)))
+    return f"""<mujoco>
+  <option timestep="{opt.timestep}" gravity="0 0 0" cone="{opt.cone}" impratio="{opt.impratio}"
+          integrator="implicitfast"/>
+  <default><geom condim="3" solref="{opt.solref[0]} {opt.solref[1]}"
+           solimp="{opt.solimp[0]} {opt.solimp[1]} {opt.solimp[2]}"/></default>
+  <worldbody>
+    <body name="fruit"><freejoint/>
+      <geom type="sphere" size="{radius}" contype="1" conaffinity="2" friction="{friction} 0.0 0.0"/>
+      <inertial pos="0 0 0" mass="{mass}" diaginertia="{inertia} {inertia} {inertia}"/>
+    </body>
+    {''.join(tips)}
+  </worldbody>
+  <actuator>{acts}</actuator>
+</mujoco>"""
+
+
+def _models(rows, opt):
+    import mujoco
+    from mujoco import mjx
+
+    mxs = []
+    for r in rows:
+        m = mujoco.MjModel.from_xml_string(scene_xml(r["radius"], r["mass"], r["friction"], r["normals"], opt))
+        mxs.append(mjx.put_model(m, impl="jax"))
+    return m, mxs
+
+
+def rollout_fn(opt: SimOptions, k: int):
+    """Compiled ``(models, data, ctrl (B,k), load (B,6)) -> per-row traces``, vmapped over B."""
+    from mujoco import mjx
+
+    steps = opt.steps
+    n_settle = int(round(opt.settle_s / opt.timestep))
+    n_ramp = max(1, int(round(opt.ramp_s / opt.timestep)))
+
+    def one(mx, dx, ctrl, load):
+        dx = dx.replace(ctrl=ctrl)
+
+        def step(dx, i):
+            s = jnp.clip((i - n_settle) / n_ramp, 0.0, 1.0)
+            xfrc = dx.xfrc_applied.at[1].set(s * load)
+            dx = mjx.step(mx, dx.replace(xfrc_applied=xfrc))
+            normal = -dx.qfrc_constraint[6:6 + k]  # slide dofs follow the fruit's 6
+            return dx, (dx.qpos[:7], normal)
+
+        dx, (qpos, normal) = jax.lax.scan(step, dx, jnp.arange(steps))
+        return qpos, normal
+
+    return jax.jit(jax.vmap(one))
+
+
+def validate_rows(rows, opt: SimOptions = SimOptions(), batch: int = 256, log=None):
+    """Simulate each row: dicts with radius, mass, friction, normals (k, 3), fz (k,), wrench (6,).
+
+    Returns one dict per row: held, slip_mm, rotation_deg, sim_fz (k,), fz_error (k,), peak_fz.
+    """
+    from mujoco import mjx
+
+    out = []
+    if not rows:
+        return out
+    k = len(rows[0]["fz"])
+    fn = rollout_fn(opt, k)
+    tail = max(1, opt.steps // 5)
+    for b0 in range(0, len(rows), batch):
+        part = rows[b0:b0 + batch]
+        pad = part + [part[-1]] * (batch - len(part)) if len(rows) > batch else part
+        m, mxs = _models(pad, opt)
+        mx = jax.tree.map(lambda *a: jnp.stack(a), *mxs)
+        dx0 = mjx.make_data(mxs[0], impl="jax")
+        dx = jax.tree.map(lambda a: jnp.broadcast_to(a, (len(pad),) + a.shape), dx0)
+        ctrl = jnp.asarray([np.asarray(r["fz"], float) * opt.force_scale for r in pad], jnp.float32)
+        load = -jnp.asarray([np.asarray(r["wrench"], float) for r in pad], jnp.float32)
+        qpos, normal = jax.block_until_ready(fn(mx, dx, ctrl, load))
+        qpos, normal = np.asarray(qpos), np.asarray(normal)
+        for j, r in enumerate(part):
+            p = qpos[j, :, :3]
+            quat = qpos[j, :, 3:7]
+            slip = float(np.max(np.linalg.norm(p - p[0], axis=1))) * 1e3
+            w = np.clip(np.abs(quat[:, 0]), 0, 1)
+            rot = float(np.degrees(2 * np.arccos(w)).max())
+            sim = normal[j, -tail:].mean(axis=0)
+            out.append(dict(held=bool(slip < opt.slip_tol_mm and rot < opt.rot_tol_deg
+                                      and np.all(np.isfinite(p))),
+                            slip_mm=slip, rotation_deg=rot, sim_fz=sim, fz_error=sim - np.asarray(r["fz"]) * opt.force_scale,
+                            peak_fz=float(normal[j].max())))
+        if log:
+            log(f"  validated {min(b0 + batch, len(rows))}/{len(rows)} rows")
+    return out
+
+
+def rows_from_table(table, k):
+    """Validation inputs from ``forces.csv`` rows (dicts of strings or numbers)."""
+    from .contact import contact_normal
+
+    rows = []
+    for r in table:
+        lat = np.radians([float(r[f"lat_deg_{i}"]) for i in range(1, k + 1)])
+        lon = np.radians([float(r[f"lon_deg_{i}"]) for i in range(1, k + 1)])
+        F = np.array([[float(r[f"F{c}_{i}"]) for c in "xyz"] for i in range(1, k + 1)])
+        rows.append(dict(radius=float(r["radius"]), mass=float(r["mass"]), friction=float(r["friction"]),
+                         normals=np.asarray(contact_normal(jnp.asarray(lat), jnp.asarray(lon))),
+                         fz=np.maximum([float(r[f"fz_{i}"]) for i in range(1, k + 1)], 0.0),
+                         # the wrench the planned forces exert: the stage wrench, to the equilibrium residual
+                         wrench=np.concatenate([F.sum(0), np.cross(float(r["radius"]) * np.asarray(
+                             contact_normal(jnp.asarray(lat), jnp.asarray(lon))), F).sum(0)])))
+    return rows
+
+
+def run_validate(run_dir, *, force_scale: float = 1.0, batch: int = 256, opt: SimOptions | None = None,
+                 log=print) -> dict:
+    """``jaxgrasp validate DIR``: simulate every feasible row of ``DIR/forces.csv``.
+
+    Writes ``DIR/validation.csv`` (one row per row of forces.csv, same identifying
+    columns; rows that are not feasible are not simulated and have ``held`` empty),
+    ``DIR/validation.md`` and ``DIR/validation.png``.
+    """
+    import csv
+    import json
+    import time
+    from pathlib import Path
+
+    from .config import ConfigError
+    from .solve import _atomic_write, write_csv
+
+    run = Path(run_dir)
+    path = run / "forces.csv"
+    if not path.is_file():
+        raise ConfigError(f"validate: {str(path)!r} not found; run `jaxgrasp solve` or `jaxgrasp sweep` first")
+    if not (math.isfinite(force_scale) and force_scale > 0):
+        raise ConfigError(f"validate: --force-scale {force_scale}: must be > 0")
+    table = list(csv.DictReader(open(path, newline="")))
+    k = sum(1 for c in table[0] if c.startswith("fz_"))
+    opt = opt or SimOptions(force_scale=force_scale)
+    feas = [i for i, r in enumerate(table) if r["status"] == "feasible"]
+    log(f"jaxgrasp validate: {len(feas)} feasible rows of {len(table)}, {k} fingers, {opt.steps} steps of "
+        f"{opt.timestep * 1e3:g} ms, normals × {opt.force_scale:g}")
+    t0 = time.perf_counter()
+    sims = validate_rows(rows_from_table([table[i] for i in feas], k), opt, batch=batch, log=log)
+    seconds = time.perf_counter() - t0
+    by_row = dict(zip(feas, sims))
+    out = []
+    for i, r in enumerate(table):
+        row = {c: r[c] for c in ("scenario", "stage", "radius", "mass", "friction", "status")}
+        s = by_row.get(i)
+        row["held"] = "" if s is None else s["held"]
+        row["slip_mm"] = math.nan if s is None else s["slip_mm"]
+        row["rotation_deg"] = math.nan if s is None else s["rotation_deg"]
+        row["peak_normal_force"] = math.nan if s is None else s["peak_fz"]
+        for j in range(k):
+            row[f"planned_fz_{j + 1}"] = float(r[f"fz_{j + 1}"]) * opt.force_scale
+            row[f"sim_fz_{j + 1}"] = math.nan if s is None else float(s["sim_fz"][j])
+            row[f"fz_error_{j + 1}"] = math.nan if s is None else float(s["fz_error"][j])
+        out.append(row)
+    write_csv(run / "validation.csv", out)
+    err = np.array([[row[f"fz_error_{j + 1}"] for j in range(k)] for row in out if row["held"] != ""])
+    held = [row for row in out if row["held"] is True]
+    summary = {"rows": len(table), "simulated": len(sims), "held": len(held),
+               "mean_abs_fz_error_N": float(np.mean(np.abs(err))) if err.size else math.nan,
+               "seconds": seconds, "steps": opt.steps, "force_scale": opt.force_scale,
+               "env_steps_per_second": len(sims) * opt.steps / seconds if sims else math.nan}
+    lines = [f"# Validation of {run}", "",
+             f"MuJoCo MJX, {opt.steps} steps of {opt.timestep * 1e3:g} ms ({opt.settle_s:g} s settle, {opt.ramp_s:g} s "
+             f"load ramp, {opt.hold_s:g} s hold), elliptic cones, impratio {opt.impratio:g}, planned normals × "
+             f"{opt.force_scale:g}.", "",
+             f"- held: {len(held)} of {len(sims)} simulated rows (slip < {opt.slip_tol_mm} mm, rotation < "
+             f"{opt.rot_tol_deg}°)",
+             f"- mean |simulated − planned| normal force: {summary['mean_abs_fz_error_N']:.3g} N (seed 1 measured "
+             f"0.39 N between plan and its fingertip sensors)",
+             f"- {summary['env_steps_per_second']:.3g} environment steps per second on "
+             f"{jax.devices()[0].platform} ({seconds:.1f} s including compilation)", ""]
+    _atomic_write(run / "validation.md", lambda tmp: tmp.write_text("\n".join(lines)))
+    _atomic_write(run / "validation.json", lambda tmp: tmp.write_text(json.dumps(summary, indent=1)))
+    _plot(run / "validation.png", out, k)
+    log("\n".join(lines[3:6]))
+    return summary
+
+
+def _plot(path, out, k):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sim = [r for r in out if r["held"] != ""]
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.8))
+    P = np.array([[r[f"planned_fz_{j + 1}"] for j in range(k)] for r in sim]).ravel()
+    S = np.array([[r[f"sim_fz_{j + 1}"] for j in range(k)] for r in sim]).ravel()
+    if len(P):
+        axes[0].plot(P, S, ".", ms=4)
+        lim = max(P.max(), S.max()) * 1.05
+        axes[0].plot([0, lim], [0, lim], "k--", lw=0.8)
+    axes[0].set_xlabel("planned normal force [N]")
+    axes[0].set_ylabel("simulated normal force [N]")
+    slips = [r["slip_mm"] for r in sim]
+    colors = ["tab:green" if r["held"] else "tab:red" for r in sim]
+    axes[1].scatter([float(r["radius"]) for r in sim], slips, c=colors, s=10)
+    axes[1].set_yscale("symlog", linthresh=0.1)
+    axes[1].set_xlabel("radius [m]")
+    axes[1].set_ylabel("fruit displacement [mm] (green: held)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

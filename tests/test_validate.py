@@ -1,0 +1,72 @@
+"""MJX validation: the known-margin test, and `jaxgrasp validate` on a solved table."""
+
+import csv
+
+import numpy as np
+import pytest
+
+from jaxgrasp.validate import SimOptions, scene_xml, validate_rows
+
+MU, N = 0.5, 2.0
+
+
+def antipodal(load_fraction):
+    """Two contacts squeezing with N each along ±x; the load pulls the fruit along −z.
+
+    Coulomb: the pair holds a load up to 2 μ N. ``load_fraction`` is the load over that bound.
+    """
+    load = 2 * MU * N * load_fraction
+    return dict(radius=0.03, mass=0.1, friction=MU, normals=np.array([[1.0, 0, 0], [-1.0, 0, 0]]), fz=[N, N],
+                wrench=np.array([0, 0, load, 0, 0, 0.0]))
+
+
+def test_scene_is_valid_mjcf():
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_string(scene_xml(0.03, 0.1, 0.5, np.eye(3)))
+    assert m.nbody == 5 and m.nu == 3 and m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+
+
+def test_known_coulomb_margin_holds_and_drops_below():
+    fractions = (0.5, 0.9, 1.1, 1.5)
+    out = validate_rows([antipodal(f) for f in fractions], SimOptions())
+    held = [o["held"] for o in out]
+    assert held == [True, True, False, False], [(f, o["slip_mm"]) for f, o in zip(fractions, out)]
+    for o in out[:2]:  # while held, the simulated normal force is the commanded one
+        assert np.allclose(o["sim_fz"], N, rtol=1e-3)
+        assert o["slip_mm"] < 0.5
+
+
+def test_planned_table_scaled_below_its_coulomb_bound_fails(tmp_path):
+    """A solved picking table holds with a margin and fails when its normals are scaled down."""
+    from jaxgrasp.cli import main
+    from jaxgrasp.validate import run_validate
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("""
+[fruit]
+radius = 0.04
+mass = 0.15
+friction = 0.6
+grasp_limit = 7.5
+manipulation_limit = 3.5
+[contacts]
+count = 3
+lat_deg = [-30.0, -30.0, -30.0]
+lon_deg = [0.0, 120.0, 240.0]
+[[stages]]
+name = "carry"
+wrench = [0, 0, 0, 0, 0, 0]
+include_gravity = true
+[solver]
+population = 40
+generations = 60
+select = "knee"
+""")
+    assert main(["solve", str(cfg), "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    ok = run_validate(tmp_path / "run", force_scale=1.25, log=lambda *a: None)
+    rows = list(csv.DictReader(open(tmp_path / "run" / "validation.csv")))
+    assert ok["held"] == 1 and rows[0]["held"] == "True"
+    assert ok["mean_abs_fz_error_N"] < 0.05
+    low = run_validate(tmp_path / "run", force_scale=0.3, log=lambda *a: None)
+    assert low["held"] == 0
