@@ -94,6 +94,11 @@ def _models(rows, opt):
     for r in rows:
         m = mujoco.MjModel.from_xml_string(scene_xml(r["radius"], r["mass"], r["friction"], r["normals"], opt))
         mxs.append(mjx.put_model(m, impl="jax"))
+    # MJX keeps geom_rbound_hfield as static (hashed) metadata, so models of different
+    # radii do not stack. It only culls height-field collisions (there are none here):
+    # give every model the elementwise maximum so that one compiled rollout serves all.
+    common = np.max([m._impl.geom_rbound_hfield for m in mxs], axis=0)
+    mxs = [m.replace(_impl=m._impl.replace(geom_rbound_hfield=common)) for m in mxs]
     return m, mxs
 
 
@@ -141,7 +146,10 @@ def validate_rows(rows, opt: SimOptions = SimOptions(), batch: int = 256, log=No
         mx = jax.tree.map(lambda *a: jnp.stack(a), *mxs)
         dx0 = mjx.make_data(mxs[0], impl="jax")
         dx = jax.tree.map(lambda a: jnp.broadcast_to(a, (len(pad),) + a.shape), dx0)
-        ctrl = jnp.asarray([np.asarray(r["fz"], float) * opt.force_scale for r in pad], jnp.float32)
+        # Normal forces below 0.1 mN are simulated as a resting finger (0): vmapped MJX steps
+        # produced NaN for such micro-newton controls (seen with 1e-6 N; 0 and 1e-3 N were fine).
+        fz = np.asarray([np.asarray(r["fz"], float) * opt.force_scale for r in pad])
+        ctrl = jnp.asarray(np.where(fz < 1e-4, 0.0, fz), jnp.float32)
         load = -jnp.asarray([np.asarray(r["wrench"], float) for r in pad], jnp.float32)
         qpos, normal = jax.block_until_ready(fn(mx, dx, ctrl, load))
         qpos, normal = np.asarray(qpos), np.asarray(normal)
@@ -152,8 +160,7 @@ def validate_rows(rows, opt: SimOptions = SimOptions(), batch: int = 256, log=No
             w = np.clip(np.abs(quat[:, 0]), 0, 1)
             rot = float(np.degrees(2 * np.arccos(w)).max())
             sim = normal[j, -tail:].mean(axis=0)
-            out.append(dict(held=bool(slip < opt.slip_tol_mm and rot < opt.rot_tol_deg
-                                      and np.all(np.isfinite(p))),
+            out.append(dict(held=bool(np.all(np.isfinite(p)) and slip < opt.slip_tol_mm and rot < opt.rot_tol_deg),
                             slip_mm=slip, rotation_deg=rot, sim_fz=sim, fz_error=sim - np.asarray(r["fz"]) * opt.force_scale,
                             peak_fz=float(normal[j].max())))
         if log:
@@ -225,8 +232,9 @@ def run_validate(run_dir, *, force_scale: float = 1.0, batch: int = 256, opt: Si
             row[f"fz_error_{j + 1}"] = math.nan if s is None else float(s["fz_error"][j])
         out.append(row)
     write_csv(run / "validation.csv", out)
-    err = np.array([[row[f"fz_error_{j + 1}"] for j in range(k)] for row in out if row["held"] != ""])
     held = [row for row in out if row["held"] is True]
+    # Planned vs simulated normal force over the rows that held (a dropped fruit has no contact force).
+    err = np.array([[row[f"fz_error_{j + 1}"] for j in range(k)] for row in held])
     summary = {"rows": len(table), "simulated": len(sims), "held": len(held),
                "mean_abs_fz_error_N": float(np.mean(np.abs(err))) if err.size else math.nan,
                "seconds": seconds, "steps": opt.steps, "force_scale": opt.force_scale,
@@ -237,8 +245,8 @@ def run_validate(run_dir, *, force_scale: float = 1.0, batch: int = 256, opt: Si
              f"{opt.force_scale:g}.", "",
              f"- held: {len(held)} of {len(sims)} simulated rows (slip < {opt.slip_tol_mm} mm, rotation < "
              f"{opt.rot_tol_deg}°)",
-             f"- mean |simulated − planned| normal force: {summary['mean_abs_fz_error_N']:.3g} N (seed 1 measured "
-             f"0.39 N between plan and its fingertip sensors)",
+             f"- mean |simulated − planned| normal force over the rows held: {summary['mean_abs_fz_error_N']:.3g} N "
+             f"(seed 1 measured 0.39 N between plan and its fingertip sensors)",
              f"- {summary['env_steps_per_second']:.3g} environment steps per second on "
              f"{jax.devices()[0].platform} ({seconds:.1f} s including compilation)", ""]
     _atomic_write(run / "validation.md", lambda tmp: tmp.write_text("\n".join(lines)))
