@@ -9,7 +9,6 @@ beside the exact one, and writes ``experiments/seed1_peach.md``.
 
 from __future__ import annotations
 
-import json
 import tomllib
 from pathlib import Path
 

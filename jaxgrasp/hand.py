@@ -369,7 +369,8 @@ def layout_effort_maps(hand: Hand, fingers, hand_pose, radius, lat, lon, **ik_kw
     (k, a), ik_error (k,), reachable (k,))`` with ``e = effort_map[i] @ f_i`` for a
     contact force in contact frame i.
     """
-    from .contact import contact_frame as _frame, contact_normal
+    from .contact import contact_frame as _frame
+    from .contact import contact_normal
     from .kinematics import inverse_transform
 
     idx = [hand.finger_index(f) for f in fingers]

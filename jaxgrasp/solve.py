@@ -36,8 +36,17 @@ import numpy as np
 from . import __version__, ade, nsga2
 from .certificate import certify, relative_gap
 from .config import Config, ConfigError
-from .problem import Spec, Scenario, bounds, evaluate, evaluate_population, layout_grasp, make_scenario, prepare, \
-    scalar_fitness
+from .problem import (
+    Scenario,
+    Spec,
+    bounds,
+    evaluate,
+    evaluate_population,
+    layout_grasp,
+    make_scenario,
+    prepare,
+    scalar_fitness,
+)
 from .refine import refine as refine_one
 
 FEASIBILITY_TOL = 1e-6  # N: a constraint counts as satisfied when g <= this
@@ -91,7 +100,7 @@ def check_stage_holdable(cfg_fruit, k: int, stage_name: str, wrench) -> None:
 
 def build_scenarios(cfg: Config):
     """Batch of scenarios (one per stage, leading axis S) and the problem's Spec."""
-    from .hand import load_hand, layout_effort_maps
+    from .hand import layout_effort_maps, load_hand
 
     fr, ct = cfg.fruit, cfg.contacts
     k = ct.count

@@ -37,8 +37,17 @@ import numpy as np
 from . import __version__
 from .config import Config, ConfigError, _num
 from .problem import Scenario, Spec
-from .solve import (BatchResult, Settings, _atomic_write, batch_solver, classify, device_info, force_table,
-                    scenario_keys, write_csv)
+from .solve import (
+    BatchResult,
+    Settings,
+    _atomic_write,
+    batch_solver,
+    classify,
+    device_info,
+    force_table,
+    scenario_keys,
+    write_csv,
+)
 
 FRUIT_KEYS = ("radius", "mass", "friction", "grasp_limit", "manipulation_limit", "min_normal")
 GRID_KEYS = FRUIT_KEYS + ("wrench_scale", "lat_offset_deg", "lon_offset_deg")

@@ -6,7 +6,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from jaxgrasp_hand import protocol as P
 from jaxgrasp_hand.driver import RH56, CommError, GraspError
 from jaxgrasp_hand.emulator import EmulatedHand, Faults

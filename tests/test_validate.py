@@ -3,7 +3,6 @@
 import csv
 
 import numpy as np
-import pytest
 
 from jaxgrasp.validate import SimOptions, scene_xml, validate_rows
 
