@@ -51,7 +51,8 @@ from .solve import (
 
 FRUIT_KEYS = ("radius", "mass", "friction", "grasp_limit", "manipulation_limit", "min_normal")
 GRID_KEYS = FRUIT_KEYS + ("wrench_scale", "lat_offset_deg", "lon_offset_deg")
-SWEEP_KEYS = set(GRID_KEYS) | {"mode", "samples", "chunk", "seed", "density"}
+SWEEP_KEYS = set(GRID_KEYS) | {"mode", "samples", "chunk", "seed", "density", "confirm_large"}
+MAX_ROWS = 10**6  # more rows than this need [sweep] confirm_large = true
 RANGES = {"radius": (0, 1.0, True), "mass": (0, None, True), "friction": (0, 10.0, True),
           "grasp_limit": (0, None, True), "manipulation_limit": (0, None, True), "min_normal": (0, None, False),
           "wrench_scale": (None, None, False), "lat_offset_deg": (-90, 90, False), "lon_offset_deg": (-360, 360, False)}
@@ -68,6 +69,8 @@ def _values(key, spec):
         n = _num("sweep", f"{key}.num", spec["num"], lo=1, hi=10**7, integer=True)
         a = _num("sweep", f"{key}.start", spec["start"], **kw)
         b = _num("sweep", f"{key}.stop", spec["stop"], **kw)
+        if a > b:
+            raise ConfigError(f"[sweep] {key}: start = {a} must be <= stop = {b}")
         return list(np.linspace(a, b, n))
     raise ConfigError(f"[sweep] {key} = {spec!r}: a grid value is a list or {{start, stop, num}}")
 
@@ -84,11 +87,21 @@ def expand(cfg: Config) -> list[dict]:
         raise ConfigError("[sweep] lat_offset_deg/lon_offset_deg: need a fixed layout (contacts.search = false)")
     mode = sw.get("mode", "grid")
     keys = [k for k in GRID_KEYS if k in sw]
+    confirm = sw.get("confirm_large", False)
+    if not isinstance(confirm, bool):
+        raise ConfigError(f"[sweep] confirm_large = {confirm!r}: must be true or false")
     if mode == "grid":
         grids = [_values(k, sw[k]) for k in keys]
+        rows = math.prod(len(g) for g in grids) * len(cfg.stages)
+        if rows > MAX_ROWS and not confirm:
+            raise ConfigError(f"[sweep] the grid has {rows:,} rows (scenarios × stages), above {MAX_ROWS:,}: "
+                              f"set confirm_large = true to run it")
         combos = [dict(zip(keys, c)) for c in itertools.product(*grids)] if keys else [{}]
     elif mode == "random":
-        n = _num("sweep", "samples", sw.get("samples", 0), lo=1, hi=10**7, integer=True)
+        n = _num("sweep", "samples", sw.get("samples", 0), lo=1, hi=10**9, integer=True)
+        if n * len(cfg.stages) > MAX_ROWS and not confirm:
+            raise ConfigError(f"[sweep] samples = {n:,} gives {n * len(cfg.stages):,} rows, above {MAX_ROWS:,}: "
+                              f"set confirm_large = true to run it")
         rng = np.random.default_rng(_num("sweep", "seed", sw.get("seed", cfg.solver.seed), lo=0, integer=True))
         cols = {}
         for k in keys:
@@ -257,8 +270,14 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
     else:
         if resume and ck_dir.exists():
             raise ConfigError(f"--resume: {out} has checkpoints but no manifest.json; cannot verify them")
-        out.mkdir(parents=True, exist_ok=True)
-        ck_dir.mkdir(exist_ok=True)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            ck_dir.mkdir(exist_ok=True)
+            probe = out / ".write_test"
+            probe.write_text("")
+            probe.unlink()
+        except OSError as e:
+            raise ConfigError(f"--out {str(out)!r}: cannot write there ({e.strerror})") from None
         _atomic_write(man_path, lambda tmp: tmp.write_text(json.dumps(manifest, indent=1)))
     num_chunks = math.ceil(n / chunk)
     done = _done_chunks(ck_dir)

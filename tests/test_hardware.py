@@ -1,6 +1,7 @@
 """The RH56 driver against the emulated hand on a pseudo-terminal (NumPy + pyserial only)."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -197,3 +198,55 @@ def test_cli_dry_run_from_a_table(tmp_path):
 def test_driver_does_not_import_jax():
     code = "import sys, jaxgrasp_hand.driver, jaxgrasp_hand.emulator, jaxgrasp_hand.cli; print('jax' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip() == "False"
+
+
+# ------------------------------------------------------------------ properties (hypothesis)
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+finite_or_not = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**6, 10**6))
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(forces=st.dictionaries(st.sampled_from(P.CHANNELS), finite_or_not, min_size=1, max_size=6),
+       slope=st.floats(1e-4, 0.05), offset=st.floats(-2.0, 2.0), lo=st.integers(0, 999), span=st.integers(1, 1000),
+       grasp_limit=st.floats(0.01, 100.0), ceiling=st.floats(0.01, 100.0))
+def test_no_input_makes_the_driver_send_force_above_limits(forces, slope, offset, lo, span, grasp_limit, ceiling):
+    hi = min(1000, lo + span)
+    cal = Calibration.from_dict({"channels": {c: {"newton_per_unit": slope, "offset_N": offset, "min_units": lo,
+                                                  "max_units": hi} for c in P.CHANNELS}})
+    hand = RH56(dry_run=True, out=open(os.devnull, "w"))
+    try:
+        hand.grasp(forces, cal, grasp_limit, hard_ceiling_n=ceiling)
+    except (SafetyError, ValueError):
+        assert hand.sent == []  # refused before anything was sent
+        return
+    force_frames = [f for f in hand.sent if f[5:7] == P.FORCE_SET.to_bytes(2, "little")]
+    assert len(force_frames) == 1
+    units = P.unpack_int16(force_frames[0][7:-1])
+    limit_n = min(grasp_limit, ceiling, 10.0)
+    for i, ch in enumerate(P.CHANNELS):
+        if ch in forces:
+            assert lo <= units[i] <= hi
+            # the newton value commanded (through the calibration) never exceeds any limit, to rounding
+            assert slope * units[i] + offset <= limit_n + slope / 2 + 1e-9
+        else:
+            assert units[i] == 0  # channels outside the grasp cannot squeeze, and are not closed
+    angle = [f for f in hand.sent if f[5:7] == P.ANGLE_SET.to_bytes(2, "little")][0]
+    targets = P.unpack_int16(angle[7:-1])
+    assert all((targets[i] == -1) == (ch not in forces) for i, ch in enumerate(P.CHANNELS))
+
+
+@settings(max_examples=500, deadline=None)
+@given(stream=st.binary(max_size=400))
+def test_parser_never_crashes_with_foreign_exceptions(stream):
+    data = bytearray(stream)
+    reader = P.FrameReader(lambda n: bytes([data.pop(0)]) if data else b"")
+    for _ in range(50):
+        try:
+            reader.next_frame()
+        except P.ReplyTimeout:
+            break
+        except P.ProtocolError:
+            continue

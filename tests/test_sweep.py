@@ -66,10 +66,35 @@ def test_grid_and_random_expansion():
     (lambda t: t.replace("friction = [0.41, 0.61]", "friction = [0.41, -0.61]"), "must be > 0"),
     (lambda t: t.replace("num = 4", "num = 0"), "must be >= 1"),
     (lambda t: t.replace("friction = [0.41, 0.61]", "friction = 0.4"), "a grid value is a list"),
+    (lambda t: t.replace("friction = [0.41, 0.61]", "friction = []"), "empty list"),
+    (lambda t: t.replace("start = 0.026, stop = 0.08", "start = 0.08, stop = 0.026"), "start = 0.08 must be <= stop"),
+    (lambda t: t.replace("num = 4", "num = 1000000"), "above 1,000,000: set confirm_large"),
 ])
 def test_bad_sweep_sections(edit, msg):
     with pytest.raises(ConfigError, match=msg.replace("[", r"\[").replace("]", r"\]")):
         expand(parse(edit(CONFIG.replace("CHUNK", "4"))))
+
+
+def test_unwritable_output_directory(tmp_path):
+    import os
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(CONFIG.replace("CHUNK", "4"))
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    (locked / "keep.txt").write_text("old results")
+    os.chmod(locked, 0o500)
+    try:
+        if os.access(locked, os.W_OK):  # running as root: permissions do not bind, use a file as the parent
+            target = tmp_path / "afile" / "out"
+            (tmp_path / "afile").write_text("")
+        else:
+            target = locked / "out"
+        r = run([str(cfg), "--out", str(target)])
+        assert r.returncode == 2 and "--out" in r.stderr and "Traceback" not in r.stderr
+    finally:
+        os.chmod(locked, 0o700)
+    assert (locked / "keep.txt").read_text() == "old results"
 
 
 def run(args, **kw):

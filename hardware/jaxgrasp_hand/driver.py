@@ -16,6 +16,12 @@ import time
 from . import protocol as P
 from .safety import HARD_CEILING_N, Calibration, SafetyError, check_forces
 
+try:  # pyserial on POSIX lets termios errors through (e.g. a pty whose other end closed)
+    from termios import error as _TermiosError
+except ImportError:  # pragma: no cover - Windows
+    class _TermiosError(Exception):
+        pass
+
 
 class CommError(Exception):
     """The hand did not answer correctly within the retries."""
@@ -68,7 +74,7 @@ class RH56:
 
         try:
             return self._serial.read(n)
-        except (serial.SerialException, OSError) as e:
+        except (serial.SerialException, OSError, _TermiosError) as e:
             raise CommError(f"serial port failed: {e}") from None
 
     def _transact(self, request: bytes, check):
@@ -84,7 +90,7 @@ class RH56:
                 self._serial.reset_input_buffer()
                 self._serial.write(request)
                 self._serial.flush()
-            except (serial.SerialException, OSError) as e:
+            except (serial.SerialException, OSError, _TermiosError) as e:
                 raise CommError(f"serial port failed: {e}") from None
             try:
                 return check(self._reader.next_frame())
@@ -157,7 +163,7 @@ class RH56:
                              hard_ceiling_n: float = HARD_CEILING_N):
         """Set FORCE_SET from newtons per channel, through every interlock."""
         units = check_forces(forces_n, calibration, grasp_limit_n, hard_ceiling_n)
-        current = [1000] * 6 if self.dry_run else (self.read_int16(P.FORCE_SET) or [1000] * 6)
+        current = [0] * 6 if self.dry_run else (self.read_int16(P.FORCE_SET) or [0] * 6)
         for ch, u in units.items():
             current[P.CHANNELS.index(ch)] = u
         self._set_force_units(current)
@@ -186,7 +192,8 @@ class RH56:
         units = check_forces(forces_n, calibration, grasp_limit_n, hard_ceiling_n)
         idx = [P.CHANNELS.index(ch) for ch in units]
         speeds = [speed if i in idx else 0 for i in range(6)]
-        thresholds = [units[P.CHANNELS[i]] if i in idx else 1000 for i in range(6)]
+        # Channels outside the grasp get threshold 0: whatever they do, they cannot squeeze.
+        thresholds = [units[P.CHANNELS[i]] if i in idx else 0 for i in range(6)]
         targets = [close_to if i in idx else -1 for i in range(6)]
         try:
             self.set_speed(speeds)
