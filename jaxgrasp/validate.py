@@ -208,10 +208,19 @@ def run_validate(run_dir, *, force_scale: float = 1.0, batch: int = 256, opt: Si
         raise ConfigError(f"validate: {str(path)!r} not found; run `jaxgrasp solve` or `jaxgrasp sweep` first")
     if not (math.isfinite(force_scale) and force_scale > 0):
         raise ConfigError(f"validate: --force-scale {force_scale}: must be > 0")
-    table = list(csv.DictReader(open(path, newline="")))
+    with open(path, newline="") as fh:
+        table = list(csv.DictReader(fh))
+    if not table:
+        raise ConfigError(f"validate: {str(path)!r} has no rows")
     k = sum(1 for c in table[0] if c.startswith("fz_"))
+    need = ["scenario", "stage", "radius", "mass", "friction", "status"] + [
+        f"{c}_{i}" for i in range(1, k + 1) for c in ("lat_deg", "lon_deg", "fz", "Fx", "Fy", "Fz")]
+    missing = [c for c in need if c not in table[0]]
+    if k < 2 or missing:
+        raise ConfigError(f"validate: {str(path)!r} lacks columns {missing or ['fz_1', 'fz_2']}: not a forces.csv")
     opt = opt or SimOptions(force_scale=force_scale)
-    feas = [i for i, r in enumerate(table) if r["status"] == "feasible"]
+    errors = {i: row_error(r, k, opt) for i, r in enumerate(table)}
+    feas = [i for i, r in enumerate(table) if r["status"] == "feasible" and not errors[i]]
     log(f"jaxgrasp validate: {len(feas)} feasible rows of {len(table)}, {k} fingers, {opt.steps} steps of "
         f"{opt.timestep * 1e3:g} ms, normals × {opt.force_scale:g}")
     t0 = time.perf_counter()
@@ -221,6 +230,7 @@ def run_validate(run_dir, *, force_scale: float = 1.0, batch: int = 256, opt: Si
     out = []
     for i, r in enumerate(table):
         row = {c: r[c] for c in ("scenario", "stage", "radius", "mass", "friction", "status")}
+        row["error"] = errors[i]
         s = by_row.get(i)
         row["held"] = "" if s is None else s["held"]
         row["slip_mm"] = math.nan if s is None else s["slip_mm"]
@@ -254,6 +264,31 @@ def run_validate(run_dir, *, force_scale: float = 1.0, batch: int = 256, opt: Si
     _plot(run / "validation.png", out, k)
     log("\n".join(lines[3:6]))
     return summary
+
+
+def row_error(r, k, opt: SimOptions) -> str:
+    """Why a forces.csv row cannot be simulated ("" when it can)."""
+    try:
+        vals = {c: float(r[c]) for c in ("radius", "mass", "friction")}
+        for i in range(1, k + 1):
+            for c in ("lat_deg", "lon_deg", "fz", "Fx", "Fy", "Fz"):
+                vals[f"{c}_{i}"] = float(r[f"{c}_{i}"])
+    except (TypeError, ValueError) as e:
+        return f"not a number: {e}"
+    bad = [c for c, v in vals.items() if not math.isfinite(v)]
+    if bad:
+        return f"non-finite {', '.join(bad)}"
+    if vals["radius"] <= 0 or vals["mass"] <= 0 or vals["friction"] <= 0:
+        return "radius, mass and friction must be > 0"
+    lat = np.radians([vals[f"lat_deg_{i}"] for i in range(1, k + 1)])
+    lon = np.radians([vals[f"lon_deg_{i}"] for i in range(1, k + 1)])
+    n = np.stack([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)], 1)
+    tips = (vals["radius"] + opt.pad_radius) * n
+    for i in range(k):
+        for j in range(i):
+            if np.linalg.norm(tips[i] - tips[j]) < 2 * opt.pad_radius:
+                return f"fingertips {j + 1} and {i + 1} overlap (pad radius {opt.pad_radius} m)"
+    return ""
 
 
 def _plot(path, out, k):

@@ -3,6 +3,7 @@
 import csv
 
 import numpy as np
+import pytest
 
 from jaxgrasp.validate import SimOptions, scene_xml, validate_rows
 
@@ -69,3 +70,34 @@ select = "knee"
     assert ok["mean_abs_fz_error_N"] < 0.05
     low = run_validate(tmp_path / "run", force_scale=0.3, log=lambda *a: None)
     assert low["held"] == 0
+
+
+def test_malformed_rows_get_per_row_errors_and_the_rest_is_simulated(tmp_path):
+    from jaxgrasp.config import ConfigError
+    from jaxgrasp.validate import run_validate
+
+    cols = ["scenario", "stage", "radius", "mass", "friction", "status"] + [
+        f"{c}_{i}" for i in (1, 2) for c in ("lat_deg", "lon_deg", "fz", "Fx", "Fy", "Fz")]
+
+    def row(**kw):
+        r = dict(scenario=0, stage="s", radius=0.03, mass=0.1, friction=0.5, status="feasible", lat_deg_1=0,
+                 lon_deg_1=0, fz_1=2.0, Fx_1=-2.0, Fy_1=0, Fz_1=0.25, lat_deg_2=0, lon_deg_2=180, fz_2=2.0, Fx_2=2.0,
+                 Fy_2=0, Fz_2=0.25)
+        r.update(kw)
+        return r
+
+    rows = [row(), row(fz_2="nan"), row(lon_deg_2=5.0), row()]
+    d = tmp_path / "run"
+    d.mkdir()
+    with open(d / "forces.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=cols)
+        w.writeheader()
+        w.writerows(rows)
+    s = run_validate(d, log=lambda *a: None)
+    out = list(csv.DictReader(open(d / "validation.csv")))
+    assert [r["error"] != "" for r in out] == [False, True, True, False]
+    assert "fz_2" in out[1]["error"] and "overlap" in out[2]["error"]
+    assert s["simulated"] == 2 and s["held"] == 2
+    (d / "forces.csv").write_text("scenario,stage\n0,s\n")
+    with pytest.raises(ConfigError, match="lacks columns"):
+        run_validate(d, log=lambda *a: None)
