@@ -66,8 +66,9 @@ class Settings:
 
     @classmethod
     def from_config(cls, cfg: Config) -> "Settings":
-        s = cfg.solver
-        return cls(s.algorithm, s.population, s.generations, s.crossover_prob, s.mutation_prob, s.select, s.refine)
+        # The compile-relevant subset of [solver], by field name (seed, formulation and
+        # certificate act outside the compiled run).
+        return cls(**{name: getattr(cfg.solver, name) for name in cls.__dataclass_fields__})
 
 
 def _rpy_matrix(rpy):
