@@ -24,6 +24,14 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--resume", action="store_true", help="continue an interrupted sweep in --out")
     w.add_argument("--chunk", type=int, default=None, help="rows per compiled call (default: [sweep] chunk, or by device)")
     w.add_argument("--no-certificate", action="store_true", help="skip the SOCP certificate")
+    w.add_argument("--devices", default=None, help="split each chunk over 'all' or N local devices (default 1)")
+    w.add_argument("--merge", action="store_true",
+                   help="write the tables of a multi-process sweep from its checkpoints (one process, no solving)")
+    w.add_argument("--coordinator", help="HOST:PORT of process 0, for a multi-process sweep (jax.distributed)")
+    w.add_argument("--num-processes", type=int, help="number of processes of a multi-process sweep")
+    w.add_argument("--process-id", type=int, help="this process's id, 0 … num-processes − 1")
+    w.add_argument("--distributed", action="store_true",
+                   help="initialise jax.distributed from the cluster launcher's environment (SLURM)")
     w.add_argument("--quiet", action="store_true")
     v = sub.add_parser("validate", help="simulate every feasible row of a solve/sweep output in MuJoCo MJX")
     v.add_argument("run_dir")
@@ -52,9 +60,11 @@ def main(argv=None) -> int:
             run_solve(cfg, args.out, certificate=False if args.no_certificate else None, log=log)
         elif args.command == "sweep":
             cfg = load_config(args.config)
+            from .distributed import initialize
             from .sweep import run_sweep
 
-            run_sweep(cfg, args.out, resume=args.resume, chunk=args.chunk,
+            initialize(args.coordinator, args.num_processes, args.process_id, args.distributed)
+            run_sweep(cfg, args.out, resume=args.resume, chunk=args.chunk, devices=args.devices, merge=args.merge,
                       certificate=False if args.no_certificate else None, log=log)
         elif args.command == "validate":
             from .validate import run_validate

@@ -206,23 +206,33 @@ def _save_chunk(ck_dir: Path, c: int, res: BatchResult, rows):
 
     info = ck_dir / f"chunk_{c:06d}.json"
     _atomic_write(info, lambda tmp: tmp.write_text(json.dumps(rows)))
-    arrays = {k: np.asarray(v) for k, v in res._asdict().items() if k != "evaluation"}
-    arrays.update({f"evaluation_{k}": np.asarray(v) for k, v in res.evaluation._asdict().items()})
+    arrays = _arrays(res)
     path = (ck_dir / f"chunk_{c:06d}").resolve()
     ckpt = ocp.StandardCheckpointer()
     ckpt.save(path, arrays)
     ckpt.wait_until_finished()
 
 
-def _load_chunk(ck_dir: Path, c: int):
+def _load_chunk(ck_dir: Path, c: int, rounds: dict | None = None):
     import orbax.checkpoint as ocp
 
     from .problem import Evaluation
 
     path = (ck_dir / f"chunk_{c:06d}").resolve()
     try:
-        arrays = ocp.StandardCheckpointer().restore(path)
-        rows = json.loads((ck_dir / f"chunk_{c:06d}.json").read_text())
+        info = json.loads((ck_dir / f"chunk_{c:06d}.json").read_text())
+        if isinstance(info, dict):  # saved by a multi-process run: one slot of a round checkpoint
+            from .distributed import load_round
+
+            path = (ck_dir / info["round"]).resolve()
+            rounds = {} if rounds is None else rounds
+            if info["round"] not in rounds:
+                rounds[info["round"]] = load_round(path)
+            arrays = {k: v[info["slot"]][: len(info["rows"])] for k, v in rounds[info["round"]].items()}
+            rows = info["rows"]
+        else:
+            arrays = ocp.StandardCheckpointer().restore(path)
+            rows = info
     except Exception as e:  # orbax raises many types for damaged files
         raise ConfigError(f"checkpoint {path} is corrupt or incomplete ({type(e).__name__}: {str(e)[:200]}); "
                           f"delete that directory and rerun with --resume to recompute it") from None
@@ -233,14 +243,35 @@ def _load_chunk(ck_dir: Path, c: int):
 
 def _done_chunks(ck_dir: Path):
     done = set()
-    for p in ck_dir.glob("chunk_*"):
-        if p.is_dir() and "tmp" not in p.name and (ck_dir / f"{p.name}.json").exists():
-            done.add(int(p.name.split("_")[1]))
+    for p in ck_dir.glob("chunk_*.json"):
+        name = p.name[: -len(".json")]
+        try:
+            info = json.loads(p.read_text())
+        except (OSError, ValueError):
+            continue  # a sidecar cut short: the chunk is redone
+        target = ck_dir / (info["round"] if isinstance(info, dict) else name)
+        if target.is_dir():
+            done.add(int(name.split("_")[1]))
     return done
 
 
+def _arrays(res: BatchResult) -> dict:
+    arrays = {k: np.asarray(v) for k, v in res._asdict().items() if k != "evaluation"}
+    arrays.update({f"evaluation_{k}": np.asarray(v) for k, v in res.evaluation._asdict().items()})
+    return arrays
+
+
 def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None = None, certificate=None,
-              log=print) -> dict:
+              devices=None, merge: bool = False, log=print) -> dict | None:
+    """Solve every row of the sweep in checkpointed chunks and write the tables.
+
+    ``devices``: None/1, N or "all" local devices per chunk. Under ``jax.distributed``
+    (``jax.process_count() > 1``) the chunks are shared out and saved per round; the
+    tables are then written by ``merge=True`` in one process (returns None before that).
+    ``merge`` computes nothing: it checks that every chunk is present and assembles.
+    """
+    from . import distributed
+
     out = Path(out_dir)
     t_start = time.perf_counter()
     combos = expand(cfg)
@@ -254,12 +285,18 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
         raise ConfigError(f"[sweep] chunk = {chunk}: must be >= 1")
     seed = int(sw.get("seed", cfg.solver.seed))
     cert_on = cfg.solver.certificate if certificate is None else certificate
+    devs = distributed.local_devices(devices)
+    nproc, pid = jax.process_count(), jax.process_index()
+    if merge and nproc > 1:
+        raise ConfigError("--merge: run it as one process (without --coordinator/--distributed)")
     manifest = _manifest(cfg, n, chunk, settings, spec) | {"seed": seed, "certificate": cert_on}
     ck_dir = out / "checkpoints"
     man_path = out / "manifest.json"
-    if man_path.exists():
+    existed = man_path.exists()
+    _sync(nproc, "jaxgrasp_sweep_manifest_read")
+    if existed:
         old = json.loads(man_path.read_text())
-        if not resume:
+        if not (resume or merge):
             raise ConfigError(f"{out} already holds a sweep (manifest.json); pass --resume to continue it, "
                               f"or choose another --out")
         changed = [k for k in manifest if k != "chunk" and old.get(k) != manifest[k]]
@@ -268,59 +305,122 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
                               f"results (use a new --out)")
         chunk = old["chunk"]  # the chunking of the interrupted run decides the file names
     else:
+        if merge:
+            raise ConfigError(f"--merge: {out} holds no sweep (no manifest.json)")
         if resume and ck_dir.exists():
             raise ConfigError(f"--resume: {out} has checkpoints but no manifest.json; cannot verify them")
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-            ck_dir.mkdir(exist_ok=True)
-            probe = out / ".write_test"
-            probe.write_text("")
-            probe.unlink()
-        except OSError as e:
-            raise ConfigError(f"--out {str(out)!r}: cannot write there ({e.strerror})") from None
-        _atomic_write(man_path, lambda tmp: tmp.write_text(json.dumps(manifest, indent=1)))
+        if pid == 0:
+            try:
+                out.mkdir(parents=True, exist_ok=True)
+                ck_dir.mkdir(exist_ok=True)
+                probe = out / ".write_test"
+                probe.write_text("")
+                probe.unlink()
+            except OSError as e:
+                raise ConfigError(f"--out {str(out)!r}: cannot write there ({e.strerror})") from None
+            _atomic_write(man_path, lambda tmp: tmp.write_text(json.dumps(manifest, indent=1)))
     num_chunks = math.ceil(n / chunk)
-    done = _done_chunks(ck_dir)
-    # orbax's unfinished temporary directories from a killed run: remove, they are recomputed.
-    for p in ck_dir.glob("*tmp*"):
-        shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+    done = _done_chunks(ck_dir) if ck_dir.exists() else set()
+    if merge:
+        missing = [c for c in range(num_chunks) if c not in done]
+        if missing:
+            shown = ", ".join(str(c) for c in missing[:20]) + (" …" if len(missing) > 20 else "")
+            raise ConfigError(f"--merge: {len(missing)} of {num_chunks} chunks are missing ({shown}); rerun the "
+                              f"sweep with --resume to compute them")
+    elif pid == 0:
+        # orbax's unfinished temporary directories from a killed run: remove, they are recomputed.
+        for p in ck_dir.glob("*tmp*"):
+            shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+    _sync(nproc, "jaxgrasp_sweep_start")
+    todo = [] if merge else [c for c in range(num_chunks) if c not in done]
+    where = f"{len(devs)} {devs[0].platform} device(s)" + (f", process {pid} of {nproc}" if nproc > 1 else "")
     log(f"jaxgrasp sweep: {len(combos)} scenarios × {S} stages = {n} rows in {num_chunks} chunks of {chunk}; "
-        f"{settings.algorithm} {settings.population} × {settings.generations} on {jax.devices()[0].platform}"
-        + (f"; resuming with {len(done)} chunks done" if done else ""))
-    fn = batch_solver(spec, settings)
-    t_solve = 0.0
-    t_cert = 0.0
-    todo = [c for c in range(num_chunks) if c not in done]
-    rows_done = sum(min(chunk, n - c * chunk) for c in done)
-    t0 = time.perf_counter()
-    for m, c in enumerate(todo):
+        f"{settings.algorithm} {settings.population} × {settings.generations} on {where}"
+        + (f"; resuming with {len(done)} chunks done" if done and not merge else "")
+        + ("; merging" if merge else ""))
+    fn = distributed.runner(batch_solver(spec, settings), devs)
+    t_solve = t_cert = 0.0
+    rows_before = sum(min(chunk, n - c * chunk) for c in done)
+
+    def solve_chunk(c):
+        nonlocal t_solve, t_cert
         lo, hi = c * chunk, min(n, (c + 1) * chunk)
-        idx = np.arange(lo, lo + chunk)
-        idx = np.minimum(idx, hi - 1)  # pad the last chunk with its last row (same shapes, one compilation)
+        idx = np.minimum(np.arange(lo, lo + chunk), hi - 1)  # pad the last chunk: same shapes, one compilation
         part = jax.tree.map(lambda a: jnp.asarray(a[idx]), scenarios)
         ts = time.perf_counter()
-        res = jax.block_until_ready(fn(scenario_keys(seed, idx), part))
+        res = jax.tree.map(np.asarray, jax.block_until_ready(fn(scenario_keys(seed, idx), part)))
         t_solve += time.perf_counter() - ts
-        res = jax.tree.map(lambda a: np.asarray(a)[: hi - lo], res)
-        part_np = jax.tree.map(lambda a: np.asarray(a)[: hi - lo], part)
         tc = time.perf_counter()
-        rows = classify(res, part_np, spec, cert_on)
+        rows = classify(jax.tree.map(lambda a: a[: hi - lo], res), jax.tree.map(lambda a: np.asarray(a)[: hi - lo],
+                                                                               part), spec, cert_on)
         t_cert += time.perf_counter() - tc
-        _save_chunk(ck_dir, c, res, rows)
-        rows_done += hi - lo
-        rate = (rows_done - sum(min(chunk, n - d * chunk) for d in done)) / (time.perf_counter() - t0)
-        eta = (n - rows_done) / rate if rate > 0 else float("inf")
-        log(f"  chunk {c + 1}/{num_chunks}: {rows_done}/{n} rows, {rate:.2f} rows/s, ETA {_fmt(eta)}")
+        return res, rows, hi - lo
+
+    t0 = time.perf_counter()
+    rows_new = 0
+
+    def progress(label):
+        rate = rows_new / (time.perf_counter() - t0)
+        left = n - rows_before - rows_new * (nproc if nproc > 1 else 1)
+        eta = max(left, 0) / (rate * nproc) if rate > 0 else float("inf")
+        log(f"  {label}: {rows_before + rows_new * nproc}/{n} rows, {rate:.2f} rows/s"
+            + (" in this process" if nproc > 1 else "") + f", ETA {_fmt(eta)}")
+
+    if nproc == 1:
+        for c in todo:
+            res, rows, k = solve_chunk(c)
+            _save_chunk(ck_dir, c, jax.tree.map(lambda a: a[:k], res), rows)
+            rows_new += k
+            progress(f"chunk {c + 1}/{num_chunks}")
+    else:
+        from jax.experimental import multihost_utils
+
+        token = int(multihost_utils.broadcast_one_to_all(np.int32(np.random.default_rng().integers(2**31 - 1))))
+        shapes = None
+        rounds = math.ceil(len(todo) / nproc)
+        for r in range(rounds):
+            mine = todo[r * nproc: (r + 1) * nproc]
+            c = mine[pid] if pid < len(mine) else None
+            if c is not None:
+                res, rows, k = solve_chunk(c)
+                arrays = _arrays(res)
+                shapes = {key: (v.shape, v.dtype) for key, v in arrays.items()}
+            else:  # no chunk left for this process in the last round: an empty slot of the same shapes
+                if shapes is None:
+                    part = jax.tree.map(lambda a: jnp.asarray(a[:chunk]), scenarios)
+                    sds = jax.eval_shape(fn, scenario_keys(seed, np.arange(chunk)), part)
+                    shapes = {key: (v.shape, v.dtype) for key, v in _arrays(jax.tree.map(
+                        lambda s: np.zeros(s.shape, s.dtype), sds)).items()}
+                arrays = {key: np.zeros(*sv) for key, sv in shapes.items()}
+            name = f"round_{mine[0]:06d}_{token:010d}"
+            distributed.save_round((ck_dir / name).resolve(), arrays)
+            if c is not None:  # the round is committed: now this chunk counts as done
+                _atomic_write(ck_dir / f"chunk_{c:06d}.json",
+                              lambda tmp: tmp.write_text(json.dumps({"round": name, "slot": pid, "rows": rows})))
+                rows_new += k
+            progress(f"round {r + 1}/{rounds}")
+        _sync(nproc, "jaxgrasp_sweep_end")
+        log(f"  process {pid}: {sum(1 for r in range(rounds) if pid < len(todo[r * nproc:(r + 1) * nproc]))} chunks "
+            f"saved in {out}/checkpoints; write the tables with: jaxgrasp sweep CONFIG --out {out} --merge")
+        return None
     summary = _assemble(cfg, out, ck_dir, scenarios, spec, combos, num_chunks, chunk, n)
     summary["seconds"] = {"solve_this_run": t_solve, "certificate_this_run": t_cert,
                           "total_this_run": time.perf_counter() - t_start}
-    summary["rows_per_second_this_run"] = (len(todo) and sum(min(chunk, n - c * chunk) for c in todo) / max(t_solve, 1e-9))
-    summary["device"] = device_info()
-    summary["resumed"] = bool(done)
+    summary["rows_per_second_this_run"] = rows_new / max(t_solve, 1e-9) if rows_new else 0
+    summary["device"] = device_info() | {"devices_used": len(devs)}
+    summary["resumed"] = bool(done) and not merge
+    summary["merged"] = merge
     _atomic_write(out / "summary.json", lambda tmp: tmp.write_text(json.dumps(summary, indent=2, default=float)))
     log(f"  {summary['counts']}; wrote {out}/forces.csv, forces.parquet, fronts.npz, summary.json, plots "
         f"({_fmt(summary['seconds']['total_this_run'])})")
     return summary
+
+
+def _sync(nproc: int, name: str) -> None:
+    if nproc > 1:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices(name)
 
 
 def _fmt(s: float) -> str:
@@ -331,7 +431,8 @@ def _fmt(s: float) -> str:
 
 
 def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks, chunk, n) -> dict:
-    parts = [_load_chunk(ck_dir, c) for c in range(num_chunks)]
+    rounds: dict = {}
+    parts = [_load_chunk(ck_dir, c, rounds) for c in range(num_chunks)]
     res = jax.tree.map(lambda *a: np.concatenate(a), *[p[0] for p in parts])
     rows = [r for p in parts for r in p[1]]
     S = len(cfg.stages)

@@ -191,3 +191,73 @@ def test_corrupt_checkpoint_is_a_clear_error(reference, tmp_path):
     r = run([str(cfg), "--out", str(out), "--resume"])
     assert r.returncode == 2 and "corrupt" in r.stderr and "Traceback" not in r.stderr
     assert read(out) == before  # nothing already written is lost
+
+
+def _table(path):
+    return list(csv.DictReader(open(Path(path, "forces.csv"))))
+
+
+def test_four_simulated_devices_give_the_single_device_table(reference, tmp_path):
+    cfg, d = reference
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    r = run([str(cfg), "--out", str(tmp_path / "d4"), "--devices", "4"], env=env)
+    assert r.returncode == 0, r.stderr
+    assert "4 cpu device(s)" in r.stdout
+    import json
+
+    assert json.loads((tmp_path / "d4" / "summary.json").read_text())["device"]["devices_used"] == 4
+    ref, got = _table(d / "ref"), _table(tmp_path / "d4")
+    assert len(ref) == len(got)
+    for a, b in zip(ref, got):
+        assert {k: a[k] for k in ("scenario", "stage", "status", "reason")} == \
+               {k: b[k] for k in ("scenario", "stage", "status", "reason")}
+        for k in a:
+            try:
+                x, y = float(a[k]), float(b[k])
+            except ValueError:
+                continue
+            # Rows polished on devices 1–3 differ from the one-device run in float32's last digits
+            # (seen ≤ 1.2e-5 N on CPU); every other row is bit-identical. See docs/distributed.md.
+            assert x == y or abs(x - y) <= 1e-4 * max(1.0, abs(x)) or (x != x and y != y), (k, x, y)
+
+
+def test_two_processes_then_merge_identical_and_lost_chunks_redone(reference, tmp_path):
+    import socket
+
+    cfg, d = reference
+    out = tmp_path / "mp"
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        port = s.getsockname()[1]
+    common = [str(cfg), "--out", str(out), "--coordinator", f"localhost:{port}", "--num-processes", "2"]
+    cmd = [sys.executable, "-m", "jaxgrasp.cli", "sweep", *common]
+    p1 = subprocess.Popen(cmd + ["--process-id", "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    r0 = run([*common, "--process-id", "0"])
+    out1, err1 = p1.communicate(timeout=600)
+    assert r0.returncode == 0 and p1.returncode == 0, (r0.stderr[-2000:], err1[-2000:])
+    assert "--merge" in r0.stdout and not (out / "forces.csv").exists()
+    ck = out / "checkpoints"
+    assert len(list(ck.glob("round_*"))) == 2 and len(list(ck.glob("chunk_*.json"))) == 4
+    r = run([str(cfg), "--out", str(out), "--merge"])
+    assert r.returncode == 0, r.stderr
+    assert read(out) == read(d / "ref")  # bit for bit
+    # a process lost before it recorded its chunk: --merge names what is missing, --resume redoes it
+    (ck / "chunk_000003.json").unlink()
+    (out / "forces.csv").unlink()
+    r = run([str(cfg), "--out", str(out), "--merge"])
+    assert r.returncode == 2 and "1 of 4 chunks are missing (3)" in r.stderr and "--resume" in r.stderr
+    r = run([str(cfg), "--out", str(out), "--resume", "--quiet"])
+    assert r.returncode == 0, r.stderr
+    assert read(out) == read(d / "ref")
+
+
+@pytest.mark.parametrize("args, msg", [
+    (["--devices", "9"], "--devices 9: this process sees 1"),
+    (["--devices", "two"], "--devices 'two': allowed 'all'"),
+    (["--coordinator", "localhost:1"], "give all three"),
+    (["--coordinator", "localhost:1", "--num-processes", "2", "--process-id", "2"], "--process-id 2: allowed 0–1"),
+])
+def test_bad_distribution_flags(reference, tmp_path, args, msg):
+    cfg, _ = reference
+    r = run([str(cfg), "--out", str(tmp_path / "x"), *args])
+    assert r.returncode == 2 and msg in r.stderr and "Traceback" not in r.stderr, r.stderr
