@@ -76,8 +76,14 @@ def nsga2_section(out, batches, generations, deadline):
         scs = scenarios(b)
         keys = scenario_keys(0, np.arange(b))
         t = time.perf_counter()
-        jax.block_until_ready(fn(keys, scs))
+        res = jax.block_until_ready(fn(keys, scs))
         first = time.perf_counter() - t
+        if b == 1:
+            from benchmarks.nsga2_throughput import hypervolume
+
+            F = np.asarray(res.front_objectives[0])[np.asarray(res.front_mask[0])]
+            emit(out, {"section": "nsga2_quality", "min_psi": float(F[:, 0].min()), "front_points": len(F),
+                       "hv_ref_200": hypervolume(F, np.array([200.0, 0.0]))})
         reps = 3 if b <= 4096 else 1
         ts = []
         for r in range(reps):
