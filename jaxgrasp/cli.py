@@ -38,6 +38,11 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--force-scale", type=float, default=1.0, help="multiply the planned normal forces (margin)")
     v.add_argument("--batch", type=int, default=256, help="rows per vmapped MJX call")
     v.add_argument("--quiet", action="store_true")
+    t = sub.add_parser("trial", help="simulated field trials: optimised vs constant-force vs position control")
+    t.add_argument("config", help="a solve config with a fixed layout and an optional [trial] section")
+    t.add_argument("--out", required=True, help="output directory (trials.csv, trials.md, trials.json, trials.png)")
+    t.add_argument("--trials", type=int, default=None, help="number of peaches (default: [trial] trials, 200)")
+    t.add_argument("--quiet", action="store_true")
     e = sub.add_parser("export", help="turn a solve/sweep output into the hand driver's force table")
     e.add_argument("run_dir", help="a directory written by `jaxgrasp solve` or `jaxgrasp sweep`")
     e.add_argument("--out", required=True, help="force table JSON to write")
@@ -70,6 +75,11 @@ def main(argv=None) -> int:
             from .validate import run_validate
 
             run_validate(args.run_dir, force_scale=args.force_scale, batch=args.batch, log=log)
+        elif args.command == "trial":
+            cfg = load_config(args.config)
+            from .trial import run_trial
+
+            run_trial(cfg, args.out, trials=args.trials, log=log)
         elif args.command == "export":
             from .export import export_table
 

@@ -116,7 +116,7 @@ class Config:
         return hashlib.sha256(json.dumps(self.source, sort_keys=True).encode()).hexdigest()
 
 
-SECTIONS = {"fruit", "contacts", "stages", "objective", "solver", "hand", "sweep", "output"}
+SECTIONS = {"fruit", "contacts", "stages", "objective", "solver", "hand", "sweep", "trial", "output"}
 
 
 def parse_config(data: dict) -> Config:

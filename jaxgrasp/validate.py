@@ -55,13 +55,24 @@ class SimOptions:
         return int(round((self.settle_s + self.ramp_s + self.hold_s) / self.timestep))
 
 
-def scene_xml(radius: float, mass: float, friction: float, contact_normals, opt: SimOptions = SimOptions()) -> str:
-    """MJCF of one validation scene; ``contact_normals (k, 3)`` outward unit normals."""
+def scene_xml(radius: float, mass: float, friction: float, contact_normals, opt: SimOptions = SimOptions(),
+              centre=None) -> str:
+    """MJCF of one validation scene; ``contact_normals (k, 3)`` outward unit normals.
+
+    ``centre`` (m) puts the fruit off the origin that the fingers aim at (a placement
+    error): each fingertip still moves along its planned axis and starts touching the fruit.
+    """
     n = np.asarray(contact_normals, float)
+    c = np.zeros(3) if centre is None else np.asarray(centre, float)
     inertia = 0.4 * mass * radius**2
     tips = []
     for i, ni in enumerate(n):
-        pos = (radius + opt.pad_radius) * ni
+        # the point t·n on the planned axis at distance r + pad from the fruit's centre
+        b = float(ni @ c)
+        disc = b * b - float(c @ c) + (radius + opt.pad_radius) ** 2
+        if disc <= 0:
+            raise ValueError(f"finger {i + 1}'s axis misses the fruit (centre offset {np.linalg.norm(c) * 1e3:.1f} mm)")
+        pos = (b + math.sqrt(disc)) * ni
         axis = -ni
         tips.append(
             f'<body name="tip{i}" pos="{pos[0]:.9g} {pos[1]:.9g} {pos[2]:.9g}">'
@@ -76,7 +87,7 @@ def scene_xml(radius: float, mass: float, friction: float, contact_normals, opt:
   <default><geom condim="3" solref="{opt.solref[0]} {opt.solref[1]}"
            solimp="{opt.solimp[0]} {opt.solimp[1]} {opt.solimp[2]}"/></default>
   <worldbody>
-    <body name="fruit"><freejoint/>
+    <body name="fruit" pos="{c[0]:.9g} {c[1]:.9g} {c[2]:.9g}"><freejoint/>
       <geom type="sphere" size="{radius}" contype="1" conaffinity="2" friction="{friction} 0.0 0.0"/>
       <inertial pos="0 0 0" mass="{mass}" diaginertia="{inertia} {inertia} {inertia}"/>
     </body>
@@ -86,12 +97,13 @@ def scene_xml(radius: float, mass: float, friction: float, contact_normals, opt:
 </mujoco>"""
 
 
-def _models(rows, opt):
+def _models(rows, opt, models=None):
     import mujoco
     from mujoco import mjx
 
-    mxs = []
-    for r in rows:
+    mxs = list(models or [])
+    m = None
+    for r in rows or []:
         m = mujoco.MjModel.from_xml_string(scene_xml(r["radius"], r["mass"], r["friction"], r["normals"], opt))
         mxs.append(mjx.put_model(m, impl="jax"))
     # MJX keeps geom_rbound_hfield as static (hashed) metadata, so models of different

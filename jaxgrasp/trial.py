@@ -1,0 +1,367 @@
+"""``jaxgrasp trial CONFIG --out DIR``: seed 1's field trials (its Table 3), simulated in MJX.
+
+Each trial is one peach picked through every stage of the config, in one continuous
+rollout. Three grasp modes act on the same fruit:
+
+* ``optimised``: each stage's normal forces from jaxgrasp's plan for the fruit as the robot
+  believes it (radius and mass true, friction the nominal ``[fruit] friction``), times
+  ``margin`` (soft contacts need about 25 % over the Coulomb bound, SPEC §10), capped at the
+  grasp limit as the hand driver's interlock caps every command;
+* ``constant``: ``constant_force`` newtons on every finger in every stage (seed 1: 6 N);
+* ``position``: position control. Each finger is servoed 1 mm (``indentation_mm``) past its
+  contact point. The fruit's compliance is not in the simulator, whose contacts are stiff,
+  so it is the servo's stiffness, drawn per trial from ``stiffness_n_per_mm`` (an
+  assumption: the seeds give no peach stiffness). A finger then presses about k × 1 mm.
+
+The world is not the plan:
+
+* the peach's true friction is the nominal one times ``1 ± friction_rel_error`` (uniform);
+* the fruit's centre is off the point the fingers aim at by a Gaussian error of
+  ``placement_error_mm`` per axis, so each finger lands off its planned point, pushing
+  along its planned axis, which no longer passes through the centre;
+* radii are uniform in ``radius`` (seed 1: 2.6–8 cm) and the mass follows at ``density``.
+
+Per trial and mode, the outputs are:
+
+* ``success``: held through every stage, with slip and rotation under the validation
+  tolerances;
+* ``non_destructive``: peak normal force below ``grasp_limit`` and peak tangential force
+  below ``manipulation_limit``, on every finger over the whole pick;
+* the peak grasp force, which is the largest normal force of the pick.
+
+The report puts the rates beside seed 1's Table 3.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .config import Config, ConfigError, _num
+from .validate import SimOptions
+
+MODES = ("optimised", "constant", "position")
+BANDS = ((0, 3.5), (3.5, 5), (5, 100))  # radius bands of the report, cm
+# Seed 1, Table 3 (50 optimised, 30 constant and 30 position-control trials in a peach orchard).
+PAPER = {"optimised": dict(trials=50, peak_N=6.10, time_s=10.3, non_destructive=97.8, success=92.0),
+         "constant": dict(trials=30, peak_N=7.72, time_s=9.8, non_destructive=70.4, success=90.0),
+         "position": dict(trials=30, peak_N=6.37, time_s=10.7, non_destructive=96.0, success=83.3)}
+
+
+@dataclass(frozen=True)
+class TrialOptions:
+    trials: int = 200
+    radius: tuple = (0.026, 0.08)
+    density: float = 900.0
+    friction_rel_error: float = 0.15
+    placement_error_mm: float = 1.5
+    constant_force: float = 6.0
+    indentation_mm: float = 1.0
+    stiffness_n_per_mm: tuple = (3.0, 8.0)
+    margin: float = 1.25
+    stage_s: float = 0.15
+    ramp_s: float = 0.05
+    settle_s: float = 0.05
+    seed: int = 0
+    batch: int = 128
+
+
+def trial_options(cfg: Config) -> TrialOptions:
+    t = cfg.source.get("trial", {})
+    if not isinstance(t, dict):
+        raise ConfigError("[trial]: must be a table")
+    allowed = set(TrialOptions.__dataclass_fields__)
+    for k in t:
+        if k not in allowed:
+            raise ConfigError(f"[trial] {k}: unknown key; allowed: {', '.join(sorted(allowed))}")
+    o = TrialOptions()
+    kw = {}
+
+    def rng(key, lo, hi):
+        v = t.get(key, getattr(o, key))
+        if not (isinstance(v, (list, tuple)) and len(v) == 2):
+            raise ConfigError(f"[trial] {key} = {v!r}: must be [low, high]")
+        a, b = (_num("trial", f"{key}[{i}]", x, lo=lo, hi=hi, lo_open=True) for i, x in enumerate(v))
+        if a > b:
+            raise ConfigError(f"[trial] {key}: low = {a} must be <= high = {b}")
+        return (a, b)
+
+    kw["trials"] = _num("trial", "trials", t.get("trials", o.trials), lo=1, hi=10**6, integer=True)
+    kw["radius"] = rng("radius", 0, 1.0)
+    kw["stiffness_n_per_mm"] = rng("stiffness_n_per_mm", 0, 1e4)
+    for key, lo, hi, lo_open in (("density", 0, None, True), ("friction_rel_error", 0, 0.9, False),
+                                 ("placement_error_mm", 0, 50, False), ("constant_force", 0, None, False),
+                                 ("indentation_mm", 0, 50, False), ("margin", 0, 10, True),
+                                 ("stage_s", 0, 10, True), ("ramp_s", 0, 10, True), ("settle_s", 0, 10, True)):
+        kw[key] = _num("trial", key, t.get(key, getattr(o, key)), lo=lo, hi=hi, lo_open=lo_open)
+    kw["seed"] = _num("trial", "seed", t.get("seed", cfg.solver.seed), lo=0, integer=True)
+    kw["batch"] = _num("trial", "batch", t.get("batch", o.batch), lo=1, hi=10**6, integer=True)
+    if cfg.contacts.search:
+        raise ConfigError("[contacts] search = true: a trial needs a fixed layout (the fingers cannot move "
+                          "between stages); set lat_deg/lon_deg")
+    return replace(o, **kw)
+
+
+def draw(cfg: Config, to: TrialOptions):
+    """The trials' true fruits: radius, mass, true friction, centre offset (m), servo stiffness (N/m)."""
+    rng = np.random.default_rng(to.seed)
+    n = to.trials
+    r = rng.uniform(*to.radius, n)
+    return dict(radius=r, mass=to.density * 4 / 3 * math.pi * r**3,
+                friction=cfg.fruit.friction * (1 + rng.uniform(-to.friction_rel_error, to.friction_rel_error, n)),
+                centre=rng.normal(0.0, to.placement_error_mm * 1e-3, (n, 3)),
+                stiffness=rng.uniform(*to.stiffness_n_per_mm, n) * 1e3)
+
+
+def plan(cfg: Config, fruits, log=print):
+    """jaxgrasp's plan for every trial × stage (radius and mass known, friction nominal)."""
+    from .solve import Settings, batch_solver, classify, scenario_keys
+    from .sweep import build_rows
+
+    combos = [dict(radius=float(r), mass=float(m)) for r, m in zip(fruits["radius"], fruits["mass"])]
+    scen, spec = build_rows(cfg, combos)
+    st = Settings.from_config(cfg)
+    fn = batch_solver(spec, st)
+    S = len(cfg.stages)
+    n = len(combos) * S
+    chunk = 64
+    fz, status = np.zeros((n, spec.num_contacts)), []
+    for lo in range(0, n, chunk):
+        idx = np.minimum(np.arange(lo, lo + chunk), n - 1)
+        part = jax.tree.map(lambda a: jnp.asarray(a[idx]), scen)
+        res = jax.tree.map(np.asarray, fn(scenario_keys(cfg.solver.seed, idx), part))
+        m = min(chunk, n - lo)
+        rows = classify(jax.tree.map(lambda a: a[:m], res), jax.tree.map(lambda a: np.asarray(a)[:m], part), spec)
+        fz[lo:lo + m] = np.maximum(res.evaluation.force_contact[:m, :, 2], 0.0)
+        status += [r["status"] for r in rows]
+        log(f"  planned {lo + m}/{n} trial stages")
+    wrench = np.asarray(scen.wrench, float)
+    lat, lon = np.asarray(scen.lat[0], float), np.asarray(scen.lon[0], float)
+    return fz.reshape(len(combos), S, -1), wrench.reshape(len(combos), S, 6), np.array(status).reshape(
+        len(combos), S), lat, lon
+
+
+def trial_scene_xml(radius, mass, friction, axes, centre, opt: SimOptions) -> str:
+    """The validation scene with the fruit's centre at ``centre`` and fingers on the planned axes."""
+    from .validate import scene_xml
+
+    return scene_xml(radius, mass, friction, axes, opt, centre=centre)
+
+
+def rollout_fn(sim: SimOptions, to: TrialOptions, k: int, S: int):
+    """Compiled, vmapped ``(models, data, mode, fz (S,k), load (S,6), kp, target) -> traces``."""
+    from mujoco import mjx
+
+    n_settle = int(round(to.settle_s / sim.timestep))
+    n_stage = int(round(to.stage_s / sim.timestep))
+    n_ramp = max(1, int(round(to.ramp_s / sim.timestep)))
+    steps = n_settle + S * n_stage
+
+    def one(mx, dx, mode, fz, load, kp, target):
+        def step(dx, i):
+            s = jnp.clip((i - n_settle) // n_stage, 0, S - 1)
+            into = i - n_settle - s * n_stage
+            a = jnp.clip(into / n_ramp, 0.0, 1.0) * (i >= n_settle)
+            prev = jnp.where(s > 0, s - 1, 0)
+            # the hand closes gently: stage 1's forces ramp in over the settle time, then follow the stages
+            f_plan = jnp.where(i < n_settle, fz[0] * (i + 1) / n_settle, fz[prev] + a * (fz[s] - fz[prev]))
+            f_load = jnp.where(s > 0, load[prev], 0.0) + a * (load[s] - jnp.where(s > 0, load[prev], 0.0))
+            q, qd = dx.qpos[7:7 + k], dx.qvel[6:6 + k]
+            goal = target * jnp.minimum((i + 1) / n_settle, 1.0)
+            f_pos = jnp.clip(kp * (goal - q) - 2.0 * jnp.sqrt(kp * sim.tip_mass) * qd, 0.0, 50.0)
+            ctrl = jnp.where(mode == 2, f_pos, f_plan)
+            dx = mjx.step(mx, dx.replace(ctrl=ctrl, xfrc_applied=dx.xfrc_applied.at[1].set(-f_load)))
+            c = dx._impl.contact
+            ef = dx._impl.efc_force
+            adr = c.efc_address
+            normal = jnp.where(c.dist <= 0, ef[adr], 0.0)
+            tang = jnp.where(c.dist <= 0, jnp.hypot(ef[adr + 1], ef[adr + 2]), 0.0)
+            return dx, (dx.qpos[:7], normal, tang)
+
+        _, (qpos, normal, tang) = jax.lax.scan(step, dx, jnp.arange(steps))
+        return qpos, normal, tang
+
+    return jax.jit(jax.vmap(one)), steps, n_settle, n_stage
+
+
+def _rotation_deg(quat):
+    w = np.clip(np.abs(quat[..., 0]), 0, 1)
+    return np.degrees(2 * np.arccos(w))
+
+
+def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print) -> dict:
+    from mujoco import mjx
+
+    from .contact import contact_normal
+    from .solve import _atomic_write, write_csv
+    from .validate import _models
+
+    to = trial_options(cfg)
+    if trials is not None:
+        if trials < 1:
+            raise ConfigError(f"--trials {trials}: must be >= 1")
+        to = replace(to, trials=trials)
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"--out {str(out)!r}: cannot write there ({e.strerror})") from None
+    sim = SimOptions()
+    k, S = cfg.contacts.count, len(cfg.stages)
+    t0 = time.perf_counter()
+    fruits = draw(cfg, to)
+    log(f"jaxgrasp trial: {to.trials} peaches (r {to.radius[0] * 100:g}–{to.radius[1] * 100:g} cm), {S} stages, "
+        f"3 modes; placement error {to.placement_error_mm:g} mm, friction ±{to.friction_rel_error * 100:g} %")
+    fz, wrench, plan_status, lat, lon = plan(cfg, fruits, log=log)
+    t_plan = time.perf_counter() - t0
+    axes = np.asarray(contact_normal(jnp.asarray(lat), jnp.asarray(lon)), float)
+    fn, steps, n_settle, n_stage = rollout_fn(sim, to, k, S)
+    jobs = [(t, m) for t in range(to.trials) for m in range(3)]
+    win = max(1, int(round(0.005 / sim.timestep)))
+    records = []
+    t1 = time.perf_counter()
+    for b0 in range(0, len(jobs), to.batch):
+        part = jobs[b0:b0 + to.batch]
+        pad = part + [part[-1]] * (to.batch - len(part)) if len(jobs) > to.batch else part
+        rows = [dict(radius=fruits["radius"][t], mass=fruits["mass"][t], friction=fruits["friction"][t],
+                     normals=axes) for t, _ in pad]
+        import mujoco
+
+        mxs = []
+        for (t, _), r in zip(pad, rows):
+            m = mujoco.MjModel.from_xml_string(trial_scene_xml(r["radius"], r["mass"], r["friction"], axes,
+                                                                fruits["centre"][t], sim))
+            mxs.append(mjx.put_model(m, impl="jax"))
+        _, mxs = _models(None, sim, models=mxs)
+        mx = jax.tree.map(lambda *a: jnp.stack(a), *mxs)
+        dx0 = [mjx.make_data(m, impl="jax") for m in mxs[:1]][0]
+        dx = jax.tree.map(lambda a: jnp.broadcast_to(a, (len(pad),) + a.shape), dx0)
+        mode = jnp.asarray([m for _, m in pad], jnp.int32)
+        F = np.empty((len(pad), S, k))
+        for j, (t, m) in enumerate(pad):
+            # the driver's interlock caps every command at the grasp limit (hardware/safety.py)
+            F[j] = np.minimum(fz[t] * to.margin, cfg.fruit.grasp_limit) if m == 0 else to.constant_force
+        F = np.where(F < 1e-4, 0.0, F)  # see validate.validate_rows: micro-newton controls as 0
+        load = jnp.asarray(wrench[[t for t, _ in pad]], jnp.float32)
+        kp = jnp.asarray([fruits["stiffness"][t] for t, _ in pad], jnp.float32)[:, None]
+        target = jnp.full((len(pad), k), to.indentation_mm * 1e-3, jnp.float32)
+        qpos, normal, tang = jax.block_until_ready(fn(mx, dx, mode, jnp.asarray(F, jnp.float32), load, kp, target))
+        qpos, normal, tang = np.asarray(qpos), np.asarray(normal), np.asarray(tang)
+        for j, (t, m) in enumerate(part):
+            p = qpos[j, :, :3]
+            slip = np.linalg.norm(p - p[0], axis=1) * 1e3
+            rot = _rotation_deg(qpos[j, :, 3:7])
+            ok = np.isfinite(slip) & (slip < sim.slip_tol_mm) & (rot < sim.rot_tol_deg)
+            stage_end = [n_settle + (s + 1) * n_stage for s in range(S)]
+            held_through = [bool(np.all(ok[:e])) for e in stage_end]
+            # peaks as a fingertip sensor reads them: a 5 ms moving average (FSR-like), not single-step impulses
+            peak_n, peak_t = (_peak(x[j], win) for x in (normal, tang))
+            rec = dict(trial=t, mode=MODES[m], radius=float(fruits["radius"][t]), mass=float(fruits["mass"][t]),
+                       true_friction=float(fruits["friction"][t]),
+                       centre_error_mm=float(np.linalg.norm(fruits["centre"][t]) * 1e3),
+                       stiffness_n_per_mm=float(fruits["stiffness"][t] * 1e-3),
+                       plan_status=";".join(plan_status[t]) if m == 0 else "",
+                       success=held_through[-1], failed_stage="" if held_through[-1] else
+                       cfg.stages[held_through.index(False)].name,
+                       non_destructive=bool(peak_n < cfg.fruit.grasp_limit and peak_t < cfg.fruit.manipulation_limit),
+                       peak_normal_N=peak_n, peak_tangential_N=peak_t, max_slip_mm=float(np.nanmax(slip)),
+                       max_rotation_deg=float(np.nanmax(rot)))
+            records.append(rec)
+        log(f"  simulated {min(b0 + to.batch, len(jobs))}/{len(jobs)} picks")
+    t_sim = time.perf_counter() - t1
+    write_csv(out / "trials.csv", records)
+    summary = {"trials": to.trials, "options": to.__dict__, "seconds": {"plan": t_plan, "simulate": t_sim},
+               "env_steps_per_second": len(jobs) * steps / t_sim, "steps_per_pick": steps, "modes": {}}
+    for m in MODES:
+        rs = [r for r in records if r["mode"] == m]
+        summary["modes"][m] = dict(
+            success=100 * np.mean([r["success"] for r in rs]),
+            non_destructive=100 * np.mean([r["non_destructive"] for r in rs]),
+            peak_N=float(np.nanmean([r["peak_normal_N"] for r in rs])),
+            **{f"success_{a}_{b}cm": _rate([r["success"] for r in rs if a <= r["radius"] * 100 < b])
+               for a, b in BANDS})
+    if to.trials:
+        summary["plan_feasible_percent"] = 100 * float(np.mean(np.all(plan_status == "feasible", axis=1)))
+    _atomic_write(out / "trials.json", lambda tmp: tmp.write_text(json.dumps(summary, indent=1, default=float)))
+    md = _report(cfg, to, summary)
+    _atomic_write(out / "trials.md", lambda tmp: tmp.write_text(md))
+    _plot(out / "trials.png", records, cfg)
+    log(md.split("\n\n", 2)[2] if md.count("\n\n") >= 2 else md)
+    return summary
+
+
+def _peak(trace, win):
+    if not np.isfinite(trace).all():
+        return math.nan
+    c = np.cumsum(np.vstack([np.zeros((1,) + trace.shape[1:]), trace]), axis=0)
+    return float(((c[win:] - c[:-win]) / win).max())
+
+
+def _rate(xs):
+    return 100 * float(np.mean(xs)) if xs else math.nan
+
+
+def _report(cfg, to, s) -> str:
+    L = [f"# Simulated field trials ({to.trials} peaches, three modes)", "",
+         f"MuJoCo MJX, {s['steps_per_pick']} steps of 0.5 ms per pick ({to.settle_s:g} s settle, then "
+         f"{to.stage_s:g} s per stage: {', '.join(st.name for st in cfg.stages)}). Radii uniform in "
+         f"{to.radius[0] * 100:g}–{to.radius[1] * 100:g} cm, density {to.density:g} kg/m³, true friction nominal "
+         f"{cfg.fruit.friction:g} × (1 ± {to.friction_rel_error:g}), fruit centre off the aim point by "
+         f"N(0, {to.placement_error_mm:g} mm) per axis. Optimised forces × {to.margin:g}; constant "
+         f"{to.constant_force:g} N; position control {to.indentation_mm:g} mm past contact with stiffness "
+         f"{to.stiffness_n_per_mm[0]:g}–{to.stiffness_n_per_mm[1]:g} N/mm (assumed). Non-destructive: peak normal "
+         f"< {cfg.fruit.grasp_limit:g} N and peak tangential < {cfg.fruit.manipulation_limit:g} N on every finger.",
+         "",
+         "| mode | trials | peak grasp force (N) | non-destructive (%) | success (%) | success by radius "
+         "<3.5 / 3.5–5 / ≥5 cm (%) | paper: trials | paper: peak (N) | paper: non-destructive (%) | "
+         "paper: success (%) |",
+         "|---|---|---|---|---|---|---|---|---|---|"]
+    for m in MODES:
+        r, p = s["modes"][m], PAPER[m]
+        L.append(f"| {m} | {to.trials} | {r['peak_N']:.2f} | {r['non_destructive']:.1f} | {r['success']:.1f} | "
+                 + " / ".join(f"{r[f'success_{a}_{b}cm']:.0f}" for a, b in BANDS) + f" | {p['trials']} | {p['peak_N']:.2f} | {p['non_destructive']:.1f} | "
+                 f"{p['success']:.1f} |")
+    L += ["", f"Plans feasible in every stage: {s.get('plan_feasible_percent', math.nan):.1f} % of the trials. "
+          f"Simulation: {s['env_steps_per_second']:.3g} environment steps/s on {jax.devices()[0].platform} "
+          f"({s['seconds']['simulate']:.0f} s; planning {s['seconds']['plan']:.0f} s).", "",
+          "Picking time is not simulated: the paper's times (9.8–10.7 s) are dominated by the arm and vision."]
+    return "\n".join(L) + "\n"
+
+
+def _plot(path, records, cfg):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    colors = dict(optimised="tab:blue", constant="tab:orange", position="tab:green")
+    for m in MODES:
+        rs = [r for r in records if r["mode"] == m]
+        r = np.array([x["radius"] * 100 for x in rs])
+        axes[0].scatter(r, [x["peak_normal_N"] for x in rs], s=8, c=colors[m], label=m, alpha=0.7)
+        bins = np.linspace(r.min(), r.max() + 1e-9, 7) if len(r) else np.array([0, 1])
+        mids, rates = [], []
+        for a, b in zip(bins[:-1], bins[1:]):
+            sel = [x["success"] for x, rr in zip(rs, r) if a <= rr < b]
+            if sel:
+                mids.append((a + b) / 2)
+                rates.append(100 * np.mean(sel))
+        axes[1].plot(mids, rates, "o-", c=colors[m], label=m)
+    axes[0].axhline(cfg.fruit.grasp_limit, color="k", ls="--", lw=0.8)
+    axes[0].set_xlabel("radius [cm]")
+    axes[0].set_ylabel("peak normal force [N]")
+    axes[0].legend(fontsize=8)
+    axes[1].set_xlabel("radius [cm]")
+    axes[1].set_ylabel("success [%]")
+    axes[1].set_ylim(-5, 105)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -1,0 +1,300 @@
+"""Write the four research notebooks from the cell sources below (run: python notebooks/make_notebooks.py).
+
+Each notebook starts with one parameter cell. ``JAXGRASP_NOTEBOOK_SMALL=1`` (what the tests set) shrinks
+every size so that CI executes all four in a few minutes; by default they run at sizes a CPU laptop
+finishes in a few minutes each.
+"""
+
+from pathlib import Path
+
+import nbformat as nbf
+
+HERE = Path(__file__).resolve().parent
+
+PARAMS = '''# Parameters: the one cell to edit to scale this notebook up (or down).
+import os
+SMALL = os.environ.get("JAXGRASP_NOTEBOOK_SMALL") == "1"  # the tests set this
+'''
+
+SETUP = '''import numpy as np, jax, jax.numpy as jnp
+import matplotlib.pyplot as plt
+from pathlib import Path
+ROOT = Path.cwd() if (Path.cwd() / "experiments").exists() else Path.cwd().parent  # run from the repo or notebooks/
+'''
+
+NB1 = [
+    ("md", """# Seed 1's peach, step by step
+
+Seed 1 picks a peach (r = 0.062 m as printed, m = 0.112 kg, μ = 0.51, bruise limits f_g = 7.5 N normal and
+f_m = 3.5 N tangential) with three fingers, in three stages: hold (w = 0), twist-and-pull
+(w = (0, −3, −5.2, 0, −0.1, −0.17)) and carry (w = (0, 0, 1.12, 0, 0, 0)). For each stage jaxgrasp finds
+the contact forces f (three per finger, in each contact's frame: two tangential, then the normal f_z) that
+
+* balance the wrench exactly: G f = w, with G the grasp matrix;
+* stay in every friction cone ‖f_t‖ ≤ μ f_z, under the bruise limits f_z ≤ f_g and ‖f_t‖ ≤ f_m;
+* minimise the squeeze Ψ = Σ f_z² and the stability objective Φ (below), as a Pareto front (NSGA-II).
+
+The convex optimum Ψ* of the same problem (an SOCP solved by Clarabel) certifies how close the
+evolutionary answer is."""),
+    ("code", PARAMS + '''POPULATION = 40 if SMALL else 120
+GENERATIONS = 100 if SMALL else 2000  # the seed's settings: 120 × 2000
+'''),
+    ("code", SETUP + '''from jaxgrasp.config import load_config
+from jaxgrasp.solve import Settings, build_scenarios, solve_batch
+from dataclasses import replace
+
+cfg = load_config(ROOT / "experiments" / "peach_fixed.toml")
+cfg = replace(cfg, solver=replace(cfg.solver, population=POPULATION, generations=GENERATIONS))
+scen, spec = build_scenarios(cfg)
+res, rows, seconds = solve_batch(scen, spec, Settings.from_config(cfg), seed=0)
+names = [s.name for s in cfg.stages]
+for n, r, psi in zip(names, rows, res.evaluation.objectives[:, 0]):
+    print(f"{n:13s} {r['status']:9s} Ψ = {psi:8.4f} N²   Ψ* = {r['psi_star']:8.4f} N²   gap = {100 * r['gap']:.4f} %")
+print(f"{seconds:.1f} s including compilation")'''),
+    ("md", """## The Pareto fronts
+
+Each point is one feasible force set. Left is gentler (less squeeze), lower is more stable. The dashed
+line is the certified optimum Ψ*: no feasible force set lies left of it."""),
+    ("code", '''fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+for ax, n, F, m, r in zip(axes, names, res.front_objectives, res.front_mask, rows):
+    F = F[m]
+    ax.plot(F[:, 0], F[:, 1], ".", ms=4)
+    if np.isfinite(r["psi_star"]):
+        ax.axvline(r["psi_star"], color="k", ls="--", lw=0.8, label="Ψ* (SOCP)")
+    ax.set(title=n, xlabel="Ψ = Σ f_z² [N²]", ylabel="Φ")
+    ax.legend(fontsize=8)
+fig.tight_layout()'''),
+    ("md", """## What Φ means
+
+For each contact, β is the angle between the force and the contact normal, and α = atan μ is the cone's
+half-angle. Φ is the mean over contacts of (β − α)/(β + α). It is −1 when the force points straight
+along the normal, as far from slipping as possible, and 0 when the force sits on the cone's edge, about to
+slip. The min-Ψ answer squeezes just hard enough, so its forces sit on the cone edge (Φ ≈ 0). Points
+further along the front trade squeeze for margin.
+
+Below: the picking stage's forces drawn on the sphere, with each contact's friction cone."""),
+    ("code", '''from jaxgrasp.contact import contact_pos, contact_frame
+s = names.index("picking")
+R = float(scen.radius[s])
+lat, lon = res.evaluation.lat[s], res.evaluation.lon[s]
+p = np.asarray(contact_pos(R, lat, lon))
+f = np.asarray(res.evaluation.force_fruit[s])
+fig = plt.figure(figsize=(6, 6))
+ax = fig.add_subplot(projection="3d")
+u, v = np.mgrid[0:2 * np.pi:30j, 0:np.pi:15j]
+ax.plot_wireframe(R * np.cos(u) * np.sin(v), R * np.sin(u) * np.sin(v), R * np.cos(v), color="0.8", lw=0.5)
+scale = R / 8
+mu = float(scen.friction[s])
+for i in range(len(p)):
+    ax.quiver(*p[i], *(scale * f[i]), color="tab:red")
+    Rf = np.asarray(contact_frame(lat[i], lon[i]))  # columns: t1, t2, n (inward normal)
+    for a in np.linspace(0, 2 * np.pi, 16, endpoint=False):
+        d = Rf @ np.array([mu * np.cos(a), mu * np.sin(a), 1.0])
+        ax.plot(*np.stack([p[i], p[i] + 1.5 * scale * d / np.linalg.norm(d)]).T, color="tab:blue", lw=0.5)
+ax.set_title("picking: forces (red) and friction cones (blue)")
+ax.set_box_aspect((1, 1, 1))'''),
+    ("md", """## The certificate
+
+`jaxgrasp.certificate.certify` solves the same stage as a convex SOCP (minimise Ψ subject to equilibrium,
+the cones and the limits). It returns Ψ*, or a diagnosis when the stage is infeasible."""),
+    ("code", '''from jaxgrasp.certificate import certify
+from jaxgrasp.problem import layout_grasp
+_, _, G = layout_grasp(scen.radius[s], lat, lon)
+c = certify(np.asarray(G, float), np.asarray(scen.wrench[s], float), mu, 7.5, 3.5)
+print(c.status, "Ψ* =", c.psi_star, "N²")
+print("normal forces of the convex optimum:", np.round(c.force_contact[:, 2], 4), "N")
+print("normal forces NSGA-II chose:        ", np.round(np.asarray(res.evaluation.force_contact[s][:, 2]), 4), "N")'''),
+]
+
+NB2 = [
+    ("md", """# Sweep analysis: where peaches become ungraspable
+
+A sweep solves many fruits at once: here a grid of radius × friction, for all three stages. Mass follows
+the radius at 900 kg/m³. We read the table that `jaxgrasp sweep` writes and ask three questions:
+
+1. Which sizes and frictions are infeasible, and why?
+2. How does the minimum squeeze grow with the wrench and fall with friction?
+3. How sensitive is a plan to friction uncertainty?"""),
+    ("code", PARAMS + '''RADII = 4 if SMALL else 8
+FRICTIONS = [0.41, 0.61] if SMALL else [0.35, 0.41, 0.51, 0.61, 0.7]
+POPULATION, GENERATIONS = (24, 60) if SMALL else (80, 400)
+'''),
+    ("code", SETUP + '''import tempfile, tomllib, csv
+from jaxgrasp.config import parse_config
+from jaxgrasp.sweep import run_sweep
+
+src = tomllib.loads((ROOT / "experiments" / "peach_sweep.toml").read_text())
+src["solver"].update(population=POPULATION, generations=GENERATIONS)
+src["sweep"].update(radius={"start": 0.026, "stop": 0.08, "num": RADII}, friction=FRICTIONS, chunk=32)
+out = Path(tempfile.mkdtemp()) / "sweep"
+summary = run_sweep(parse_config(src), out, log=lambda *a: None)
+print(summary["counts"], f"{summary['seconds']['total_this_run']:.0f} s")
+rows = list(csv.DictReader(open(out / "forces.csv")))
+rows[0].keys()'''),
+    ("code", '''stages = list(dict.fromkeys(r["stage"] for r in rows))
+fig, axes = plt.subplots(1, len(stages), figsize=(4.2 * len(stages), 3.5), sharey=True)
+code = {"feasible": 0, "unsolved": 1, "infeasible": 2}
+for ax, st in zip(axes, stages):
+    rs = [r for r in rows if r["stage"] == st]
+    x = [float(r["radius"]) * 100 for r in rs]; y = [float(r["friction"]) for r in rs]
+    c = [code[r["status"]] for r in rs]
+    ax.scatter(x, y, c=c, cmap="RdYlGn_r", vmin=0, vmax=2, s=60)
+    ax.set(title=st, xlabel="radius [cm]")
+axes[0].set_ylabel("friction μ")
+fig.suptitle("green: feasible, red: infeasible")
+fig.tight_layout()
+for r in rows:
+    if r["status"] == "infeasible":
+        print(f"r = {float(r['radius']) * 100:.1f} cm, μ = {r['friction']}, {r['stage']}: {r['reason']}"); break'''),
+    ("md", """## Minimum squeeze against wrench and friction
+
+For the picking stage we scale the wrench and re-solve one peach (r = 3.1 cm) with the convex
+certificate alone, which is exact and fast for a fixed layout."""),
+    ("code", '''from jaxgrasp.certificate import certify
+from jaxgrasp.problem import layout_grasp
+lat = np.zeros(3); lon = np.deg2rad([0, 120, 240])
+_, _, G = layout_grasp(0.031, jnp.asarray(lat), jnp.asarray(lon))
+G = np.asarray(G, float)
+w0 = np.array([0, -3, -5.2, 0, -0.1, -0.17])
+scales = np.linspace(0.1, 1.6, 6 if SMALL else 16)
+fig, ax = plt.subplots(figsize=(5, 3.5))
+for mu in FRICTIONS:
+    psi = [certify(G, k * w0, mu, 7.5, 3.5).psi_star for k in scales]
+    ax.plot(scales, psi, "o-", label=f"μ = {mu}")
+ax.set(xlabel="wrench scale (1 = seed 1's picking wrench)", ylabel="Ψ* [N²] (nan: infeasible)")
+ax.legend(fontsize=8)'''),
+    ("md", """## Friction uncertainty
+
+A plan made for μ = 0.51 may meet a peach with less friction. Take each feasible picking plan from the
+sweep and check its forces against cones of μ·(1 − δ)."""),
+    ("code", '''picks = [r for r in rows if r["stage"] == "picking" and r["status"] == "feasible"]
+deltas = np.linspace(0, 0.3, 7)
+still = []
+for d in deltas:
+    ok = 0
+    for r in picks:
+        mu = float(r["friction"]) * (1 - d)
+        ft = [np.hypot(float(r[f"fx_{i}"]), float(r[f"fy_{i}"])) for i in (1, 2, 3)]
+        fz = [float(r[f"fz_{i}"]) for i in (1, 2, 3)]
+        ok += all(t <= mu * z + 1e-6 for t, z in zip(ft, fz))
+    still.append(100 * ok / max(len(picks), 1))
+fig, ax = plt.subplots(figsize=(5, 3.2))
+ax.plot(100 * deltas, still, "o-")
+ax.set(xlabel="friction lower than planned by [%]", ylabel="plans still in every cone [%]")'''),
+    ("md", """Min-Ψ plans sit on the cone edge, so any loss of friction breaks them. That is why
+`select = "knee"` (a point further along the front) and the validation's force margin exist."""),
+]
+
+NB3 = [
+    ("md", """# Seed 2: minimum normal force with adaptive DE
+
+Seed 2 plans a three-finger grasp of a 0.1 kg sphere under gravity alone, with μ = 0.3, searching the
+contact positions as well as the forces. jaxgrasp's JADE (adaptive DE) solves it as a scalar problem:
+Ψ plus Deb's feasibility rules. We look at the layout it finds, its convergence, and two grasp-quality
+maps over the sphere: σ_min(G), the smallest singular value, and Ferrari–Canny's ε."""),
+    ("code", PARAMS + '''SEEDS = 2 if SMALL else 8
+GENERATIONS = 60 if SMALL else 300
+GRID = 12 if SMALL else 36
+'''),
+    ("code", SETUP + '''import sys; sys.path.insert(0, str(ROOT))
+from experiments.seed2_min_normal import POP, scenario
+from jaxgrasp import ade
+from jaxgrasp import problem as P
+
+sc, spec = scenario()
+eq = P.prepare(sc)
+lo, hi = P.bounds(sc, spec)
+jade = ade.AdaptiveDE(POP, lo.shape[0])
+fit = lambda X: P.scalar_fitness(P.evaluate_population(X, sc, eq, spec), sc)
+run = jax.jit(jax.vmap(lambda k: ade.run_scalar(jade, k, fit, lo, hi, jade.default_params(lo, hi),
+                                                generations=GENERATIONS)))
+bx, bf, hist = run(jax.random.split(jax.random.key(0), SEEDS))
+best = int(np.argmin(bf))
+ev = P.evaluate(bx[best], sc, eq, spec)
+print("best Ψ per seed:", np.round(np.asarray(bf), 4))
+print("contacts (lat, lon) in degrees:", np.round(np.degrees(np.stack([ev.lat, ev.lon], 1)), 1).tolist())
+print("normal forces:", np.round(np.asarray(ev.force_contact[:, 2]), 4), "N; residual", float(ev.residual))'''),
+    ("code", '''fig, ax = plt.subplots(figsize=(5, 3.2))
+for h in np.asarray(hist.best_fitness):
+    ax.plot(h)
+ax.set(yscale="log", xlabel="generation", ylabel="best fitness (Ψ once feasible)", title="JADE convergence")'''),
+    ("md", """## Quality maps
+
+Move contact 3 over the sphere while contacts 1 and 2 stay where JADE put them, and map σ_min(G) and ε.
+σ_min uses torque rows divided by the radius so that both have units of force. The optimum sits where
+both are comfortably above zero."""),
+    ("code", '''from jaxgrasp.quality import ferrari_canny, sigma_min
+R = float(sc.radius)
+lats = np.linspace(-1.3, 1.3, GRID); lons = np.linspace(-np.pi, np.pi, 2 * GRID)
+S = np.zeros((len(lats), len(lons))); E = np.zeros_like(S)
+for i, a in enumerate(lats):
+    for j, b in enumerate(lons):
+        la = jnp.asarray(ev.lat).at[2].set(a); lo_ = jnp.asarray(ev.lon).at[2].set(b)
+        _, _, G = P.layout_grasp(sc.radius, la, lo_)
+        S[i, j] = float(sigma_min(G, R))
+        E[i, j] = ferrari_canny(np.asarray(G, float), 0.3, length_scale=R)
+fig, axes = plt.subplots(1, 2, figsize=(11, 3.5))
+for ax, M, t in zip(axes, (S, E), ("σ_min(G)", "Ferrari–Canny ε")):
+    im = ax.pcolormesh(np.degrees(lons), np.degrees(lats), M, shading="auto")
+    ax.plot(np.degrees(float(ev.lon[2])), np.degrees(float(ev.lat[2])), "r*", ms=12)
+    ax.set(title=t + " over contact 3's position", xlabel="longitude [°]", ylabel="latitude [°]")
+    fig.colorbar(im, ax=ax)
+fig.tight_layout()'''),
+]
+
+NB4 = [
+    ("md", """# Validation in MuJoCo MJX, and simulated field trials
+
+Do the planned forces hold the fruit in physics? `jaxgrasp validate` simulates every feasible row of a
+solved table: the fruit is a free sphere, each fingertip a sphere on a slide joint pressing with the
+planned normal force, and the stage wrench is applied to the fruit. `jaxgrasp trial` then replays seed
+1's Table 3, comparing the optimised forces, a constant 6 N and position control, on peaches with
+placement error and friction uncertainty."""),
+    ("code", PARAMS + '''TRIALS = 4 if SMALL else 60
+POPULATION, GENERATIONS = (24, 60) if SMALL else (60, 400)
+'''),
+    ("code", SETUP + '''import tempfile, tomllib, csv
+from jaxgrasp.config import parse_config
+from jaxgrasp.solve import run_solve
+from jaxgrasp.validate import run_validate
+
+src = tomllib.loads((ROOT / "experiments" / "peach_trial.toml").read_text())
+src["solver"].update(population=POPULATION, generations=GENERATIONS)
+work = Path(tempfile.mkdtemp())
+run_solve(parse_config(src), work / "solve", log=lambda *a: None)
+v = run_validate(work / "solve", force_scale=1.25, log=lambda *a: None)
+print({k: v[k] for k in ("simulated", "held", "mean_abs_fz_error_N")})
+val = list(csv.DictReader(open(work / "solve" / "validation.csv")))
+for r in val:
+    print(r["stage"], "held" if r["held"] == "True" else "dropped", f"slip {float(r['slip_mm']):.3f} mm",
+          "planned", [round(float(r[f"planned_fz_{i}"]), 3) for i in (1, 2, 3)],
+          "simulated", [round(float(r[f"sim_fz_{i}"]), 3) for i in (1, 2, 3)])'''),
+    ("code", '''from IPython.display import Image, display
+display(Image(filename=str(work / "solve" / "validation.png")))'''),
+    ("md", """## Simulated field trials
+
+Each trial is one peach (radius 2.6–5 cm) picked through all three stages by each mode. Success means
+the fruit was held through every stage. Non-destructive means the peak normal force stayed under f_g and
+the peak tangential force under f_m."""),
+    ("code", '''from jaxgrasp.trial import run_trial
+src["trial"].update(trials=TRIALS, batch=3 * TRIALS if SMALL else 90)
+if SMALL:
+    src["trial"].update(stage_s=0.05)
+s = run_trial(parse_config(src), work / "trial", log=lambda *a: None)
+print((work / "trial" / "trials.md").read_text())'''),
+    ("code", '''display(Image(filename=str(work / "trial" / "trials.png")))'''),
+]
+
+
+def write(name, cells):
+    nb = nbf.v4.new_notebook()
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    nb.cells = [nbf.v4.new_markdown_cell(src) if kind == "md" else nbf.v4.new_code_cell(src) for kind, src in cells]
+    nbf.write(nb, HERE / name)
+
+
+if __name__ == "__main__":
+    for name, cells in (("01_peach_case_study.ipynb", NB1), ("02_sweep_analysis.ipynb", NB2),
+                        ("03_seed2_min_normal_de.ipynb", NB3), ("04_validation_and_trials.ipynb", NB4)):
+        write(name, cells)
+        print("wrote", name)

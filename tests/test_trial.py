@@ -1,0 +1,97 @@
+"""Simulated field trials (`jaxgrasp trial`): physics sanity of each mode and bad input."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+
+CONFIG = """
+[fruit]
+radius = 0.031
+mass = 0.112
+friction = 0.6
+grasp_limit = 7.5
+manipulation_limit = 3.5
+[contacts]
+count = 3
+lat_deg = [0.0, 0.0, 0.0]
+lon_deg = [0.0, 120.0, 240.0]
+[[stages]]
+name = "hold"
+wrench = [0, 0, 0, 0, 0, 0]
+include_gravity = true
+[[stages]]
+name = "pull"
+wrench = [0, -1.0, -1.0, 0, 0, 0]
+[solver]
+population = 16
+generations = 40
+[trial]
+trials = 3
+radius = [0.03, 0.035]
+placement_error_mm = 0.0
+friction_rel_error = 0.0
+stiffness_n_per_mm = [5.0, 5.0]
+stage_s = 0.06
+ramp_s = 0.02
+settle_s = 0.03
+batch = 9
+"""
+
+
+def run(args):
+    return subprocess.run([sys.executable, "-m", "jaxgrasp.cli", "trial", *args], capture_output=True, text=True,
+                          timeout=900)
+
+
+@pytest.fixture(scope="module")
+def trial(tmp_path_factory):
+    d = tmp_path_factory.mktemp("trial")
+    (d / "c.toml").write_text(CONFIG)
+    r = run([str(d / "c.toml"), "--out", str(d / "out")])
+    assert r.returncode == 0, r.stderr
+    return d / "out", r.stdout
+
+
+def test_outputs_and_table3_report(trial):
+    out, stdout = trial
+    rows = list(csv.DictReader(open(out / "trials.csv")))
+    assert len(rows) == 9 and [r["mode"] for r in rows[:3]] == ["optimised", "constant", "position"]
+    s = json.loads((out / "trials.json").read_text())
+    assert set(s["modes"]) == {"optimised", "constant", "position"}
+    md = (out / "trials.md").read_text()
+    assert "paper: success" in md and "| constant | 3 |" in md and "97.8" in md  # beside seed 1's Table 3
+    assert (out / "trials.png").stat().st_size > 1000
+
+
+def test_each_mode_presses_what_it_should_without_errors(trial):
+    """No placement or friction error, a light fruit, a gentle load: every mode holds, at its own force."""
+    out, _ = trial
+    rows = list(csv.DictReader(open(out / "trials.csv")))
+    for r in rows:
+        assert r["success"] == "True", r
+        assert float(r["max_slip_mm"]) < 1.0
+    for r in (r for r in rows if r["mode"] == "constant"):
+        assert abs(float(r["peak_normal_N"]) - 6.0) < 0.6  # 6 N commanded, read through a 5 ms average
+        assert r["non_destructive"] == "True"
+    for r in (r for r in rows if r["mode"] == "position"):
+        assert 3.5 < float(r["peak_normal_N"]) < 7.5  # 5 N/mm × 1 mm, plus the load
+    for r in (r for r in rows if r["mode"] == "optimised"):
+        assert r["plan_status"] == "feasible;feasible"
+        assert float(r["peak_normal_N"]) < 6.0  # the plan squeezes less than the constant mode
+
+
+@pytest.mark.parametrize("edit, msg", [
+    ("trials = 3", "trials = 0", ),
+    ("radius = [0.03, 0.035]", "radius = [0.035, 0.03]"),
+    ("stage_s = 0.06", "stage_s = 0.06\nspeed = 3"),
+    ("lon_deg = [0.0, 120.0, 240.0]", "lon_deg = [0.0, 120.0, 240.0]\nsearch = true"),
+])
+def test_bad_trial_config(tmp_path, edit, msg):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(CONFIG.replace(edit, msg))
+    r = run([str(cfg), "--out", str(tmp_path / "o")])
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert "[trial]" in r.stderr or "[contacts]" in r.stderr
