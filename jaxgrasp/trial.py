@@ -24,7 +24,7 @@ The world is not the plan:
 Per trial and mode, the outputs are:
 
 * ``success``: held through every stage, with slip and rotation under the validation
-  tolerances;
+  tolerances, measured from the grasp as it stands once the hand has closed;
 * ``non_destructive``: peak normal force below ``grasp_limit`` and peak tangential force
   below ``manipulation_limit``, on every finger over the whole pick;
 * the peak grasp force, which is the largest normal force of the pick.
@@ -191,6 +191,15 @@ def rollout_fn(sim: SimOptions, to: TrialOptions, k: int, S: int):
     return jax.jit(jax.vmap(one)), steps, n_settle, n_stage
 
 
+def _quat_rel(q, q0):
+    """Rotation from q0 to q (unit quaternions, w first): q0⁻¹ ⊗ q."""
+    w0, v0 = q0[0], -q0[1:]
+    w, v = q[..., 0], q[..., 1:]
+    rw = w0 * w - v @ v0
+    rv = w0 * v + w[..., None] * v0 + np.cross(v0, v)
+    return np.concatenate([rw[..., None], rv], axis=-1)
+
+
 def _rotation_deg(quat):
     w = np.clip(np.abs(quat[..., 0]), 0, 1)
     return np.degrees(2 * np.arccos(w))
@@ -255,9 +264,13 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print) -> 
         qpos, normal, tang = jax.block_until_ready(fn(mx, dx, mode, jnp.asarray(F, jnp.float32), load, kp, target))
         qpos, normal, tang = np.asarray(qpos), np.asarray(normal), np.asarray(tang)
         for j, (t, m) in enumerate(part):
+            # Held: measured from the grasp as it stands once closed (end of settle), since closing
+            # the hand may first centre an off-aim fruit by a millimetre or two; before that, only NaN fails.
             p = qpos[j, :, :3]
-            slip = np.linalg.norm(p - p[0], axis=1) * 1e3
-            rot = _rotation_deg(qpos[j, :, 3:7])
+            slip = np.linalg.norm(p - p[n_settle - 1], axis=1) * 1e3
+            rot = _rotation_deg(_quat_rel(qpos[j, :, 3:7], qpos[j, n_settle - 1, 3:7]))
+            slip[:n_settle] = np.where(np.isfinite(slip[:n_settle]), 0.0, np.nan)
+            rot[:n_settle] = 0.0
             ok = np.isfinite(slip) & (slip < sim.slip_tol_mm) & (rot < sim.rot_tol_deg)
             stage_end = [n_settle + (s + 1) * n_stage for s in range(S)]
             held_through = [bool(np.all(ok[:e])) for e in stage_end]

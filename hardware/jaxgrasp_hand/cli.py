@@ -7,7 +7,7 @@ import sys
 import time
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="jaxgrasp-hand", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
     e = sub.add_parser("emulate", help="serve an emulated RH56 on a pseudo-terminal until interrupted")
@@ -28,7 +28,11 @@ def main(argv=None) -> int:
     g.add_argument("--speed", type=int, default=25)
     g.add_argument("--mode", choices=("interpolate", "nearest"), default="interpolate")
     g.add_argument("--dry-run", action="store_true", help="print the exact bytes instead of sending them")
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
 
     from .driver import RH56, CommError, GraspError
     from .safety import HARD_CEILING_N, Calibration, SafetyError
