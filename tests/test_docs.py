@@ -13,8 +13,9 @@ DOCS = [ROOT / "README.md", ROOT / "hardware" / "README.md", *sorted((ROOT / "do
 
 
 def _parsers():
-    from jaxgrasp.cli import _parser
     from jaxgrasp_hand.cli import build_parser
+
+    from jaxgrasp.cli import _parser
 
     return {"jaxgrasp": _parser(), "jaxgrasp-hand": build_parser()}
 
