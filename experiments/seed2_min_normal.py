@@ -40,6 +40,8 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=8)
     ap.add_argument("--generations", type=int, default=300)
+    ap.add_argument("--json", action="store_true", help="print one JSON line of medians and times (for "
+                    "`python -m benchmarks`) instead of writing the report")
     args = ap.parse_args()
     sc, spec = scenario()
     eq = P.prepare(sc)
@@ -80,6 +82,12 @@ def main():
     results["scipy differential_evolution"] = dict(best=np.array(sp_best), x=np.array(sp_x),
                                                    seconds=t_sp / args.seeds, evals=(maxiter + 1) * popsize * d)
 
+    if args.json:
+        import json
+
+        print(json.dumps({k: {"median": float(np.median(r["best"])), "seconds": float(r["seconds"])}
+                          for k, r in results.items()}))
+        return
     # Certify the best layout each method found.
     lines = []
     psi_max = float(P.psi_upper_bound(sc))

@@ -71,6 +71,7 @@ class TrialOptions:
     settle_s: float = 0.05
     seed: int = 0
     batch: int = 128
+    modes: tuple = MODES
 
 
 def trial_options(cfg: Config) -> TrialOptions:
@@ -103,6 +104,10 @@ def trial_options(cfg: Config) -> TrialOptions:
         kw[key] = _num("trial", key, t.get(key, getattr(o, key)), lo=lo, hi=hi, lo_open=lo_open)
     kw["seed"] = _num("trial", "seed", t.get("seed", cfg.solver.seed), lo=0, integer=True)
     kw["batch"] = _num("trial", "batch", t.get("batch", o.batch), lo=1, hi=10**6, integer=True)
+    modes = t.get("modes", list(MODES))
+    if not (isinstance(modes, list) and modes and all(m in MODES for m in modes) and len(set(modes)) == len(modes)):
+        raise ConfigError(f"[trial] modes = {modes!r}: a non-empty list of distinct modes from {list(MODES)}")
+    kw["modes"] = tuple(m for m in MODES if m in modes)
     if cfg.contacts.search:
         raise ConfigError("[contacts] search = true: a trial needs a fixed layout (the fingers cannot move "
                           "between stages); set lat_deg/lon_deg")
@@ -232,7 +237,7 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print) -> 
     t_plan = time.perf_counter() - t0
     axes = np.asarray(contact_normal(jnp.asarray(lat), jnp.asarray(lon)), float)
     fn, steps, n_settle, n_stage = rollout_fn(sim, to, k, S)
-    jobs = [(t, m) for t in range(to.trials) for m in range(3)]
+    jobs = [(t, m) for t in range(to.trials) for m in range(3) if MODES[m] in to.modes]
     win = max(1, int(round(0.005 / sim.timestep)))
     records = []
     t1 = time.perf_counter()
@@ -292,7 +297,7 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print) -> 
     write_csv(out / "trials.csv", records)
     summary = {"trials": to.trials, "options": to.__dict__, "seconds": {"plan": t_plan, "simulate": t_sim},
                "env_steps_per_second": len(jobs) * steps / t_sim, "steps_per_pick": steps, "modes": {}}
-    for m in MODES:
+    for m in to.modes:
         rs = [r for r in records if r["mode"] == m]
         summary["modes"][m] = dict(
             success=100 * np.mean([r["success"] for r in rs]),
@@ -336,7 +341,7 @@ def _report(cfg, to, s) -> str:
          "<3.5 / 3.5–5 / ≥5 cm (%) | paper: trials | paper: peak (N) | paper: non-destructive (%) | "
          "paper: success (%) |",
          "|---|---|---|---|---|---|---|---|---|---|"]
-    for m in MODES:
+    for m in to.modes:
         r, p = s["modes"][m], PAPER[m]
         L.append(f"| {m} | {to.trials} | {r['peak_N']:.2f} | {r['non_destructive']:.1f} | {r['success']:.1f} | "
                  + " / ".join(f"{r[f'success_{a}_{b}cm']:.0f}" for a, b in BANDS) + f" | {p['trials']} | {p['peak_N']:.2f} | {p['non_destructive']:.1f} | "
@@ -356,7 +361,7 @@ def _plot(path, records, cfg):
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     colors = dict(optimised="tab:blue", constant="tab:orange", position="tab:green")
-    for m in MODES:
+    for m in dict.fromkeys(x["mode"] for x in records):
         rs = [r for r in records if r["mode"] == m]
         r = np.array([x["radius"] * 100 for x in rs])
         axes[0].scatter(r, [x["peak_normal_N"] for x in rs], s=8, c=colors[m], label=m, alpha=0.7)

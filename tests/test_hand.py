@@ -121,3 +121,57 @@ def test_adjoint_used_for_base_transform():
     h = load_hand("seed_three_finger")
     T = h.finger_base[1]
     assert np.allclose(np.asarray(K.inverse_transform(jnp.asarray(T))) @ T, np.eye(4), atol=1e-12)
+
+
+@pytest.mark.parametrize("name", SHIPPED_HANDS)
+def test_generated_mjcf_matches_poe_kinematics(name, x64):
+    """One description, two models: MuJoCo's FK of the generated MJCF equals fk_space."""
+    import mujoco
+
+    from jaxgrasp.hand_mjcf import hand_mjcf
+
+    h = load_hand(name)
+    T = np.asarray(K.make_transform(jnp.asarray(np.eye(3)), jnp.asarray([0.01, -0.02, 0.03])))
+    m = mujoco.MjModel.from_xml_string(hand_mjcf(h, T, fruit=dict(radius=0.03, mass=0.1, friction=0.5)))
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(0)
+    assert m.nu == sum(len(a) for a in h.actuator_names)
+    for _ in range(5):
+        for f, fname in enumerate(h.finger_names):
+            act = rng.uniform(h.act_lower[f], h.act_upper[f])
+            th = np.asarray(h.joint_angles(f, jnp.asarray(act)))
+            for j in range(int(h.joint_count[f])):
+                d.qpos[m.jnt_qposadr[m.joint(f"{fname}_j{j + 1}").id]] = th[j]
+        mujoco.mj_kinematics(m, d)
+        for f, fname in enumerate(h.finger_names):
+            n = int(h.joint_count[f])
+            th = np.array([d.qpos[m.jnt_qposadr[m.joint(f"{fname}_j{j + 1}").id]] for j in range(n)])
+            pose = T @ np.asarray(h.finger_base[f]) @ np.asarray(
+                K.fk_space(jnp.asarray(h.joint_screw[f, :n]), jnp.asarray(h.home[f]), jnp.asarray(th)))
+            site = m.site(f"{fname}_tip").id
+            assert np.allclose(d.site_xpos[site], pose[:3, 3], atol=1e-9), (fname, d.site_xpos[site], pose[:3, 3])
+            # the files give rotations to ~1e-8 (checked orthonormal to 1e-5); MuJoCo renormalises them
+            assert np.allclose(d.site_xmat[site].reshape(3, 3), pose[:3, :3], atol=1e-6)
+
+
+def test_generated_mjcf_coupling_and_tendon_efforts():
+    """Coupled joints follow their actuator in simulation; tendon moment arms are the coupling."""
+    import mujoco
+
+    from jaxgrasp.hand_mjcf import hand_mjcf
+
+    h = load_hand("rh56dfx")
+    m = mujoco.MjModel.from_xml_string(hand_mjcf(h))
+    d = mujoco.MjData(m)
+    f = h.finger_index("index")
+    d.ctrl[m.actuator("index_" + h.actuator_names[f][0]).id] = 0.02
+    for _ in range(400):
+        mujoco.mj_step(m, d)
+    q = [d.qpos[m.jnt_qposadr[m.joint(f"index_j{j}").id]] for j in (1, 2)]
+    c = h.coupling[f][0]
+    o = h.joint_offset[f]
+    assert abs(q[0]) > 1e-3  # it moved
+    assert abs(q[1] - (c[1] / c[0] * (q[0] - o[0]) + o[1])) < 1e-3  # and the coupling held
+    mujoco.mj_forward(m, d)
+    t = m.tendon("index_" + h.actuator_names[f][0]).id
+    assert np.isclose(d.ten_length[t], c[0] * q[0] + c[1] * q[1])  # the tendon is Σ c_j θ_j: τ_j = c_j e_a
