@@ -98,10 +98,10 @@ def hand_mjcf(hand: Hand, T_world_hand: np.ndarray | None = None, *, link_radius
     fruit_xml = ""
     if fruit is not None:
         r, m, mu = float(fruit["radius"]), float(fruit["mass"]), float(fruit["friction"])
-        I = 0.4 * m * r * r
+        inertia = 0.4 * m * r * r
         fruit_xml = (f'<body name="fruit"><freejoint/><geom type="sphere" size="{r:.9g}" contype="1" conaffinity="2" '
-                     f'friction="{mu:.6g} 0 0"/><inertial pos="0 0 0" mass="{m:.9g}" diaginertia="{I:.6g} {I:.6g} '
-                     f'{I:.6g}"/></body>')
+                     f'friction="{mu:.6g} 0 0"/><inertial pos="0 0 0" mass="{m:.9g}" diaginertia="{inertia:.6g} {inertia:.6g} '
+                     f'{inertia:.6g}"/></body>')
     return f"""<mujoco model="{hand.name}">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="0.0005" gravity="0 0 0" cone="elliptic" impratio="10" integrator="implicitfast"/>
