@@ -27,23 +27,44 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def nsga2_part(G, repeats, pymoo_repeats):
-    from benchmarks.nsga2_throughput import bench_jaxgrasp, bench_pymoo, hypervolume, scenarios
+def nsga2_part(G, repeats, pymoo_repeats):  # noqa: ARG001 (repeats = pymoo_repeats rounds)
+    from benchmarks.nsga2_throughput import bench_pymoo, hypervolume, scenarios
     from jaxgrasp import problem as P
     from jaxgrasp.certificate import certify
     from jaxgrasp.solve import Settings, batch_solver, scenario_keys
 
     out = {}
-    for b in (1, 64):
-        row, _, _ = bench_jaxgrasp(b, G, repeats)
-        out[f"jaxgrasp_b{b}"] = row
-        print(json.dumps(row), flush=True)
-    sc0 = jax.tree.map(lambda a: a[0], scenarios(1))
-    prow, fronts = bench_pymoo(G, pymoo_repeats, sc0)
-    out["pymoo"] = prow
-    print(json.dumps(prow), flush=True)
-    # quality: 8 seeds of the same scenario (one vmapped call), against Ψ*
     fn = batch_solver(P.Spec(num_contacts=3), Settings(population=120, generations=G, refine=False))
+    data = {b: scenarios(b) for b in (1, 64)}
+    first = {}
+    for b in (1, 64):  # compile (and one run) before any timing
+        t = time.perf_counter()
+        jax.block_until_ready(fn(scenario_keys(0, np.arange(b)), data[b]))
+        first[b] = time.perf_counter() - t
+    sc0 = jax.tree.map(lambda a: a[0], scenarios(1))
+    times = {1: [], 64: [], "pymoo": []}
+    fronts = []
+    for r in range(pymoo_repeats):  # alternate: jaxgrasp 64, pymoo, jaxgrasp 1 (drift hits both alike)
+        for b in (64, "pymoo", 1):
+            if b == "pymoo":
+                prow, fr = bench_pymoo(G, 1, sc0, seed0=r)
+                times["pymoo"].append(prow["median_s"])
+                fronts += fr
+                continue
+            t = time.perf_counter()
+            jax.block_until_ready(fn(scenario_keys(r + 1, np.arange(b)), data[b]))
+            times[b].append(time.perf_counter() - t)
+        print(json.dumps({"round": r, "jaxgrasp_64_s": times[64][-1], "pymoo_s": times["pymoo"][-1],
+                          "jaxgrasp_1_s": times[1][-1]}), flush=True)
+    for b in (1, 64):
+        med = float(np.median(times[b]))
+        out[f"jaxgrasp_b{b}"] = dict(batch=b, median_s=med, scenarios_per_s=b / med, times=times[b],
+                                     first_call_s=first[b], compile_s=max(first[b] - med, 0.0))
+    out["pymoo"] = dict(median_s=float(np.median(times["pymoo"])), times=times["pymoo"],
+                        scenarios_per_s=1.0 / float(np.median(times["pymoo"])))
+    out["ratio_b64_per_round"] = [64 / a / (1 / p) for a, p in zip(times[64], times["pymoo"])]
+    print(json.dumps(out), flush=True)
+    # quality: 8 seeds of the same scenario (one vmapped call), against Ψ*
     rep = jax.tree.map(lambda a: jnp.stack([a] * 8), sc0)
     res = jax.tree.map(np.asarray, fn(scenario_keys(100, np.arange(8)), rep))
     _, _, Gm = P.layout_grasp(sc0.radius, sc0.lat, sc0.lon)
@@ -122,7 +143,7 @@ def main():
     G = 200 if args.quick else 2000
     d = jax.devices()[0]
     res = {"device": f"{d.platform} {d.device_kind}", "jax": jax.__version__, "generations": G}
-    res["nsga2"] = nsga2_part(G, 2, 3)
+    res["nsga2"] = nsga2_part(G, 3, 3)
     res["de"] = de_part(60 if args.quick else 300, 8)
     res["evox"] = evox_part(G)
     res["mjx"] = mjx_part([8, 32])
@@ -138,6 +159,8 @@ def main():
     for b in (1, 64):
         j = n[f"jaxgrasp_b{b}"]["scenarios_per_s"]
         print(f"| NSGA-II scenarios/s, batch {b}, vs pymoo | {j:.3f} | {p:.4f} | {j / p:.1f}× |")
+    print(f"| NSGA-II batch-64 ratio per alternating round | | | "
+          f"{', '.join(f'{x:.1f}×' for x in n['ratio_b64_per_round'])} |")
     print(f"| NSGA-II hypervolume (median; ref 2Ψ*) vs pymoo | {q['jaxgrasp_hv_median']:.3f} | "
           f"{q['pymoo_hv_median']:.3f} | {q['jaxgrasp_hv_median'] / q['pymoo_hv_median']:.4f} |")
     print(f"| NSGA-II min Ψ gap to Ψ* (median) vs pymoo | {100 * q['jaxgrasp_min_psi_gap_median']:.2f} % | "

@@ -69,7 +69,7 @@ def bench_jaxgrasp(batch, generations, repeats, refine=False):
                 compile_s=max(first - med, 0.0), median_s=med, scenarios_per_s=batch / med), res, scs
 
 
-def bench_pymoo(generations, repeats, sc):
+def bench_pymoo(generations, repeats, sc, seed0=0):
     from pymoo.algorithms.moo.nsga2 import NSGA2
     from pymoo.core.problem import Problem
     from pymoo.operators.crossover.sbx import SBX
@@ -111,7 +111,7 @@ def bench_pymoo(generations, repeats, sc):
     for r in range(repeats):
         alg = NSGA2(pop_size=120, crossover=SBX(prob=0.8, eta=15), mutation=PM(prob=0.5, eta=20))
         t = time.perf_counter()
-        res = minimize(Grasp(), alg, ("n_gen", generations), seed=r, verbose=False)
+        res = minimize(Grasp(), alg, ("n_gen", generations), seed=seed0 + r, verbose=False)
         times.append(time.perf_counter() - t)
         fronts.append(np.atleast_2d(res.F) if res.F is not None else np.zeros((0, 2)))
     return dict(solver="pymoo", batch=1, generations=generations, median_s=float(np.median(times)),

@@ -30,12 +30,17 @@ class Params(NamedTuple):
 
     ``mutation_prob`` is the probability that an offspring is mutated at all; each of
     its variables then mutates with probability 1/D (pymoo's convention).
+    ``repair_duplicates`` (1.0: on): an offspring identical to a parent or to an earlier
+    offspring gets one forced mutation of a random variable. With SBX's per-variable
+    probability 0.5 and mutation's 1/D, about a fifth of the offspring of a 3-variable
+    problem would otherwise be exact copies; pymoo removes them (``eliminate_duplicates``).
     """
 
     crossover_prob: float = 0.8
     mutation_prob: float = 0.5
     eta_crossover: float = 15.0
     eta_mutation: float = 20.0
+    repair_duplicates: float = 1.0
 
 
 class State(NamedTuple):
@@ -136,8 +141,8 @@ def _sbx_pair(key, p1, p2, lower, upper, params: Params):
     return jnp.where(apply, c1, p1), jnp.where(apply, c2, p2)
 
 
-def _polynomial_mutation(key, x, lower, upper, params: Params):
-    """Bounded polynomial mutation (Deb & Goyal 1996)."""
+def _polynomial_mutation(key, x, lower, upper, params: Params, force_one: bool = False):
+    """Bounded polynomial mutation (Deb & Goyal 1996); ``force_one``: mutate exactly one random variable."""
     k_do, k_var, k_u = jax.random.split(key, 3)
     d = x.shape[0]
     eta = params.eta_mutation
@@ -151,7 +156,10 @@ def _polynomial_mutation(key, x, lower, upper, params: Params):
     hi_val = 2.0 * (1.0 - u) + 2.0 * (u - 0.5) * (1.0 - d2) ** (eta + 1.0)
     dq = jnp.where(u < 0.5, lo_val**p - 1.0, 1.0 - hi_val**p)
     y = jnp.clip(x + dq * span, lower, upper)
-    mutate = (jax.random.uniform(k_do) < params.mutation_prob) & (jax.random.uniform(k_var, (d,)) < 1.0 / d)
+    if force_one:
+        mutate = jnp.arange(d) == jax.random.randint(k_var, (), 0, d)
+    else:
+        mutate = (jax.random.uniform(k_do) < params.mutation_prob) & (jax.random.uniform(k_var, (d,)) < 1.0 / d)
     return jnp.where(mutate & (span > 0), y, x)
 
 
@@ -165,8 +173,15 @@ def ask(key, state: State, params: Params, lower, upper) -> jnp.ndarray:
     c1, c2 = jax.vmap(lambda k, a, b: _sbx_pair(k, state.X[a], state.X[b], lower, upper, params))(
         jax.random.split(k_x, half), parents[0], parents[1])
     children = jnp.concatenate([c1, c2])[:n]
-    return jax.vmap(lambda k, x: _polynomial_mutation(k, x, lower, upper, params))(
+    k_m, k_f = jax.random.split(k_m)
+    off = jax.vmap(lambda k, x: _polynomial_mutation(k, x, lower, upper, params))(
         jax.random.split(k_m, n), children)
+    same_parent = jnp.any(jnp.all(off[:, None, :] == state.X[None, :, :], axis=-1), axis=1)
+    same_off = jnp.all(off[:, None, :] == off[None, :, :], axis=-1) & (jnp.arange(n)[None, :] < jnp.arange(n)[:, None])
+    dup = (same_parent | jnp.any(same_off, axis=1)) & (params.repair_duplicates > 0)
+    forced = jax.vmap(lambda k, x: _polynomial_mutation(k, x, lower, upper, params, force_one=True))(
+        jax.random.split(k_f, n), off)
+    return jnp.where(dup[:, None], forced, off)
 
 
 def tell(X: jnp.ndarray, F: jnp.ndarray, CV: jnp.ndarray, state: State) -> State:
