@@ -7,13 +7,11 @@ from pathlib import Path
 import numpy as np
 
 
-def _plt():
-    import matplotlib
+def Figure(**kw):
+    """A figure without pyplot, so that a caller's backend (a notebook's inline one) is left alone."""
+    from matplotlib.figure import Figure as _Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return _Figure(**kw)
 
 
 def _peak_normal(row, k):
@@ -22,7 +20,6 @@ def _peak_normal(row, k):
 
 def sweep_plots(out: Path, table, res, cfg) -> list[Path]:
     """Write ``sweep_maps.png``, ``sweep_fronts.png`` and ``sweep_convergence.png``."""
-    plt = _plt()
     k = cfg.contacts.count
     stages = [s.name for s in cfg.stages]
     varying = [key for key in ("radius", "friction", "mass", "grasp_limit", "manipulation_limit", "min_normal")
@@ -30,7 +27,8 @@ def sweep_plots(out: Path, table, res, cfg) -> list[Path]:
     written = []
 
     # 1. Maps (two varying values) or curves (one) of the peak normal force and Φ, per stage.
-    fig, axes = plt.subplots(2, len(stages), figsize=(4.3 * len(stages), 7.2), squeeze=False)
+    fig = Figure(figsize=(4.3 * len(stages), 7.2))
+    axes = fig.subplots(2, len(stages), squeeze=False)
     for s, name in enumerate(stages):
         rows = [r for r in table if r["stage"] == name]
         for row_i, (label, value) in enumerate((("peak normal force of the min-Ψ solution [N]", lambda r: _peak_normal(r, k)),
@@ -68,14 +66,14 @@ def sweep_plots(out: Path, table, res, cfg) -> list[Path]:
     fig.tight_layout()
     p = out / "sweep_maps.png"
     fig.savefig(p, dpi=100)
-    plt.close(fig)
     written.append(p)
 
     # 2. Fronts of a few scenarios (smallest, median and largest of the first varying value), per stage.
     S = len(stages)
     n_sc = len(table) // S
     picks = sorted({0, n_sc // 2, n_sc - 1})
-    fig, axes = plt.subplots(1, S, figsize=(4.3 * S, 3.6), squeeze=False)
+    fig = Figure(figsize=(4.3 * S, 3.6))
+    axes = fig.subplots(1, S, squeeze=False)
     for s, name in enumerate(stages):
         ax = axes[0, s]
         for j in picks:
@@ -94,11 +92,11 @@ def sweep_plots(out: Path, table, res, cfg) -> list[Path]:
     fig.tight_layout()
     p = out / "sweep_fronts.png"
     fig.savefig(p, dpi=100)
-    plt.close(fig)
     written.append(p)
 
     # 3. Convergence: best feasible Ψ per generation, relative to the row's Ψ*.
-    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    fig = Figure(figsize=(5.5, 3.6))
+    ax = fig.subplots()
     for j in picks:
         for s in range(S):
             i = j * S + s
@@ -113,7 +111,6 @@ def sweep_plots(out: Path, table, res, cfg) -> list[Path]:
     fig.tight_layout()
     p = out / "sweep_convergence.png"
     fig.savefig(p, dpi=100)
-    plt.close(fig)
     written.append(p)
     return written
 

@@ -315,13 +315,11 @@ def write_csv(path: Path, table):
 
 
 def plot_fronts(path: Path, res: BatchResult, rows, stage_names):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: leaves the caller's backend alone (notebooks)
 
     S = len(stage_names)
-    fig, axes = plt.subplots(1, S, figsize=(4.2 * S, 3.6), squeeze=False)
+    fig = Figure(figsize=(4.2 * S, 3.6))
+    axes = fig.subplots(1, S, squeeze=False)
     for s, ax in enumerate(axes[0]):
         m = res.front_mask[s]
         F = res.front_objectives[s][m]
@@ -339,7 +337,6 @@ def plot_fronts(path: Path, res: BatchResult, rows, stage_names):
         ax.legend(fontsize=7)
     fig.tight_layout()
     _atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
 
 
 def device_info() -> dict:

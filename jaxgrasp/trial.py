@@ -354,12 +354,11 @@ def _report(cfg, to, s) -> str:
 
 
 def _plot(path, records, cfg):
-    import matplotlib
+    from matplotlib.figure import Figure  # no pyplot: leaves the caller's backend alone (notebooks)
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    fig = Figure(figsize=(10, 3.8))
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    axes = fig.subplots(1, 2)
     colors = dict(optimised="tab:blue", constant="tab:orange", position="tab:green")
     for m in dict.fromkeys(x["mode"] for x in records):
         rs = [r for r in records if r["mode"] == m]
@@ -382,4 +381,3 @@ def _plot(path, records, cfg):
     axes[1].set_ylim(-5, 105)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)

@@ -304,13 +304,11 @@ def row_error(r, k, opt: SimOptions) -> str:
 
 
 def _plot(path, out, k):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: leaves the caller's backend alone (notebooks)
 
     sim = [r for r in out if r["held"] != ""]
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.8))
+    fig = Figure(figsize=(9, 3.8))
+    axes = fig.subplots(1, 2)
     P = np.array([[r[f"planned_fz_{j + 1}"] for j in range(k)] for r in sim]).ravel()
     S = np.array([[r[f"sim_fz_{j + 1}"] for j in range(k)] for r in sim]).ravel()
     if len(P):
@@ -327,4 +325,3 @@ def _plot(path, out, k):
     axes[1].set_ylabel("fruit displacement [mm] (green: held)")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)

@@ -35,7 +35,6 @@ def test_notebook_runs(name):
 
     nb = nbformat.read(NB / name, as_version=4)
     os.environ["JAXGRASP_NOTEBOOK_SMALL"] = "1"
-    os.environ.setdefault("MPLBACKEND", "Agg")
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(NB)}}).execute()
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
     assert not errors
