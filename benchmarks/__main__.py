@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def nsga2_part(G, repeats, pymoo_repeats):  # noqa: ARG001 (repeats = pymoo_repeats rounds)
+def nsga2_part(G, rounds):
     from benchmarks.nsga2_throughput import bench_pymoo, hypervolume, scenarios
     from jaxgrasp import problem as P
     from jaxgrasp.certificate import certify
@@ -44,7 +44,7 @@ def nsga2_part(G, repeats, pymoo_repeats):  # noqa: ARG001 (repeats = pymoo_repe
     sc0 = jax.tree.map(lambda a: a[0], scenarios(1))
     times = {1: [], 64: [], "pymoo": []}
     fronts = []
-    for r in range(pymoo_repeats):  # alternate: jaxgrasp 64, pymoo, jaxgrasp 1 (drift hits both alike)
+    for r in range(rounds):  # alternate: jaxgrasp 64, pymoo, jaxgrasp 1 (drift hits both alike)
         for b in (64, "pymoo", 1):
             if b == "pymoo":
                 prow, fr = bench_pymoo(G, 1, sc0, seed0=r)
@@ -110,21 +110,15 @@ def evox_part(G):
 
 
 def mjx_part(batches):
-    from mujoco import mjx
 
-    from benchmarks.mjx_throughput import rows
-    from jaxgrasp.validate import SimOptions, _models, rollout_fn
+    from benchmarks.mjx_throughput import inputs
+    from jaxgrasp.validate import SimOptions, rollout_fn
 
     opt = SimOptions()
     fn = rollout_fn(opt, 3)
     out = []
     for b in batches:
-        r = rows(b)
-        _, mxs = _models(r, opt)
-        mx = jax.tree.map(lambda *a: jnp.stack(a), *mxs)
-        dx = jax.tree.map(lambda a: jnp.broadcast_to(a, (b,) + a.shape), mjx.make_data(mxs[0], impl="jax"))
-        ctrl = jnp.full((b, 3), 3.0, jnp.float32)
-        load = -jnp.asarray(np.stack([x["wrench"] for x in r]), jnp.float32)
+        mx, dx, ctrl, load = inputs(b, opt)
         jax.block_until_ready(fn(mx, dx, ctrl, load))
         t = time.perf_counter()
         jax.block_until_ready(fn(mx, dx, ctrl, load))
@@ -143,7 +137,7 @@ def main():
     G = 200 if args.quick else 2000
     d = jax.devices()[0]
     res = {"device": f"{d.platform} {d.device_kind}", "jax": jax.__version__, "generations": G}
-    res["nsga2"] = nsga2_part(G, 3, 3)
+    res["nsga2"] = nsga2_part(G, 3)
     res["de"] = de_part(60 if args.quick else 300, 8)
     res["evox"] = evox_part(G)
     res["mjx"] = mjx_part([8, 32])

@@ -169,11 +169,9 @@ def jade_section(out, batches, generations, deadline):
 
 def mjx_section(out, batches, deadline):
     import jax
-    import jax.numpy as jnp
-    from mujoco import mjx
 
-    from benchmarks.mjx_throughput import rows
-    from jaxgrasp.validate import SimOptions, _models, rollout_fn
+    from benchmarks.mjx_throughput import inputs
+    from jaxgrasp.validate import SimOptions, rollout_fn
 
     opt = SimOptions()
     fn = rollout_fn(opt, 3)
@@ -181,13 +179,7 @@ def mjx_section(out, batches, deadline):
         if time.perf_counter() > deadline:
             emit(out, {"section": "mjx", "batch": b, "skipped": "time budget"})
             continue
-        r = rows(b)
-        _, mxs = _models(r, opt)
-        mx = jax.tree.map(lambda *a: jnp.stack(a), *mxs)
-        dx0 = mjx.make_data(mxs[0], impl="jax")
-        dx = jax.tree.map(lambda a: jnp.broadcast_to(a, (b,) + a.shape), dx0)
-        ctrl = jnp.full((b, 3), 3.0, jnp.float32)
-        load = -jnp.asarray(np.stack([x["wrench"] for x in r]), jnp.float32)
+        mx, dx, ctrl, load = inputs(b, opt)
         t = time.perf_counter()
         jax.block_until_ready(fn(mx, dx, ctrl, load))
         first = time.perf_counter() - t

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgrasp.validate import SimOptions, _models, rollout_fn
+from jaxgrasp.validate import SimOptions, batch_models, rollout_fn
 
 
 def rows(n, seed=0):
@@ -28,8 +28,16 @@ def rows(n, seed=0):
     return out
 
 
+def inputs(b, opt):
+    """Stacked models, data, controls (3 N a finger) and loads for ``b`` random rows."""
+    r = rows(b)
+    mx, dx = batch_models(r, opt)
+    ctrl = jnp.full((b, 3), 3.0, jnp.float32)
+    load = -jnp.asarray(np.stack([x["wrench"] for x in r]), jnp.float32)
+    return mx, dx, ctrl, load
+
+
 def main():
-    from mujoco import mjx
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--batches", default="16,64")
@@ -40,13 +48,7 @@ def main():
     d = jax.devices()[0]
     print(json.dumps({"device": d.platform, "kind": d.device_kind, "steps_per_rollout": opt.steps}), flush=True)
     for b in [int(x) for x in args.batches.split(",")]:
-        r = rows(b)
-        _, mxs = _models(r, opt)
-        mx = jax.tree.map(lambda *a: jnp.stack(a), *mxs)
-        dx0 = mjx.make_data(mxs[0], impl="jax")
-        dx = jax.tree.map(lambda a: jnp.broadcast_to(a, (b,) + a.shape), dx0)
-        ctrl = jnp.full((b, 3), 3.0, jnp.float32)
-        load = -jnp.asarray([x["wrench"] for x in r], jnp.float32)
+        mx, dx, ctrl, load = inputs(b, opt)
         t = time.perf_counter()
         jax.block_until_ready(fn(mx, dx, ctrl, load))
         first = time.perf_counter() - t

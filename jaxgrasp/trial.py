@@ -153,13 +153,6 @@ def plan(cfg: Config, fruits, log=print):
         len(combos), S), lat, lon
 
 
-def trial_scene_xml(radius, mass, friction, axes, centre, opt: SimOptions) -> str:
-    """The validation scene with the fruit's centre at ``centre`` and fingers on the planned axes."""
-    from .validate import scene_xml
-
-    return scene_xml(radius, mass, friction, axes, opt, centre=centre)
-
-
 def rollout_fn(sim: SimOptions, to: TrialOptions, k: int, S: int):
     """Compiled, vmapped ``(models, data, mode, fz (S,k), load (S,6), kp, target) -> traces``."""
     from mujoco import mjx
@@ -205,17 +198,10 @@ def _quat_rel(q, q0):
     return np.concatenate([rw[..., None], rv], axis=-1)
 
 
-def _rotation_deg(quat):
-    w = np.clip(np.abs(quat[..., 0]), 0, 1)
-    return np.degrees(2 * np.arccos(w))
-
-
 def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print) -> dict:
-    from mujoco import mjx
-
     from .contact import contact_normal
     from .solve import _atomic_write, write_csv
-    from .validate import _models
+    from .validate import batch_models, rotation_deg
 
     to = trial_options(cfg)
     if trials is not None:
@@ -244,19 +230,8 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print) -> 
     for b0 in range(0, len(jobs), to.batch):
         part = jobs[b0:b0 + to.batch]
         pad = part + [part[-1]] * (to.batch - len(part)) if len(jobs) > to.batch else part
-        rows = [dict(radius=fruits["radius"][t], mass=fruits["mass"][t], friction=fruits["friction"][t],
-                     normals=axes) for t, _ in pad]
-        import mujoco
-
-        mxs = []
-        for (t, _), r in zip(pad, rows):
-            m = mujoco.MjModel.from_xml_string(trial_scene_xml(r["radius"], r["mass"], r["friction"], axes,
-                                                                fruits["centre"][t], sim))
-            mxs.append(mjx.put_model(m, impl="jax"))
-        _, mxs = _models(None, sim, models=mxs)
-        mx = jax.tree.map(lambda *a: jnp.stack(a), *mxs)
-        dx0 = [mjx.make_data(m, impl="jax") for m in mxs[:1]][0]
-        dx = jax.tree.map(lambda a: jnp.broadcast_to(a, (len(pad),) + a.shape), dx0)
+        mx, dx = batch_models([dict(radius=fruits["radius"][t], mass=fruits["mass"][t], friction=fruits["friction"][t],
+                                    normals=axes, centre=fruits["centre"][t]) for t, _ in pad], sim)
         mode = jnp.asarray([m for _, m in pad], jnp.int32)
         F = np.empty((len(pad), S, k))
         for j, (t, m) in enumerate(pad):
@@ -273,7 +248,7 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print) -> 
             # the hand may first centre an off-aim fruit by a millimetre or two; before that, only NaN fails.
             p = qpos[j, :, :3]
             slip = np.linalg.norm(p - p[n_settle - 1], axis=1) * 1e3
-            rot = _rotation_deg(_quat_rel(qpos[j, :, 3:7], qpos[j, n_settle - 1, 3:7]))
+            rot = rotation_deg(_quat_rel(qpos[j, :, 3:7], qpos[j, n_settle - 1, 3:7]))
             slip[:n_settle] = np.where(np.isfinite(slip[:n_settle]), 0.0, np.nan)
             rot[:n_settle] = 0.0
             ok = np.isfinite(slip) & (slip < sim.slip_tol_mm) & (rot < sim.rot_tol_deg)
@@ -305,8 +280,7 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print) -> 
             peak_N=float(np.nanmean([r["peak_normal_N"] for r in rs])),
             **{f"success_{a}_{b}cm": _rate([r["success"] for r in rs if a <= r["radius"] * 100 < b])
                for a, b in BANDS})
-    if to.trials:
-        summary["plan_feasible_percent"] = 100 * float(np.mean(np.all(plan_status == "feasible", axis=1)))
+    summary["plan_feasible_percent"] = 100 * float(np.mean(np.all(plan_status == "feasible", axis=1)))
     _atomic_write(out / "trials.json", lambda tmp: tmp.write_text(json.dumps(summary, indent=1, default=float)))
     md = _report(cfg, to, summary)
     _atomic_write(out / "trials.md", lambda tmp: tmp.write_text(md))
@@ -346,7 +320,7 @@ def _report(cfg, to, s) -> str:
         L.append(f"| {m} | {to.trials} | {r['peak_N']:.2f} | {r['non_destructive']:.1f} | {r['success']:.1f} | "
                  + " / ".join(f"{r[f'success_{a}_{b}cm']:.0f}" for a, b in BANDS) + f" | {p['trials']} | {p['peak_N']:.2f} | {p['non_destructive']:.1f} | "
                  f"{p['success']:.1f} |")
-    L += ["", f"Plans feasible in every stage: {s.get('plan_feasible_percent', math.nan):.1f} % of the trials. "
+    L += ["", f"Plans feasible in every stage: {s['plan_feasible_percent']:.1f} % of the trials. "
           f"Simulation: {s['env_steps_per_second']:.3g} environment steps/s on {jax.devices()[0].platform} "
           f"({s['seconds']['simulate']:.0f} s; planning {s['seconds']['plan']:.0f} s).", "",
           "Picking time is not simulated: the paper's times (9.8–10.7 s) are dominated by the arm and vision."]

@@ -97,21 +97,30 @@ def scene_xml(radius: float, mass: float, friction: float, contact_normals, opt:
 </mujoco>"""
 
 
-def _models(rows, opt, models=None):
+def batch_models(rows, opt: SimOptions):
+    """Stacked MJX models and their initial data ``(mx, dx)``, leading axis len(rows).
+
+    Each row: ``radius``, ``mass``, ``friction``, ``normals (k, 3)`` and optionally ``centre``
+    (the fruit's offset from where the fingers aim, see :func:`scene_xml`).
+    """
     import mujoco
     from mujoco import mjx
 
-    mxs = list(models or [])
-    m = None
-    for r in rows or []:
-        m = mujoco.MjModel.from_xml_string(scene_xml(r["radius"], r["mass"], r["friction"], r["normals"], opt))
-        mxs.append(mjx.put_model(m, impl="jax"))
+    mxs = [mjx.put_model(mujoco.MjModel.from_xml_string(scene_xml(
+        r["radius"], r["mass"], r["friction"], r["normals"], opt, centre=r.get("centre"))), impl="jax") for r in rows]
     # MJX keeps geom_rbound_hfield as static (hashed) metadata, so models of different
     # radii do not stack. It only culls height-field collisions (there are none here):
     # give every model the elementwise maximum so that one compiled rollout serves all.
     common = np.max([m._impl.geom_rbound_hfield for m in mxs], axis=0)
     mxs = [m.replace(_impl=m._impl.replace(geom_rbound_hfield=common)) for m in mxs]
-    return m, mxs
+    mx = jax.tree.map(lambda *a: jnp.stack(a), *mxs)
+    dx0 = mjx.make_data(mxs[0], impl="jax")
+    return mx, jax.tree.map(lambda a: jnp.broadcast_to(a, (len(rows),) + a.shape), dx0)
+
+
+def rotation_deg(quat):
+    """Rotation angle (deg) of unit quaternions ``(*, 4)``, w first."""
+    return np.degrees(2 * np.arccos(np.clip(np.abs(quat[..., 0]), 0, 1)))
 
 
 def rollout_fn(opt: SimOptions, k: int):
@@ -143,7 +152,6 @@ def validate_rows(rows, opt: SimOptions = SimOptions(), batch: int = 256, log=No
 
     Returns one dict per row: held, slip_mm, rotation_deg, sim_fz (k,), fz_error (k,), peak_fz.
     """
-    from mujoco import mjx
 
     out = []
     if not rows:
@@ -154,10 +162,7 @@ def validate_rows(rows, opt: SimOptions = SimOptions(), batch: int = 256, log=No
     for b0 in range(0, len(rows), batch):
         part = rows[b0:b0 + batch]
         pad = part + [part[-1]] * (batch - len(part)) if len(rows) > batch else part
-        m, mxs = _models(pad, opt)
-        mx = jax.tree.map(lambda *a: jnp.stack(a), *mxs)
-        dx0 = mjx.make_data(mxs[0], impl="jax")
-        dx = jax.tree.map(lambda a: jnp.broadcast_to(a, (len(pad),) + a.shape), dx0)
+        mx, dx = batch_models(pad, opt)
         # Normal forces below 0.1 mN are simulated as a resting finger (0): vmapped MJX steps
         # produced NaN for such micro-newton controls (seen with 1e-6 N; 0 and 1e-3 N were fine).
         fz = np.asarray([np.asarray(r["fz"], float) * opt.force_scale for r in pad])
@@ -167,10 +172,8 @@ def validate_rows(rows, opt: SimOptions = SimOptions(), batch: int = 256, log=No
         qpos, normal = np.asarray(qpos), np.asarray(normal)
         for j, r in enumerate(part):
             p = qpos[j, :, :3]
-            quat = qpos[j, :, 3:7]
             slip = float(np.max(np.linalg.norm(p - p[0], axis=1))) * 1e3
-            w = np.clip(np.abs(quat[:, 0]), 0, 1)
-            rot = float(np.degrees(2 * np.arccos(w)).max())
+            rot = float(rotation_deg(qpos[j, :, 3:7]).max())
             sim = normal[j, -tail:].mean(axis=0)
             out.append(dict(held=bool(np.all(np.isfinite(p)) and slip < opt.slip_tol_mm and rot < opt.rot_tol_deg),
                             slip_mm=slip, rotation_deg=rot, sim_fz=sim, fz_error=sim - np.asarray(r["fz"]) * opt.force_scale,
