@@ -71,6 +71,7 @@ def main():
     popsize = int(np.ceil(POP / d))
     maxiter = int(np.floor(budget / (popsize * d))) - 1
     sp_best, sp_x, t_sp = [], [], 0.0
+    jax.block_until_ready(fit(jnp.zeros((popsize * d, d), jnp.float32)))  # compile the shared fitness first
     for s in range(args.seeds):
         t = time.perf_counter()
         r = differential_evolution(lambda X: np.asarray(fit(jnp.asarray(X.T, dtype=jnp.float32))), bounds,

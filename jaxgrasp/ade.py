@@ -93,8 +93,8 @@ class AdaptiveDE:
         cr = jnp.clip(state.mu_cr + 0.1 * jax.random.normal(k_cr, (n,), dtype=state.mu_cr.dtype), 0.0, 1.0)
         # current-to-pbest/1 with archive.
         top = max(1, int(round(self.p_best * n)))
-        order = jnp.argsort(state.fitness)
-        pbest = order[jax.random.randint(k_pb, (n,), 0, top)]
+        best = jax.lax.top_k(-state.fitness, top)[1]  # the top fraction; cheaper than a full sort
+        pbest = best[jax.random.randint(k_pb, (n,), 0, top)]
         idx = jnp.arange(n)
         r1 = (idx + jax.random.randint(k_r1, (n,), 1, n)) % n
         pool = jnp.concatenate([state.population, state.archive])
@@ -131,7 +131,7 @@ class AdaptiveDE:
         cand = jnp.concatenate([state.archive, state.population])
         valid = jnp.concatenate([jnp.arange(n) < state.archive_size, success])
         prio = jnp.where(valid, jax.random.uniform(key, (2 * n,)), -1.0)
-        keep = jnp.argsort(-prio)[:n]
+        keep = jax.lax.top_k(prio, n)[1]
         archive = cand[keep]
         archive_size = jnp.minimum(jnp.sum(valid), n).astype(jnp.int32)
         pop = jnp.where(replace[:, None], population, state.population)

@@ -18,6 +18,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 
 from .kinematics import skew
 
@@ -75,3 +76,80 @@ def equilibrium(G: jnp.ndarray, wrench: jnp.ndarray, rank_tol: float = 1e-7) -> 
     particular = jnp.einsum("...ij,...j->...i", V[..., :, :6], coef)
     residual = jnp.linalg.norm(jnp.einsum("...ij,...j->...i", G, particular) - wrench, axis=-1)
     return Equilibrium(particular, V[..., :, r:], residual, s, degenerate)
+
+
+def _fixed_directions(n: int, d: int) -> np.ndarray:
+    """The fixed generic orthonormal ``E (n, d)`` that makes a null basis continuous (seeded)."""
+    return np.linalg.qr(np.random.default_rng(12345).normal(size=(n, d)))[0]
+
+
+def _orthonormalise(v, cols):
+    """``v`` made orthogonal to the unit vectors ``cols`` (classical Gram–Schmidt, done twice:
+    "twice is enough" in float32), then its norm and direction. Components lie along the
+    *leading* axis, ``(n, *batch) -> (norm (*batch), unit (n, *batch))``, so that every
+    operation is elementwise across the batch, which XLA vectorises well."""
+    for _ in range(2):
+        for q in cols:
+            v = v - jnp.sum(q * v, 0, keepdims=True) * q
+    nrm = jnp.sqrt(jnp.sum(v * v, 0))
+    return nrm, v / jnp.maximum(nrm, jnp.finfo(v.dtype).tiny)
+
+
+def continuous_equilibrium(G: jnp.ndarray, wrench: jnp.ndarray, rank_tol: float = 1e-6, batch_last: bool = False):
+    """``G⁺ w`` and a null basis continuous in G, for k ≥ 3 contacts, without an SVD.
+
+    With a searched layout the grasp matrix changes with every individual, and an SVD
+    plus a QR per individual dominated the cost on CPU (LAPACK factors one small matrix
+    at a time). Here everything is small vector operations across the batch, and in
+    float32 it is about a thousand times more accurate than the SVD path
+    (``tests/test_grasp_model.py``):
+
+    1. the rows of G are equilibrated, ``G' = D G``, ``w' = D w`` (same solutions, hence
+       the same minimum-norm one; torques in N·m on a fruit of a few mm or cm otherwise
+       scale the rows by the radius);
+    2. Gram–Schmidt (twice) on the six columns of ``G'ᵀ`` gives ``G'ᵀ = Q R``; then
+       ``G⁺ w = Q R⁻ᵀ w'`` by forward substitution;
+    3. continuing Gram–Schmidt on the columns of a fixed generic E gives the null basis
+       ``N``, the unique positive-diagonal QR factor of ``(I − Q Qᵀ) E``: the same basis as
+       :func:`jaxgrasp.problem.continuous_null_basis` builds from the SVD.
+
+    A layout is ``degenerate`` when a diagonal entry of R falls below ``rank_tol`` times the
+    largest (the rows of G' are unit vectors, so R's diagonal says how far each lies from
+    the span of the previous ones).
+
+    Shapes: ``(*, 6, 3k), (*, 6) -> (particular (*, 3k), basis (*, 3k, 3k − 6), residual (*),
+    degenerate (*))``; with ``batch_last`` every batch axis is trailing instead,
+    ``(6, 3k, *), (6, *) -> ((3k, *), (3k, 3k − 6, *), (*), (*))``, the layout in which a
+    population's vectors are contiguous (what :func:`jaxgrasp.problem.evaluate_population` uses).
+    """
+    if not batch_last:
+        nb = G.ndim - 2
+        wrench = jnp.broadcast_to(wrench, G.shape[:-2] + (6,))
+        p, N, res, deg = continuous_equilibrium(jnp.moveaxis(G, (-2, -1), (0, 1)), jnp.moveaxis(wrench, -1, 0),
+                                                rank_tol, batch_last=True)
+        return jnp.moveaxis(p, 0, -1), jnp.moveaxis(N, (0, 1), (nb, nb + 1)), res, deg
+    k3 = G.shape[1]
+    if generic_rank(k3 // 3) != 6:
+        raise ValueError(f"continuous_equilibrium needs >= 3 contacts (full row rank); got {k3 // 3}")
+    tiny = jnp.finfo(G.dtype).tiny
+    Q, diag, y = [], [], []
+    for i in range(6):
+        row = G[i]
+        s = 1.0 / jnp.maximum(jnp.sqrt(jnp.sum(row * row, 0)), tiny)  # equilibrate: unit rows
+        a = row * s
+        nrm, q = _orthonormalise(a, Q)
+        # Forward substitution on Rᵀ y = w', R_mi = q_m · a_i (m < i), R_ii = nrm.
+        y.append((wrench[i] * s - sum(jnp.sum(Q[m] * a, 0) * y[m] for m in range(i))) / jnp.maximum(nrm, tiny))
+        Q.append(q)
+        diag.append(nrm)
+    diag = jnp.stack(diag)
+    degenerate = jnp.min(diag, 0) <= rank_tol * jnp.max(diag, 0)
+    particular = sum(Q[i] * y[i] for i in range(6))
+    E = jnp.asarray(_fixed_directions(k3, k3 - 6), G.dtype)
+    cols = list(Q)
+    zero = jnp.zeros_like(diag[0])
+    for j in range(k3 - 6):
+        cols.append(_orthonormalise(E[:, j].reshape((k3,) + (1,) * zero.ndim) + zero, cols)[1])
+    basis = jnp.stack(cols[6:], 1)
+    residual = jnp.sqrt(jnp.sum((jnp.einsum("ij...,j...->i...", G, particular) - wrench) ** 2, 0))
+    return particular, basis, residual, degenerate

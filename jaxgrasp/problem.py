@@ -32,11 +32,10 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from . import objectives as obj
 from .contact import angular_separation, contact_frame, contact_normal, contact_pos
-from .grasp import Equilibrium, equilibrium, generic_rank, grasp_matrix
+from .grasp import Equilibrium, _fixed_directions, continuous_equilibrium, equilibrium, generic_rank, grasp_matrix
 
 GRAVITY = 9.81
 
@@ -155,7 +154,7 @@ def continuous_null_basis(basis: jnp.ndarray) -> jnp.ndarray:
     invertible, unlike the SVD's columns. ``(*, 3k, d) -> (*, 3k, d)``.
     """
     n, d = basis.shape[-2:]
-    E = np.linalg.qr(np.random.default_rng(12345).normal(size=(n, d)))[0]
+    E = _fixed_directions(n, d)
     Q, R = jnp.linalg.qr(basis @ (jnp.swapaxes(basis, -1, -2) @ jnp.asarray(E, dtype=basis.dtype)))
     sign = jnp.where(jnp.diagonal(R, axis1=-2, axis2=-1) < 0, -1.0, 1.0)
     return Q * sign[..., None, :]
@@ -213,10 +212,12 @@ class Evaluation(NamedTuple):
     residual: jnp.ndarray  # () ‖G f − w‖
 
 
-def evaluate(x: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec) -> Evaluation:
+def evaluate(x: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec, layout_eq=None) -> Evaluation:
     """Objectives, constraints and forces of one decision vector ``x (D,)``.
 
     ``eq`` is :func:`prepare`'s result (used for fixed layouts; ignored when searching).
+    ``layout_eq``: with a searched layout and k ≥ 3, :func:`continuous_equilibrium` of this
+    individual's layout when already computed (as :func:`evaluate_population` does, batched).
     """
     k = spec.num_contacts
     if spec.search_layout:
@@ -228,10 +229,16 @@ def evaluate(x: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec) -> Evalu
         # The SVD's basis N flips sign and order as the layout moves, so the same λ
         # would mean unrelated forces for neighbouring layouts. A basis continuous in
         # the layout: orthonormalise the projection N Nᵀ E of a fixed generic E.
-        eq = equilibrium(G, sc.wrench)
-        f = eq.particular + continuous_null_basis(eq.basis) @ xf
+        if k >= 3:  # full row rank: closed form, no per-individual SVD (grasp.continuous_equilibrium)
+            part, basis, range_res, degenerate = (continuous_equilibrium(G, sc.wrench) if layout_eq is None
+                                                  else layout_eq)
+        else:
+            eq = equilibrium(G, sc.wrench)
+            part, basis, range_res, degenerate = eq.particular, continuous_null_basis(eq.basis), eq.residual, eq.degenerate
+        f = part + basis @ xf
     elif spec.formulation == "nullspace":
         f = eq.particular + eq.basis @ xf
+        range_res, degenerate = eq.residual, eq.degenerate
     else:
         f = xf
     wrench_err = G @ f - sc.wrench
@@ -244,8 +251,8 @@ def evaluate(x: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec) -> Evalu
     parts = [g_contact.reshape(-1), g_act.reshape(-1)]
     scale = 1.0 + jnp.linalg.norm(sc.wrench)
     if spec.formulation == "nullspace":
-        parts.append((eq.residual - spec.range_tol * scale)[None])
-        parts.append(jnp.where(eq.degenerate, 1.0, -1.0)[None])
+        parts.append((range_res - spec.range_tol * scale)[None])
+        parts.append(jnp.where(degenerate, 1.0, -1.0)[None])
     else:
         parts.append((jnp.abs(wrench_err) - spec.equilibrium_tol).reshape(-1))
         parts.append(jnp.array([-1.0]))
@@ -263,8 +270,19 @@ def evaluate(x: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec) -> Evalu
 
 
 def evaluate_population(X: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec) -> Evaluation:
-    """:func:`evaluate` over a population ``X (N, D)`` of one scenario."""
-    return jax.vmap(lambda x: evaluate(x, sc, eq, spec))(X)
+    """:func:`evaluate` over a population ``X (N, D)`` of one scenario.
+
+    With a searched layout (k ≥ 3) the equilibrium data of every individual's layout are
+    computed in one batch-last pass (:func:`continuous_equilibrium`), where the population's
+    vectors are contiguous; that halves the cost of an evaluation on CPU.
+    """
+    k = spec.num_contacts
+    if not (spec.search_layout and spec.formulation == "nullspace" and k >= 3):
+        return jax.vmap(lambda x: evaluate(x, sc, eq, spec))(X)
+    G = jax.vmap(lambda x: layout_grasp(sc.radius, x[:k], x[k : 2 * k])[2])(X)
+    part, basis, res, degen = continuous_equilibrium(jnp.moveaxis(G, 0, -1), sc.wrench[:, None], batch_last=True)
+    layout_eq = (jnp.moveaxis(part, -1, 0), jnp.moveaxis(basis, -1, 0), res, degen)
+    return jax.vmap(lambda x, le: evaluate(x, sc, eq, spec, le))(X, layout_eq)
 
 
 def psi_upper_bound(sc: Scenario) -> jnp.ndarray:

@@ -8,7 +8,8 @@ import pytest
 from jaxgrasp import objectives as O
 from jaxgrasp import quality as Q
 from jaxgrasp.contact import contact_frame, contact_normal, contact_pos
-from jaxgrasp.grasp import equilibrium, grasp_matrix
+from jaxgrasp.grasp import continuous_equilibrium, equilibrium, grasp_matrix
+from jaxgrasp.problem import continuous_null_basis
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -73,6 +74,43 @@ def test_coincident_contacts_are_degenerate():
     lat, lon = np.array([0.3, 0.3, 0.3]), np.array([1.0, 1.0, 1.0])
     G = grasp_matrix(contact_pos(0.05, lat, lon), contact_frame(lat, lon))
     assert bool(equilibrium(G, jnp.zeros(6)).degenerate)
+
+
+def _layouts(n, k, radius, seed):
+    rng = np.random.default_rng(seed)
+    lat, lon = rng.uniform(-1.3, 1.3, (n, k)), rng.uniform(-np.pi, np.pi, (n, k))
+    G = grasp_matrix(contact_pos(radius, lat, lon), contact_frame(lat, lon))
+    return np.asarray(G), rng.normal(size=(n, 6))
+
+
+@pytest.mark.parametrize("radius", [0.001, 0.04])
+def test_continuous_equilibrium_matches_the_svd_in_float64_and_beats_it_in_float32(radius):
+    """The searched-layout path (Gram–Schmidt, no SVD) against the SVD path, both at f64 and f32."""
+    G, w = _layouts(500, 4, radius, 3)
+    eq = equilibrium(jnp.asarray(G), jnp.asarray(w))
+    assert eq.particular.dtype == jnp.float64
+    ref_p, ref_N = np.asarray(eq.particular), np.asarray(continuous_null_basis(eq.basis))
+    p, N, res, deg = continuous_equilibrium(jnp.asarray(G), jnp.asarray(w))
+    assert np.allclose(p, ref_p, rtol=1e-9, atol=1e-9 * np.abs(ref_p).max())
+    assert np.allclose(N, ref_N, atol=1e-9) and not bool(deg.any()) and float(res.max()) < 1e-9
+    G32, w32 = jnp.asarray(G, jnp.float32), jnp.asarray(w, jnp.float32)
+    p, N, _, _ = continuous_equilibrium(G32, w32)
+    eq = equilibrium(G32, w32)
+    scale = np.abs(ref_p).max(-1, keepdims=True)
+    err_new = (np.abs(np.asarray(p) - ref_p) / scale).max()
+    err_svd = (np.abs(np.asarray(eq.particular) - ref_p) / scale).max()
+    assert err_new < 1e-5 and err_new < err_svd
+    assert np.abs(np.asarray(N) - ref_N).max() < 1e-5
+    assert np.abs(np.asarray(G32 @ N)).max() < 1e-5
+
+
+def test_continuous_equilibrium_flags_coincident_contacts_and_refuses_two():
+    lat, lon = np.array([0.3, 0.3, 0.3]), np.array([1.0, 1.0, 1.0])
+    G = grasp_matrix(contact_pos(0.05, lat, lon), contact_frame(lat, lon))
+    assert bool(continuous_equilibrium(jnp.asarray(G, jnp.float32), jnp.zeros(6))[3])
+    lat, lon = np.array([0.0, 0.0]), np.array([0.0, np.pi])
+    with pytest.raises(ValueError, match=">= 3 contacts"):
+        continuous_equilibrium(grasp_matrix(contact_pos(0.05, lat, lon), contact_frame(lat, lon)), jnp.zeros(6))
 
 
 def test_objectives_values():
