@@ -7,7 +7,8 @@ prints a table of ratios (medians of repeats):
    pymoo 0.6's NSGA2 (NumPy twin of the same evaluation). jaxgrasp and pymoo alternate. Front quality is
    the median hypervolume and min-Ψ gap over 8 seeds of the same scenario, against Ψ*.
 2. Adaptive DE on seed 2 (forces and contact positions), equal budgets: jaxgrasp's JADE, evosax's DE and
-   scipy's ``differential_evolution``.
+   scipy's ``differential_evolution``. JAX methods run the 8 seeds as one batch; their time per scenario is
+   also measured at batch 256 (the library's use: many scenarios at once). scipy solves one at a time.
 3. EvoX 1.4's tensorised NSGA2 (PyTorch) on the same picking scenario, if torch and evox are installed.
 4. MJX validation rollouts per second at two batch sizes.
 
@@ -83,9 +84,9 @@ def nsga2_part(G, rounds):
     return out
 
 
-def de_part(G, seeds):
+def de_part(G, seeds, batch=256):
     r = subprocess.run([sys.executable, "experiments/seed2_min_normal.py", "--seeds", str(seeds), "--generations",
-                        str(G), "--json"], capture_output=True, text=True)
+                        str(G), "--throughput-batch", str(batch), "--json"], capture_output=True, text=True)
     if r.returncode:
         raise RuntimeError(r.stderr[-2000:])
     return json.loads(r.stdout.strip().splitlines()[-1])
@@ -160,9 +161,14 @@ def main():
     print(f"| NSGA-II min Ψ gap to Ψ* (median) vs pymoo | {100 * q['jaxgrasp_min_psi_gap_median']:.2f} % | "
           f"{100 * q['pymoo_min_psi_gap_median']:.2f} % | |")
     de = res["de"]
+    jb = next((k for k in de["jaxgrasp JADE"] if k.startswith("seconds_at_batch_")), None)
     for peer in ("evosax DE", "scipy differential_evolution"):
-        print(f"| adaptive DE s/run vs {peer} | {de['jaxgrasp JADE']['seconds']:.3f} | {de[peer]['seconds']:.3f} | "
-              f"{de[peer]['seconds'] / de['jaxgrasp JADE']['seconds']:.1f}× |")
+        print(f"| adaptive DE s/run (batch 8) vs {peer} | {de['jaxgrasp JADE']['seconds']:.3f} | "
+              f"{de[peer]['seconds']:.3f} | {de[peer]['seconds'] / de['jaxgrasp JADE']['seconds']:.1f}× |")
+        if jb:
+            ps = de[peer].get(jb, de[peer]["seconds"])  # scipy has no batch: one scenario at a time
+            print(f"| adaptive DE s/scenario (batch {jb.rsplit('_', 1)[1]}) vs {peer} | {de['jaxgrasp JADE'][jb]:.4f} | "
+                  f"{ps:.4f} | {ps / de['jaxgrasp JADE'][jb]:.1f}× |")
         print(f"| adaptive DE median best Ψ vs {peer} | {de['jaxgrasp JADE']['median']:.4f} | "
               f"{de[peer]['median']:.4f} | |")
     ev = res["evox"]

@@ -40,6 +40,8 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=8)
     ap.add_argument("--generations", type=int, default=300)
+    ap.add_argument("--throughput-batch", type=int, default=0, metavar="B",
+                    help="also time the JAX methods on B scenarios at once (seconds per scenario)")
     ap.add_argument("--json", action="store_true", help="print one JSON line of medians and times (for "
                     "`python -m benchmarks`) instead of writing the report")
     args = ap.parse_args()
@@ -64,6 +66,12 @@ def main():
         bx, bf, hist = jax.block_until_ready(run(keys))
         results[name] = dict(best=np.asarray(bf), x=np.asarray(bx), seconds=(time.perf_counter() - t) / args.seeds,
                              hist=np.asarray(hist.best_fitness))
+        if args.throughput_batch:
+            kb = jax.random.split(jax.random.key(1), args.throughput_batch)
+            jax.block_until_ready(run(kb))  # compile at this batch
+            t = time.perf_counter()
+            jax.block_until_ready(run(kb))
+            results[name]["seconds_batched"] = (time.perf_counter() - t) / args.throughput_batch
 
     from scipy.optimize import differential_evolution
 
@@ -86,7 +94,9 @@ def main():
     if args.json:
         import json
 
-        print(json.dumps({k: {"median": float(np.median(r["best"])), "seconds": float(r["seconds"])}
+        print(json.dumps({k: {"median": float(np.median(r["best"])), "seconds": float(r["seconds"]),
+                              **({f"seconds_at_batch_{args.throughput_batch}": float(r["seconds_batched"])}
+                                 if "seconds_batched" in r else {})}
                           for k, r in results.items()}))
         return
     # Certify the best layout each method found.

@@ -37,6 +37,8 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("run_dir")
     v.add_argument("--force-scale", type=float, default=1.0, help="multiply the planned normal forces (margin)")
     v.add_argument("--batch", type=int, default=256, help="rows per vmapped MJX call")
+    v.add_argument("--fingertips", action="store_true",
+                   help="simulate free fingertips even when the run has a [hand] (default: the hand itself)")
     v.add_argument("--quiet", action="store_true")
     t = sub.add_parser("trial", help="simulated field trials: optimised vs constant-force vs position control")
     t.add_argument("config", help="a solve config with a fixed layout and an optional [trial] section")
@@ -74,7 +76,8 @@ def main(argv=None) -> int:
         elif args.command == "validate":
             from .validate import run_validate
 
-            run_validate(args.run_dir, force_scale=args.force_scale, batch=args.batch, log=log)
+            run_validate(args.run_dir, force_scale=args.force_scale, batch=args.batch, fingertips=args.fingertips,
+                         log=log)
         elif args.command == "trial":
             cfg = load_config(args.config)
             from .trial import run_trial

@@ -337,15 +337,21 @@ def finger_effort_map(hand: Hand, finger: int, act: jnp.ndarray, rot_base_fruit:
 
     ``e = A f`` with ``A (*, a, 3)``: the force the finger applies (rotated from the
     contact frame to the fruit frame, then to the finger-base frame) held by the
-    joint torques ``τ = J_sᵀ (p × F, F)`` at the pad centre, summed onto actuators
-    by virtual work (SPEC §2). ``rot_base_fruit (*, 3, 3)`` is ``R_BO``.
+    joint torques ``τ = J_sᵀ (p × F, F)``, summed onto actuators by virtual work
+    (SPEC §2). ``rot_base_fruit (*, 3, 3)`` is ``R_BO``.
+
+    ``p`` is the contact point, on the pad's surface one pad radius from its centre along
+    the contact normal (z of the contact frame, into the fruit). A tangential force there
+    has a moment ρ f_t about the pad centre; taken at the centre, that moment would be
+    missing from the efforts and a finger with a redundant joint would roll its pad on the
+    fruit (seen in the hand-in-the-loop validation).
     """
     screws = jnp.asarray(hand.joint_screw[finger])
     theta = hand.joint_angles(finger, act)
     T = fk_space(screws, jnp.asarray(hand.home[finger]), theta)
     J = space_jacobian(screws, theta)
-    p = T[..., :3, 3]
     R = rot_base_fruit @ contact_frame_fruit  # contact frame -> finger base
+    p = T[..., :3, 3] + hand.pad_radius[finger] * R[..., :, 2]
     C = jnp.asarray(hand.coupling[finger])
 
     def effort(col):
@@ -353,6 +359,31 @@ def finger_effort_map(hand: Hand, finger: int, act: jnp.ndarray, rot_base_fruit:
 
     cols = [effort(R[..., :, c]) for c in range(3)]
     return jnp.stack(cols, axis=-1)
+
+
+def layout_postures(hand: Hand, fingers, hand_pose, radius, lat, lon, **ik_kwargs):
+    """IK postures of a fixed contact layout grasped by ``hand`` (see :func:`layout_effort_maps`).
+
+    Returns ``(act (k, a), ik_error (k,), reachable (k,), rot_base_fruit (k, 3, 3))``:
+    finger i's actuator values that put its pad centre at ``p_i + ρ_i n_i``, and ``R_BO``.
+    """
+    from .contact import contact_normal
+    from .kinematics import inverse_transform
+
+    idx = [hand.finger_index(f) for f in fingers]
+    n = contact_normal(jnp.asarray(lat, dtype=float), jnp.asarray(lon, dtype=float))
+    T_HO = inverse_transform(jnp.asarray(hand_pose, dtype=float))
+    acts, errs, oks, rots = [], [], [], []
+    for i, fi in enumerate(idx):
+        pad_centre_O = (radius + hand.pad_radius[fi]) * n[i]
+        T_BO = inverse_transform(jnp.asarray(hand.finger_base[fi])) @ T_HO
+        target_B = T_BO[:3, :3] @ pad_centre_O + T_BO[:3, 3]
+        act, err, ok = inverse_kinematics(hand, fi, target_B, **ik_kwargs)
+        acts.append(act)
+        errs.append(err)
+        oks.append(ok)
+        rots.append(T_BO[:3, :3])
+    return jnp.stack(acts), jnp.stack(errs), jnp.stack(oks), jnp.stack(rots)
 
 
 def layout_effort_maps(hand: Hand, fingers, hand_pose, radius, lat, lon, **ik_kwargs):
@@ -370,23 +401,10 @@ def layout_effort_maps(hand: Hand, fingers, hand_pose, radius, lat, lon, **ik_kw
     contact force in contact frame i.
     """
     from .contact import contact_frame as _frame
-    from .contact import contact_normal
-    from .kinematics import inverse_transform
 
     idx = [hand.finger_index(f) for f in fingers]
-    lat = jnp.asarray(lat, dtype=float)
-    lon = jnp.asarray(lon, dtype=float)
-    n = contact_normal(lat, lon)
-    frames = _frame(lat, lon)
-    T_HO = inverse_transform(jnp.asarray(hand_pose, dtype=float))
-    maps, errs, oks = [], [], []
-    for i, fi in enumerate(idx):
-        pad_centre_O = (radius + hand.pad_radius[fi]) * n[i]
-        T_BO = inverse_transform(jnp.asarray(hand.finger_base[fi])) @ T_HO
-        target_B = T_BO[:3, :3] @ pad_centre_O + T_BO[:3, 3]
-        act, err, ok = inverse_kinematics(hand, fi, target_B, **ik_kwargs)
-        maps.append(finger_effort_map(hand, fi, act, T_BO[:3, :3], frames[i]))
-        errs.append(err)
-        oks.append(ok)
+    frames = _frame(jnp.asarray(lat, dtype=float), jnp.asarray(lon, dtype=float))
+    act, errs, oks, rots = layout_postures(hand, fingers, hand_pose, radius, lat, lon, **ik_kwargs)
+    maps = [finger_effort_map(hand, fi, act[i], rots[i], frames[i]) for i, fi in enumerate(idx)]
     limits = jnp.asarray(hand.effort_limit[idx])
-    return jnp.stack(maps), limits, jnp.stack(errs), jnp.stack(oks)
+    return jnp.stack(maps), limits, errs, oks

@@ -38,14 +38,19 @@ def _v(x) -> str:
 
 
 def hand_mjcf(hand: Hand, T_world_hand: np.ndarray | None = None, *, link_radius_scale: float = 0.6,
-              fruit: dict | None = None) -> str:
+              fruit: dict | None = None, sim=None) -> str:
     """MJCF of ``hand`` placed at ``T_world_hand`` (4 × 4; the hand frame in the world/fruit frame).
 
     ``fruit`` (optional: ``radius``, ``mass``, ``friction``) adds the fruit as a free sphere at
-    the world origin. Joint ``{finger}_j{k}``, tip site ``{finger}_tip``, tendon/actuator
+    the world origin (the first body, so ``qpos[:7]`` is the fruit's); the hand's geoms then
+    take the fruit's friction, since MuJoCo uses the larger of two geoms' coefficients.
+    ``sim`` (a :class:`jaxgrasp.validate.SimOptions`) sets timestep, cone, impratio,
+    solref and solimp; without it the defaults below. Joint ``{finger}_j{k}``, tip site
+    ``{finger}_tip``, pad geom ``{finger}_pad``, links ``{finger}_link{k}``, tendon/actuator
     ``{finger}_{actuator}``.
     """
     T = np.eye(4) if T_world_hand is None else np.asarray(T_world_hand, float)
+    fr = f' friction="{float(fruit["friction"]):.6g} 0 0"' if fruit is not None else ""
     bodies, tendons, equalities, actuators = [], [], [], []
     for f, name in enumerate(hand.finger_names):
         n = int(hand.joint_count[f])
@@ -64,8 +69,8 @@ def hand_mjcf(hand: Hand, T_world_hand: np.ndarray | None = None, *, link_radius
             rng = sorted([c * hand.act_lower[f, a] + o, c * hand.act_upper[f, a] + o])
             nxt = q[j + 1] if j + 1 < n else M[:3, 3]
             seg = nxt - q[j]
-            link = (f'<geom type="capsule" fromto="0 0 0 {_v(seg)}" size="{lr:.6g}" contype="2" conaffinity="1" '
-                    f'mass="0.005"/>' if np.linalg.norm(seg) > 1e-9 else "")
+            link = (f'<geom name="{name}_link{j + 1}" type="capsule" fromto="0 0 0 {_v(seg)}" size="{lr:.6g}" '
+                    f'contype="2" conaffinity="1" mass="0.005"{fr}/>' if np.linalg.norm(seg) > 1e-9 else "")
             xml += (f'<body name="{name}_l{j + 1}" pos="{_v(q[j] - prev)}">'
                     f'<joint name="{name}_j{j + 1}" type="hinge" axis="{_v(w[j])}" range="{rng[0]:.9g} {rng[1]:.9g}" '
                     f'damping="0.01"/>{link}')
@@ -74,7 +79,7 @@ def hand_mjcf(hand: Hand, T_world_hand: np.ndarray | None = None, *, link_radius
         tip = M[:3, 3] - prev
         xml += (f'<site name="{name}_tip" pos="{_v(tip)}" quat="{_v(_quat(M[:3, :3]))}" size="{max(pad, 1e-3):.6g}"/>'
                 + (f'<geom name="{name}_pad" type="sphere" pos="{_v(tip)}" size="{pad:.6g}" contype="2" '
-                   f'conaffinity="1" mass="0.002"/>' if pad > 0 else ""))
+                   f'conaffinity="1" mass="0.002"{fr}/>' if pad > 0 else ""))
         base = hand.finger_base[f]
         bodies.append(f'<body name="{name}_base" pos="{_v(base[:3, 3])}" quat="{_v(_quat(base[:3, :3]))}">'
                       + xml + close + "</body>")
@@ -102,10 +107,12 @@ def hand_mjcf(hand: Hand, T_world_hand: np.ndarray | None = None, *, link_radius
         fruit_xml = (f'<body name="fruit"><freejoint/><geom type="sphere" size="{r:.9g}" contype="1" conaffinity="2" '
                      f'friction="{mu:.6g} 0 0"/><inertial pos="0 0 0" mass="{m:.9g}" diaginertia="{inertia:.6g} {inertia:.6g} '
                      f'{inertia:.6g}"/></body>')
+    ts, cone, imp = (sim.timestep, sim.cone, sim.impratio) if sim is not None else (0.0005, "elliptic", 10.0)
+    sr, si = (sim.solref, sim.solimp) if sim is not None else ((0.002, 1.0), (0.95, 0.99, 0.001))
     return f"""<mujoco model="{hand.name}">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.0005" gravity="0 0 0" cone="elliptic" impratio="10" integrator="implicitfast"/>
-  <default><geom condim="3" solref="0.002 1" solimp="0.95 0.99 0.001"/></default>
+  <option timestep="{ts:g}" gravity="0 0 0" cone="{cone}" impratio="{imp:g}" integrator="implicitfast"/>
+  <default><geom condim="3" solref="{_v(sr)}" solimp="{_v(si)}"/></default>
   <worldbody>
     {fruit_xml}
     <body name="hand" pos="{_v(T[:3, 3])}" quat="{_v(_quat(T[:3, :3]))}">{''.join(bodies)}</body>

@@ -97,17 +97,19 @@ def scene_xml(radius: float, mass: float, friction: float, contact_normals, opt:
 </mujoco>"""
 
 
-def batch_models(rows, opt: SimOptions):
+def batch_models(rows, opt: SimOptions, xml=None):
     """Stacked MJX models and their initial data ``(mx, dx)``, leading axis len(rows).
 
     Each row: ``radius``, ``mass``, ``friction``, ``normals (k, 3)`` and optionally ``centre``
-    (the fruit's offset from where the fingers aim, see :func:`scene_xml`).
+    (the fruit's offset from where the fingers aim, see :func:`scene_xml`). ``xml(row)`` builds
+    another scene instead (the hand's, :mod:`jaxgrasp.validate_hand`); its models must differ
+    only in values, not in structure.
     """
     import mujoco
     from mujoco import mjx
 
-    mxs = [mjx.put_model(mujoco.MjModel.from_xml_string(scene_xml(
-        r["radius"], r["mass"], r["friction"], r["normals"], opt, centre=r.get("centre"))), impl="jax") for r in rows]
+    xml = xml or (lambda r: scene_xml(r["radius"], r["mass"], r["friction"], r["normals"], opt, centre=r.get("centre")))
+    mxs = [mjx.put_model(mujoco.MjModel.from_xml_string(xml(r)), impl="jax") for r in rows]
     # MJX keeps geom_rbound_hfield as static (hashed) metadata, so models of different
     # radii do not stack. It only culls height-field collisions (there are none here):
     # give every model the elementwise maximum so that one compiled rollout serves all.
@@ -192,7 +194,7 @@ def rows_from_table(table, k):
         lat = np.radians([float(r[f"lat_deg_{i}"]) for i in range(1, k + 1)])
         lon = np.radians([float(r[f"lon_deg_{i}"]) for i in range(1, k + 1)])
         F = np.array([[float(r[f"F{c}_{i}"]) for c in "xyz"] for i in range(1, k + 1)])
-        rows.append(dict(radius=float(r["radius"]), mass=float(r["mass"]), friction=float(r["friction"]),
+        rows.append(dict(radius=float(r["radius"]), mass=float(r["mass"]), friction=float(r["friction"]), lat=lat, lon=lon, F=F,
                          normals=np.asarray(contact_normal(jnp.asarray(lat), jnp.asarray(lon))),
                          fz=np.maximum([float(r[f"fz_{i}"]) for i in range(1, k + 1)], 0.0),
                          # the wrench the planned forces exert: the stage wrench, to the equilibrium residual
@@ -202,8 +204,12 @@ def rows_from_table(table, k):
 
 
 def run_validate(run_dir, *, force_scale: float = 1.0, batch: int = 256, opt: SimOptions | None = None,
-                 log=print) -> dict:
+                 fingertips: bool = False, log=print) -> dict:
     """``jaxgrasp validate DIR``: simulate every feasible row of ``DIR/forces.csv``.
+
+    When the run's ``config.json`` has a ``[hand]`` the hand itself is simulated, posed by IK
+    and driven by the planned actuator efforts (:mod:`jaxgrasp.validate_hand`); otherwise, or
+    with ``fingertips``, free fingertips press along the normals (this module's scene).
 
     Writes ``DIR/validation.csv`` (one row per row of forces.csv, same identifying
     columns; rows that are not feasible are not simulated and have ``held`` empty),
@@ -234,12 +240,32 @@ def run_validate(run_dir, *, force_scale: float = 1.0, batch: int = 256, opt: Si
     if k < 2 or missing:
         raise ConfigError(f"validate: {str(path)!r} lacks columns {missing or ['fz_1', 'fz_2']}: not a forces.csv")
     opt = opt or SimOptions(force_scale=force_scale)
+    setup = None
+    cfg_path = run / "config.json"
+    if not fingertips and cfg_path.is_file():
+        source = json.loads(cfg_path.read_text())
+        if "hand" in source:
+            from .validate_hand import HandSetup
+
+            setup = HandSetup(source)
     errors = {i: row_error(r, k, opt) for i, r in enumerate(table)}
     feas = [i for i, r in enumerate(table) if r["status"] == "feasible" and not errors[i]]
-    log(f"jaxgrasp validate: {len(feas)} feasible rows of {len(table)}, {k} fingers, {opt.steps} steps of "
+    mode = f"the {setup.hand.name} hand ({', '.join(setup.fingers)})" if setup else "fingertips"
+    log(f"jaxgrasp validate: {len(feas)} feasible rows of {len(table)}, {k} fingers, {mode}, {opt.steps} steps of "
         f"{opt.timestep * 1e3:g} ms, normals × {opt.force_scale:g}")
     t0 = time.perf_counter()
-    sims = validate_rows(rows_from_table([table[i] for i in feas], k), opt, batch=batch, log=log)
+    rows = rows_from_table([table[i] for i in feas], k)
+    if setup is None:
+        sims = validate_rows(rows, opt, batch=batch, log=log)
+    else:
+        from . import validate_hand
+
+        bad = validate_hand.prepare_rows(setup, rows, opt)
+        for j, why in bad.items():
+            errors[feas[j]] = why
+        keep = [j for j in range(len(rows)) if j not in bad]
+        feas = [feas[j] for j in keep]
+        sims = validate_hand.validate_rows(setup, [rows[j] for j in keep], opt, batch=min(batch, 64), log=log)
     seconds = time.perf_counter() - t0
     by_row = dict(zip(feas, sims))
     out = []
@@ -252,7 +278,9 @@ def run_validate(run_dir, *, force_scale: float = 1.0, batch: int = 256, opt: Si
         row["rotation_deg"] = math.nan if s is None else s["rotation_deg"]
         row["peak_normal_force"] = math.nan if s is None else s["peak_fz"]
         for j in range(k):
-            row[f"planned_fz_{j + 1}"] = float(r[f"fz_{j + 1}"]) * opt.force_scale
+            # the normal force commanded: fz × scale, or with the hand its squeeze margin (validate_hand)
+            row[f"planned_fz_{j + 1}"] = (float(s["planned_fz"][j]) if s is not None and "planned_fz" in s
+                                          else float(r[f"fz_{j + 1}"]) * opt.force_scale)
             row[f"sim_fz_{j + 1}"] = math.nan if s is None else float(s["sim_fz"][j])
             row[f"fz_error_{j + 1}"] = math.nan if s is None else float(s["fz_error"][j])
         out.append(row)
@@ -263,9 +291,10 @@ def run_validate(run_dir, *, force_scale: float = 1.0, batch: int = 256, opt: Si
     summary = {"rows": len(table), "simulated": len(sims), "held": len(held),
                "mean_abs_fz_error_N": float(np.mean(np.abs(err))) if err.size else math.nan,
                "seconds": seconds, "steps": opt.steps, "force_scale": opt.force_scale,
+               "scene": setup.hand.name if setup else "fingertips",
                "env_steps_per_second": len(sims) * opt.steps / seconds if sims else math.nan}
     lines = [f"# Validation of {run}", "",
-             f"MuJoCo MJX, {opt.steps} steps of {opt.timestep * 1e3:g} ms ({opt.settle_s:g} s settle, {opt.ramp_s:g} s "
+             f"MuJoCo MJX, {mode}, {opt.steps} steps of {opt.timestep * 1e3:g} ms ({opt.settle_s:g} s settle, {opt.ramp_s:g} s "
              f"load ramp, {opt.hold_s:g} s hold), elliptic cones, impratio {opt.impratio:g}, planned normals × "
              f"{opt.force_scale:g}.", "",
              f"- held: {len(held)} of {len(sims)} simulated rows (slip < {opt.slip_tol_mm} mm, rotation < "

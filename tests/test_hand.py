@@ -59,11 +59,20 @@ def test_effort_map_matches_virtual_work(tmp_path):
     R = jnp.eye(3)
     A = np.asarray(finger_effort_map(h, i, act, R, R))  # contact frame = base frame here
     f = np.array([0.3, -1.0, 2.0])
+    # The force acts at the contact point: one pad radius from the pad centre along the contact
+    # z axis (here the base frame's z), a point fixed on the last link.
+    from jaxgrasp.kinematics import fk_space
+
+    def tip(x):
+        return np.asarray(fk_space(jnp.asarray(h.joint_screw[i]), jnp.asarray(h.home[i]), h.joint_angles(i, x)))
+
+    T0 = tip(act)
+    c_link = np.linalg.solve(T0, np.r_[T0[:3, 3] + h.pad_radius[i] * np.array([0, 0, 1.0]), 1.0])
     eps = 1e-6
     for a in range(2):
         d = np.zeros(2)
         d[a] = eps
-        dp = (np.asarray(pad_position(h, i, act + d)) - np.asarray(pad_position(h, i, act - d))) / (2 * eps)
+        dp = ((tip(act + d) @ c_link)[:3] - (tip(act - d) @ c_link)[:3]) / (2 * eps)
         assert (A @ f)[a] == pytest.approx(f @ dp, abs=1e-7)
 
 
