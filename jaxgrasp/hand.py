@@ -16,6 +16,7 @@ exponential is the identity) and padding actuators a zero range and infinite lim
 from __future__ import annotations
 
 import ast
+import functools
 import math
 import operator
 import tomllib
@@ -277,16 +278,14 @@ def pad_position(hand: Hand, finger: int, act: jnp.ndarray) -> jnp.ndarray:
     return T[..., :3, 3]
 
 
-def _ik_one(hand: Hand, finger: int, target, starts, iters: int, damping: float):
-    """Projected damped least squares from several starts; returns best (act, err)."""
-    screws = jnp.asarray(hand.joint_screw[finger])
-    C = jnp.asarray(hand.coupling[finger])
-    lo = jnp.asarray(hand.act_lower[finger])
-    hi = jnp.asarray(hand.act_upper[finger])
-    M = jnp.asarray(hand.home[finger])
+def _ik_one(screws, C, offset, lo, hi, M, target, starts, iters: int, damping: float):
+    """Projected damped least squares from several starts; returns best (act, err).
+
+    The finger's data are arguments, not constants, so that one compiled IK serves every
+    finger of a hand (fingers are padded to one shape)."""
 
     def residual(x):
-        theta = hand.joint_angles(finger, x)
+        theta = x @ C + offset
         T = fk_space(screws, M, theta)
         return target - T[:3, 3], theta, T[:3, 3]
 
@@ -303,6 +302,11 @@ def _ik_one(hand: Hand, finger: int, target, starts, iters: int, damping: float)
     xs, errs = jax.vmap(solve)(starts)
     best = jnp.argmin(errs)
     return xs[best], errs[best]
+
+
+@functools.partial(jax.jit, static_argnames=("iters", "damping"))
+def _ik_batch(screws, C, offset, lo, hi, M, targets, starts, iters: int, damping: float):
+    return jax.vmap(lambda t: _ik_one(screws, C, offset, lo, hi, M, t, starts, iters, damping))(targets)
 
 
 def inverse_kinematics(hand: Hand, finger: int, target_base: jnp.ndarray, iters: int = 60,
@@ -325,7 +329,10 @@ def inverse_kinematics(hand: Hand, finger: int, target_base: jnp.ndarray, iters:
     starts = np.stack([lo[i] + (hi[i] - lo[i]) * np.roll(fr, 3 * i) for i in range(a)], axis=-1)
     target = jnp.asarray(target_base)
     flat = target.reshape(-1, 3)
-    act, err = jax.vmap(lambda t: _ik_one(hand, finger, t, jnp.asarray(starts), iters, damping))(flat)
+    f = finger
+    act, err = _ik_batch(jnp.asarray(hand.joint_screw[f]), jnp.asarray(hand.coupling[f]), jnp.asarray(hand.joint_offset[f]),
+                         jnp.asarray(hand.act_lower[f]), jnp.asarray(hand.act_upper[f]), jnp.asarray(hand.home[f]),
+                         flat, jnp.asarray(starts, flat.dtype), iters=iters, damping=damping)
     batch = target.shape[:-1]
     err = err.reshape(batch)
     return act.reshape(batch + (a,)), err, err <= tol
@@ -346,13 +353,19 @@ def finger_effort_map(hand: Hand, finger: int, act: jnp.ndarray, rot_base_fruit:
     missing from the efforts and a finger with a redundant joint would roll its pad on the
     fruit (seen in the hand-in-the-loop validation).
     """
-    screws = jnp.asarray(hand.joint_screw[finger])
-    theta = hand.joint_angles(finger, act)
-    T = fk_space(screws, jnp.asarray(hand.home[finger]), theta)
+    f = finger
+    return _effort_map(jnp.asarray(hand.joint_screw[f]), jnp.asarray(hand.home[f]), jnp.asarray(hand.coupling[f]),
+                       jnp.asarray(hand.joint_offset[f]), jnp.asarray(hand.pad_radius[f]), jnp.asarray(act),
+                       jnp.asarray(rot_base_fruit), jnp.asarray(contact_frame_fruit))
+
+
+@jax.jit
+def _effort_map(screws, M, C, offset, pad, act, rot_base_fruit, contact_frame_fruit):
+    theta = act @ C + offset
+    T = fk_space(screws, M, theta)
     J = space_jacobian(screws, theta)
     R = rot_base_fruit @ contact_frame_fruit  # contact frame -> finger base
-    p = T[..., :3, 3] + hand.pad_radius[finger] * R[..., :, 2]
-    C = jnp.asarray(hand.coupling[finger])
+    p = T[..., :3, 3] + pad * R[..., :, 2]
 
     def effort(col):
         return actuator_efforts(joint_torques(J, p, col), C)

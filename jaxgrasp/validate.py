@@ -25,6 +25,7 @@ the planned normals (SPEC §10 saw about 25 % needed).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -126,7 +127,17 @@ def rotation_deg(quat):
 
 
 def rollout_fn(opt: SimOptions, k: int):
-    """Compiled ``(models, data, ctrl (B,k), load (B,6)) -> per-row traces``, vmapped over B."""
+    """Compiled ``(models, data, ctrl (B,k), load (B,6)) -> per-row traces``, vmapped over B.
+
+    One compiled function per timing (the force scale does not enter it), shared by calls.
+    """
+    from dataclasses import replace
+
+    return _rollout_fn(replace(opt, force_scale=1.0), k)
+
+
+@functools.lru_cache(maxsize=8)
+def _rollout_fn(opt: SimOptions, k: int):
     from mujoco import mjx
 
     steps = opt.steps

@@ -25,7 +25,9 @@ makes the row an error (the IK posture would push the fruit before any force is 
 
 from __future__ import annotations
 
+import functools
 import math
+from dataclasses import replace
 
 import jax
 import jax.numpy as jnp
@@ -183,7 +185,15 @@ def _check_links(setup: HandSetup, rows, opt, errors, tol_m: float = 5e-4):
 
 
 def rollout_fn(opt: SimOptions, setup: HandSetup, k: int):
-    """Compiled ``(models, data, ctrl (B, nu), load (B, 6)) -> (fruit qpos (B, T, 7), normal (B, T, k))``."""
+    """Compiled ``(models, data, ctrl (B, nu), load (B, 6)) -> (fruit qpos (B, T, 7), normal (B, T, k))``.
+
+    One compiled function per timing and hand structure (the force scale does not enter it).
+    """
+    return _rollout_fn(replace(opt, force_scale=1.0), tuple(int(g) for g in setup.geom_owner), setup.fruit_geom, k)
+
+
+@functools.lru_cache(maxsize=8)
+def _rollout_fn(opt: SimOptions, geom_owner: tuple, fruit: int, k: int):
     from mujoco import mjx
 
     steps = opt.steps
@@ -192,8 +202,7 @@ def rollout_fn(opt: SimOptions, setup: HandSetup, k: int):
     # fingertip scene squeezes first, since its normals alone balance; a hand's planned
     # efforts carry the tangential forces too, which without their load would throw the fruit.)
     n_ramp = max(1, int(round((opt.settle_s + opt.ramp_s) / opt.timestep)))
-    owner = jnp.asarray(setup.geom_owner)
-    fruit = setup.fruit_geom
+    owner = jnp.asarray(np.array(geom_owner))
 
     def one(mx, dx, ctrl, load):
         addr = np.asarray(dx._impl.contact.efc_address)

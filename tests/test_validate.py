@@ -101,3 +101,30 @@ def test_malformed_rows_get_per_row_errors_and_the_rest_is_simulated(tmp_path):
     (d / "forces.csv").write_text("scenario,stage\n0,s\n")
     with pytest.raises(ConfigError, match="lacks columns"):
         run_validate(d, log=lambda *a: None)
+
+
+def test_the_hand_itself_holds_its_plan_and_drops_it_scaled_down(tmp_path):
+    """With a [hand], validate simulates that hand (IK posture, planned efforts on its tendons)."""
+    import json
+    from pathlib import Path
+
+    from jaxgrasp.cli import main
+    from jaxgrasp.validate import run_validate
+
+    text = (Path(__file__).parents[1] / "experiments" / "peach_hand.toml").read_text()
+    text = text.replace("population = 120", "population = 40").replace("generations = 2000", "generations = 150")
+    (tmp_path / "c.toml").write_text(text)
+    run = tmp_path / "run"
+    assert main(["solve", str(tmp_path / "c.toml"), "--out", str(run), "--quiet"]) == 0
+    ok = run_validate(run, force_scale=1.25, log=lambda *a: None)
+    assert ok["scene"] == "seed_three_finger" and ok["simulated"] == 3
+    assert ok["held"] == 3 and ok["mean_abs_fz_error_N"] < 0.01, ok
+    low = run_validate(run, force_scale=0.5, log=lambda *a: None)
+    assert low["held"] < 3
+    # A hand pose from which the fingers cannot reach: every row gets its reason, nothing is simulated.
+    cfg = json.loads((run / "config.json").read_text())
+    cfg["hand"]["position"] = [0.0, 0.0, 0.5]
+    (run / "config.json").write_text(json.dumps(cfg))
+    far = run_validate(run, force_scale=1.25, log=lambda *a: None)
+    rows = list(csv.DictReader(open(run / "validation.csv")))
+    assert far["simulated"] == 0 and all("cannot reach" in r["error"] for r in rows)
