@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .kinematics import skew
+from .numerics import HIGHEST, mm
 
 
 def generic_rank(num_contacts: int) -> int:
@@ -37,7 +38,7 @@ def grasp_matrix(contact_pos: jnp.ndarray, contact_frame: jnp.ndarray) -> jnp.nd
     contact force of contact i in its contact frame {Cᵢ}.
     """
     R = contact_frame
-    blocks = jnp.concatenate([R, skew(contact_pos) @ R], axis=-2)  # (*, k, 6, 3)
+    blocks = jnp.concatenate([R, mm(skew(contact_pos), R)], axis=-2)  # (*, k, 6, 3)
     k = blocks.shape[-3]
     return jnp.swapaxes(blocks, -3, -2).reshape(blocks.shape[:-3] + (6, 3 * k))
 
@@ -72,9 +73,9 @@ def equilibrium(G: jnp.ndarray, wrench: jnp.ndarray, rank_tol: float = 1e-7) -> 
     V = jnp.swapaxes(Vt, -1, -2)
     degenerate = s[..., r - 1] <= rank_tol * s[..., 0]
     inv = jnp.where(jnp.arange(6) < r, 1.0 / jnp.where(s > 0, s, 1.0), 0.0)
-    coef = jnp.einsum("...ji,...j->...i", U, wrench) * inv
-    particular = jnp.einsum("...ij,...j->...i", V[..., :, :6], coef)
-    residual = jnp.linalg.norm(jnp.einsum("...ij,...j->...i", G, particular) - wrench, axis=-1)
+    coef = jnp.einsum("...ji,...j->...i", U, wrench, precision=HIGHEST) * inv
+    particular = jnp.einsum("...ij,...j->...i", V[..., :, :6], coef, precision=HIGHEST)
+    residual = jnp.linalg.norm(jnp.einsum("...ij,...j->...i", G, particular, precision=HIGHEST) - wrench, axis=-1)
     return Equilibrium(particular, V[..., :, r:], residual, s, degenerate)
 
 
@@ -151,5 +152,5 @@ def continuous_equilibrium(G: jnp.ndarray, wrench: jnp.ndarray, rank_tol: float 
     for j in range(k3 - 6):
         cols.append(_orthonormalise(E[:, j].reshape((k3,) + (1,) * zero.ndim) + zero, cols)[1])
     basis = jnp.stack(cols[6:], 1)
-    residual = jnp.sqrt(jnp.sum((jnp.einsum("ij...,j...->i...", G, particular) - wrench) ** 2, 0))
+    residual = jnp.sqrt(jnp.sum((jnp.einsum("ij...,j...->i...", G, particular, precision=HIGHEST) - wrench) ** 2, 0))
     return particular, basis, residual, degenerate

@@ -37,6 +37,7 @@ from .kinematics import (
     revolute_screw,
     space_jacobian,
 )
+from .numerics import HIGHEST, mm
 
 SHIPPED_HANDS = ("seed_three_finger", "rh56dfx")
 
@@ -135,7 +136,7 @@ class Hand:
 
     def joint_angles(self, finger: int, act) -> jnp.ndarray:
         """Joint angles ``(*, n)`` of ``finger`` from its actuator values ``(*, a)``."""
-        return jnp.einsum("...a,an->...n", act, self.coupling[finger]) + self.joint_offset[finger]
+        return jnp.einsum("...a,an->...n", act, self.coupling[finger], precision=HIGHEST) + self.joint_offset[finger]
 
 
 def _parse_hand(data: dict, overrides: dict | None, origin: str) -> Hand:
@@ -285,14 +286,14 @@ def _ik_one(screws, C, offset, lo, hi, M, target, starts, iters: int, damping: f
     finger of a hand (fingers are padded to one shape)."""
 
     def residual(x):
-        theta = x @ C + offset
+        theta = mm(x, C) + offset
         T = fk_space(screws, M, theta)
         return target - T[:3, 3], theta, T[:3, 3]
 
     def step(x, _):
         e, theta, p = residual(x)
-        J = point_jacobian(space_jacobian(screws, theta), p) @ C.T  # (3, a)
-        dx = J.T @ jnp.linalg.solve(J @ J.T + damping**2 * jnp.eye(3), e)
+        J = mm(point_jacobian(space_jacobian(screws, theta), p), C.T)  # (3, a)
+        dx = mm(J.T, jnp.linalg.solve(mm(J, J.T) + damping**2 * jnp.eye(3), e))
         return jnp.clip(x + dx, lo, hi), None
 
     def solve(x0):
@@ -361,10 +362,10 @@ def finger_effort_map(hand: Hand, finger: int, act: jnp.ndarray, rot_base_fruit:
 
 @jax.jit
 def _effort_map(screws, M, C, offset, pad, act, rot_base_fruit, contact_frame_fruit):
-    theta = act @ C + offset
+    theta = mm(act, C) + offset
     T = fk_space(screws, M, theta)
     J = space_jacobian(screws, theta)
-    R = rot_base_fruit @ contact_frame_fruit  # contact frame -> finger base
+    R = mm(rot_base_fruit, contact_frame_fruit)  # contact frame -> finger base
     p = T[..., :3, 3] + pad * R[..., :, 2]
 
     def effort(col):
@@ -389,8 +390,8 @@ def layout_postures(hand: Hand, fingers, hand_pose, radius, lat, lon, **ik_kwarg
     acts, errs, oks, rots = [], [], [], []
     for i, fi in enumerate(idx):
         pad_centre_O = (radius + hand.pad_radius[fi]) * n[i]
-        T_BO = inverse_transform(jnp.asarray(hand.finger_base[fi])) @ T_HO
-        target_B = T_BO[:3, :3] @ pad_centre_O + T_BO[:3, 3]
+        T_BO = mm(inverse_transform(jnp.asarray(hand.finger_base[fi])), T_HO)
+        target_B = mm(T_BO[:3, :3], pad_centre_O) + T_BO[:3, 3]
         act, err, ok = inverse_kinematics(hand, fi, target_B, **ik_kwargs)
         acts.append(act)
         errs.append(err)

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .numerics import safe_norm, sinc_coefficients
+from .numerics import HIGHEST, mm, safe_norm, sinc_coefficients
 
 
 def skew(v: jnp.ndarray) -> jnp.ndarray:
@@ -53,7 +53,7 @@ def inverse_transform(T: jnp.ndarray) -> jnp.ndarray:
     R = T[..., :3, :3]
     p = T[..., :3, 3]
     Rt = jnp.swapaxes(R, -1, -2)
-    return make_transform(Rt, -jnp.einsum("...ij,...j->...i", Rt, p))
+    return make_transform(Rt, -jnp.einsum("...ij,...j->...i", Rt, p, precision=HIGHEST))
 
 
 def adjoint(T: jnp.ndarray) -> jnp.ndarray:
@@ -65,7 +65,7 @@ def adjoint(T: jnp.ndarray) -> jnp.ndarray:
     """
     R = T[..., :3, :3]
     p = T[..., :3, 3]
-    pR = skew(p) @ R
+    pR = mm(skew(p), R)
     zero = jnp.zeros_like(R)
     top = jnp.concatenate([R, zero], axis=-1)
     bottom = jnp.concatenate([pR, R], axis=-1)
@@ -90,11 +90,11 @@ def exp_twist(screw: jnp.ndarray, theta: jnp.ndarray) -> jnp.ndarray:
     phi = safe_norm(w)
     a, b, c = sinc_coefficients(phi)
     W = skew(w)
-    W2 = W @ W
+    W2 = mm(W, W)
     eye = jnp.eye(3, dtype=W.dtype)
     R = eye + a[..., None, None] * W + b[..., None, None] * W2
     V = eye + b[..., None, None] * W + c[..., None, None] * W2
-    p = jnp.einsum("...ij,...j->...i", V, v)
+    p = jnp.einsum("...ij,...j->...i", V, v, precision=HIGHEST)
     return make_transform(R, p)
 
 
@@ -116,7 +116,7 @@ def fk_space(screws: jnp.ndarray, M: jnp.ndarray, theta: jnp.ndarray) -> jnp.nda
     """
     T = M
     for E in reversed(_joint_exponentials(screws, theta)):
-        T = E @ T
+        T = mm(E, T)
     return T
 
 
@@ -126,8 +126,8 @@ def space_jacobian(screws: jnp.ndarray, theta: jnp.ndarray) -> jnp.ndarray:
     cols = [screws[..., 0, :]]
     T = exps[0]
     for i in range(1, screws.shape[-2]):
-        cols.append(jnp.einsum("...ij,...j->...i", adjoint(T), screws[..., i, :]))
-        T = T @ exps[i]
+        cols.append(jnp.einsum("...ij,...j->...i", adjoint(T), screws[..., i, :], precision=HIGHEST))
+        T = mm(T, exps[i])
     return jnp.stack(cols, axis=-1)
 
 
@@ -136,7 +136,7 @@ def point_jacobian(jac_space: jnp.ndarray, point: jnp.ndarray) -> jnp.ndarray:
 
     ``ṗ = ω × p + v = (J_v − [p] J_ω) θ̇``: ``(*, 6, n), (*, 3) -> (*, 3, n)``.
     """
-    return jac_space[..., 3:, :] - skew(point) @ jac_space[..., :3, :]
+    return jac_space[..., 3:, :] - mm(skew(point), jac_space[..., :3, :])
 
 
 def joint_torques(jac_space: jnp.ndarray, point: jnp.ndarray, force: jnp.ndarray) -> jnp.ndarray:
@@ -151,7 +151,7 @@ def joint_torques(jac_space: jnp.ndarray, point: jnp.ndarray, force: jnp.ndarray
       ``(*, n)`` joint torques (N·m for revolute joints).
     """
     wrench_moment_first = jnp.concatenate([jnp.cross(point, force), force], axis=-1)
-    return jnp.einsum("...ji,...j->...i", jac_space, wrench_moment_first)
+    return jnp.einsum("...ji,...j->...i", jac_space, wrench_moment_first, precision=HIGHEST)
 
 
 def actuator_efforts(torques: jnp.ndarray, coupling: jnp.ndarray) -> jnp.ndarray:
@@ -161,4 +161,4 @@ def actuator_efforts(torques: jnp.ndarray, coupling: jnp.ndarray) -> jnp.ndarray
       torques: ``(*, n)`` joint torques.
       coupling: ``(*, a, n)`` coefficients ``c_aj = ∂θ_j/∂θ_a``.
     """
-    return jnp.einsum("...aj,...j->...a", coupling, torques)
+    return jnp.einsum("...aj,...j->...a", coupling, torques, precision=HIGHEST)

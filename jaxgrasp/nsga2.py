@@ -66,6 +66,7 @@ def rank_population(F: jnp.ndarray, CV: jnp.ndarray) -> jnp.ndarray:
 
     def body(c):
         rank, remaining, r = c
+        # 0/1 products summed in float32: exact also at TF32 (GPU default precision), so fast is fine
         counts = remaining.astype(F.dtype) @ dom_f  # remaining dominators of each j
         front = remaining & (counts == 0)
         return jnp.where(front, r, rank), remaining & ~front, r + 1

@@ -36,6 +36,7 @@ import jax.numpy as jnp
 from . import objectives as obj
 from .contact import angular_separation, contact_frame, contact_normal, contact_pos
 from .grasp import Equilibrium, _fixed_directions, continuous_equilibrium, equilibrium, generic_rank, grasp_matrix
+from .numerics import HIGHEST, mm
 
 GRAVITY = 9.81
 
@@ -155,7 +156,7 @@ def continuous_null_basis(basis: jnp.ndarray) -> jnp.ndarray:
     """
     n, d = basis.shape[-2:]
     E = _fixed_directions(n, d)
-    Q, R = jnp.linalg.qr(basis @ (jnp.swapaxes(basis, -1, -2) @ jnp.asarray(E, dtype=basis.dtype)))
+    Q, R = jnp.linalg.qr(mm(basis, mm(jnp.swapaxes(basis, -1, -2), jnp.asarray(E, dtype=basis.dtype))))
     sign = jnp.where(jnp.diagonal(R, axis1=-2, axis2=-1) < 0, -1.0, 1.0)
     return Q * sign[..., None, :]
 
@@ -235,17 +236,17 @@ def evaluate(x: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec, layout_e
         else:
             eq = equilibrium(G, sc.wrench)
             part, basis, range_res, degenerate = eq.particular, continuous_null_basis(eq.basis), eq.residual, eq.degenerate
-        f = part + basis @ xf
+        f = part + mm(basis, xf)
     elif spec.formulation == "nullspace":
-        f = eq.particular + eq.basis @ xf
+        f = eq.particular + mm(eq.basis, xf)
         range_res, degenerate = eq.residual, eq.degenerate
     else:
         f = xf
-    wrench_err = G @ f - sc.wrench
+    wrench_err = mm(G, f) - sc.wrench
     residual = jnp.linalg.norm(wrench_err)
     fc = f.reshape(k, 3)
     g_contact = obj.contact_violations(fc, sc.friction, sc.manipulation_limit, sc.grasp_limit, sc.min_normal)
-    effort = jnp.einsum("kaj,kj->ka", sc.effort_map, fc)
+    effort = jnp.einsum("kaj,kj->ka", sc.effort_map, fc, precision=HIGHEST)
     g_act = jnp.abs(effort) - sc.effort_limit
     g_act = jnp.where(jnp.isinf(sc.effort_limit), -1.0, g_act)  # padding actuators: no constraint
     parts = [g_contact.reshape(-1), g_act.reshape(-1)]
@@ -265,7 +266,7 @@ def evaluate(x: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec, layout_e
     g = jnp.concatenate(parts)
     psi = obj.grasping_force(fc, sc.weights)
     phi = obj.stability(fc, sc.friction)
-    force_fruit = jnp.einsum("kij,kj->ki", frame, fc)
+    force_fruit = jnp.einsum("kij,kj->ki", frame, fc, precision=HIGHEST)
     return Evaluation(jnp.stack([psi, phi]), g, obj.total_violation(g), fc, force_fruit, lat, lon, residual)
 
 

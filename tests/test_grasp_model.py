@@ -193,3 +193,23 @@ def test_sigma_min_is_scale_free_with_radius_scaling():
     s1 = float(Q.sigma_min(jnp.asarray(equator(3, 0.03)), 0.03))
     s2 = float(Q.sigma_min(jnp.asarray(equator(3, 0.08)), 0.08))
     assert s1 == pytest.approx(s2, rel=1e-9) and s1 > 0
+
+
+@pytest.mark.parametrize("search", [False, True])
+def test_evaluation_asks_for_full_precision_products(search):
+    """No matrix product in the compiled evaluation may run at JAX's default precision (TF32 on
+    NVIDIA GPUs); the check reads the lowered program, so it holds on CPU too."""
+    from jaxgrasp import problem as P
+    from jaxgrasp.hand import finger_effort_map, load_hand
+
+    sc = P.make_scenario(radius=0.04, mass=0.1, friction=0.5, grasp_limit=7.5, manipulation_limit=3.5,
+                         wrench=[0, 0, 1.0, 0, 0, 0], lat=np.zeros(3), lon=np.radians([0, 120, 240]),
+                         lat_bounds=(-1.0, 1.0), lon_bounds=(-np.pi, np.pi))
+    spec = P.Spec(num_contacts=3, search_layout=search)
+    X = jnp.zeros((4, spec.num_vars))
+    progs = [jax.jit(lambda X: P.evaluate_population(X, sc, P.prepare(sc), spec)).lower(X).as_text()]
+    h = load_hand("rh56dfx")
+    progs.append(jax.jit(lambda a: finger_effort_map(h, 0, a, jnp.eye(3), jnp.eye(3))).lower(jnp.zeros(2)).as_text())
+    for txt in progs:
+        dots = [line for line in txt.splitlines() if "dot_general" in line]
+        assert dots and all("HIGHEST" in line for line in dots), [d[:160] for d in dots if "HIGHEST" not in d]
