@@ -1,5 +1,8 @@
 """Physics validation of force tables in MuJoCo MJX (SPEC §10).
 
+This module's scene is free fingertips; a run whose configuration has a ``[hand]``
+is simulated with that hand instead (:mod:`jaxgrasp.validate_hand`).
+
 Scene (generated from the same data the optimiser uses): the fruit is a free sphere
 with its radius, mass and friction; one spherical fingertip of the pad radius per
 contact, on a slide joint aimed at the fruit centre and placed touching the fruit at
