@@ -216,8 +216,9 @@ def test_four_simulated_devices_give_the_single_device_table(reference, tmp_path
                 x, y = float(a[k]), float(b[k])
             except ValueError:
                 continue
-            # Rows polished on devices 1–3 differ from the one-device run in float32's last digits
-            # (seen ≤ 1.2e-5 N on CPU); every other row is bit-identical. See docs/distributed.md.
+            # Each device runs the program compiled for its shard's shape, and XLA rounds some float32
+            # operations differently per shape: last-digit differences (seen ≤ 1.2e-5 N, and Φ ≤ 4e-8).
+            # See docs/distributed.md.
             assert x == y or abs(x - y) <= 1e-4 * max(1.0, abs(x)) or (x != x and y != y), (k, x, y)
 
 
