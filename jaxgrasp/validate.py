@@ -113,14 +113,19 @@ def batch_models(rows, opt: SimOptions, xml=None):
     from mujoco import mjx
 
     xml = xml or (lambda r: scene_xml(r["radius"], r["mass"], r["friction"], r["normals"], opt, centre=r.get("centre")))
-    mxs = [mjx.put_model(mujoco.MjModel.from_xml_string(xml(r)), impl="jax") for r in rows]
-    # MJX keeps geom_rbound_hfield as static (hashed) metadata, so models of different
-    # radii do not stack. It only culls height-field collisions (there are none here):
-    # give every model the elementwise maximum so that one compiled rollout serves all.
-    common = np.max([m._impl.geom_rbound_hfield for m in mxs], axis=0)
-    mxs = [m.replace(_impl=m._impl.replace(geom_rbound_hfield=common)) for m in mxs]
-    mx = jax.tree.map(lambda *a: jnp.stack(a), *mxs)
-    dx0 = mjx.make_data(mxs[0], impl="jax")
+    # Models are converted and stacked on the host, then sent to the device once: per-row
+    # device arrays and a device-side stack of every leaf cost about 4x more (CPU, 256 rows).
+    with jax.default_device(jax.devices("cpu")[0]):
+        mxs = [mjx.put_model(mujoco.MjModel.from_xml_string(xml(r)), impl="jax") for r in rows]
+        # MJX keeps geom_rbound_hfield as static (hashed) metadata, so models of different
+        # radii do not stack. It only culls height-field collisions (there are none here):
+        # give every model the elementwise maximum so that one compiled rollout serves all.
+        common = np.max([m._impl.geom_rbound_hfield for m in mxs], axis=0)
+        mxs = [m.replace(_impl=m._impl.replace(geom_rbound_hfield=common)) for m in mxs]
+        mx = jax.tree.map(lambda *a: np.stack([np.asarray(x) for x in a]), *mxs)
+        dx0 = mjx.make_data(mxs[0], impl="jax")
+    mx = jax.device_put(mx)
+    dx0 = jax.device_put(dx0)
     return mx, jax.tree.map(lambda a: jnp.broadcast_to(a, (len(rows),) + a.shape), dx0)
 
 
