@@ -45,7 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .config import Config, ConfigError, _num
-from .validate import SimOptions
+from .validate import MIN_CONTROL_N, SimOptions
 
 MODES = ("optimised", "constant", "position")
 BANDS = ((0, 3.5), (3.5, 5), (5, 100))  # radius bands of the report, cm
@@ -237,7 +237,7 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print) -> 
         for j, (t, m) in enumerate(pad):
             # the driver's interlock caps every command at the grasp limit (hardware/safety.py)
             F[j] = np.minimum(fz[t] * to.margin, cfg.fruit.grasp_limit) if m == 0 else to.constant_force
-        F = np.where(F < 1e-4, 0.0, F)  # see validate.validate_rows: micro-newton controls as 0
+        F = np.where(F < MIN_CONTROL_N, 0.0, F)  # see validate.validate_rows: sub-mN controls as 0
         load = jnp.asarray(wrench[[t for t, _ in pad]], jnp.float32)
         kp = jnp.asarray([fruits["stiffness"][t] for t, _ in pad], jnp.float32)[:, None]
         target = jnp.full((len(pad), k), to.indentation_mm * 1e-3, jnp.float32)

@@ -36,6 +36,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+MIN_CONTROL_N = 1e-3  # planned normal forces below this are simulated as a resting finger (see validate_rows)
+
 
 @dataclass(frozen=True)
 class SimOptions:
@@ -184,10 +186,12 @@ def validate_rows(rows, opt: SimOptions = SimOptions(), batch: int = 256, log=No
         part = rows[b0:b0 + batch]
         pad = part + [part[-1]] * (batch - len(part)) if len(rows) > batch else part
         mx, dx = batch_models(pad, opt)
-        # Normal forces below 0.1 mN are simulated as a resting finger (0): vmapped MJX steps
-        # produced NaN for such micro-newton controls (seen with 1e-6 N; 0 and 1e-3 N were fine).
+        # Normal forces below 1 mN are simulated as a resting finger (0): vmapped MJX steps
+        # produced NaN for such controls (seen with 1e-6 N and with 4.1e-4 N, a zero-wrench
+        # stage's plan; 0 and 1e-3 N were fine). One NaN row also keeps the whole batch's
+        # constraint solver at its iteration limit: the 1,008-row validation took 417 s, not 158 s.
         fz = np.asarray([np.asarray(r["fz"], float) * opt.force_scale for r in pad])
-        ctrl = jnp.asarray(np.where(fz < 1e-4, 0.0, fz), jnp.float32)
+        ctrl = jnp.asarray(np.where(fz < MIN_CONTROL_N, 0.0, fz), jnp.float32)
         load = -jnp.asarray([np.asarray(r["wrench"], float) for r in pad], jnp.float32)
         qpos, normal = jax.block_until_ready(fn(mx, dx, ctrl, load))
         qpos, normal = np.asarray(qpos), np.asarray(normal)
