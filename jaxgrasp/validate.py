@@ -181,7 +181,6 @@ def validate_rows(rows, opt: SimOptions = SimOptions(), batch: int = 256, log=No
         return out
     k = len(rows[0]["fz"])
     fn = rollout_fn(opt, k)
-    tail = max(1, opt.steps // 5)
     for b0 in range(0, len(rows), batch):
         part = rows[b0:b0 + batch]
         pad = part + [part[-1]] * (batch - len(part)) if len(rows) > batch else part
@@ -196,16 +195,26 @@ def validate_rows(rows, opt: SimOptions = SimOptions(), batch: int = 256, log=No
         qpos, normal = jax.block_until_ready(fn(mx, dx, ctrl, load))
         qpos, normal = np.asarray(qpos), np.asarray(normal)
         for j, r in enumerate(part):
-            p = qpos[j, :, :3]
-            slip = float(np.max(np.linalg.norm(p - p[0], axis=1))) * 1e3
-            rot = float(rotation_deg(qpos[j, :, 3:7]).max())
-            sim = normal[j, -tail:].mean(axis=0)
-            out.append(dict(held=bool(np.all(np.isfinite(p)) and slip < opt.slip_tol_mm and rot < opt.rot_tol_deg),
-                            slip_mm=slip, rotation_deg=rot, sim_fz=sim, fz_error=sim - np.asarray(r["fz"]) * opt.force_scale,
-                            peak_fz=float(normal[j].max())))
+            out.append(row_outcome(qpos[j], normal[j], np.asarray(r["fz"]) * opt.force_scale, opt))
         if log:
             log(f"  validated {min(b0 + batch, len(rows))}/{len(rows)} rows")
     return out
+
+
+def row_outcome(qpos, normal, planned, opt: SimOptions) -> dict:
+    """One row's result from its traces: fruit ``qpos (T, 7)``, per-finger ``normal (T, k)``.
+
+    ``held``: finite, moved less than ``slip_tol_mm`` and turned less than ``rot_tol_deg``; the
+    simulated normal force is the mean over the last fifth of the rollout.
+    """
+    p = qpos[:, :3]
+    slip = float(np.max(np.linalg.norm(p - p[0], axis=1))) * 1e3
+    rot = float(rotation_deg(qpos[:, 3:7]).max())
+    sim = normal[-max(1, len(normal) // 5):].mean(axis=0)
+    held = bool(np.all(np.isfinite(p)) and slip < opt.slip_tol_mm and rot < opt.rot_tol_deg)
+    peak = float(np.nanmax(normal)) if np.isfinite(normal).any() else math.nan
+    return dict(held=held, slip_mm=slip, rotation_deg=rot, sim_fz=sim, fz_error=sim - planned, planned_fz=planned,
+                peak_fz=peak)
 
 
 def rows_from_table(table, k):

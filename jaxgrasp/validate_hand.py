@@ -26,7 +26,6 @@ makes the row an error (the IK posture would push the fruit before any force is 
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import replace
 
 import jax
@@ -226,14 +225,13 @@ def _rollout_fn(opt: SimOptions, geom_owner: tuple, fruit: int, k: int):
 
 def validate_rows(setup: HandSetup, rows, opt: SimOptions, batch: int = 64, log=None):
     """Like :func:`jaxgrasp.validate.validate_rows`, with the hand: rows need ``qpos0``, ``ctrl``."""
-    from .validate import rotation_deg
+    from .validate import row_outcome
 
     out = []
     if not rows:
         return out
     k = len(setup.fingers)
     fn = rollout_fn(opt, setup, k)
-    tail = max(1, opt.steps // 5)
     for b0 in range(0, len(rows), batch):
         part = rows[b0:b0 + batch]
         pad = part + [part[-1]] * (batch - len(part)) if len(rows) > batch else part
@@ -244,14 +242,7 @@ def validate_rows(setup: HandSetup, rows, opt: SimOptions, batch: int = 64, log=
         qpos, normal = jax.block_until_ready(fn(mx, dx, ctrl, load))
         qpos, normal = np.asarray(qpos), np.asarray(normal)
         for j, r in enumerate(part):
-            p = qpos[j, :, :3]
-            slip = float(np.max(np.linalg.norm(p - p[0], axis=1))) * 1e3
-            rot = float(rotation_deg(qpos[j, :, 3:7]).max())
-            sim = normal[j, -tail:].mean(axis=0)
-            planned = np.asarray(r["fz_cmd"])
-            ok = bool(np.all(np.isfinite(p)) and slip < opt.slip_tol_mm and rot < opt.rot_tol_deg)
-            out.append(dict(held=ok, slip_mm=slip, rotation_deg=rot, sim_fz=sim, fz_error=sim - planned, planned_fz=planned,
-                            peak_fz=float(np.nanmax(normal[j])) if np.isfinite(normal[j]).any() else math.nan))
+            out.append(row_outcome(qpos[j], normal[j], np.asarray(r["fz_cmd"]), opt))
         if log:
             log(f"  validated {min(b0 + batch, len(rows))}/{len(rows)} rows (hand)")
     return out
