@@ -97,8 +97,7 @@ def prepare_rows(setup: HandSetup, rows, opt: SimOptions):
     that cannot be simulated (a finger that cannot reach its point).
     """
     from .contact import contact_frame
-    from .hand import finger_effort_map, inverse_kinematics
-    from .kinematics import inverse_transform
+    from .hand import finger_effort_map, layout_postures
 
     hand = setup.hand
     errors = {}
@@ -111,7 +110,6 @@ def prepare_rows(setup: HandSetup, rows, opt: SimOptions):
     F = np.array([r["F"] for r in rows])  # (R, k, 3) fruit frame
     f = np.einsum("rkji,rkj->rki", frames, F)  # contact frames
     f = f + _squeeze_margin(radius, lat, lon, f, opt.force_scale)
-    T_HO = np.asarray(inverse_transform(jnp.asarray(setup.pose)))
     qpos = np.zeros((len(rows), setup.nq))
     qpos[:, 3] = 1.0  # the fruit's quaternion
     ctrl = np.zeros((len(rows), setup.nu))
@@ -119,16 +117,14 @@ def prepare_rows(setup: HandSetup, rows, opt: SimOptions):
         if fi not in setup.index:
             th = np.asarray(hand.joint_angles(fi, jnp.asarray(hand.act_lower[fi])))
             qpos[:, setup.qadr[fi]] = th[: len(setup.qadr[fi])]
+    # The planner's own IK (jaxgrasp.hand.layout_postures), over every row at once.
+    acts, errs, oks, rots = (np.asarray(v) for v in jax.vmap(
+        lambda r_, a_, b_: layout_postures(hand, setup.fingers, setup.pose, r_, a_, b_))(
+        jnp.asarray(radius), jnp.asarray(lat), jnp.asarray(lon)))
     for i, fi in enumerate(setup.index):
-        normal = frames[:, i, :, 2] * -1.0  # z of {C} points into the fruit
-        pad_centre = (radius + hand.pad_radius[fi])[:, None] * normal
-        T_BO = np.asarray(inverse_transform(jnp.asarray(hand.finger_base[fi]))) @ T_HO
-        target = pad_centre @ T_BO[:3, :3].T + T_BO[:3, 3]
-        act, err, ok = inverse_kinematics(hand, fi, jnp.asarray(target))
-        act, err, ok = np.asarray(act), np.asarray(err), np.asarray(ok)
-        R_BO = jnp.asarray(T_BO[:3, :3])
-        A = np.asarray(jax.vmap(lambda a_, c_: finger_effort_map(hand, fi, a_, R_BO, c_))(  # noqa: B023
-            jnp.asarray(act), jnp.asarray(frames[:, i])))  # (R, a, 3)
+        act, err, ok = acts[:, i], errs[:, i], oks[:, i]
+        A = np.asarray(jax.vmap(lambda a_, R_, c_: finger_effort_map(hand, fi, a_, R_, c_))(  # noqa: B023
+            jnp.asarray(act), jnp.asarray(rots[:, i]), jnp.asarray(frames[:, i])))  # (R, a, 3)
         e = np.einsum("raj,rj->ra", A, f[:, i])
         th = np.asarray(hand.joint_angles(fi, jnp.asarray(act)))
         qpos[:, setup.qadr[fi]] = th[:, : len(setup.qadr[fi])]
