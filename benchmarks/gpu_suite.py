@@ -272,12 +272,19 @@ def evox_section(out, generations, runs):
                    "hv_ref_200": [hypervolume(f, np.array([200.0, 0.0])) for f in hvs]})
 
 
+def _batches(arg, default):
+    return [int(x) for x in arg.split(",")] if arg else default
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default="runs/gpu_suite")
     ap.add_argument("--budget-s", type=float, default=480)
     ap.add_argument("--small", action="store_true")
     ap.add_argument("--only", default="nsga2,cache,jade,mjx,evox")
+    ap.add_argument("--nsga2-batches", help="comma-separated batch sizes (default 1 … 65536)")
+    ap.add_argument("--mjx-batches", help="comma-separated batch sizes (default 64 … 16384)")
+    ap.add_argument("--jade-batches", help="comma-separated batch sizes (default 1 … 8192)")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -290,12 +297,12 @@ def main():
     deadline = T0 + args.budget_s
     g = 50 if args.small else 2000
     if "nsga2" in only:
-        nsga2_section(out, [1, 4] if args.small else [1, 64, 1024, 4096, 16384, 65536], g,
+        nsga2_section(out, _batches(args.nsga2_batches, [1, 4] if args.small else [1, 64, 1024, 4096, 16384, 65536]), g,
                       T0 + 0.45 * args.budget_s)
     if "mjx" in only:
-        mjx_section(out, [4, 8] if args.small else [64, 1024, 4096, 16384], T0 + 0.65 * args.budget_s)
+        mjx_section(out, _batches(args.mjx_batches, [4, 8] if args.small else [64, 1024, 4096, 16384]), T0 + 0.65 * args.budget_s)
     if "jade" in only:
-        jade_section(out, [2, 4] if args.small else [1, 64, 1024, 8192], 300, T0 + 0.72 * args.budget_s)
+        jade_section(out, _batches(args.jade_batches, [2, 4] if args.small else [1, 64, 1024, 8192]), 300, T0 + 0.72 * args.budget_s)
     if "evox" in only:
         try:
             evox_section(out, 50 if args.small else 2000, 1 if args.small else 3)

@@ -52,6 +52,18 @@ class State(NamedTuple):
     generation: jnp.ndarray  # ()
 
 
+def _count(mask: jnp.ndarray, axis: int) -> jnp.ndarray:
+    """Number of True along ``axis``, as int32.
+
+    Summed in the narrowest integer type that cannot overflow: XLA:CPU writes the 0/1
+    matrix out before reducing it, and a 240 × 240 matrix of uint8 is a quarter of the
+    bytes of int32 (the pairwise counts of one generation ran 2× faster).
+    """
+    n = mask.shape[axis]
+    small = jnp.uint8 if n < 2**8 else jnp.uint16 if n < 2**16 else jnp.int32
+    return jnp.sum(mask, axis=axis, dtype=small).astype(jnp.int32)
+
+
 def rank_population(F: jnp.ndarray, CV: jnp.ndarray) -> jnp.ndarray:
     """Constrained non-dominated ranks ``(N,)``: feasible fronts 0, 1, …, then infeasible by CV."""
     n = F.shape[0]
@@ -59,42 +71,76 @@ def rank_population(F: jnp.ndarray, CV: jnp.ndarray) -> jnp.ndarray:
     le = jnp.all(F[:, None, :] <= F[None, :, :], axis=-1)
     lt = jnp.any(F[:, None, :] < F[None, :, :], axis=-1)
     dom = le & lt & feasible[:, None] & feasible[None, :]  # dom[i, j]: i dominates j
-    dom_f = dom.astype(F.dtype)
 
     def cond(c):
         return jnp.any(c[1])
 
     def body(c):
         rank, remaining, r = c
-        # 0/1 products summed in float32: exact also at TF32 (GPU default precision), so fast is fine
-        counts = remaining.astype(F.dtype) @ dom_f  # remaining dominators of each j
-        front = remaining & (counts == 0)
+        dominated = jnp.any(remaining[:, None] & dom, axis=0)  # by a remaining individual
+        front = remaining & ~dominated
         return jnp.where(front, r, rank), remaining & ~front, r + 1
 
     rank, _, num_fronts = jax.lax.while_loop(cond, body, (jnp.full(n, n, dtype=jnp.int32), feasible, jnp.int32(0)))
-    worse_cv = jnp.sum(~feasible[None, :] & (CV[None, :] < CV[:, None]), axis=1).astype(jnp.int32)
+    worse_cv = _count(~feasible[None, :] & (CV[None, :] < CV[:, None]), axis=1)
     return jnp.where(feasible, rank, num_fronts + worse_cv)
 
 
+def _ordinal(v: jnp.ndarray) -> jnp.ndarray:
+    """Position of each value in a stable ascending sort of ``v``: #{k: v_k < v_i or (v_k = v_i, k < i)}."""
+    idx = jnp.arange(v.shape[0])
+    vi, vk = v[:, None], v[None, :]
+    return _count((vk < vi) | ((vk == vi) & (idx[None, :] < idx[:, None])), axis=1)
+
+
+def _fits_packed(n: int) -> bool:
+    return (n + 1) * n * n < 2**31
+
+
+def _order_by_rank_then(rank: jnp.ndarray, v: jnp.ndarray) -> jnp.ndarray:
+    """Indices in stable lexicographic order of (rank, v): ``jnp.lexsort((v, rank))``.
+
+    For populations up to ~1,290 the order is one sort of a packed int32 key
+    (rank, ordinal of v, index), which XLA sorts several times faster than the
+    three-operand sort behind ``lexsort`` (CPU: 12 µs against 80 µs for 240 values).
+    """
+    n = rank.shape[0]
+    if not _fits_packed(n):
+        return jnp.lexsort((v, rank))
+    key = (rank.astype(jnp.int32) * n + _ordinal(v)) * n + jnp.arange(n, dtype=jnp.int32)
+    return jax.lax.sort(key) % n
+
+
 def crowding_distance(F: jnp.ndarray, rank: jnp.ndarray, CV: jnp.ndarray) -> jnp.ndarray:
-    """Crowding distance within each feasible front (boundary points inf, infeasible 0)."""
+    """Crowding distance within each feasible front (boundary points inf, infeasible 0).
+
+    Points are ordered by (front, objective), ties by index; a front's span is its
+    last minus its first value in that order, so no segment reductions are needed.
+    """
     n, m = F.shape
     crowd = jnp.zeros(n, dtype=F.dtype)
     for j in range(m):
-        order = jnp.lexsort((F[:, j], rank))
+        order = _order_by_rank_then(rank, F[:, j])
         r = rank[order]
         f = F[order, j]
-        same_prev = jnp.concatenate([jnp.array([False]), r[1:] == r[:-1]])
-        same_next = jnp.concatenate([r[:-1] == r[1:], jnp.array([False])])
+        first = jnp.concatenate([jnp.array([True]), r[1:] != r[:-1]])
+        last = jnp.concatenate([r[:-1] != r[1:], jnp.array([True])])
+        # r is sorted: a front's first and last positions by binary search (XLA lowers cummax
+        # to an O(n²) reduce-window on CPU)
+        start = jnp.searchsorted(r, r, side="left", method="scan_unrolled")
+        stop = jnp.searchsorted(r, r, side="right", method="scan_unrolled") - 1
+        span = f[stop] - f[start]
+        span = jnp.where(span > 0, span, 1.0)
         f_prev = jnp.concatenate([f[:1], f[:-1]])
         f_next = jnp.concatenate([f[1:], f[-1:]])
-        seg = jnp.clip(r, 0, 2 * n)
-        fmax = jax.ops.segment_max(f, seg, num_segments=2 * n + 1)[seg]
-        fmin = jax.ops.segment_min(f, seg, num_segments=2 * n + 1)[seg]
-        span = jnp.where(fmax - fmin > 0, fmax - fmin, 1.0)
-        d = jnp.where(same_prev & same_next, (f_next - f_prev) / span, jnp.inf)
-        crowd = crowd.at[order].add(d)
+        d = jnp.where(~first & ~last, (f_next - f_prev) / span, jnp.inf)
+        crowd = crowd.at[order].add(d, unique_indices=True)
     return jnp.where(CV <= 0.0, crowd, 0.0)
+
+
+def survivors(rank: jnp.ndarray, crowd: jnp.ndarray, n: int) -> jnp.ndarray:
+    """Indices of the best ``n`` by (rank, −crowding), ties by index: ``jnp.lexsort((-crowd, rank))[:n]``."""
+    return _order_by_rank_then(rank, -crowd)[:n]
 
 
 def _state(X, F, CV, generation) -> State:
@@ -193,7 +239,7 @@ def tell(X: jnp.ndarray, F: jnp.ndarray, CV: jnp.ndarray, state: State) -> State
     Ca = jnp.concatenate([state.CV, CV])
     rank = rank_population(Fa, Ca)
     crowd = crowding_distance(Fa, rank, Ca)
-    keep = jnp.lexsort((-crowd, rank))[:n]
+    keep = survivors(rank, crowd, n)
     # As in Deb's NSGA-II and pymoo, survivors keep the rank and crowding computed on
     # the merged population; the tournament of the next generation uses them.
     return State(Xa[keep], Fa[keep], Ca[keep], rank[keep], crowd[keep], state.generation + 1)

@@ -124,6 +124,36 @@ def test_nsga2_init_ask_tell_shapes_and_ranking():
     assert np.isinf(cd[0]) and np.isinf(cd[1]) and cd[3] == 0
 
 
+def _crowding_reference(F, rank, CV):
+    """Deb's crowding distance, written out with NumPy's stable sorts."""
+    n, m = F.shape
+    crowd = np.zeros(n)
+    for r in np.unique(rank):
+        members = np.flatnonzero(rank == r)
+        for j in range(m):
+            order = members[np.argsort(F[members, j], kind="stable")]
+            f = F[order, j]
+            span = f[-1] - f[0] if f[-1] > f[0] else 1.0
+            d = np.full(len(order), np.inf)
+            d[1:-1] = (f[2:] - f[:-2]) / span
+            crowd[order] += d
+    return np.where(CV <= 0, crowd, 0.0)
+
+
+@pytest.mark.parametrize("n", [240, 1400])  # packed int32 sort; lexsort beyond ~1,290
+def test_nsga2_crowding_and_survivors_match_a_sort_based_reference(n):
+    rng = np.random.default_rng(n)
+    F = (np.round(rng.uniform(size=(n, 2)) * 12) / 12).astype(np.float32)  # many ties
+    CV = np.where(rng.uniform(size=n) < 0.2, rng.integers(1, 5, n), 0).astype(np.float32)
+    rank = np.asarray(nsga2.rank_population(jnp.asarray(F), jnp.asarray(CV)))
+    crowd = np.asarray(nsga2.crowding_distance(jnp.asarray(F), jnp.asarray(rank), jnp.asarray(CV)))
+    ref = _crowding_reference(F.astype(np.float64), rank, CV)
+    assert np.array_equal(np.isinf(crowd), np.isinf(ref))
+    np.testing.assert_allclose(crowd[np.isfinite(ref)], ref[np.isfinite(ref)], rtol=1e-5)
+    keep = np.asarray(nsga2.survivors(jnp.asarray(rank), jnp.asarray(crowd), n // 2))
+    assert np.array_equal(keep, np.lexsort((-crowd, rank))[: n // 2])
+
+
 def test_nsga2_front_trades_psi_against_phi():
     sc = peach_picking()
     eq = P.prepare(sc)

@@ -1,0 +1,176 @@
+"""Where one NSGA-II generation's time goes: a JAX profiler trace, summed by XLA op and source line.
+
+    python -m benchmarks.profile_nsga2 --batch 4096 --generations 100 [--out DIR] [--top 25]
+
+Compiles the batch solver used by ``jaxgrasp sweep`` (seed-1 picking stage, population
+120), runs it once to warm up, traces one more call, and sums the device time of every
+XLA op (GPU kernels; on CPU, XLA's thunks) by op name and by the Python source line the
+op came from (read from the compiled HLO's metadata). Prints one JSON line per row of
+the top-N tables. This names the largest remaining cost in the roofline of
+docs/performance.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import re
+import shutil
+import tempfile
+import time
+from collections import defaultdict
+
+import jax
+import numpy as np
+
+from benchmarks.nsga2_throughput import scenarios
+from jaxgrasp import problem as P
+from jaxgrasp.solve import Settings, batch_solver, scenario_keys
+
+_INSTR = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=.*?metadata=\{([^}]*)\}")
+_OPNAME = re.compile(r'op_name="([^"]*)"')
+_FRAME = re.compile(r"stack_frame_id=(\d+)")
+_FILE = re.compile(r'source_file="([^"]*)"')
+_LINE = re.compile(r"source_line=(\d+)")
+
+
+def _tables(hlo_text: str):
+    """The module's FileNames / FunctionNames / FileLocations / StackFrames tables (newer XLA)."""
+    names, funcs, locs, frames, table = {}, {}, {}, {}, None
+    for line in hlo_text.splitlines():
+        head = line.strip()
+        if head in ("FileNames", "FunctionNames", "FileLocations", "StackFrames"):
+            table = head
+            continue
+        if not head or head.startswith(("%", "ROOT", "HloModule", "ENTRY", "}")):
+            table = None if not head or not head[0].isdigit() else table
+            if not head[:1].isdigit():
+                continue
+        if table is None or not head[:1].isdigit():
+            continue
+        idx, rest = head.split(" ", 1)
+        i = int(idx)
+        if table == "FileNames":
+            names[i] = rest.strip('"')
+        elif table == "FunctionNames":
+            funcs[i] = rest.strip('"')
+        elif table == "FileLocations":
+            kv = dict(re.findall(r"(\w+)=(\d+)", rest))
+            locs[i] = (int(kv["file_name_id"]), int(kv["function_name_id"]), int(kv["line"]))
+        else:
+            kv = dict(re.findall(r"(\w+)=(\d+)", rest))
+            frames[i] = (int(kv["file_location_id"]), int(kv.get("parent_frame_id", 0)))
+    return names, funcs, locs, frames
+
+
+def _frame_source(fid, names, funcs, locs, frames, want=("jaxgrasp/", "benchmarks/")):
+    """Innermost frame of the stack that lies in this project's code, as 'file:line (function)'."""
+    seen = set()
+    first = None
+    while fid in frames and fid not in seen:
+        seen.add(fid)
+        loc, parent = frames[fid]
+        fname, func, line = locs.get(loc, (0, 0, 0))
+        path = names.get(fname, "?")
+        label = f"{'/'.join(path.split('/')[-2:])}:{line} ({funcs.get(func, '?')})"
+        first = first or label
+        if any(w in path for w in want):
+            return label
+        fid = parent
+    return first or "?"
+
+
+def hlo_sources(hlo_text: str) -> dict:
+    """HLO instruction name -> (op_name, 'file:line (function)') from the compiled module's metadata."""
+    tables = _tables(hlo_text)
+    out = {}
+    for line in hlo_text.splitlines():
+        m = _INSTR.match(line)
+        if not m:
+            continue
+        meta = m.group(2)
+        op = _OPNAME.search(meta)
+        fr, f, ln = _FRAME.search(meta), _FILE.search(meta), _LINE.search(meta)
+        if fr:
+            src = _frame_source(int(fr.group(1)), *tables)
+        elif f and ln:
+            src = f"{'/'.join(f.group(1).split('/')[-2:])}:{ln.group(1)}"
+        else:
+            src = "?"
+        out[m.group(1)] = (op.group(1) if op else "?", src)
+    return out
+
+
+def op_times(xplane: str) -> tuple[dict, str]:
+    """Summed duration (s) per op name from the device plane (or, on CPU, XLA's host thunks)."""
+    from jax.profiler import ProfileData
+
+    pd = ProfileData.from_file(xplane)
+    gpu = [p for p in pd.planes if p.name.startswith("/device:GPU")]
+    times = defaultdict(float)
+    if gpu:
+        for line in gpu[0].lines:
+            if line.name != "XLA Ops":
+                continue
+            for ev in line.events:
+                times[ev.name] += ev.duration_ns * 1e-9
+        return times, "gpu XLA Ops"
+    skip = ("$", "ThunkExecutor", "PjRt", "Execute", "jit_", "while.", "conditional.", "call.")
+    for p in pd.planes:
+        if p.name != "/host:CPU":
+            continue
+        for line in p.lines:
+            if not line.name.startswith("tf_XLAEigen"):
+                continue
+            for ev in line.events:
+                if not ev.name.startswith(skip):
+                    times[ev.name] += ev.duration_ns * 1e-9
+    return times, "cpu thunks"
+
+
+def profile(batch: int, generations: int, top: int = 25, out_dir: str | None = None):
+    fn = batch_solver(P.Spec(num_contacts=3), Settings(population=120, generations=generations, refine=False))
+    scs = scenarios(batch)
+    keys = scenario_keys(0, np.arange(batch))
+    jax.block_until_ready(fn(keys, scs))
+    t = time.perf_counter()
+    jax.block_until_ready(fn(scenario_keys(1, np.arange(batch)), scs))
+    wall = time.perf_counter() - t
+    src = hlo_sources(fn.lower(keys, scs).compile().as_text())
+    d = out_dir or tempfile.mkdtemp(prefix="jaxgrasp_prof_")
+    with jax.profiler.trace(d):
+        jax.block_until_ready(fn(scenario_keys(2, np.arange(batch)), scs))
+    xp = glob.glob(f"{d}/**/*.xplane.pb", recursive=True)[0]
+    times, where = op_times(xp)
+    if out_dir is None:
+        shutil.rmtree(d, ignore_errors=True)
+    total = sum(times.values())
+    print(json.dumps({"batch": batch, "generations": generations, "wall_s": wall, "op_time_s": total,
+                      "source": where, "ms_per_generation": 1e3 * wall / generations}), flush=True)
+    by_line, by_kind = defaultdict(float), defaultdict(float)
+    for name, s in times.items():
+        op, line = src.get(name, ("?", "?"))
+        by_line[line] += s
+        by_kind[re.sub(r"[.\d]+$", "", name)] += s
+    for label, table in (("op", times), ("source_line", by_line), ("op_kind", by_kind)):
+        for name, s in sorted(table.items(), key=lambda x: -x[1])[:top]:
+            rec = {"table": label, "name": name, "s": s, "share": s / total}
+            if label == "op":
+                rec["op_name"], rec["source"] = src.get(name, ("?", "?"))
+                rec["op_name"] = rec["op_name"][-160:]
+            print(json.dumps(rec), flush=True)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--generations", type=int, default=100)
+    ap.add_argument("--top", type=int, default=25)
+    ap.add_argument("--out")
+    a = ap.parse_args()
+    profile(a.batch, a.generations, a.top, a.out)
+
+
+if __name__ == "__main__":
+    main()
