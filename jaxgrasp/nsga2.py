@@ -64,24 +64,35 @@ def _count(mask: jnp.ndarray, axis: int) -> jnp.ndarray:
     return jnp.sum(mask, axis=axis, dtype=small).astype(jnp.int32)
 
 
-def rank_population(F: jnp.ndarray, CV: jnp.ndarray) -> jnp.ndarray:
-    """Constrained non-dominated ranks ``(N,)``: feasible fronts 0, 1, …, then infeasible by CV."""
+def rank_population(F: jnp.ndarray, CV: jnp.ndarray, needed: int | None = None) -> jnp.ndarray:
+    """Constrained non-dominated ranks ``(N,)``: feasible fronts 0, 1, …, then infeasible by CV.
+
+    ``needed``: stop peeling fronts once at least this many individuals are ranked (the
+    survivor selection of :func:`tell` needs only the best N of 2N). The feasible
+    individuals left over share the next rank, ahead of the infeasible ones; no
+    individual of the first ``needed`` changes rank.
+    """
     n = F.shape[0]
+    needed = n if needed is None else needed
     feasible = CV <= 0.0
     le = jnp.all(F[:, None, :] <= F[None, :, :], axis=-1)
     lt = jnp.any(F[:, None, :] < F[None, :, :], axis=-1)
     dom = le & lt & feasible[:, None] & feasible[None, :]  # dom[i, j]: i dominates j
 
     def cond(c):
-        return jnp.any(c[1])
+        _, remaining, _, ranked = c
+        return jnp.any(remaining) & (ranked < needed)
 
     def body(c):
-        rank, remaining, r = c
+        rank, remaining, r, ranked = c
         dominated = jnp.any(remaining[:, None] & dom, axis=0)  # by a remaining individual
         front = remaining & ~dominated
-        return jnp.where(front, r, rank), remaining & ~front, r + 1
+        return jnp.where(front, r, rank), remaining & ~front, r + 1, ranked + jnp.sum(front)
 
-    rank, _, num_fronts = jax.lax.while_loop(cond, body, (jnp.full(n, n, dtype=jnp.int32), feasible, jnp.int32(0)))
+    init = (jnp.zeros(n, dtype=jnp.int32), feasible, jnp.int32(0), jnp.int32(0))
+    rank, remaining, num_fronts, _ = jax.lax.while_loop(cond, body, init)
+    rank = jnp.where(remaining, num_fronts, rank)
+    num_fronts = num_fronts + jnp.any(remaining)
     worse_cv = _count(~feasible[None, :] & (CV[None, :] < CV[:, None]), axis=1)
     return jnp.where(feasible, rank, num_fronts + worse_cv)
 
@@ -237,7 +248,7 @@ def tell(X: jnp.ndarray, F: jnp.ndarray, CV: jnp.ndarray, state: State) -> State
     Xa = jnp.concatenate([state.X, X])
     Fa = jnp.concatenate([state.F, F])
     Ca = jnp.concatenate([state.CV, CV])
-    rank = rank_population(Fa, Ca)
+    rank = rank_population(Fa, Ca, needed=n)
     crowd = crowding_distance(Fa, rank, Ca)
     keep = survivors(rank, crowd, n)
     # As in Deb's NSGA-II and pymoo, survivors keep the rank and crowding computed on
