@@ -28,12 +28,21 @@ def rows(n, seed=0):
     return out
 
 
-def inputs(b, opt):
-    """Stacked models, data, controls (3 N a finger) and loads for ``b`` random rows."""
-    r = rows(b)
+def inputs(b, opt, unique=256):
+    """Stacked models, data, controls (3 N a finger) and loads for ``b`` random rows.
+
+    At most ``unique`` distinct models are built (about 18 ms each on the host, the cost that kept
+    earlier GPU runs below batch 4,096); larger batches repeat them. Every row is still simulated:
+    the work per step does not depend on whether two rows share values.
+    """
+    r = rows(min(b, unique))
     mx, dx = batch_models(r, opt)
+    idx = np.arange(b) % len(r)
+    if b > len(r):
+        mx = jax.tree.map(lambda a: a[idx] if getattr(a, "ndim", 0) else a, mx)
+        dx = jax.tree.map(lambda a: a[idx] if getattr(a, "ndim", 0) else a, dx)
     ctrl = jnp.full((b, 3), 3.0, jnp.float32)
-    load = -jnp.asarray(np.stack([x["wrench"] for x in r]), jnp.float32)
+    load = -jnp.asarray(np.stack([r[i]["wrench"] for i in idx]), jnp.float32)
     return mx, dx, ctrl, load
 
 
