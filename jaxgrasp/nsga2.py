@@ -136,8 +136,7 @@ def crowding_distance(F: jnp.ndarray, rank: jnp.ndarray, CV: jnp.ndarray) -> jnp
         f = F[order, j]
         first = jnp.concatenate([jnp.array([True]), r[1:] != r[:-1]])
         last = jnp.concatenate([r[:-1] != r[1:], jnp.array([True])])
-        # r is sorted: a front's first and last positions by binary search (XLA lowers cummax
-        # to an O(n²) reduce-window on CPU)
+        # r is sorted: each front's first and last positions by binary search
         start = jnp.searchsorted(r, r, side="left", method="scan_unrolled")
         stop = jnp.searchsorted(r, r, side="right", method="scan_unrolled") - 1
         span = f[stop] - f[start]
