@@ -154,6 +154,29 @@ def test_nsga2_crowding_and_survivors_match_a_sort_based_reference(n):
     assert np.array_equal(keep, np.lexsort((-crowd, rank))[: n // 2])
 
 
+def test_nsga2_partial_ranking_keeps_the_survivors_of_the_full_ranking():
+    rng = np.random.default_rng(7)
+    t = rng.uniform(size=240)
+    front = rng.integers(0, 12, 240)  # about 12 fronts of 20
+    F = jnp.asarray(np.stack([t + 0.1 * front, 1 - t + 0.1 * front], 1), jnp.float32)
+    CV = jnp.asarray(np.where(rng.uniform(size=240) < 0.15, rng.uniform(size=240), 0.0), jnp.float32)
+    full = np.asarray(nsga2.rank_population(F, CV))
+    part = np.asarray(nsga2.rank_population(F, CV, needed=120))
+    feasible = np.asarray(CV) <= 0
+    cut = part[feasible].max()  # the shared rank of the feasible individuals left unranked
+    peeled = feasible & (part < cut)
+    assert peeled.sum() >= 120 and np.array_equal(part[peeled], full[peeled])
+    assert np.all(part[feasible & ~peeled] == cut) and np.all(part[~feasible] > cut)
+    assert cut < full[feasible].max()  # it did stop early
+    # The same 120 survive, with the same ranks and crowding.
+    def keep(rank):
+        crowd = nsga2.crowding_distance(F, jnp.asarray(rank), CV)
+        i = np.asarray(nsga2.survivors(jnp.asarray(rank), crowd, 120))
+        return i, np.asarray(crowd)[i]
+    (a, ca), (b, cb) = keep(full), keep(part)
+    assert np.array_equal(a, b) and np.array_equal(full[a], part[b]) and np.array_equal(ca, cb)
+
+
 def test_nsga2_front_trades_psi_against_phi():
     sc = peach_picking()
     eq = P.prepare(sc)
