@@ -36,18 +36,18 @@ _LINE = re.compile(r"source_line=(\d+)")
 
 
 def _tables(hlo_text: str):
-    """The module's FileNames / FunctionNames / FileLocations / StackFrames tables (newer XLA)."""
+    """The module's FileNames / FunctionNames / FileLocations / StackFrames tables (newer XLA):
+    each a header line, then numbered entries, ended by the first line that is not one."""
     names, funcs, locs, frames, table = {}, {}, {}, {}, None
     for line in hlo_text.splitlines():
         head = line.strip()
         if head in ("FileNames", "FunctionNames", "FileLocations", "StackFrames"):
             table = head
             continue
-        if not head or head.startswith(("%", "ROOT", "HloModule", "ENTRY", "}")):
-            table = None if not head or not head[0].isdigit() else table
-            if not head[:1].isdigit():
-                continue
-        if table is None or not head[:1].isdigit():
+        if not head[:1].isdigit():
+            table = None
+            continue
+        if table is None:
             continue
         idx, rest = head.split(" ", 1)
         i = int(idx)

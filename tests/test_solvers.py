@@ -265,3 +265,14 @@ def test_scalar_fitness_is_debs_rules():
     assert f[feas].max() < f[~feas].min()  # every feasible beats every infeasible
     cv = np.asarray(ev.cv)[~feas]
     assert np.all(np.argsort(f[~feas], kind="stable") == np.argsort(cv, kind="stable"))
+
+
+def test_profile_tool_names_the_source_lines_of_compiled_ops():
+    from benchmarks.profile_nsga2 import hlo_sources
+
+    F = jnp.asarray(np.random.default_rng(0).uniform(size=(16, 2)), jnp.float32)
+    CV = jnp.zeros(16)
+    rank = nsga2.rank_population(F, CV)
+    hlo = jax.jit(nsga2.crowding_distance).lower(F, rank, CV).compile().as_text()
+    sources = {src for _, src in hlo_sources(hlo).values()}
+    assert any(s.startswith("jaxgrasp/nsga2.py:") and "crowding_distance" in s for s in sources), sorted(sources)[:10]
