@@ -12,8 +12,6 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from .numerics import mm
-
 
 def scale_torque_rows(G: jnp.ndarray, length_scale) -> jnp.ndarray:
     """Divide the torque rows (3:6) of ``G (*, 6, m)`` by ``length_scale (*)``."""
@@ -45,7 +43,7 @@ def primitive_wrenches(G, friction, num_edges: int = 8, length_scale: float = 1.
     else:
         ang = 2 * np.pi * np.arange(num_edges) / num_edges
         edges = np.stack([friction * np.cos(ang), friction * np.sin(ang), np.ones_like(ang)], 1)
-    out = [mm(G[:, 3 * i : 3 * i + 3], edges.T) for i in range(k)]
+    out = [G[:, 3 * i : 3 * i + 3] @ edges.T for i in range(k)]  # NumPy on the host: no device call
     return np.concatenate(out, axis=1).T
 
 
