@@ -285,6 +285,7 @@ def main():
     ap.add_argument("--nsga2-batches", help="comma-separated batch sizes (default 1 … 65536)")
     ap.add_argument("--mjx-batches", help="comma-separated batch sizes (default 64 … 16384)")
     ap.add_argument("--jade-batches", help="comma-separated batch sizes (default 1 … 8192)")
+    ap.add_argument("--evox-runs", type=int, default=3, help="seeds per EvoX mode (eager, torch.compile)")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -305,7 +306,7 @@ def main():
         jade_section(out, _batches(args.jade_batches, [2, 4] if args.small else [1, 64, 1024, 8192]), 300, T0 + 0.72 * args.budget_s)
     if "evox" in only:
         try:
-            evox_section(out, 50 if args.small else 2000, 1 if args.small else 3)
+            evox_section(out, 50 if args.small else 2000, 1 if args.small else args.evox_runs)
         except Exception as e:  # noqa: BLE001
             emit(out, {"section": "evox", "error": repr(e)[:500]})
     if "cache" in only and time.perf_counter() < deadline - 60:

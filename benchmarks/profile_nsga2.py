@@ -1,6 +1,6 @@
 """Where one NSGA-II generation's time goes: a JAX profiler trace, summed by XLA op and source line.
 
-    python -m benchmarks.profile_nsga2 --batch 4096 --generations 100 [--out DIR] [--top 25]
+    python -m benchmarks.profile_nsga2 --batch 4096 --generations 100 [--out DIR] [--hlo FILE] [--top 25]
 
 Compiles the batch solver used by ``jaxgrasp sweep`` (seed-1 picking stage, population
 120), runs it once to warm up, traces one more call, and sums the device time of every
@@ -129,7 +129,7 @@ def op_times(xplane: str) -> tuple[dict, str]:
     return times, "cpu thunks"
 
 
-def profile(batch: int, generations: int, top: int = 25, out_dir: str | None = None):
+def profile(batch: int, generations: int, top: int = 25, out_dir: str | None = None, hlo_path: str | None = None):
     fn = batch_solver(P.Spec(num_contacts=3), Settings(population=120, generations=generations, refine=False))
     scs = scenarios(batch)
     keys = scenario_keys(0, np.arange(batch))
@@ -137,7 +137,11 @@ def profile(batch: int, generations: int, top: int = 25, out_dir: str | None = N
     t = time.perf_counter()
     jax.block_until_ready(fn(scenario_keys(1, np.arange(batch)), scs))
     wall = time.perf_counter() - t
-    src = hlo_sources(fn.lower(keys, scs).compile().as_text())
+    hlo = fn.lower(keys, scs).compile().as_text()
+    if hlo_path:
+        with open(hlo_path, "w") as f:
+            f.write(hlo)
+    src = hlo_sources(hlo)
     d = out_dir or tempfile.mkdtemp(prefix="jaxgrasp_prof_")
     with jax.profiler.trace(d):
         jax.block_until_ready(fn(scenario_keys(2, np.arange(batch)), scs))
@@ -167,9 +171,10 @@ def main():
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--generations", type=int, default=100)
     ap.add_argument("--top", type=int, default=25)
-    ap.add_argument("--out")
+    ap.add_argument("--out", help="keep the trace in this folder")
+    ap.add_argument("--hlo", help="write the compiled HLO text to this file")
     a = ap.parse_args()
-    profile(a.batch, a.generations, a.top, a.out)
+    profile(a.batch, a.generations, a.top, a.out, a.hlo)
 
 
 if __name__ == "__main__":
