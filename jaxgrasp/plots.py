@@ -88,7 +88,8 @@ def sweep_plots(out: Path, table, res, cfg) -> list[Path]:
         ax.set_xlabel("Ψ [N²]")
         ax.set_ylabel("Φ")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=6)
+        if ax.get_lines():
+            ax.legend(fontsize=6)
     fig.tight_layout()
     p = out / "sweep_fronts.png"
     fig.savefig(p, dpi=100)
@@ -107,7 +108,11 @@ def sweep_plots(out: Path, table, res, cfg) -> list[Path]:
     ax.set_xlabel("generation")
     ax.set_ylabel("(best Ψ − Ψ*) / Ψ*  before polish")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=6)
+    if ax.get_lines():
+        ax.legend(fontsize=6)
+    else:  # no row has a finite Ψ* > 0 (e.g. --no-certificate): say so rather than draw an empty legend
+        ax.text(0.5, 0.5, "no row has a certified Ψ* > 0\n(run without --no-certificate)", ha="center",
+                va="center", transform=ax.transAxes, fontsize=8)
     fig.tight_layout()
     p = out / "sweep_convergence.png"
     fig.savefig(p, dpi=100)

@@ -262,3 +262,29 @@ def test_bad_distribution_flags(reference, tmp_path, args, msg):
     cfg, _ = reference
     r = run([str(cfg), "--out", str(tmp_path / "x"), *args])
     assert r.returncode == 2 and msg in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_plots_without_certificate_draw_no_empty_legend(tmp_path):
+    """With --no-certificate every Ψ* is NaN: the convergence plot says so instead of warning."""
+    import warnings
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from jaxgrasp.plots import sweep_plots
+
+    stages = ["hold", "pull"]
+    table = [{"radius": r, "friction": 0.5, "mass": 0.1, "grasp_limit": 7.5, "manipulation_limit": 3.5,
+              "min_normal": 0.0, "stage": s, "status": "feasible" if r < 0.05 else "infeasible",
+              "phi": -0.5, "psi_star": float("nan"), **{f"fz_{i}": 1.0 + i for i in (1, 2, 3)}}
+             for r in (0.03, 0.04, 0.06) for s in stages]
+    n = len(table)
+    F = np.stack([np.linspace(1, 2, 5), -np.linspace(0.9, 0.5, 5)], 1)
+    res = SimpleNamespace(front_mask=np.ones((n, 5), bool), front_objectives=np.broadcast_to(F, (n, 5, 2)),
+                          best_psi=np.full((n, 10), 1.5))
+    cfg = SimpleNamespace(contacts=SimpleNamespace(count=3), stages=[SimpleNamespace(name=s) for s in stages])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        written = sweep_plots(tmp_path, table, res, cfg)
+    assert [p.name for p in written] == ["sweep_maps.png", "sweep_fronts.png", "sweep_convergence.png"]
+    assert all(p.stat().st_size > 1000 for p in written)
