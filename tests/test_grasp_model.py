@@ -213,3 +213,51 @@ def test_evaluation_asks_for_full_precision_products(search):
     for txt in progs:
         dots = [line for line in txt.splitlines() if "dot_general" in line]
         assert dots and all("HIGHEST" in line for line in dots), [d[:160] for d in dots if "HIGHEST" not in d]
+
+
+def test_searched_layout_evaluation_matches_the_per_contact_formulas():
+    """The components-first evaluation of a searched layout (problem._searched_layout_batch_last)
+    against the same quantities built per individual from contact, grasp and objectives."""
+    from jaxgrasp import problem as P
+    from jaxgrasp.contact import angular_separation
+    from jaxgrasp.hand import finger_effort_map, load_hand
+
+    h = load_hand("rh56dfx")
+    emap = jnp.stack([finger_effort_map(h, i, jnp.zeros(2), jnp.eye(3), jnp.eye(3)) for i in range(3)])
+    sc = P.make_scenario(radius=0.035, mass=0.12, friction=0.45, grasp_limit=7.5, manipulation_limit=3.5,
+                         wrench=[0.1, -0.3, 1.2, 0.01, -0.02, 0.005], lat=np.zeros(3), lon=np.zeros(3),
+                         lat_bounds=(-1.2, 1.2), lon_bounds=(-np.pi, np.pi), min_separation=0.5,
+                         effort_map=emap, effort_limit=np.array([[0.3, np.inf]] * 3)[:, : emap.shape[1]])
+    spec = P.Spec(num_contacts=3, num_actuators=emap.shape[1], search_layout=True)
+    lo, hi = P.bounds(sc, spec)
+    X = lo + (hi - lo) * jax.random.uniform(jax.random.key(3), (64, spec.num_vars))
+    X = X.at[0, 6:].set(0.0)  # λ = 0: the minimum-norm forces
+
+    def reference(x):
+        lat, lon, lam = x[:3], x[3:6], x[6:]
+        G = grasp_matrix(contact_pos(sc.radius, lat, lon), contact_frame(lat, lon))
+        part, basis, res, degen = continuous_equilibrium(G, sc.wrench)
+        fc = (part + basis @ lam).reshape(3, 3)
+        g_act = jnp.where(jnp.isinf(sc.effort_limit), -1.0,
+                          jnp.abs(jnp.einsum("kaj,kj->ka", sc.effort_map, fc)) - sc.effort_limit)
+        sep = angular_separation(contact_normal(lat, lon))[jnp.triu_indices(3, 1)]
+        g = jnp.concatenate([O.contact_violations(fc, sc.friction, sc.manipulation_limit, sc.grasp_limit,
+                                                  sc.min_normal).reshape(-1), g_act.reshape(-1),
+                             (res - spec.range_tol * (1 + jnp.linalg.norm(sc.wrench)))[None],
+                             jnp.where(degen, 1.0, -1.0)[None], sc.min_separation - sep])
+        ff = jnp.einsum("kij,kj->ki", contact_frame(lat, lon), fc)
+        return (jnp.stack([O.grasping_force(fc, sc.weights), O.stability(fc, sc.friction)]), g, fc, ff,
+                jnp.linalg.norm(G @ (part + basis @ lam) - sc.wrench))
+
+    with jax.default_matmul_precision("highest"):
+        ref = jax.vmap(reference)(X)
+    pop = P.evaluate_population(X, sc, P.prepare(sc), spec)
+    one = jax.vmap(lambda x: P.evaluate(x, sc, P.prepare(sc), spec))(X)
+    assert pop.constraints.shape == (64, spec.num_constraints)
+    for got in (pop, one):
+        for a, b in zip((got.objectives, got.constraints, got.force_contact, got.force_fruit), ref[:4]):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-5, atol=2e-5)
+        np.testing.assert_allclose(np.asarray(got.cv), np.asarray(O.total_violation(ref[1])), rtol=2e-5, atol=2e-5)
+        assert float(jnp.max(got.residual)) < 1e-5 and float(jnp.max(ref[4])) < 1e-5
+        np.testing.assert_array_equal(np.asarray(got.lat), np.asarray(X[:, :3]))
+    assert (np.asarray(ref[1]) > 0).any() and (np.asarray(ref[1]) < 0).any()  # met and violated constraints
