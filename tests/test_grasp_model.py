@@ -216,22 +216,20 @@ def test_evaluation_asks_for_full_precision_products(search):
 
 
 def test_searched_layout_evaluation_matches_the_per_contact_formulas():
-    """The components-first evaluation of a searched layout (problem._searched_layout_batch_last)
-    against the same quantities built per individual from contact, grasp and objectives."""
+    """A searched layout's evaluation, batched and per individual, against the same quantities built
+    from the contact, grasp and objectives formulas."""
     from jaxgrasp import problem as P
     from jaxgrasp.contact import angular_separation
-    from jaxgrasp.hand import finger_effort_map, load_hand
 
-    h = load_hand("rh56dfx")
-    emap = jnp.stack([finger_effort_map(h, i, jnp.zeros(2), jnp.eye(3), jnp.eye(3)) for i in range(3)])
+    emap = np.random.default_rng(0).normal(size=(3, 2, 3)) * 0.02  # actuator efforts per newton (any map)
     sc = P.make_scenario(radius=0.035, mass=0.12, friction=0.45, grasp_limit=7.5, manipulation_limit=3.5,
                          wrench=[0.1, -0.3, 1.2, 0.01, -0.02, 0.005], lat=np.zeros(3), lon=np.zeros(3),
                          lat_bounds=(-1.2, 1.2), lon_bounds=(-np.pi, np.pi), min_separation=0.5,
-                         effort_map=emap, effort_limit=np.array([[0.3, np.inf]] * 3)[:, : emap.shape[1]])
+                         effort_map=emap, effort_limit=np.array([[0.05, np.inf]] * 3))
     spec = P.Spec(num_contacts=3, num_actuators=emap.shape[1], search_layout=True)
-    lo, hi = P.bounds(sc, spec)
-    X = lo + (hi - lo) * jax.random.uniform(jax.random.key(3), (64, spec.num_vars))
-    X = X.at[0, 6:].set(0.0)  # λ = 0: the minimum-norm forces
+    lo, hi = (np.asarray(v) for v in P.bounds(sc, spec))
+    X = lo + (hi - lo) * np.random.default_rng(3).uniform(size=(64, spec.num_vars))
+    X[0, 6:] = 0.0  # λ = 0: the minimum-norm forces
 
     def reference(x):
         lat, lon, lam = x[:3], x[3:6], x[6:]
@@ -249,15 +247,21 @@ def test_searched_layout_evaluation_matches_the_per_contact_formulas():
         return (jnp.stack([O.grasping_force(fc, sc.weights), O.stability(fc, sc.friction)]), g, fc, ff,
                 jnp.linalg.norm(G @ (part + basis @ lam) - sc.wrench))
 
-    with jax.default_matmul_precision("highest"):
-        ref = jax.vmap(reference)(X)
-    pop = P.evaluate_population(X, sc, P.prepare(sc), spec)
-    one = jax.vmap(lambda x: P.evaluate(x, sc, P.prepare(sc), spec))(X)
+    eq = P.prepare(sc)
+
+    @jax.jit  # one compilation for all three (op-by-op dispatch took 20 s)
+    def all_three(X):
+        with jax.default_matmul_precision("highest"):
+            ref = jax.vmap(reference)(X)
+        return (ref, O.total_violation(ref[1]), P.evaluate_population(X, sc, eq, spec),
+                jax.vmap(lambda x: P.evaluate(x, sc, eq, spec))(X))
+
+    ref, ref_cv, pop, one = jax.tree.map(np.asarray, all_three(X))
     assert pop.constraints.shape == (64, spec.num_constraints)
     for got in (pop, one):
         for a, b in zip((got.objectives, got.constraints, got.force_contact, got.force_fruit), ref[:4]):
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-5, atol=2e-5)
-        np.testing.assert_allclose(np.asarray(got.cv), np.asarray(O.total_violation(ref[1])), rtol=2e-5, atol=2e-5)
-        assert float(jnp.max(got.residual)) < 1e-5 and float(jnp.max(ref[4])) < 1e-5
-        np.testing.assert_array_equal(np.asarray(got.lat), np.asarray(X[:, :3]))
+            np.testing.assert_allclose(a, b, rtol=2e-5, atol=2e-5)
+        np.testing.assert_allclose(got.cv, ref_cv, rtol=2e-5, atol=2e-5)
+        assert got.residual.max() < 1e-5 and ref[4].max() < 1e-5
+        np.testing.assert_array_equal(got.lat, np.asarray(X[:, :3]))
     assert (np.asarray(ref[1]) > 0).any() and (np.asarray(ref[1]) < 0).any()  # met and violated constraints
