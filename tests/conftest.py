@@ -1,8 +1,6 @@
 """Shared fixtures. Numerics tests run in float64 through the ``x64`` fixture; solver
 tests run in JAX's default float32, as users do."""
 
-import os
-
 import jax
 import pytest
 
@@ -13,13 +11,9 @@ def shared_compilation_cache(tmp_path_factory):
     tests/test_sweep.py took 234 s without, 150 s with): they share JAX's persistent
     compilation cache in a fresh folder, so only the first pays each compilation. This test
     process itself read its JAX settings at import and is not affected."""
-    old = os.environ.get("JAX_COMPILATION_CACHE_DIR")
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(tmp_path_factory.mktemp("jax_cache"))
-    yield
-    if old is None:
-        del os.environ["JAX_COMPILATION_CACHE_DIR"]
-    else:
-        os.environ["JAX_COMPILATION_CACHE_DIR"] = old
+    with pytest.MonkeyPatch.context() as mp:  # restores the environment afterwards
+        mp.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path_factory.mktemp("jax_cache")))
+        yield
 
 
 @pytest.fixture
