@@ -143,6 +143,7 @@ def jade_section(out, batches, generations, deadline):
     from experiments.seed2_min_normal import POP, scenario
     from jaxgrasp import ade
     from jaxgrasp import problem as P
+    from jaxgrasp.numerics import solver_compiler_options
 
     sc, spec = scenario()
     eq = P.prepare(sc)
@@ -150,7 +151,8 @@ def jade_section(out, batches, generations, deadline):
     jade = ade.AdaptiveDE(POP, lo.shape[0])
     jp = jade.default_params(lo, hi)
     run = jax.jit(jax.vmap(lambda k: ade.run_scalar(jade, k, lambda X: P.scalar_fitness(
-        P.evaluate_population(X, sc, eq, spec), sc), lo, hi, jp, generations=generations)))
+        P.evaluate_population(X, sc, eq, spec), sc), lo, hi, jp, generations=generations)),
+                  compiler_options=solver_compiler_options())
     for b in batches:
         if time.perf_counter() > deadline:
             emit(out, {"section": "jade", "batch": b, "skipped": "time budget"})

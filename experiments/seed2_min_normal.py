@@ -22,6 +22,7 @@ import numpy as np
 from jaxgrasp import ade
 from jaxgrasp import problem as P
 from jaxgrasp.certificate import certify
+from jaxgrasp.numerics import solver_compiler_options
 
 HERE = Path(__file__).resolve().parent
 POP = 50
@@ -49,7 +50,9 @@ def main():
     eq = P.prepare(sc)
     lo, hi = P.bounds(sc, spec)
     d = lo.shape[0]
-    fit = jax.jit(lambda X: P.scalar_fitness(P.evaluate_population(X, sc, eq, spec), sc))
+    # Every method's evaluation is compiled with the options the library's solvers use.
+    opts = solver_compiler_options()
+    fit = jax.jit(lambda X: P.scalar_fitness(P.evaluate_population(X, sc, eq, spec), sc), compiler_options=opts)
     G = args.generations
     budget = POP * (G + 1)
     results = {}
@@ -60,7 +63,7 @@ def main():
     keys = jax.random.split(jax.random.key(0), args.seeds)
     for name, (strat, params) in {"jaxgrasp JADE": (jade, jp), "evosax DE": (de, dp)}.items():
         run = jax.jit(jax.vmap(lambda k: ade.run_scalar(strat, k, lambda X: P.scalar_fitness(
-            P.evaluate_population(X, sc, eq, spec), sc), lo, hi, params, generations=G)))
+            P.evaluate_population(X, sc, eq, spec), sc), lo, hi, params, generations=G)), compiler_options=opts)
         jax.block_until_ready(run(keys))  # compile
         t = time.perf_counter()
         bx, bf, hist = jax.block_until_ready(run(keys))

@@ -56,6 +56,19 @@ class State(NamedTuple):
     generation_counter: jnp.ndarray  # ()
 
 
+def _unit(bits, dtype):
+    """uint32 words → uniforms on [0, 1) (jax.random.uniform's construction: 23 random mantissa bits)."""
+    one = jax.lax.bitcast_convert_type((bits >> 9) | jnp.uint32(0x3F800000), jnp.float32) - 1.0
+    return one.astype(dtype)
+
+
+def _index(u, m):
+    """Uniform integers in ``[0, m)`` from uniforms ``u`` on [0, 1); ``m`` may be traced.
+
+    Each value's probability is off from 1/m by less than 2⁻²³ (23-bit uniforms)."""
+    return jnp.minimum((u * m).astype(jnp.int32), m - 1)
+
+
 def _clean(fitness):
     return jnp.where(jnp.isnan(fitness), jnp.inf, fitness)
 
@@ -83,38 +96,43 @@ class AdaptiveDE:
 
     def ask(self, key, state: State, params: Params):
         n, d = self.population_size, self.num_dims
-        k_f, k_cr, k_pb, k_r1, k_r2, k_r2b, k_j, k_u = jax.random.split(key, 8)
-        # F_i ~ Cauchy(μ_F, 0.1), truncated to 1 and regenerated while ≤ 0 (4 tries, then μ_F).
-        cand = state.mu_f + 0.1 * jax.random.cauchy(k_f, (4, n), dtype=state.mu_f.dtype)
-        pos = cand > 0
-        first = jnp.argmax(pos, axis=0)
-        f = jnp.where(jnp.any(pos, axis=0), cand[first, jnp.arange(n)], state.mu_f)
-        f = jnp.minimum(f, 1.0)
-        cr = jnp.clip(state.mu_cr + 0.1 * jax.random.normal(k_cr, (n,), dtype=state.mu_cr.dtype), 0.0, 1.0)
+        # One draw of 32-bit words for the whole generation (a row per use): one
+        # threefry call instead of eight, and no spare bits (jax.random.randint draws
+        # two words per integer, the 4-try Cauchy regeneration four candidates).
+        u = _unit(jax.random.bits(key, (7 + d, n), jnp.uint32), state.mu_f.dtype)
+        # F_i ~ Cauchy(μ_F, 0.1) regenerated while ≤ 0, truncated to 1: the regeneration
+        # is the Cauchy conditioned on F > 0, drawn exactly by its inverse CDF from one
+        # uniform on [C(0), 1), C the Cauchy's CDF.
+        c0 = 0.5 + jnp.arctan(-state.mu_f / 0.1) / jnp.pi
+        f = state.mu_f + 0.1 * jnp.tan(jnp.pi * (c0 + (1.0 - c0) * u[0] - 0.5))
+        f = jnp.clip(f, jnp.finfo(f.dtype).tiny, 1.0)
+        # CR_i ~ N(μ_CR, 0.1), clipped to [0, 1], by the normal's inverse CDF.
+        z = jnp.sqrt(2.0) * jax.scipy.special.erfinv(jnp.clip(2.0 * u[1] - 1.0, -1.0 + 1e-7, 1.0 - 1e-7))
+        cr = jnp.clip(state.mu_cr + 0.1 * z, 0.0, 1.0)
         # current-to-pbest/1 with archive.
         top = max(1, int(round(self.p_best * n)))
         best = jax.lax.top_k(-state.fitness, top)[1]  # the top fraction; cheaper than a full sort
-        pbest = best[jax.random.randint(k_pb, (n,), 0, top)]
+        pbest = best[_index(u[2], top)]
         idx = jnp.arange(n)
-        r1 = (idx + jax.random.randint(k_r1, (n,), 1, n)) % n
+        r1 = (idx + 1 + _index(u[3], n - 1)) % n  # any member but i
         pool = jnp.concatenate([state.population, state.archive])
         pool_size = n + jnp.where(params.archive, state.archive_size, 0)
-        r2a = jax.random.randint(k_r2, (n,), 0, pool_size)
-        r2b = jax.random.randint(k_r2b, (n,), 0, pool_size)
+        r2a = _index(u[4], pool_size)
+        r2b = _index(u[5], pool_size)
         clash = (r2a == idx) | (r2a == r1)
         r2 = jnp.where(clash, r2b, r2a)
         x = state.population
         v = x + f[:, None] * (x[pbest] - x) + f[:, None] * (x[r1] - pool[r2])
-        jrand = jax.random.randint(k_j, (n,), 0, d)
-        take = (jax.random.uniform(k_u, (n, d)) < cr[:, None]) | (jnp.arange(d)[None, :] == jrand[:, None])
-        u = jnp.where(take, v, x)
+        jrand = _index(u[6], d)
+        take = (u[7:].T < cr[:, None]) | (jnp.arange(d)[None, :] == jrand[:, None])
+        trial = jnp.where(take, v, x)
         # JADE's repair: halfway between the parent and the violated bound.
         # (Clipping instead reaches optima that lie on a bound, e.g. a latitude limit.)
         lo_fix = jnp.where(params.clip_bounds, params.lower, 0.5 * (params.lower + x))
         hi_fix = jnp.where(params.clip_bounds, params.upper, 0.5 * (params.upper + x))
-        u = jnp.where(u < params.lower, lo_fix, u)
-        u = jnp.where(u > params.upper, hi_fix, u)
-        return u, state._replace(f=f, cr=cr)
+        trial = jnp.where(trial < params.lower, lo_fix, trial)
+        trial = jnp.where(trial > params.upper, hi_fix, trial)
+        return trial, state._replace(f=f, cr=cr)
 
     def tell(self, key, population, fitness, state: State, params: Params):
         n = self.population_size

@@ -26,6 +26,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from .config import ConfigError
+from .numerics import solver_compiler_options
 
 
 def local_devices(devices) -> list:
@@ -50,8 +51,10 @@ def _sharded(fn, devices: tuple):
     mesh = Mesh(np.array(devices), ("scenarios",))
     spec = P("scenarios")
     # check_vma off: the solver's while_loops and sorts carry no cross-device values at all.
-    body = jax.shard_map(fn, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False)
-    return jax.jit(body), NamedSharding(mesh, spec)
+    # The solver's own jit is unwrapped: JAX takes compile options on the outermost jit only,
+    # so this one carries them (solver_compiler_options) for the whole sharded program.
+    body = jax.shard_map(getattr(fn, "__wrapped__", fn), mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False)
+    return jax.jit(body, compiler_options=solver_compiler_options()), NamedSharding(mesh, spec)
 
 
 def runner(fn, devices: list):

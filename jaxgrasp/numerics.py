@@ -7,8 +7,11 @@ singular, so that neither its value nor its derivative is NaN there.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 # Every product in the force and kinematics math asks for true float32. JAX's default
 # precision computes float32 products in TF32 on NVIDIA Ampere/Hopper GPUs (10-bit
@@ -17,6 +20,34 @@ import jax.numpy as jnp
 # 1e-3 relative only. On CPU this changes nothing. tests/test_grasp_model.py checks that
 # the compiled evaluation contains no product of default precision.
 HIGHEST = jax.lax.Precision.HIGHEST
+
+
+# XLA:CPU (jax 0.10) hands small products and reductions to YNNPACK, one library call
+# ("YNN fusion") per op, which the loop fusions around it cannot absorb. The solvers'
+# products are tiny (3×3 frames, 6×9 grasp matrices) and many: with YNN fusions off, a
+# JADE run of seed 2's searched-layout problem took 24–28 ms a scenario instead of
+# 37–40 ms (batch 256, this project's 2-core CPU); NSGA-II on fixed layouts within noise
+# (5.9 against 5.7 scenarios/s at batch 64) and MJX not improved, so only the solvers' jits use it.
+_CPU_SOLVER_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
+
+
+@functools.cache
+def _solver_options() -> tuple:
+    if jax.default_backend() != "cpu":
+        return ()
+    try:  # an XLA without this option rejects it: then compile with the defaults
+        jax.jit(lambda x: x + 1, compiler_options=_CPU_SOLVER_OPTIONS).lower(np.float32(0)).compile()
+    except Exception:  # noqa: BLE001 (XLA raises JaxRuntimeError, or ValueError on older JAX)
+        return ()
+    return tuple(_CPU_SOLVER_OPTIONS.items())
+
+
+def solver_compiler_options() -> dict:
+    """XLA compile options for the solvers' jits on this process's default backend.
+
+    On CPU: YNN fusions off (see above), if this XLA knows the option. Elsewhere: none.
+    """
+    return dict(_solver_options())
 
 
 def mm(a, b):

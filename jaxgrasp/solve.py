@@ -36,6 +36,7 @@ import numpy as np
 from . import __version__, ade, nsga2
 from .certificate import certify, relative_gap
 from .config import Config, ConfigError
+from .numerics import solver_compiler_options
 from .problem import (
     Scenario,
     Spec,
@@ -205,7 +206,8 @@ def batch_solver(spec: Spec, settings: Settings):
 
     Cached: a second call with new data of the same shapes reuses the compilation.
     """
-    return jax.jit(jax.vmap(lambda key, sc: _solve_one(key, sc, spec, settings)))
+    return jax.jit(jax.vmap(lambda key, sc: _solve_one(key, sc, spec, settings)),
+                   compiler_options=solver_compiler_options())
 
 
 def scenario_keys(seed: int, indices) -> jnp.ndarray:

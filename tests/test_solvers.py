@@ -246,6 +246,33 @@ def test_adaptive_de_contract_and_evosax_through_the_same_runner():
     assert np.isfinite(float(bf))
 
 
+def test_adaptive_de_draws_jades_distributions():
+    """F_i: Cauchy(μ_F, 0.1) given F > 0, then min(F, 1); CR_i: N(μ_CR, 0.1) clipped; the
+    donor indices uniform, r1 ≠ i. Kolmogorov–Smirnov distances against the exact CDFs."""
+    n, d = 20000, 2
+    jade = ade.AdaptiveDE(n, d)
+    lo, hi = jnp.zeros(d), jnp.ones(d)
+    p = jade.default_params(lo, hi)
+    X0 = jax.random.uniform(jax.random.key(0), (n, d))
+    st = jade.init(jax.random.key(1), X0, jnp.sum(X0, axis=1), p)
+    mu_f = 0.05  # a μ_F near 0, where half the Cauchy's mass is regenerated
+    st = st._replace(mu_f=jnp.float32(mu_f), mu_cr=jnp.float32(0.9))
+    _, st = jax.jit(jade.ask)(jax.random.key(2), st, p)
+    f, cr = np.sort(np.asarray(st.f)), np.sort(np.asarray(st.cr))
+    assert f.min() > 0 and f.max() <= 1
+    cauchy = lambda t: 0.5 + np.arctan((t - mu_f) / 0.1) / np.pi  # noqa: E731
+    c0 = cauchy(0.0)
+    below1 = f < 1
+    ecdf = np.arange(1, n + 1) / n
+    ks_f = np.max(np.abs(ecdf[below1] - (cauchy(f[below1]) - c0) / (1 - c0)))
+    from scipy.stats import norm
+    ks_cr = np.max(np.abs(ecdf[(cr > 0) & (cr < 1)] - norm.cdf(cr[(cr > 0) & (cr < 1)], 0.9, 0.1)))
+    # Mass at the truncation points, against the exact probabilities.
+    assert abs(np.mean(f == 1) - (1 - cauchy(1.0)) / (1 - c0)) < 0.01
+    assert abs(np.mean(cr == 1) - (1 - norm.cdf(1.0, 0.9, 0.1))) < 0.01
+    assert ks_f < 0.015 and ks_cr < 0.015, (ks_f, ks_cr)  # 1.63/√n = 0.0115 is the 1 % critical value
+
+
 def test_scalar_fitness_is_debs_rules():
     sc = peach_picking()
     spec = SPEC
