@@ -26,7 +26,6 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from .config import ConfigError
-from .numerics import solver_compiler_options
 
 
 def local_devices(devices) -> list:
@@ -47,22 +46,24 @@ def local_devices(devices) -> list:
 
 
 @functools.lru_cache(maxsize=16)
-def _sharded(fn, devices: tuple):
+def _sharded(fn, devices: tuple, options: tuple):
     mesh = Mesh(np.array(devices), ("scenarios",))
     spec = P("scenarios")
     # check_vma off: the solver's while_loops and sorts carry no cross-device values at all.
     # The solver's own jit is unwrapped: JAX takes compile options on the outermost jit only,
-    # so this one carries them (solver_compiler_options) for the whole sharded program.
+    # so this one carries them (``compiler_options``) for the whole sharded program.
     body = jax.shard_map(getattr(fn, "__wrapped__", fn), mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False)
-    return jax.jit(body, compiler_options=solver_compiler_options()), NamedSharding(mesh, spec)
+    return jax.jit(body, compiler_options=dict(options)), NamedSharding(mesh, spec)
 
 
-def runner(fn, devices: list):
-    """Wrap a compiled ``(keys, scenarios) -> result`` so that its batch is split over ``devices``."""
+def runner(fn, devices: list, compiler_options: dict | None = None):
+    """Wrap a compiled ``(keys, scenarios) -> result`` so that its batch is split over ``devices``.
+
+    ``compiler_options``: those ``fn`` was compiled with (its jit is replaced by the sharded one's)."""
     if len(devices) == 1:
         return fn
     n = len(devices)
-    sharded, sharding = _sharded(fn, tuple(devices))
+    sharded, sharding = _sharded(fn, tuple(devices), tuple(sorted((compiler_options or {}).items())))
 
     def run(keys, scenarios):
         b = keys.shape[0]

@@ -27,7 +27,8 @@ HIGHEST = jax.lax.Precision.HIGHEST
 # products are tiny (3×3 frames, 6×9 grasp matrices) and many: with YNN fusions off, a
 # JADE run of seed 2's searched-layout problem took 24–28 ms a scenario instead of
 # 37–40 ms (batch 256, this project's 2-core CPU); NSGA-II on fixed layouts within noise
-# (5.9 against 5.7 scenarios/s at batch 64) and MJX not improved, so only the solvers' jits use it.
+# (5.9 against 5.7 scenarios/s at batch 64) and MJX not improved, so only the searched-layout
+# solvers use it (docs/performance.md).
 _CPU_SOLVER_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
 
 
@@ -42,12 +43,13 @@ def _solver_options() -> tuple:
     return tuple(_CPU_SOLVER_OPTIONS.items())
 
 
-def solver_compiler_options() -> dict:
-    """XLA compile options for the solvers' jits on this process's default backend.
+def solver_compiler_options(search_layout: bool = True) -> dict:
+    """XLA compile options for a solver's jit on this process's default backend.
 
-    On CPU: YNN fusions off (see above), if this XLA knows the option. Elsewhere: none.
+    On CPU, for problems that search the layout: YNN fusions off (see above), if this XLA
+    knows the option. Otherwise none: fixed-layout programs compile as XLA's defaults.
     """
-    return dict(_solver_options())
+    return dict(_solver_options()) if search_layout else {}
 
 
 def mm(a, b):

@@ -207,7 +207,7 @@ def batch_solver(spec: Spec, settings: Settings):
     Cached: a second call with new data of the same shapes reuses the compilation.
     """
     return jax.jit(jax.vmap(lambda key, sc: _solve_one(key, sc, spec, settings)),
-                   compiler_options=solver_compiler_options())
+                   compiler_options=solver_compiler_options(spec.search_layout))
 
 
 def scenario_keys(seed: int, indices) -> jnp.ndarray:

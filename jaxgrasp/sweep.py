@@ -36,6 +36,7 @@ import numpy as np
 
 from . import __version__
 from .config import Config, ConfigError, _num
+from .numerics import solver_compiler_options
 from .problem import Scenario, Spec
 from .solve import (
     BatchResult,
@@ -338,7 +339,7 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
         f"{settings.algorithm} {settings.population} × {settings.generations} on {where}"
         + (f"; resuming with {len(done)} chunks done" if done and not merge else "")
         + ("; merging" if merge else ""))
-    fn = distributed.runner(batch_solver(spec, settings), devs)
+    fn = distributed.runner(batch_solver(spec, settings), devs, solver_compiler_options(spec.search_layout))
     t_solve = t_cert = 0.0
     rows_before = sum(min(chunk, n - c * chunk) for c in done)
 
