@@ -43,6 +43,27 @@ def grasp_matrix(contact_pos: jnp.ndarray, contact_frame: jnp.ndarray) -> jnp.nd
     return jnp.swapaxes(blocks, -3, -2).reshape(blocks.shape[:-3] + (6, 3 * k))
 
 
+def sphere_grasp_matrix(radius, lat, lon) -> jnp.ndarray:
+    """:func:`grasp_matrix` of contacts on a sphere, in closed form: ``(*, k) -> (*, 6, 3k)``
+    (``radius`` broadcasts against ``(*, k)``).
+
+    With {C}'s axes x (east), y, z = −n (contact.py) and p = r n: ``[p] x = −r y``,
+    ``[p] y = r x`` and ``[p] z = 0``, so ``G_i = [x y z; −r y  r x  0]``. One stack of
+    trigonometric terms, no product and no skew matrix: the searched-layout evaluation
+    builds a G per individual.
+    """
+    lat, lon = jnp.broadcast_arrays(jnp.asarray(lat), jnp.asarray(lon))
+    r = jnp.asarray(radius)  # broadcasts against lat's shape, as in contact_pos
+    cl, sl, co, so = jnp.cos(lat), jnp.sin(lat), jnp.cos(lon), jnp.sin(lon)
+    zero = jnp.zeros_like(lat)
+    x = (-so, co, zero)
+    y = (sl * co, sl * so, -cl)
+    z = (-cl * co, -cl * so, -sl)
+    rows = [(x[a], y[a], z[a]) for a in range(3)] + [(-r * y[a], r * x[a], zero) for a in range(3)]
+    G = jnp.stack([jnp.stack(row, axis=-1) for row in rows], axis=-3)  # (*, 6, k, 3)
+    return G.reshape(G.shape[:-2] + (3 * lat.shape[-1],))
+
+
 class Equilibrium(NamedTuple):
     """Exact-equilibrium parameterisation ``f = particular + basis @ λ``.
 

@@ -35,7 +35,14 @@ import jax.numpy as jnp
 
 from . import objectives as obj
 from .contact import angular_separation, contact_frame, contact_normal, contact_pos
-from .grasp import Equilibrium, _fixed_directions, continuous_equilibrium, equilibrium, generic_rank, grasp_matrix
+from .grasp import (
+    Equilibrium,
+    _fixed_directions,
+    continuous_equilibrium,
+    equilibrium,
+    generic_rank,
+    sphere_grasp_matrix,
+)
 from .numerics import HIGHEST, mm
 
 GRAVITY = 9.81
@@ -165,7 +172,7 @@ def layout_grasp(radius, lat, lon):
     """Contact positions, frames and grasp matrix of a layout: ``(k,) -> G (6, 3k)``."""
     pos = contact_pos(radius, lat, lon)
     frame = contact_frame(lat, lon)
-    return pos, frame, grasp_matrix(pos, frame)
+    return pos, frame, sphere_grasp_matrix(radius, lat, lon)  # = grasp_matrix(pos, frame)
 
 
 def prepare(sc: Scenario) -> Equilibrium:

@@ -8,7 +8,7 @@ import pytest
 from jaxgrasp import objectives as O
 from jaxgrasp import quality as Q
 from jaxgrasp.contact import contact_frame, contact_normal, contact_pos
-from jaxgrasp.grasp import continuous_equilibrium, equilibrium, grasp_matrix
+from jaxgrasp.grasp import continuous_equilibrium, equilibrium, grasp_matrix, sphere_grasp_matrix
 from jaxgrasp.problem import continuous_null_basis
 
 pytestmark = pytest.mark.usefixtures("x64")
@@ -44,6 +44,9 @@ def test_grasp_matrix_equals_explicit_sum_of_forces_and_moments(batch):
     expect = np.concatenate([F.sum(-2), np.cross(p, F).sum(-2)], -1)
     got = np.einsum("...ij,...j->...i", G, f.reshape(batch + (3 * k,)))
     assert np.allclose(got, expect, atol=1e-12)
+    # The closed form the searched-layout evaluation uses: the same matrix.
+    Gs = np.asarray(sphere_grasp_matrix(r, jnp.asarray(lat), jnp.asarray(lon)))
+    assert Gs.shape == G.shape and np.allclose(Gs, G, atol=1e-12)
 
 
 def test_equilibrium_basis_is_exact_and_orthonormal():
