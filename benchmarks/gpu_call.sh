@@ -12,9 +12,10 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
   && export PYTHONPATH=/tmp/site:$PWD || exit 1
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 nvidia-smi --query-gpu=name,memory.total,clocks.max.sm --format=csv | tee "$OUT/gpu.txt"
-# 1. NSGA-II throughput (big batch first: the suite skips batches it cannot finish in time), EvoX.
+# 1. NSGA-II throughput (1024 first: on 2026-12-15 batch 4096 wrote nothing in 225 s; the suite skips
+#    batches it cannot finish in time and writes each first call's time at once), EvoX.
 timeout 230 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 290 --only nsga2,evox \
-  --nsga2-batches 4096,1 --evox-runs 1
+  --nsga2-batches 1024,4096,1 --evox-runs 1
 # 2. Where a generation's time goes on the GPU.
 timeout 110 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 40 \
   > "$OUT/prof4096.jsonl"

@@ -78,6 +78,8 @@ def nsga2_section(out, batches, generations, deadline):
         t = time.perf_counter()
         res = jax.block_until_ready(fn(keys, scs))
         first = time.perf_counter() - t
+        # Written at once: a call cut off during the repeats still says what the first call cost.
+        emit(out, {"section": "nsga2_first_call", "batch": b, "generations": generations, "first_call_s": first})
         if b == 1:
             from benchmarks.nsga2_throughput import hypervolume
 
