@@ -247,8 +247,8 @@ def test_adaptive_de_contract_and_evosax_through_the_same_runner():
 
 
 def test_adaptive_de_draws_jades_distributions():
-    """F_i: Cauchy(μ_F, 0.1) given F > 0, then min(F, 1); CR_i: N(μ_CR, 0.1) clipped; the
-    donor indices uniform, r1 ≠ i. Kolmogorov–Smirnov distances against the exact CDFs."""
+    """F_i: Cauchy(μ_F, 0.1) given F > 0, then min(F, 1); CR_i: N(μ_CR, 0.1) clipped
+    (Kolmogorov–Smirnov distances against the exact CDFs); the index draws uniform on [0, m)."""
     n, d = 20000, 2
     jade = ade.AdaptiveDE(n, d)
     lo, hi = jnp.zeros(d), jnp.ones(d)
@@ -271,6 +271,11 @@ def test_adaptive_de_draws_jades_distributions():
     assert abs(np.mean(f == 1) - (1 - cauchy(1.0)) / (1 - c0)) < 0.01
     assert abs(np.mean(cr == 1) - (1 - norm.cdf(1.0, 0.9, 0.1))) < 0.01
     assert ks_f < 0.015 and ks_cr < 0.015, (ks_f, ks_cr)  # 1.63/√n = 0.0115 is the 1 % critical value
+    # Indices: every value of [0, m) equally often, none outside, also for the largest uniform.
+    u = jax.random.uniform(jax.random.key(3), (70000,))
+    counts = np.bincount(np.asarray(ade._index(u, jnp.int32(7))), minlength=8)
+    assert counts[7] == 0 and np.all(np.abs(counts[:7] / 10000 - 1) < 0.05), counts
+    assert int(ade._index(jnp.float32(1 - 2**-23), 50)) == 49
 
 
 def test_scalar_fitness_is_debs_rules():
