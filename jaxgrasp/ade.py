@@ -56,12 +56,6 @@ class State(NamedTuple):
     generation_counter: jnp.ndarray  # ()
 
 
-def _unit(bits, dtype):
-    """uint32 words → uniforms on [0, 1) (jax.random.uniform's construction: 23 random mantissa bits)."""
-    one = jax.lax.bitcast_convert_type((bits >> 9) | jnp.uint32(0x3F800000), jnp.float32) - 1.0
-    return one.astype(dtype)
-
-
 def _index(u, m):
     """Uniform integers in ``[0, m)`` from uniforms ``u`` on [0, 1); ``m`` may be traced.
 
@@ -96,10 +90,10 @@ class AdaptiveDE:
 
     def ask(self, key, state: State, params: Params):
         n, d = self.population_size, self.num_dims
-        # One draw of 32-bit words for the whole generation (a row per use): one
-        # threefry call instead of eight, and no spare bits (jax.random.randint draws
-        # two words per integer, the 4-try Cauchy regeneration four candidates).
-        u = _unit(jax.random.bits(key, (7 + d, n), jnp.uint32), state.mu_f.dtype)
+        # One draw of uniforms for the whole generation (a row per use): one threefry
+        # call instead of eight, and no spare bits (jax.random.randint draws two words
+        # per integer, the 4-try Cauchy regeneration four candidates).
+        u = jax.random.uniform(key, (7 + d, n), dtype=state.mu_f.dtype)
         # F_i ~ Cauchy(μ_F, 0.1) regenerated while ≤ 0, truncated to 1: the regeneration
         # is the Cauchy conditioned on F > 0, drawn exactly by its inverse CDF from one
         # uniform on [C(0), 1), C the Cauchy's CDF.

@@ -38,7 +38,7 @@ def _solver_options() -> tuple:
         return ()
     try:  # an XLA without this option rejects it: then compile with the defaults
         jax.jit(lambda x: x + 1, compiler_options=_CPU_SOLVER_OPTIONS).lower(np.float32(0)).compile()
-    except Exception:  # noqa: BLE001 (XLA raises JaxRuntimeError, or ValueError on older JAX)
+    except Exception:  # noqa: BLE001 (jax 0.10 raises JaxRuntimeError: "No such compile option")
         return ()
     return tuple(_CPU_SOLVER_OPTIONS.items())
 
