@@ -133,7 +133,10 @@ def profile(batch: int, generations: int, top: int = 25, out_dir: str | None = N
     fn = batch_solver(P.Spec(num_contacts=3), Settings(population=120, generations=generations, refine=False))
     scs = scenarios(batch)
     keys = scenario_keys(0, np.arange(batch))
+    t = time.perf_counter()
     jax.block_until_ready(fn(keys, scs))
+    first = time.perf_counter() - t
+    print(json.dumps({"batch": batch, "generations": generations, "first_call_s": first}), flush=True)
     t = time.perf_counter()
     jax.block_until_ready(fn(scenario_keys(1, np.arange(batch)), scs))
     wall = time.perf_counter() - t
@@ -141,6 +144,12 @@ def profile(batch: int, generations: int, top: int = 25, out_dir: str | None = N
     if hlo_path:
         with open(hlo_path, "w") as f:
             f.write(hlo)
+    # Products XLA hands to a library (cuBLAS on GPU) rather than fusing: one launch each per generation.
+    calls = defaultdict(int)
+    for target in re.findall(r'custom_call_target="([^"]+)"', hlo):
+        calls[target] += 1
+    print(json.dumps({"custom_calls": dict(calls), "dots": len(re.findall(r"\bdot\(", hlo)),
+                      "fusions": len(re.findall(r"\bfusion\(", hlo))}), flush=True)
     src = hlo_sources(hlo)
     d = out_dir or tempfile.mkdtemp(prefix="jaxgrasp_prof_")
     with jax.profiler.trace(d):
