@@ -8,7 +8,8 @@ prints a table of ratios (medians of repeats):
    the median hypervolume and min-Ψ gap over 8 seeds of the same scenario, against Ψ*.
 2. Adaptive DE on seed 2 (forces and contact positions), equal budgets: jaxgrasp's JADE, evosax's DE and
    scipy's ``differential_evolution``. JAX methods run the 8 seeds as one batch; their time per scenario is
-   also measured at batch 256 (the library's use: many scenarios at once). scipy solves one at a time.
+   also measured at batch 256 (the library's use: many scenarios at once) in 3 alternating rounds (JADE,
+   evosax DE, 4 scipy runs); the ratio is the median of the rounds' ratios. scipy solves one at a time.
 3. EvoX 1.4's tensorised NSGA2 (PyTorch) on the same picking scenario, if torch and evox are installed.
 4. MJX validation rollouts per second at two batch sizes.
 
@@ -167,8 +168,12 @@ def main():
               f"{de[peer]['seconds']:.3f} | {de[peer]['seconds'] / de['jaxgrasp JADE']['seconds']:.1f}× |")
         if jb:
             ps = de[peer].get(jb, de[peer]["seconds"])  # scipy has no batch: one scenario at a time
+            ratio = de[peer].get("ratio_median", ps / de["jaxgrasp JADE"][jb])
             print(f"| adaptive DE s/scenario (batch {jb.rsplit('_', 1)[1]}) vs {peer} | {de['jaxgrasp JADE'][jb]:.4f} | "
-                  f"{ps:.4f} | {ps / de['jaxgrasp JADE'][jb]:.1f}× |")
+                  f"{ps:.4f} | {ratio:.1f}× |")
+            if "ratio_per_round" in de[peer]:
+                print(f"| adaptive DE ratio per alternating round vs {peer} | | | "
+                      f"{', '.join(f'{x:.1f}×' for x in de[peer]['ratio_per_round'])} |")
         print(f"| adaptive DE median best Ψ vs {peer} | {de['jaxgrasp JADE']['median']:.4f} | "
               f"{de[peer]['median']:.4f} | |")
     ev = res["evox"]

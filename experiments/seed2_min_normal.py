@@ -43,6 +43,10 @@ def main():
     ap.add_argument("--generations", type=int, default=300)
     ap.add_argument("--throughput-batch", type=int, default=0, metavar="B",
                     help="also time the JAX methods on B scenarios at once (seconds per scenario)")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="alternating timing rounds at the throughput batch (each: every JAX method's batch, "
+                         "then --round-seeds scipy runs); the ratios are medians of the per-round ratios")
+    ap.add_argument("--round-seeds", type=int, default=4, help="scipy runs per timing round")
     ap.add_argument("--json", action="store_true", help="print one JSON line of medians and times (for "
                     "`python -m benchmarks`) instead of writing the report")
     args = ap.parse_args()
@@ -61,45 +65,74 @@ def main():
     jp = jade.default_params(lo, hi)
     de, dp = ade.evosax_de(POP, d)
     keys = jax.random.split(jax.random.key(0), args.seeds)
+    runs = {}
     for name, (strat, params) in {"jaxgrasp JADE": (jade, jp), "evosax DE": (de, dp)}.items():
-        run = jax.jit(jax.vmap(lambda k: ade.run_scalar(strat, k, lambda X: P.scalar_fitness(
+        run = jax.jit(jax.vmap(lambda k, strat=strat, params=params: ade.run_scalar(strat, k, lambda X: P.scalar_fitness(
             P.evaluate_population(X, sc, eq, spec), sc), lo, hi, params, generations=G)), compiler_options=opts)
         jax.block_until_ready(run(keys))  # compile
         t = time.perf_counter()
         bx, bf, hist = jax.block_until_ready(run(keys))
         results[name] = dict(best=np.asarray(bf), x=np.asarray(bx), seconds=(time.perf_counter() - t) / args.seeds,
                              hist=np.asarray(hist.best_fitness))
-        if args.throughput_batch:
-            kb = jax.random.split(jax.random.key(1), args.throughput_batch)
-            jax.block_until_ready(run(kb))  # compile at this batch
-            t = time.perf_counter()
-            jax.block_until_ready(run(kb))
-            results[name]["seconds_batched"] = (time.perf_counter() - t) / args.throughput_batch
+        runs[name] = run
 
     from scipy.optimize import differential_evolution
 
     bounds = list(zip(np.asarray(lo), np.asarray(hi)))
     popsize = int(np.ceil(POP / d))
     maxiter = int(np.floor(budget / (popsize * d))) - 1
+
+    def scipy_run(seed):
+        """One scipy run at the equal budget, calling the same jitted fitness: (result, seconds)."""
+        t = time.perf_counter()
+        r = differential_evolution(lambda X: np.asarray(fit(jnp.asarray(X.T, dtype=jnp.float32))), bounds,
+                                   popsize=popsize, maxiter=maxiter, tol=0, polish=False, seed=seed, vectorized=True,
+                                   updating="deferred")
+        return r, time.perf_counter() - t
+
     sp_best, sp_x, t_sp = [], [], 0.0
     jax.block_until_ready(fit(jnp.zeros((popsize * d, d), jnp.float32)))  # compile the shared fitness first
     for s in range(args.seeds):
-        t = time.perf_counter()
-        r = differential_evolution(lambda X: np.asarray(fit(jnp.asarray(X.T, dtype=jnp.float32))), bounds,
-                                   popsize=popsize, maxiter=maxiter, tol=0, polish=False, seed=s, vectorized=True,
-                                   updating="deferred")
-        t_sp += time.perf_counter() - t
+        r, dt = scipy_run(s)
+        t_sp += dt
         sp_best.append(r.fun)
         sp_x.append(r.x)
     results["scipy differential_evolution"] = dict(best=np.array(sp_best), x=np.array(sp_x),
                                                    seconds=t_sp / args.seeds, evals=(maxiter + 1) * popsize * d)
 
+    if args.throughput_batch:
+        # Alternating rounds: each JAX method on B scenarios at once, then a few scipy runs, so that the
+        # machine's drifting load hits every method of a round alike; ratios are per round.
+        B = args.throughput_batch
+        for name, run in runs.items():
+            jax.block_until_ready(run(jax.random.split(jax.random.key(1), B)))  # compile at this batch
+        per_round = []
+        for rnd in range(args.rounds):
+            row = {}
+            for name, run in runs.items():
+                kb = jax.random.split(jax.random.key(2 + rnd), B)
+                t = time.perf_counter()
+                jax.block_until_ready(run(kb))
+                row[name] = (time.perf_counter() - t) / B
+            row["scipy differential_evolution"] = float(np.mean(
+                [scipy_run(1000 + rnd * args.round_seeds + i)[1] for i in range(args.round_seeds)]))
+            per_round.append(row)
+        for name in results:
+            ts = [row[name] for row in per_round]
+            results[name]["seconds_batched"] = float(np.median(ts))
+            results[name]["rounds"] = ts
+            if name != "jaxgrasp JADE":
+                results[name]["ratio_per_round"] = [row[name] / row["jaxgrasp JADE"] for row in per_round]
+
     if args.json:
         import json
 
         print(json.dumps({k: {"median": float(np.median(r["best"])), "seconds": float(r["seconds"]),
-                              **({f"seconds_at_batch_{args.throughput_batch}": float(r["seconds_batched"])}
-                                 if "seconds_batched" in r else {})}
+                              **({f"seconds_at_batch_{args.throughput_batch}": r["seconds_batched"],
+                                  "rounds_s": r["rounds"]} if "seconds_batched" in r else {}),
+                              **({"ratio_per_round": r["ratio_per_round"],
+                                  "ratio_median": float(np.median(r["ratio_per_round"]))}
+                                 if "ratio_per_round" in r else {})}
                           for k, r in results.items()}))
         return
     # Certify the best layout each method found.
