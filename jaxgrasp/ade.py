@@ -27,6 +27,8 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from .numerics import materialise
+
 
 class Params(NamedTuple):
     lower: jnp.ndarray  # (D,) bounds, used by JADE's midpoint repair
@@ -182,7 +184,9 @@ def run_scalar(strategy, key, fitness_fn: Callable, lower, upper, params, *, gen
         state, bx, bf = carry
         k_ask, k_tell = jax.random.split(k)
         X, state = strategy.ask(k_ask, state, params)
-        X = jnp.clip(X, lower, upper)
+        # Written once: fused into the fitness, the trial vectors' arithmetic (mutation,
+        # crossover, erfinv) was recomputed for every element that reads them.
+        (X,) = materialise(jnp.clip(X, lower, upper))
         fit = _clean(fitness_fn(X))
         state, _ = strategy.tell(k_tell, X, fit, state, params)
         i = jnp.argmin(fit)

@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from .numerics import sincos, sincos_table
+
 
 def contact_normal(lat: jnp.ndarray, lon: jnp.ndarray) -> jnp.ndarray:
     """Outward unit normal at (lat, lon) in {O}: ``(*) -> (*, 3)``."""
-    cl = jnp.cos(lat)
-    return jnp.stack([cl * jnp.cos(lon), cl * jnp.sin(lon), jnp.sin(lat)], axis=-1)
+    sl, cl, so, co = sincos_table(lat, lon)
+    return jnp.stack([cl * co, cl * so, sl], axis=-1)
 
 
 def contact_pos(radius: jnp.ndarray, lat: jnp.ndarray, lon: jnp.ndarray) -> jnp.ndarray:
@@ -32,7 +34,8 @@ def contact_frame(lat: jnp.ndarray, lon: jnp.ndarray) -> jnp.ndarray:
     """Rotation ``R_OC`` of the contact frame: ``(*) -> (*, 3, 3)``, columns x, y, z."""
     lat, lon = jnp.broadcast_arrays(jnp.asarray(lat, dtype=float), jnp.asarray(lon, dtype=float))
     z = -contact_normal(lat, lon)
-    x = jnp.stack([-jnp.sin(lon), jnp.cos(lon), jnp.zeros_like(lon)], axis=-1)
+    so, co = sincos(lon)
+    x = jnp.stack([-so, co, jnp.zeros_like(lon)], axis=-1)
     y = jnp.cross(z, x)
     return jnp.stack([x, y, z], axis=-1)
 

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .kinematics import skew
-from .numerics import HIGHEST, mm
+from .numerics import HIGHEST, mm, sincos_table
 
 
 def generic_rank(num_contacts: int) -> int:
@@ -54,7 +54,7 @@ def sphere_grasp_matrix(radius, lat, lon) -> jnp.ndarray:
     """
     lat, lon = jnp.broadcast_arrays(jnp.asarray(lat), jnp.asarray(lon))
     r = jnp.asarray(radius)  # broadcasts against lat's shape, as in contact_pos
-    cl, sl, co, so = jnp.cos(lat), jnp.sin(lat), jnp.cos(lon), jnp.sin(lon)
+    sl, cl, so, co = sincos_table(lat, lon)
     zero = jnp.zeros_like(lat)
     x = (-so, co, zero)
     y = (sl * co, sl * so, -cl)

@@ -87,3 +87,70 @@ def sinc_coefficients(phi: jnp.ndarray):
     b = jnp.where(small, 0.5 - p2 / 24.0 + p2 * p2 / 720.0, (1.0 - jnp.cos(p)) / (p * p))
     c = jnp.where(small, 1.0 / 6.0 - p2 / 120.0 + p2 * p2 / 5040.0, (p - jnp.sin(p)) / (p * p * p))
     return a, b, c
+
+
+# Cody–Waite split of π/2 (Cephes' sinf constants, doubled): n·P1 is exact for |n| < 2¹⁶.
+_PIO2 = (1.5703125, 4.837512969970703125e-4, 7.54978995489188216e-8)
+
+
+@jax.custom_jvp
+def sincos(x: jnp.ndarray):
+    """``(sin x, cos x)`` from one range reduction; float32 through polynomials.
+
+    XLA:CPU evaluates ``jnp.sin`` and ``jnp.cos`` one value at a time (about 5.5 and 6.8 ns
+    a value on this project's CPU, against 0.3 ns for a multiply-add), and a
+    searched-layout evaluation needs a dozen of them per individual, recomputed in every
+    fused output element that uses them. Here float32 ``x`` is reduced to
+    ``r = x − n·π/2`` (|r| ≤ π/4) with a three-part π/2, and sin r and cos r come from
+    Cephes' minimax polynomials (``sinf``, ``cosf``), swapped and signed by ``n mod 4``:
+    multiplies, adds and selects that vectorise and fuse (0.6 ns a sin-cos pair). Against
+    float64 sin and cos the error is below 8e-8 (under one float32 ulp of 1) for |x| ≤ 1e5
+    (``tests/test_numerics.py``); beyond, the reduction loses accuracy. NaN and ±inf give NaN. Other dtypes (float64 in the tests'
+    x64 mode) use ``jnp.sin`` and ``jnp.cos``. The derivative is exact: (cos, −sin)·dx.
+    """
+    x = jnp.asarray(x)
+    if x.dtype != jnp.float32:
+        return jnp.sin(x), jnp.cos(x)
+    n = jnp.round(x * np.float32(2 / np.pi))
+    r = ((x - n * np.float32(_PIO2[0])) - n * np.float32(_PIO2[1])) - n * np.float32(_PIO2[2])
+    z = r * r
+    s = ((np.float32(-1.9515295891e-4) * z + np.float32(8.3321608736e-3)) * z - np.float32(1.6666654611e-1)) * z * r + r
+    c = ((np.float32(2.443315711809948e-5) * z - np.float32(1.388731625493765e-3)) * z
+         + np.float32(4.166664568298827e-2)) * z * z - np.float32(0.5) * z + np.float32(1.0)
+    q = jnp.where(jnp.isfinite(n), n, 0.0).astype(jnp.int32) & 3
+    sin = jnp.where(q == 0, s, jnp.where(q == 1, c, jnp.where(q == 2, -s, -c)))
+    cos = jnp.where(q == 0, c, jnp.where(q == 1, -s, jnp.where(q == 2, -c, s)))
+    return sin, cos
+
+
+@sincos.defjvp
+def _sincos_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    s, c = sincos(x)
+    return (s, c), (c * dx, -s * dx)
+
+
+def materialise(*xs):
+    """The same-shaped arrays ``xs``, computed once into one buffer (on CPU).
+
+    XLA fuses cheap elementwise producers into their consumers and, in a fused
+    ``stack``/``concatenate``, evaluates them again for every output element that reads
+    them, one element at a time: a 6 × 9 grasp matrix built from four trigonometric
+    values per contact recomputed them about fifty times. XLA:CPU drops
+    ``lax.optimization_barrier`` before fusion, but not a product: multiplying the stack by
+    the identity makes its fusion write the values once, and the consumers read them. On
+    other backends the arrays are returned as they are.
+    """
+    if jax.default_backend() != "cpu":
+        return xs
+    if len(xs) == 1 and jnp.ndim(xs[0]) and jnp.shape(xs[0])[-1] > 1:  # a 1 × 1 product would be simplified away
+        x = jnp.asarray(xs[0])
+        return (jnp.matmul(x, jnp.eye(x.shape[-1], dtype=x.dtype), precision=HIGHEST),)
+    T = jnp.stack(jnp.broadcast_arrays(*xs))
+    T = jnp.einsum("ab,b...->a...", jnp.eye(len(xs), dtype=T.dtype), T, precision=HIGHEST)
+    return tuple(T)
+
+
+def sincos_table(lat: jnp.ndarray, lon: jnp.ndarray):
+    """``(sin lat, cos lat, sin lon, cos lon)`` by :func:`sincos`, written once (:func:`materialise`)."""
+    return materialise(*sincos(lat), *sincos(lon))

@@ -274,7 +274,10 @@ def evaluate(x: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec, layout_e
     psi = obj.grasping_force(fc, sc.weights)
     phi = obj.stability(fc, sc.friction)
     force_fruit = jnp.einsum("kij,kj->ki", frame, fc, precision=HIGHEST)
-    return Evaluation(jnp.stack([psi, phi]), g, obj.total_violation(g), fc, force_fruit, lat, lon, residual)
+    # CV part by part: a sum over the concatenation made XLA evaluate each g element through
+    # the concatenate's selection, one at a time, inside the reduction.
+    cv = sum(obj.total_violation(p) for p in parts)
+    return Evaluation(jnp.stack([psi, phi]), g, cv, fc, force_fruit, lat, lon, residual)
 
 
 def evaluate_population(X: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec) -> Evaluation:
