@@ -27,7 +27,7 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .numerics import materialise
+from .numerics import materialise, uniform_index
 
 
 class Params(NamedTuple):
@@ -56,13 +56,6 @@ class State(NamedTuple):
     best_solution: jnp.ndarray  # (D,)
     best_fitness: jnp.ndarray  # ()
     generation_counter: jnp.ndarray  # ()
-
-
-def _index(u, m):
-    """Uniform integers in ``[0, m)`` from uniforms ``u`` on [0, 1); ``m`` may be traced.
-
-    Each value's probability is off from 1/m by less than 2⁻²³ (23-bit uniforms)."""
-    return jnp.minimum((u * m).astype(jnp.int32), m - 1)
 
 
 def _clean(fitness):
@@ -108,18 +101,18 @@ class AdaptiveDE:
         # current-to-pbest/1 with archive.
         top = max(1, int(round(self.p_best * n)))
         best = jax.lax.top_k(-state.fitness, top)[1]  # the top fraction; cheaper than a full sort
-        pbest = best[_index(u[2], top)]
+        pbest = best[uniform_index(u[2], top)]
         idx = jnp.arange(n)
-        r1 = (idx + 1 + _index(u[3], n - 1)) % n  # any member but i
+        r1 = (idx + 1 + uniform_index(u[3], n - 1)) % n  # any member but i
         pool = jnp.concatenate([state.population, state.archive])
         pool_size = n + jnp.where(params.archive, state.archive_size, 0)
-        r2a = _index(u[4], pool_size)
-        r2b = _index(u[5], pool_size)
+        r2a = uniform_index(u[4], pool_size)
+        r2b = uniform_index(u[5], pool_size)
         clash = (r2a == idx) | (r2a == r1)
         r2 = jnp.where(clash, r2b, r2a)
         x = state.population
         v = x + f[:, None] * (x[pbest] - x) + f[:, None] * (x[r1] - pool[r2])
-        jrand = _index(u[6], d)
+        jrand = uniform_index(u[6], d)
         take = (u[7:].T < cr[:, None]) | (jnp.arange(d)[None, :] == jrand[:, None])
         trial = jnp.where(take, v, x)
         # JADE's repair: halfway between the parent and the violated bound.

@@ -24,6 +24,8 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from .numerics import uniform_index
+
 
 class Params(NamedTuple):
     """Variation hyperparameters (traced; may be vmapped).
@@ -171,14 +173,16 @@ def _better(state: State, a, b):
     return jnp.where(a_wins, a, b)
 
 
-def _sbx_pair(key, p1, p2, lower, upper, params: Params):
-    """SBX with bounds (Deb & Agrawal 1995; the bounded form used by NSGA-II's C code)."""
-    k_do, k_var, k_u, k_swap = jax.random.split(key, 4)
+def _sbx_pair(u, p1, p2, lower, upper, params: Params):
+    """SBX with bounds (Deb & Agrawal 1995; the bounded form used by NSGA-II's C code).
+
+    ``u (1 + 3D,)``: the uniforms on [0, 1) this pair uses (whether to cross, which
+    variables, the spread draws, the swaps)."""
     d = p1.shape[0]
     eta = params.eta_crossover
-    do = jax.random.uniform(k_do) < params.crossover_prob
-    var = jax.random.uniform(k_var, (d,)) < 0.5
-    u = jax.random.uniform(k_u, (d,))
+    do = u[0] < params.crossover_prob
+    var = u[1 : 1 + d] < 0.5
+    uu = u[1 + d : 1 + 2 * d]
     y1, y2 = jnp.minimum(p1, p2), jnp.maximum(p1, p2)
     diff = y2 - y1
     ok = diff > 1e-14
@@ -186,58 +190,66 @@ def _sbx_pair(key, p1, p2, lower, upper, params: Params):
 
     def betaq(beta):
         alpha = 2.0 - beta ** (-(eta + 1.0))
-        return jnp.where(u <= 1.0 / alpha, (u * alpha) ** (1.0 / (eta + 1.0)),
-                         (1.0 / (2.0 - u * alpha)) ** (1.0 / (eta + 1.0)))
+        return jnp.where(uu <= 1.0 / alpha, (uu * alpha) ** (1.0 / (eta + 1.0)),
+                         (1.0 / (2.0 - uu * alpha)) ** (1.0 / (eta + 1.0)))
 
     c1 = 0.5 * ((y1 + y2) - betaq(1.0 + 2.0 * (y1 - lower) / safe) * diff)
     c2 = 0.5 * ((y1 + y2) + betaq(1.0 + 2.0 * (upper - y2) / safe) * diff)
     c1, c2 = jnp.clip(c1, lower, upper), jnp.clip(c2, lower, upper)
-    swap = jax.random.uniform(k_swap, (d,)) < 0.5
+    swap = u[1 + 2 * d : 1 + 3 * d] < 0.5
     c1, c2 = jnp.where(swap, c2, c1), jnp.where(swap, c1, c2)
     apply = do & var & ok
     return jnp.where(apply, c1, p1), jnp.where(apply, c2, p2)
 
 
-def _polynomial_mutation(key, x, lower, upper, params: Params, force_one: bool = False):
-    """Bounded polynomial mutation (Deb & Goyal 1996); ``force_one``: mutate exactly one random variable."""
-    k_do, k_var, k_u = jax.random.split(key, 3)
+def _polynomial_mutation(u, x, lower, upper, params: Params, force_one: bool = False):
+    """Bounded polynomial mutation (Deb & Goyal 1996); ``force_one``: mutate exactly one random variable.
+
+    ``u (1 + 2D,)``: uniforms on [0, 1) (whether to mutate, which variables, the
+    perturbations); with ``force_one``, ``u (1 + D,)``: the variable's draw, the perturbations."""
     d = x.shape[0]
     eta = params.eta_mutation
     span = upper - lower
     safe = jnp.where(span > 0, span, 1.0)
     d1 = (x - lower) / safe
     d2 = (upper - x) / safe
-    u = jax.random.uniform(k_u, (d,))
+    uu = u[-d:]
     p = 1.0 / (eta + 1.0)
-    lo_val = 2.0 * u + (1.0 - 2.0 * u) * (1.0 - d1) ** (eta + 1.0)
-    hi_val = 2.0 * (1.0 - u) + 2.0 * (u - 0.5) * (1.0 - d2) ** (eta + 1.0)
-    dq = jnp.where(u < 0.5, lo_val**p - 1.0, 1.0 - hi_val**p)
+    lo_val = 2.0 * uu + (1.0 - 2.0 * uu) * (1.0 - d1) ** (eta + 1.0)
+    hi_val = 2.0 * (1.0 - uu) + 2.0 * (uu - 0.5) * (1.0 - d2) ** (eta + 1.0)
+    dq = jnp.where(uu < 0.5, lo_val**p - 1.0, 1.0 - hi_val**p)
     y = jnp.clip(x + dq * span, lower, upper)
     if force_one:
-        mutate = jnp.arange(d) == jax.random.randint(k_var, (), 0, d)
+        mutate = jnp.arange(d) == uniform_index(u[0], d)
     else:
-        mutate = (jax.random.uniform(k_do) < params.mutation_prob) & (jax.random.uniform(k_var, (d,)) < 1.0 / d)
+        mutate = (u[0] < params.mutation_prob) & (u[1 : 1 + d] < 1.0 / d)
     return jnp.where(mutate & (span > 0), y, x)
 
 
 def ask(key, state: State, params: Params, lower, upper) -> jnp.ndarray:
-    """Offspring ``(N, D)``: tournament selection, SBX, polynomial mutation."""
-    n = state.X.shape[0]
+    """Offspring ``(N, D)``: tournament selection, SBX, polynomial mutation.
+
+    Every random number of the generation comes from one ``jax.random.uniform`` draw, cut
+    into the pieces each operator uses: per-pair and per-child keys cost a threefry hash
+    each, and were as many hashes again as the numbers they drew."""
+    n, d = state.X.shape
     half = (n + 1) // 2
-    k_sel, k_x, k_m = jax.random.split(key, 3)
-    cand = jax.random.randint(k_sel, (2, 2 * half), 0, n)
+    sizes = (4 * half, half * (1 + 3 * d), n * (1 + 2 * d), n * (1 + d))
+    u = jax.random.uniform(key, (sum(sizes),), dtype=state.X.dtype)
+    cuts = [sum(sizes[:i]) for i in range(1, len(sizes))]
+    u_sel, u_x, u_m, u_f = jnp.split(u, cuts)
+    cand = uniform_index(u_sel, n).reshape(2, 2 * half)
     parents = _better(state, cand[0], cand[1]).reshape(2, half)
-    c1, c2 = jax.vmap(lambda k, a, b: _sbx_pair(k, state.X[a], state.X[b], lower, upper, params))(
-        jax.random.split(k_x, half), parents[0], parents[1])
+    c1, c2 = jax.vmap(lambda uk, a, b: _sbx_pair(uk, state.X[a], state.X[b], lower, upper, params))(
+        u_x.reshape(half, 1 + 3 * d), parents[0], parents[1])
     children = jnp.concatenate([c1, c2])[:n]
-    k_m, k_f = jax.random.split(k_m)
-    off = jax.vmap(lambda k, x: _polynomial_mutation(k, x, lower, upper, params))(
-        jax.random.split(k_m, n), children)
+    off = jax.vmap(lambda uk, x: _polynomial_mutation(uk, x, lower, upper, params))(
+        u_m.reshape(n, 1 + 2 * d), children)
     same_parent = jnp.any(jnp.all(off[:, None, :] == state.X[None, :, :], axis=-1), axis=1)
     same_off = jnp.all(off[:, None, :] == off[None, :, :], axis=-1) & (jnp.arange(n)[None, :] < jnp.arange(n)[:, None])
     dup = (same_parent | jnp.any(same_off, axis=1)) & (params.repair_duplicates > 0)
-    forced = jax.vmap(lambda k, x: _polynomial_mutation(k, x, lower, upper, params, force_one=True))(
-        jax.random.split(k_f, n), off)
+    forced = jax.vmap(lambda uk, x: _polynomial_mutation(uk, x, lower, upper, params, force_one=True))(
+        u_f.reshape(n, 1 + d), off)
     return jnp.where(dup[:, None], forced, off)
 
 

@@ -154,3 +154,10 @@ def materialise(*xs):
 def sincos_table(lat: jnp.ndarray, lon: jnp.ndarray):
     """``(sin lat, cos lat, sin lon, cos lon)`` by :func:`sincos`, written once (:func:`materialise`)."""
     return materialise(*sincos(lat), *sincos(lon))
+
+
+def uniform_index(u, m):
+    """Uniform integers in ``[0, m)`` from uniforms ``u`` on [0, 1); ``m`` may be traced.
+
+    Each value's probability is off from 1/m by less than 2⁻²³ (23-bit uniforms)."""
+    return jnp.minimum((u * m).astype(jnp.int32), m - 1)

@@ -8,6 +8,7 @@ import pytest
 from jaxgrasp import ade, nsga2
 from jaxgrasp import problem as P
 from jaxgrasp.certificate import certify, grasp_mod, relative_gap
+from jaxgrasp.numerics import uniform_index
 from jaxgrasp.solve import FEASIBILITY_TOL, Settings, batch_solver, classify, scenario_keys
 
 SETTINGS = Settings(population=60, generations=200)
@@ -273,9 +274,9 @@ def test_adaptive_de_draws_jades_distributions():
     assert ks_f < 0.015 and ks_cr < 0.015, (ks_f, ks_cr)  # 1.63/√n = 0.0115 is the 1 % critical value
     # Indices: every value of [0, m) equally often, none outside, also for the largest uniform.
     u = jax.random.uniform(jax.random.key(3), (70000,))
-    counts = np.bincount(np.asarray(ade._index(u, jnp.int32(7))), minlength=8)
+    counts = np.bincount(np.asarray(uniform_index(u, jnp.int32(7))), minlength=8)
     assert counts[7] == 0 and np.all(np.abs(counts[:7] / 10000 - 1) < 0.05), counts
-    assert int(ade._index(jnp.float32(1 - 2**-23), 50)) == 49
+    assert int(uniform_index(jnp.float32(1 - 2**-23), 50)) == 49
 
 
 def test_scalar_fitness_is_debs_rules():
