@@ -5,6 +5,7 @@
 # .whl/ (see docs/performance.md):
 #   bash benchmarks/gpu_call.sh OUTDIR a   # profile, NSGA-II 1,024/4,096/1, EvoX, MJX, GPU sweep
 #   bash benchmarks/gpu_call.sh OUTDIR b   # NSGA-II 16,384, JADE over batch, CPU-device sweeps, compile cache
+#   bash benchmarks/gpu_call.sh OUTDIR c   # part a in about 430 s (less device time left): no EvoX, MJX 4,096 only
 set -u
 OUT=${1:?output directory}
 PART=${2:-a}
@@ -18,11 +19,18 @@ sweep() {  # sweep PLATFORM DEVICES
   if [ "$1" = cpu ]; then env="JAX_PLATFORMS=cpu XLA_FLAGS=--xla_force_host_platform_device_count=8"; cfg=experiments/peach_sweep.toml; chunk=64
   else env=""; cfg=experiments/peach_sweep_1000.toml; chunk=1008; fi
   echo "sweep $1 devices=$2"
-  { time env $env timeout 100 python3 -m jaxgrasp.cli sweep $cfg --out /tmp/sw_$1_$2 --chunk $chunk \
+  { time env $env timeout ${SWEEP_S:-100} python3 -m jaxgrasp.cli sweep $cfg --out /tmp/sw_$1_$2 --chunk $chunk \
       --no-certificate --devices $2 --quiet; } 2>&1 | tail -2
   cp /tmp/sw_$1_$2/summary.json "$OUT/sweep_$1_$2.json" 2>/dev/null
 }
-if [ "$PART" = a ]; then
+# c: part a cut to about 430 s, for a call with less device time left.
+if [ "$PART" = c ]; then
+  timeout 110 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 30 > "$OUT/prof4096.jsonl"
+  head -c 3000 "$OUT/prof4096.jsonl"
+  timeout 190 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 400 --only nsga2 --nsga2-batches 1024,4096
+  timeout 60 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 60 --only mjx --mjx-batches 4096
+  SWEEP_S=60 sweep gpu all
+elif [ "$PART" = a ]; then
   # 1. Where a generation's time goes at batch 4,096 (100 generations): first call (compile), wall
   #    time, library calls in the compiled program, top ops. On 2026-12-15 a 2000-generation batch
   #    4,096 wrote nothing in 225 s: this says whether compile or the generations grew.
