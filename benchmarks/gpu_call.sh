@@ -6,6 +6,7 @@
 #   bash benchmarks/gpu_call.sh OUTDIR a   # profile, NSGA-II 1,024/4,096/1, EvoX, MJX, GPU sweep
 #   bash benchmarks/gpu_call.sh OUTDIR b   # NSGA-II 16,384, JADE over batch, CPU-device sweeps, compile cache
 #   bash benchmarks/gpu_call.sh OUTDIR c   # part a in about 430 s (less device time left): no EvoX, MJX 4,096 only
+#   bash benchmarks/gpu_call.sh OUTDIR d   # about 320 s: the profile, NSGA-II 4,096, MJX 4,096
 set -u
 OUT=${1:?output directory}
 PART=${2:-a}
@@ -23,8 +24,13 @@ sweep() {  # sweep PLATFORM DEVICES
       --no-certificate --devices $2 --quiet; } 2>&1 | tail -2
   cp /tmp/sw_$1_$2/summary.json "$OUT/sweep_$1_$2.json" 2>/dev/null
 }
-# c: part a cut to about 430 s, for a call with less device time left.
-if [ "$PART" = c ]; then
+# d and c: part a cut to about 320 and 430 s, for a call with less device time left.
+if [ "$PART" = d ]; then
+  timeout 100 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 30 > "$OUT/prof4096.jsonl"
+  head -c 3000 "$OUT/prof4096.jsonl"
+  timeout 160 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 400 --only nsga2 --nsga2-batches 4096
+  timeout 50 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 50 --only mjx --mjx-batches 4096
+elif [ "$PART" = c ]; then
   timeout 110 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 30 > "$OUT/prof4096.jsonl"
   head -c 3000 "$OUT/prof4096.jsonl"
   timeout 190 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 400 --only nsga2 --nsga2-batches 1024,4096
