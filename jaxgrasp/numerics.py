@@ -105,8 +105,9 @@ def sincos(x: jnp.ndarray):
     Cephes' minimax polynomials (``sinf``, ``cosf``), swapped and signed by ``n mod 4``:
     multiplies, adds and selects that vectorise and fuse (0.6 ns a sin-cos pair). Against
     float64 sin and cos the error is below 8e-8 (under one float32 ulp of 1) for |x| ≤ 1e5
-    (``tests/test_numerics.py``); beyond, the reduction loses accuracy. NaN and ±inf give NaN. Other dtypes (float64 in the tests'
-    x64 mode) use ``jnp.sin`` and ``jnp.cos``. The derivative is exact: (cos, −sin)·dx.
+    (``tests/test_numerics.py``); beyond, the reduction loses accuracy. NaN and ±inf give
+    NaN. Other dtypes (float64 in the tests' x64 mode) use ``jnp.sin`` and ``jnp.cos``.
+    The derivative is exact: (cos, −sin)·dx.
     """
     x = jnp.asarray(x)
     if x.dtype != jnp.float32:
