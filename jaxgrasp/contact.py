@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .numerics import sincos, sincos_table
+from .numerics import sincos_table
 
 
 def contact_normal(lat: jnp.ndarray, lon: jnp.ndarray) -> jnp.ndarray:
@@ -30,14 +30,19 @@ def contact_pos(radius: jnp.ndarray, lat: jnp.ndarray, lon: jnp.ndarray) -> jnp.
     return jnp.asarray(radius)[..., None] * contact_normal(lat, lon)
 
 
+def frame_axes(lat: jnp.ndarray, lon: jnp.ndarray):
+    """The contact frame's axes x, y, z in {O}, each a tuple of three ``(*)`` components,
+    from one table of sines and cosines: x = (−sin lon, cos lon, 0), z = −n and
+    y = z × x = (sin lat cos lon, sin lat sin lon, −cos lat)."""
+    sl, cl, so, co = sincos_table(lat, lon)
+    zero = jnp.zeros_like(sl)
+    return (-so, co, zero), (sl * co, sl * so, -cl), (-cl * co, -cl * so, -sl)
+
+
 def contact_frame(lat: jnp.ndarray, lon: jnp.ndarray) -> jnp.ndarray:
     """Rotation ``R_OC`` of the contact frame: ``(*) -> (*, 3, 3)``, columns x, y, z."""
     lat, lon = jnp.broadcast_arrays(jnp.asarray(lat, dtype=float), jnp.asarray(lon, dtype=float))
-    z = -contact_normal(lat, lon)
-    so, co = sincos(lon)
-    x = jnp.stack([-so, co, jnp.zeros_like(lon)], axis=-1)
-    y = jnp.cross(z, x)
-    return jnp.stack([x, y, z], axis=-1)
+    return jnp.stack([jnp.stack(axis, axis=-1) for axis in frame_axes(lat, lon)], axis=-1)
 
 
 def angular_separation(normals: jnp.ndarray) -> jnp.ndarray:

@@ -20,8 +20,9 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+from .contact import frame_axes
 from .kinematics import skew
-from .numerics import HIGHEST, mm, sincos_table
+from .numerics import HIGHEST, mm
 
 
 def generic_rank(num_contacts: int) -> int:
@@ -54,11 +55,8 @@ def sphere_grasp_matrix(radius, lat, lon) -> jnp.ndarray:
     """
     lat, lon = jnp.broadcast_arrays(jnp.asarray(lat), jnp.asarray(lon))
     r = jnp.asarray(radius)  # broadcasts against lat's shape, as in contact_pos
-    sl, cl, so, co = sincos_table(lat, lon)
-    zero = jnp.zeros_like(lat)
-    x = (-so, co, zero)
-    y = (sl * co, sl * so, -cl)
-    z = (-cl * co, -cl * so, -sl)
+    x, y, z = frame_axes(lat, lon)
+    zero = x[2]
     rows = [(x[a], y[a], z[a]) for a in range(3)] + [(-r * y[a], r * x[a], zero) for a in range(3)]
     G = jnp.stack([jnp.stack(row, axis=-1) for row in rows], axis=-3)  # (*, 6, k, 3)
     return G.reshape(G.shape[:-2] + (3 * lat.shape[-1],))
