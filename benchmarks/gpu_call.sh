@@ -1,6 +1,6 @@
 #!/bin/bash
 # Lent-GPU calls that measure everything docs/performance.md and docs/distributed.md quote from a
-# GPU, in two parts that each end inside the device's 10-minute limit (every step under its own
+# GPU, in parts that each end inside the device's 10-minute limit (every step under its own
 # time limit). Run from the repository root, with wheels for the packages the machine lacks in
 # .whl/ (see docs/performance.md):
 #   bash benchmarks/gpu_call.sh OUTDIR a   # profile, NSGA-II 1,024/4,096/1, EvoX, MJX, GPU sweep
@@ -24,31 +24,26 @@ sweep() {  # sweep PLATFORM DEVICES
       --no-certificate --devices $2 --quiet; } 2>&1 | tail -2
   cp /tmp/sw_$1_$2/summary.json "$OUT/sweep_$1_$2.json" 2>/dev/null
 }
-# d and c: part a cut to about 320 and 430 s, for a call with less device time left.
-if [ "$PART" = d ]; then
-  timeout 100 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 30 > "$OUT/prof4096.jsonl"
-  head -c 3000 "$OUT/prof4096.jsonl"
-  timeout 160 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 400 --only nsga2 --nsga2-batches 4096
-  timeout 50 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 50 --only mjx --mjx-batches 4096
-elif [ "$PART" = c ]; then
-  timeout 110 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 30 > "$OUT/prof4096.jsonl"
-  head -c 3000 "$OUT/prof4096.jsonl"
-  timeout 190 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 400 --only nsga2 --nsga2-batches 1024,4096
-  timeout 60 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 60 --only mjx --mjx-batches 4096
-  SWEEP_S=60 sweep gpu all
-elif [ "$PART" = a ]; then
+# Part a's steps, with each step's time limit (s) and what it measures; c and d cut them to about 430
+# and 320 s for a call with less device time left (0 skips a step).
+case "$PART" in
+  a) prof=120 nsga=220 batches=1024,4096,1 only=nsga2,evox mjx=100 mjxb=4096,16384 sw=100 ;;
+  c) prof=110 nsga=190 batches=1024,4096 only=nsga2 mjx=60 mjxb=4096 sw=60 ;;
+  d) prof=100 nsga=160 batches=4096 only=nsga2 mjx=50 mjxb=4096 sw=0 ;;
+esac
+if [ "$PART" != b ]; then
   # 1. Where a generation's time goes at batch 4,096 (100 generations): first call (compile), wall
   #    time, library calls in the compiled program, top ops. On 2026-12-15 a 2000-generation batch
   #    4,096 wrote nothing in 225 s: this says whether compile or the generations grew.
-  timeout 120 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 30 > "$OUT/prof4096.jsonl"
+  timeout $prof python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 30 > "$OUT/prof4096.jsonl"
   head -c 3000 "$OUT/prof4096.jsonl"
-  # 2. NSGA-II throughput at 2000 generations (each first call's time is written at once), EvoX.
-  timeout 220 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 450 --only nsga2,evox \
-    --nsga2-batches 1024,4096,1 --evox-runs 1
+  # 2. NSGA-II throughput at 2000 generations (each first call's time is written at once), EvoX in a.
+  timeout $nsga python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 450 --only $only \
+    --nsga2-batches $batches --evox-runs 1
   # 3. MJX validation throughput.
-  timeout 100 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 150 --only mjx --mjx-batches 4096,16384
+  timeout $mjx python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s $((mjx + 50)) --only mjx --mjx-batches $mjxb
   # 4. The 1,008-row sweep on the GPU (issue 9).
-  sweep gpu all
+  [ "$sw" -gt 0 ] && SWEEP_S=$sw sweep gpu all
 else
   timeout 240 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 500 --only nsga2 --nsga2-batches 16384
   timeout 110 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 110 --only jade --jade-batches 1,1024,8192
