@@ -134,13 +134,17 @@ class AdaptiveDE:
         lehmer_f = jnp.sum(w * state.f**2) / jnp.maximum(jnp.sum(w * state.f), 1e-12)
         mu_cr = jnp.where(ns > 0, (1 - params.c) * state.mu_cr + params.c * mean_cr, state.mu_cr)
         mu_f = jnp.where(ns > 0, (1 - params.c) * state.mu_f + params.c * lehmer_f, state.mu_f)
-        # Archive: add replaced parents, then keep a random subset of at most N.
-        cand = jnp.concatenate([state.archive, state.population])
-        valid = jnp.concatenate([jnp.arange(n) < state.archive_size, success])
-        prio = jnp.where(valid, jax.random.uniform(key, (2 * n,)), -1.0)
-        keep = jax.lax.top_k(prio, n)[1]
-        archive = cand[keep]
-        archive_size = jnp.minimum(jnp.sum(valid), n).astype(jnp.int32)
+        # Archive of replaced parents, at most N: each fills the next free slot, and once the
+        # archive is full overwrites a uniformly drawn one (JADE's "randomly removed"; where two
+        # draw the same slot the later parent wins). Random priorities and a top_k over the 2N
+        # candidates, the uniform subset of old and new, took 10 % of a seed-2 run; the median
+        # and mean best Ψ of 2,048 runs were the same with either (docs/performance.md).
+        idx = jnp.arange(n)
+        fill = state.archive_size + jnp.cumsum(success) - 1
+        slot = jnp.where(fill < n, fill, uniform_index(jax.random.uniform(key, (n,), dtype=state.f.dtype), n))
+        writer = jnp.full(n, -1, jnp.int32).at[jnp.where(success, slot, n)].max(idx, mode="drop")
+        archive = jnp.where((writer >= 0)[:, None], state.population[jnp.maximum(writer, 0)], state.archive)
+        archive_size = jnp.minimum(state.archive_size + ns, n).astype(jnp.int32)
         pop = jnp.where(replace[:, None], population, state.population)
         fit = jnp.where(replace, fitness, state.fitness)
         b = jnp.argmin(fit)

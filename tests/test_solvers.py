@@ -247,6 +247,30 @@ def test_adaptive_de_contract_and_evosax_through_the_same_runner():
     assert np.isfinite(float(bf))
 
 
+def test_adaptive_de_archive_keeps_replaced_parents():
+    """Replaced parents fill the archive's free slots in order; once it is full each
+    overwrites a drawn slot, and every entry is an old entry or a replaced parent."""
+    n, d = 8, 2
+    jade = ade.AdaptiveDE(n, d)
+    p = jade.default_params(jnp.zeros(d), jnp.ones(d))
+    X0 = jnp.arange(n * d, dtype=jnp.float32).reshape(n, d)
+    st = jade.init(jax.random.key(0), X0, jnp.ones(n), p)
+    better = jnp.array([0.5, 2, 0.5, 2, 2, 0.5, 2, 2])  # members 0, 2 and 5 improve
+    st1, _ = jade.tell(jax.random.key(1), X0 + 100, better, st, p)
+    assert int(st1.archive_size) == 3
+    np.testing.assert_array_equal(np.asarray(st1.archive[:3]), np.asarray(X0[jnp.array([0, 2, 5])]))
+    full = st._replace(archive=X0 - 100, archive_size=jnp.int32(n))
+    for seed in range(5):
+        st2, _ = jade.tell(jax.random.key(seed), X0 + 100, better, full, p)
+        arc, old = np.asarray(st2.archive), np.asarray(full.archive)
+        assert int(st2.archive_size) == n
+        kept = np.all(arc == old, axis=1)
+        from_parents = [i for i in range(n) if not kept[i]]
+        assert 1 <= len(from_parents) <= 3
+        parents = {tuple(r) for r in np.asarray(X0[jnp.array([0, 2, 5])])}
+        assert all(tuple(arc[i]) in parents for i in from_parents)
+
+
 def test_adaptive_de_draws_jades_distributions():
     """F_i: Cauchy(μ_F, 0.1) given F > 0, then min(F, 1); CR_i: N(μ_CR, 0.1) clipped
     (Kolmogorov–Smirnov distances against the exact CDFs); the index draws uniform on [0, m)."""
