@@ -62,6 +62,31 @@ def sphere_grasp_matrix(radius, lat, lon) -> jnp.ndarray:
     return G.reshape(G.shape[:-2] + (3 * lat.shape[-1],))
 
 
+def sphere_internal_forces(lat, lon) -> jnp.ndarray:
+    """A basis of null(G) for three contacts on a sphere, in closed form: the equal and
+    opposite squeeze forces along the lines joining each pair of contacts.
+
+    Column ``(i, j)`` is ``nᵢ − nⱼ`` at contact i and its opposite at contact j (zero at the
+    third), each in its contact's frame: no net force, and no net torque since
+    ``(pᵢ − pⱼ) × (nᵢ − nⱼ) = 0`` with ``p = r n``. For three non-collinear contacts these
+    three span the whole 3-dimensional null space (out-of-plane forces at three points cannot
+    balance). Not orthonormal; :func:`continuous_equilibrium` turns them into its canonical
+    basis. Batch-last: ``lat, lon (3, *) -> (9, 3, *)``.
+    """
+    lat, lon = jnp.broadcast_arrays(jnp.asarray(lat), jnp.asarray(lon))
+    if lat.shape[0] != 3:
+        raise ValueError(f"sphere_internal_forces is for 3 contacts (leading axis); got {lat.shape[0]}")
+    x, y, z = frame_axes(lat, lon)  # each (component (3) of (contact (3), *))
+    n = [-zc for zc in z]  # outward normals
+    zero = jnp.zeros_like(lat[0])
+    cols = []
+    for i, j in ((0, 1), (1, 2), (2, 0)):
+        d = [n[c][i] - n[c][j] for c in range(3)]
+        local = {m: [sign * sum(axis[c][m] * d[c] for c in range(3)) for axis in (x, y, z)] for m, sign in ((i, 1), (j, -1))}
+        cols.append(jnp.stack([v for m in range(3) for v in local.get(m, [zero] * 3)]))
+    return jnp.stack(cols, 1)
+
+
 class Equilibrium(NamedTuple):
     """Exact-equilibrium parameterisation ``f = particular + basis @ λ``.
 
@@ -115,7 +140,8 @@ def _orthonormalise(v, cols):
     return nrm, v / jnp.maximum(nrm, jnp.finfo(v.dtype).tiny)
 
 
-def continuous_equilibrium(G: jnp.ndarray, wrench: jnp.ndarray, rank_tol: float = 1e-6, batch_last: bool = False):
+def continuous_equilibrium(G: jnp.ndarray, wrench: jnp.ndarray, rank_tol: float = 1e-6, batch_last: bool = False,
+                           null_span: jnp.ndarray | None = None):
     """``G⁺ w`` and a null basis continuous in G, for k ≥ 3 contacts, without an SVD.
 
     With a searched layout the grasp matrix changes with every individual, and an SVD
@@ -137,6 +163,12 @@ def continuous_equilibrium(G: jnp.ndarray, wrench: jnp.ndarray, rank_tol: float 
     largest (the rows of G' are unit vectors, so R's diagonal says how far each lies from
     the span of the previous ones).
 
+    ``null_span`` ``(*, 3k, 3k − 6)`` (batch-last: ``(3k, 3k − 6, *)``), any basis of null(G)
+    known in closed form (:func:`sphere_internal_forces`), replaces step 3 by a cheaper route
+    to the same N: with U its orthonormalised columns, ``(I − Q Qᵀ) E = U (Uᵀ E)``, whose
+    positive-diagonal QR factor is ``U Q_C`` for ``Uᵀ E = Q_C R_C``, a QR of a
+    (3k − 6)-square matrix: about 8 % off a seed-2 JADE run (docs/performance.md).
+
     Shapes: ``(*, 6, 3k), (*, 6) -> (particular (*, 3k), basis (*, 3k, 3k − 6), residual (*),
     degenerate (*))``; with ``batch_last`` every batch axis is trailing instead,
     ``(6, 3k, *), (6, *) -> ((3k, *), (3k, 3k − 6, *), (*), (*))``, the layout in which a
@@ -145,8 +177,9 @@ def continuous_equilibrium(G: jnp.ndarray, wrench: jnp.ndarray, rank_tol: float 
     if not batch_last:
         nb = G.ndim - 2
         wrench = jnp.broadcast_to(wrench, G.shape[:-2] + (6,))
+        span = None if null_span is None else jnp.moveaxis(null_span, (-2, -1), (0, 1))
         p, N, res, deg = continuous_equilibrium(jnp.moveaxis(G, (-2, -1), (0, 1)), jnp.moveaxis(wrench, -1, 0),
-                                                rank_tol, batch_last=True)
+                                                rank_tol, batch_last=True, null_span=span)
         return jnp.moveaxis(p, 0, -1), jnp.moveaxis(N, (0, 1), (nb, nb + 1)), res, deg
     k3 = G.shape[1]
     if generic_rank(k3 // 3) != 6:
@@ -165,11 +198,26 @@ def continuous_equilibrium(G: jnp.ndarray, wrench: jnp.ndarray, rank_tol: float 
     diag = jnp.stack(diag)
     degenerate = jnp.min(diag, 0) <= rank_tol * jnp.max(diag, 0)
     particular = sum(Q[i] * y[i] for i in range(6))
-    E = jnp.asarray(_fixed_directions(k3, k3 - 6), G.dtype)
-    cols = list(Q)
-    zero = jnp.zeros_like(diag[0])
-    for j in range(k3 - 6):
-        cols.append(_orthonormalise(E[:, j].reshape((k3,) + (1,) * zero.ndim) + zero, cols)[1])
-    basis = jnp.stack(cols[6:], 1)
+    E = _fixed_directions(k3, k3 - 6)
+    m = k3 - 6
+    if null_span is None:
+        cols = list(Q)
+        zero = jnp.zeros_like(diag[0])
+        E = jnp.asarray(E, G.dtype)
+        for j in range(m):
+            cols.append(_orthonormalise(E[:, j].reshape((k3,) + (1,) * zero.ndim) + zero, cols)[1])
+        basis = jnp.stack(cols[6:], 1)
+    else:
+        U = []
+        for j in range(m):
+            U.append(_orthonormalise(null_span[:, j], U)[1])
+        # Uᵀ E by columns, (m, *) each, E's entries as constants; sums of products rather than
+        # einsums, which XLA:CPU ran as slower dots (a seed-2 JADE run 16.3–17.9 against 15.7–16.6 ms).
+        E = E.astype(np.dtype(G.dtype))
+        C = [jnp.stack([sum(u[r] * E[r, j] for r in range(k3)) for u in U]) for j in range(m)]
+        QC = []
+        for c in C:
+            QC.append(_orthonormalise(c, QC)[1])
+        basis = jnp.stack([sum(U[a] * qc[a] for a in range(m)) for qc in QC], 1)
     residual = jnp.sqrt(jnp.sum((jnp.einsum("ij...,j...->i...", G, particular, precision=HIGHEST) - wrench) ** 2, 0))
     return particular, basis, residual, degenerate

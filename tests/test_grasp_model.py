@@ -8,7 +8,13 @@ import pytest
 from jaxgrasp import objectives as O
 from jaxgrasp import quality as Q
 from jaxgrasp.contact import contact_frame, contact_normal, contact_pos
-from jaxgrasp.grasp import continuous_equilibrium, equilibrium, grasp_matrix, sphere_grasp_matrix
+from jaxgrasp.grasp import (
+    continuous_equilibrium,
+    equilibrium,
+    grasp_matrix,
+    sphere_grasp_matrix,
+    sphere_internal_forces,
+)
 from jaxgrasp.problem import continuous_null_basis
 
 pytestmark = pytest.mark.usefixtures("x64")
@@ -114,6 +120,29 @@ def test_continuous_equilibrium_flags_coincident_contacts_and_refuses_two():
     lat, lon = np.array([0.0, 0.0]), np.array([0.0, np.pi])
     with pytest.raises(ValueError, match=">= 3 contacts"):
         continuous_equilibrium(grasp_matrix(contact_pos(0.05, lat, lon), contact_frame(lat, lon)), jnp.zeros(6))
+
+
+@pytest.mark.parametrize("radius", [0.001, 0.04])
+def test_three_contacts_internal_forces_span_the_null_space_and_give_the_same_basis(radius):
+    """The squeeze forces between three contacts are null vectors of G and span null(G);
+    given them, continuous_equilibrium returns the same particular solution and basis."""
+    rng = np.random.default_rng(7)
+    n = 300
+    lat, lon, w = rng.uniform(-1.3, 1.3, (n, 3)), rng.uniform(-np.pi, np.pi, (n, 3)), rng.normal(size=(n, 6))
+    G = sphere_grasp_matrix(radius, jnp.asarray(lat), jnp.asarray(lon))
+    B = jnp.moveaxis(sphere_internal_forces(lat.T, lon.T), -1, 0)  # (n, 9, 3)
+    assert np.abs(np.asarray(G @ B)).max() < 1e-13
+    assert np.all(np.linalg.matrix_rank(np.asarray(B)) == 3)
+    ref, got = continuous_equilibrium(G, w), continuous_equilibrium(G, w, null_span=B)
+    assert np.allclose(got[0], ref[0], atol=1e-12) and np.allclose(got[1], ref[1], atol=1e-10)
+    assert np.array_equal(got[3], ref[3]) and float(got[2].max()) < 1e-9
+    G32, B32 = G.astype(jnp.float32), B.astype(jnp.float32)
+    ref32, got32 = continuous_equilibrium(G32, w.astype(np.float32)), continuous_equilibrium(G32, w.astype(np.float32), null_span=B32)
+    assert np.abs(np.asarray(got32[1]) - np.asarray(ref[1])).max() < 1e-5
+    assert np.abs(np.asarray(got32[1]) - np.asarray(ref32[1])).max() < 1e-5
+    assert np.abs(np.asarray(G32 @ got32[1])).max() < 1e-5
+    with pytest.raises(ValueError, match="for 3 contacts"):
+        sphere_internal_forces(np.zeros((4, 2)), np.zeros((4, 2)))
 
 
 def test_objectives_values():
