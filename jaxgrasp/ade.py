@@ -136,9 +136,10 @@ class AdaptiveDE:
         mu_f = jnp.where(ns > 0, (1 - params.c) * state.mu_f + params.c * lehmer_f, state.mu_f)
         # Archive of replaced parents, at most N: each fills the next free slot, and once the
         # archive is full overwrites a uniformly drawn one (JADE's "randomly removed"; where two
-        # draw the same slot the later parent wins). Random priorities and a top_k over the 2N
-        # candidates, the uniform subset of old and new, took 10 % of a seed-2 run; the median
-        # and mean best Ψ of 2,048 runs were the same with either (docs/performance.md).
+        # draw the same slot the later parent wins). Before, random priorities and a top_k over
+        # the 2N candidates kept a uniform subset of old and new; dropping them made a seed-2 run
+        # about 10 % faster, and the median and mean best Ψ of 2,048 runs were the same with
+        # either (docs/performance.md).
         idx = jnp.arange(n)
         fill = state.archive_size + jnp.cumsum(success) - 1
         slot = jnp.where(fill < n, fill, uniform_index(jax.random.uniform(key, (n,), dtype=state.f.dtype), n))

@@ -68,9 +68,10 @@ def sphere_internal_forces(lat, lon) -> jnp.ndarray:
 
     Column ``(i, j)`` is ``nᵢ − nⱼ`` at contact i and its opposite at contact j (zero at the
     third), each in its contact's frame: no net force, and no net torque since
-    ``(pᵢ − pⱼ) × (nᵢ − nⱼ) = 0`` with ``p = r n``. For three non-collinear contacts these
-    three span the whole 3-dimensional null space (out-of-plane forces at three points cannot
-    balance). Not orthonormal; :func:`continuous_equilibrium` turns them into its canonical
+    ``(pᵢ − pⱼ) × (nᵢ − nⱼ) = 0`` with ``p = r n``. Three distinct points of a sphere are never
+    collinear, and for three non-collinear contacts these three span the whole 3-dimensional null
+    space (out-of-plane forces at three points cannot balance); coincident contacts are flagged
+    ``degenerate`` by :func:`continuous_equilibrium` either way. Not orthonormal; :func:`continuous_equilibrium` turns them into its canonical
     basis. Batch-last: ``lat, lon (3, *) -> (9, 3, *)``.
     """
     lat, lon = jnp.broadcast_arrays(jnp.asarray(lat), jnp.asarray(lon))
@@ -208,6 +209,9 @@ def continuous_equilibrium(G: jnp.ndarray, wrench: jnp.ndarray, rank_tol: float 
             cols.append(_orthonormalise(E[:, j].reshape((k3,) + (1,) * zero.ndim) + zero, cols)[1])
         basis = jnp.stack(cols[6:], 1)
     else:
+        if null_span.shape[:2] != (k3, m):
+            raise ValueError(f"null_span must hold {m} null vectors of length {k3} (batch-last shape ({k3}, {m}, *)); "
+                             f"got shape {null_span.shape}")
         U = []
         for j in range(m):
             U.append(_orthonormalise(null_span[:, j], U)[1])

@@ -143,6 +143,8 @@ def test_three_contacts_internal_forces_span_the_null_space_and_give_the_same_ba
     assert np.abs(np.asarray(G32 @ got32[1])).max() < 1e-5
     with pytest.raises(ValueError, match="for 3 contacts"):
         sphere_internal_forces(np.zeros((4, 2)), np.zeros((4, 2)))
+    with pytest.raises(ValueError, match="null_span must hold 3 null vectors of length 9"):
+        continuous_equilibrium(G, w, null_span=B[:, :, :2])
 
 
 def test_objectives_values():
