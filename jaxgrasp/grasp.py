@@ -44,6 +44,14 @@ def grasp_matrix(contact_pos: jnp.ndarray, contact_frame: jnp.ndarray) -> jnp.nd
     return jnp.swapaxes(blocks, -3, -2).reshape(blocks.shape[:-3] + (6, 3 * k))
 
 
+def _sphere_rows(r, axes):
+    """The six rows of a sphere grasp matrix, each the (f_x, f_y, f_z) coefficients of every
+    contact, from the contact frame's axes (:func:`jaxgrasp.contact.frame_axes`)."""
+    x, y, z = axes
+    zero = x[2]
+    return [(x[a], y[a], z[a]) for a in range(3)] + [(-r * y[a], r * x[a], zero) for a in range(3)]
+
+
 def sphere_grasp_matrix(radius, lat, lon) -> jnp.ndarray:
     """:func:`grasp_matrix` of contacts on a sphere, in closed form: ``(*, k) -> (*, 6, 3k)``
     (``radius`` broadcasts against ``(*, k)``).
@@ -55,11 +63,22 @@ def sphere_grasp_matrix(radius, lat, lon) -> jnp.ndarray:
     """
     lat, lon = jnp.broadcast_arrays(jnp.asarray(lat), jnp.asarray(lon))
     r = jnp.asarray(radius)  # broadcasts against lat's shape, as in contact_pos
-    x, y, z = frame_axes(lat, lon)
-    zero = x[2]
-    rows = [(x[a], y[a], z[a]) for a in range(3)] + [(-r * y[a], r * x[a], zero) for a in range(3)]
+    rows = _sphere_rows(r, frame_axes(lat, lon))
     G = jnp.stack([jnp.stack(row, axis=-1) for row in rows], axis=-3)  # (*, 6, k, 3)
     return G.reshape(G.shape[:-2] + (3 * lat.shape[-1],))
+
+
+def _internal_forces(axes):
+    """:func:`sphere_internal_forces` from the three contacts' frame axes, batch-last."""
+    x, y, z = axes
+    n = [-zc for zc in z]  # outward normals
+    zero = jnp.zeros_like(x[0][0])
+    cols = []
+    for i, j in ((0, 1), (1, 2), (2, 0)):
+        d = [n[c][i] - n[c][j] for c in range(3)]
+        local = {m: [sign * sum(axis[c][m] * d[c] for c in range(3)) for axis in (x, y, z)] for m, sign in ((i, 1), (j, -1))}
+        cols.append(jnp.stack([v for m in range(3) for v in local.get(m, [zero] * 3)]))
+    return jnp.stack(cols, 1)
 
 
 def sphere_internal_forces(lat, lon) -> jnp.ndarray:
@@ -71,21 +90,28 @@ def sphere_internal_forces(lat, lon) -> jnp.ndarray:
     ``(pᵢ − pⱼ) × (nᵢ − nⱼ) = 0`` with ``p = r n``. Three distinct points of a sphere are never
     collinear, and for three non-collinear contacts these three span the whole 3-dimensional null
     space (out-of-plane forces at three points cannot balance); coincident contacts are flagged
-    ``degenerate`` by :func:`continuous_equilibrium` either way. Not orthonormal; :func:`continuous_equilibrium` turns them into its canonical
-    basis. Batch-last: ``lat, lon (3, *) -> (9, 3, *)``.
+    ``degenerate`` by :func:`continuous_equilibrium` either way. Not orthonormal;
+    :func:`continuous_equilibrium` turns them into its canonical basis.
+    Batch-last: ``lat, lon (3, *) -> (9, 3, *)``.
     """
     lat, lon = jnp.broadcast_arrays(jnp.asarray(lat), jnp.asarray(lon))
     if lat.shape[0] != 3:
         raise ValueError(f"sphere_internal_forces is for 3 contacts (leading axis); got {lat.shape[0]}")
-    x, y, z = frame_axes(lat, lon)  # each (component (3) of (contact (3), *))
-    n = [-zc for zc in z]  # outward normals
-    zero = jnp.zeros_like(lat[0])
-    cols = []
-    for i, j in ((0, 1), (1, 2), (2, 0)):
-        d = [n[c][i] - n[c][j] for c in range(3)]
-        local = {m: [sign * sum(axis[c][m] * d[c] for c in range(3)) for axis in (x, y, z)] for m, sign in ((i, 1), (j, -1))}
-        cols.append(jnp.stack([v for m in range(3) for v in local.get(m, [zero] * 3)]))
-    return jnp.stack(cols, 1)
+    return _internal_forces(frame_axes(lat, lon))
+
+
+def sphere_layouts_batch_last(radius, lat, lon):
+    """A population's grasp matrices and, for three contacts, their internal forces, batch-last
+    and from one table of sines and cosines: ``lat, lon (k, *)`` and a scalar ``radius`` ->
+    ``G (6, 3k, *)`` (:func:`sphere_grasp_matrix`) and ``(9, 3, *)``
+    (:func:`sphere_internal_forces`) or None for k ≠ 3: the layout
+    :func:`continuous_equilibrium` takes with ``batch_last``, built there without a transpose.
+    """
+    lat, lon = jnp.broadcast_arrays(jnp.asarray(lat), jnp.asarray(lon))
+    k = lat.shape[0]
+    axes = frame_axes(lat, lon)
+    G = jnp.stack([jnp.stack(row, axis=1) for row in _sphere_rows(jnp.asarray(radius), axes)])  # (6, k, 3, *)
+    return G.reshape((6, 3 * k) + G.shape[3:]), (_internal_forces(axes) if k == 3 else None)
 
 
 class Equilibrium(NamedTuple):

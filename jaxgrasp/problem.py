@@ -42,7 +42,7 @@ from .grasp import (
     equilibrium,
     generic_rank,
     sphere_grasp_matrix,
-    sphere_internal_forces,
+    sphere_layouts_batch_last,
 )
 from .numerics import HIGHEST, mm
 
@@ -291,11 +291,10 @@ def evaluate_population(X: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spe
     k = spec.num_contacts
     if not (spec.search_layout and spec.formulation == "nullspace" and k >= 3):
         return jax.vmap(lambda x: evaluate(x, sc, eq, spec))(X)
-    G = jax.vmap(lambda x: layout_grasp(sc.radius, x[:k], x[k : 2 * k])[2])(X)
-    # Three contacts: the null space in closed form, the squeeze forces between them.
-    span = sphere_internal_forces(X[:, :k].T, X[:, k : 2 * k].T) if k == 3 else None
-    part, basis, res, degen = continuous_equilibrium(jnp.moveaxis(G, 0, -1), sc.wrench[:, None], batch_last=True,
-                                                     null_span=span)
+    # Batch-last from one table; with three contacts the null space in closed form, the
+    # squeeze forces between them (sharing the table: 6 % of a seed-2 JADE run).
+    G, span = sphere_layouts_batch_last(sc.radius, X[:, :k].T, X[:, k : 2 * k].T)
+    part, basis, res, degen = continuous_equilibrium(G, sc.wrench[:, None], batch_last=True, null_span=span)
     layout_eq = (jnp.moveaxis(part, -1, 0), jnp.moveaxis(basis, -1, 0), res, degen)
     return jax.vmap(lambda x, le: evaluate(x, sc, eq, spec, le))(X, layout_eq)
 

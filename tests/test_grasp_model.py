@@ -14,6 +14,7 @@ from jaxgrasp.grasp import (
     grasp_matrix,
     sphere_grasp_matrix,
     sphere_internal_forces,
+    sphere_layouts_batch_last,
 )
 from jaxgrasp.problem import continuous_null_basis
 
@@ -133,6 +134,10 @@ def test_three_contacts_internal_forces_span_the_null_space_and_give_the_same_ba
     B = jnp.moveaxis(sphere_internal_forces(lat.T, lon.T), -1, 0)  # (n, 9, 3)
     assert np.abs(np.asarray(G @ B)).max() < 1e-13
     assert np.all(np.linalg.matrix_rank(np.asarray(B)) == 3)
+    G_last, B_last = sphere_layouts_batch_last(radius, lat.T, lon.T)  # one table, batch-last
+    assert np.array_equal(np.asarray(G_last), np.moveaxis(np.asarray(G), 0, -1))
+    assert np.array_equal(np.moveaxis(np.asarray(B_last), -1, 0), np.asarray(B))
+    assert sphere_layouts_batch_last(radius, np.zeros((4, 2)), np.zeros((4, 2)))[1] is None
     ref, got = continuous_equilibrium(G, w), continuous_equilibrium(G, w, null_span=B)
     assert np.allclose(got[0], ref[0], atol=1e-12) and np.allclose(got[1], ref[1], atol=1e-10)
     assert np.array_equal(got[3], ref[3]) and float(got[2].max()) < 1e-9
