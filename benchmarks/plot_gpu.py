@@ -37,8 +37,7 @@ def main(argv=None):
             last = pts
         if last is None:
             continue
-        b = [x for _, recs in logs for x in sorted(r["batch"] for r in recs if r.get("section") == sec and "median_s" in r)]
-        xs = sorted(set(b))
+        xs = sorted({r["batch"] for _, recs in logs for r in recs if r.get("section") == sec and "median_s" in r})
         ax.loglog(xs, [last[-1][1] * x / last[-1][0] for x in xs], "k--", lw=0.8, label="linear through the largest batch")
         ax.set(xlabel=label, ylabel="seconds per call", title=f"{sec} on {kind}")
         ax.legend(fontsize=7)
