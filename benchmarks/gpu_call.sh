@@ -1,12 +1,12 @@
 #!/bin/bash
-# Lent-GPU calls for what docs/performance.md and docs/distributed.md still lack from a GPU, in
-# parts that each end inside the device's 10-minute limit (every step under its own time limit).
-# The eighth session measured NSGA-II at 1,024 and 4,096, MJX at 4,096 and 16,384 and the 1,008-row
-# GPU sweep; these parts measure the rest. Run from the repository root, with wheels for the
-# packages the machine lacks in .whl/ (see docs/performance.md):
-#   bash benchmarks/gpu_call.sh OUTDIR a   # compile: profile at 1,024 with and without autotuning; NSGA-II 16,384; JADE
-#   bash benchmarks/gpu_call.sh OUTDIR b   # CPU-device sweeps 1 vs 8 on the host's cores, NSGA-II 1 and EvoX, MJX 65,536
-#   bash benchmarks/gpu_call.sh OUTDIR c   # about 320 s: the two profiles and JADE
+# Lent-GPU calls for what docs/performance.md still lacks from a GPU, in parts that each end inside
+# the device's 10-minute limit (every step under its own time limit). The eighth session measured
+# NSGA-II at 1,024 and 4,096, MJX at 4,096 and 16,384 and the 1,008-row GPU sweep; these parts
+# measure the rest. Run from the repository root, with wheels for the packages the machine lacks in
+# .whl/ (see docs/performance.md):
+#   bash benchmarks/gpu_call.sh OUTDIR a   # compile time by XLA pass, with and without autotuning; NSGA-II 16,384; JADE
+#   bash benchmarks/gpu_call.sh OUTDIR b   # NSGA-II 65,536; the largest batch that fits
+#   bash benchmarks/gpu_call.sh OUTDIR c   # NSGA-II 1 and EvoX; MJX 65,536; CPU-device sweeps 1 vs 8
 set -u
 OUT=${1:?output directory}
 PART=${2:-a}
@@ -23,27 +23,24 @@ sweep() {  # sweep DEVICES: the main job's 63 rows on the host's CPUs as DEVICES
       --no-certificate --devices $1 --quiet; } 2>&1 | tail -2
   cp /tmp/sw_cpu_$1/summary.json "$OUT/sweep_cpu_$1.json" 2>/dev/null
 }
-profiles() {
-  # The first call at batch 1,024 took 67.6 s in the eighth session (12.1 s in the earlier run) for
-  # 100 generations: compilation. Once as XLA's defaults, once without autotuning, to say whether
-  # autotuning is where the minute goes.
-  timeout 100 python3 -m benchmarks.profile_nsga2 --batch 1024 --generations 100 --top 20 > "$OUT/prof1024.jsonl"
-  head -c 2500 "$OUT/prof1024.jsonl"
-  XLA_FLAGS=--xla_gpu_autotune_level=0 timeout 100 python3 -m benchmarks.profile_nsga2 --batch 1024 \
-    --generations 100 --top 20 > "$OUT/prof1024_noautotune.jsonl"
-  head -c 2500 "$OUT/prof1024_noautotune.jsonl"
+compile_split() {
+  # The first call at batch 1,024 took 67.6 s in the eighth session (12.1 s in an earlier run), nearly
+  # all of it compilation: XLA's pass timers, and a compile without autotuning, say where it goes.
+  timeout 260 python3 -m benchmarks.gpu_compile --out "$OUT" --batch 1024 --generations 2000 \
+    --variants timers,autotune0 --timeout-s 125
 }
 jade() { timeout 110 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 110 --only jade --jade-batches 1,1024,8192; }
 case "$PART" in
-  a) profiles
-     timeout 240 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 500 --only nsga2 --nsga2-batches 16384
+  a) compile_split
+     timeout 250 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 600 --only nsga2 --nsga2-batches 16384
      jade ;;
-  b) sweep 1
+  b) timeout 420 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 900 --only nsga2 --nsga2-batches 65536
+     timeout 150 python3 -m benchmarks.gpu_suite --out "$OUT" --only fit --fit-batches "${FIT:-262144}" \
+       ${FIT_AUTOTUNE0:+--fit-autotune0} ;;
+  c) timeout 200 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 200 --only nsga2,evox --nsga2-batches 1 --evox-runs 1
+     timeout 120 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 170 --only mjx --mjx-batches 65536
+     sweep 1
      sweep 8
-     cmp /tmp/sw_cpu_1/forces.csv /tmp/sw_cpu_8/forces.csv && echo "cpu 1 vs 8 devices: forces.csv identical"
-     timeout 200 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 200 --only nsga2,evox --nsga2-batches 1 --evox-runs 1
-     timeout 120 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 170 --only mjx --mjx-batches 65536 ;;
-  c) profiles
-     jade ;;
+     cmp /tmp/sw_cpu_1/forces.csv /tmp/sw_cpu_8/forces.csv && echo "cpu 1 vs 8 devices: forces.csv identical" ;;
   *) echo "part must be a, b or c" >&2; exit 2 ;;
 esac

@@ -10,6 +10,7 @@ Writes one JSON line per measurement to stdout and DIR/gpu_suite.jsonl:
 - the persistent compilation cache: first-call time in a fresh process, cold and warm cache;
 - JADE on seed 2's problem over batch size;
 - MJX validation rollouts per second over batch size;
+- the largest batch that fits (``fit``: compile and a short solve at the sizes given);
 - EvoX 1.4's tensorised NSGA-II (PyTorch, same problem, penalty-ranked constraints since EvoX's
   NSGA2 has no constraint handling) on one scenario.
 
@@ -49,10 +50,19 @@ def peak_bytes():
         return None, None
 
 
-def cost(fn, *args):
+def memory(compiled):
+    """XLA's buffer sizes of one compiled program, in bytes (no run needed)."""
+    try:
+        m = compiled.memory_analysis()
+        return {k: int(getattr(m, k + "_size_in_bytes")) for k in ("argument", "output", "temp", "generated_code")}
+    except Exception as e:  # noqa: BLE001 - report, don't fail the suite
+        return {"error": repr(e)[:200]}
+
+
+def cost(compiled):
     """XLA's own count of flops and bytes accessed for one compiled call."""
     try:
-        c = fn.lower(*args).compile().cost_analysis()
+        c = compiled.cost_analysis()
         c = c[0] if isinstance(c, list) else c
         return {k: float(c[k]) for k in ("flops", "bytes accessed", "transcendentals") if k in c}
     except Exception as e:  # noqa: BLE001 - report, don't fail the suite
@@ -75,32 +85,74 @@ def nsga2_section(out, batches, generations, deadline):
             continue
         scs = scenarios(b)
         keys = scenario_keys(0, np.arange(b))
+        # Compiled ahead of time, so that compilation and the first run are timed apart.
         t = time.perf_counter()
-        res = jax.block_until_ready(fn(keys, scs))
-        first = time.perf_counter() - t
+        lowered = fn.lower(keys, scs)
+        t_lower = time.perf_counter() - t
+        compiled = lowered.compile()
+        t_compile = time.perf_counter() - t - t_lower
+        t = time.perf_counter()
+        res = jax.block_until_ready(compiled(keys, scs))
+        t_run = time.perf_counter() - t
+        first = t_lower + t_compile + t_run
         # Written at once: a call cut off during the repeats still says what the first call cost.
-        emit(out, {"section": "nsga2_first_call", "batch": b, "generations": generations, "first_call_s": first})
+        emit(out, {"section": "nsga2_first_call", "batch": b, "generations": generations, "first_call_s": first,
+                   "lower_s": t_lower, "compile_s": t_compile, "first_run_s": t_run,
+                   "memory_analysis": memory(compiled)})
         if b == 1:
             from benchmarks.nsga2_throughput import hypervolume
 
             F = np.asarray(res.front_objectives[0])[np.asarray(res.front_mask[0])]
             emit(out, {"section": "nsga2_quality", "min_psi": float(F[:, 0].min()), "front_points": len(F),
                        "hv_ref_200": hypervolume(F, np.array([200.0, 0.0]))})
-        reps = 3 if b <= 4096 else 1
+        # Past 16,384 the first run is the measurement: compilation was timed apart, and one more
+        # run at 65,536 would take minutes of the lease.
+        reps = 3 if b <= 4096 else 1 if b <= 16384 else 0
         ts = []
         for r in range(reps):
             k = scenario_keys(r + 1, np.arange(b))
             t = time.perf_counter()
-            jax.block_until_ready(fn(k, scs))
+            jax.block_until_ready(compiled(k, scs))
             ts.append(time.perf_counter() - t)
-        med = float(np.median(ts))
+        med = float(np.median(ts)) if ts else t_run
         per_scen = med / b
         peak, limit = peak_bytes()
         rec = {"section": "nsga2", "batch": b, "generations": generations, "first_call_s": first,
                "median_s": med, "repeats": reps, "scenarios_per_s": b / med, "peak_bytes": peak,
                "bytes_limit": limit}
         if b in (1, 64, 4096):
-            rec["xla_cost"] = cost(fn, keys, scs)
+            rec["xla_cost"] = cost(compiled)
+        emit(out, rec)
+
+
+def fit_section(out, batches, generations, compiler_options):
+    """The largest batch that fits: compile (XLA's buffer sizes) and run a short solve at each size.
+
+    Memory does not depend on the number of generations (one loop), so a short run shows whether
+    the full one fits.
+    """
+    import jax
+
+    from benchmarks.nsga2_throughput import scenarios
+    from jaxgrasp import problem as P
+    from jaxgrasp.solve import Settings, batch_solver, scenario_keys
+
+    fn = batch_solver(P.Spec(num_contacts=3), Settings(population=120, generations=generations, refine=False))
+    for b in batches:
+        rec = {"section": "fit", "batch": b, "generations": generations, "compiler_options": compiler_options}
+        try:
+            scs, keys = scenarios(b), scenario_keys(0, np.arange(b))
+            t = time.perf_counter()
+            compiled = fn.lower(keys, scs).compile(compiler_options or None)
+            rec.update(compile_s=time.perf_counter() - t, memory_analysis=memory(compiled))
+            t = time.perf_counter()
+            res = jax.block_until_ready(compiled(keys, scs))
+            rec.update(run_s=time.perf_counter() - t, fits=True,
+                       feasible=int(np.sum(np.asarray(res.evaluation.cv) <= 0)))
+            del res, compiled
+        except Exception as e:  # noqa: BLE001 - out of memory is the answer, not a failure
+            rec.update(fits=False, error=repr(e)[:400])
+        rec["peak_bytes"], rec["bytes_limit"] = peak_bytes()
         emit(out, rec)
 
 
@@ -289,6 +341,9 @@ def main():
     ap.add_argument("--nsga2-batches", help="comma-separated batch sizes (default 1 … 65536)")
     ap.add_argument("--mjx-batches", help="comma-separated batch sizes (default 64 … 16384)")
     ap.add_argument("--jade-batches", help="comma-separated batch sizes (default 1 … 8192)")
+    ap.add_argument("--fit-batches", help="comma-separated batch sizes for the 'fit' section (default 262144)")
+    ap.add_argument("--fit-generations", type=int, default=20)
+    ap.add_argument("--fit-autotune0", action="store_true", help="compile the 'fit' programs without autotuning")
     ap.add_argument("--evox-runs", type=int, default=3, help="seeds per EvoX mode (eager, torch.compile)")
     args = ap.parse_args()
     out = Path(args.out)
@@ -313,6 +368,9 @@ def main():
             evox_section(out, 50 if args.small else 2000, 1 if args.small else args.evox_runs)
         except Exception as e:  # noqa: BLE001
             emit(out, {"section": "evox", "error": repr(e)[:500]})
+    if "fit" in only:
+        fit_section(out, _batches(args.fit_batches, [8, 16] if args.small else [262144]), args.fit_generations,
+                    {"xla_gpu_autotune_level": 0} if args.fit_autotune0 else {})
     if "cache" in only and time.perf_counter() < deadline - 60:
         cache_section(out, 4 if args.small else 64, g)
 

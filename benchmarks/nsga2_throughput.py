@@ -28,13 +28,18 @@ WRENCH = np.array([0, -3, -5.2, 0, -0.1, -0.17])
 
 
 def scenarios(n, seed=0):
-    rng = np.random.default_rng(seed)
-    out = []
-    for i in range(n):
-        lon = np.deg2rad([0, 120, 240]) + rng.uniform(-0.2, 0.2, 3)
-        out.append(P.make_scenario(radius=0.062, mass=0.112, friction=rng.uniform(0.45, 0.7), grasp_limit=7.5,
-                                   manipulation_limit=3.5, wrench=WRENCH, lat=rng.uniform(-0.1, 0.1, 3), lon=lon))
-    return jax.tree.map(lambda *a: jnp.stack(a), *out)
+    """n seed-1 picking scenarios: friction 0.45–0.7, the three contacts jittered about the equator.
+
+    Built in one vmapped call (a Python loop took 7 ms a scenario, minutes at 65,536), from the
+    same draws in the same order as one ``rng.uniform`` per field and scenario.
+    """
+    u = np.random.default_rng(seed).random((n, 7))
+    lon = np.deg2rad([0, 120, 240]) + (-0.2 + 0.4 * u[:, 0:3])
+    friction = 0.45 + 0.25 * u[:, 3]
+    lat = -0.1 + 0.2 * u[:, 4:7]
+    make = lambda mu, la, lo: P.make_scenario(  # noqa: E731
+        radius=0.062, mass=0.112, friction=mu, grasp_limit=7.5, manipulation_limit=3.5, wrench=WRENCH, lat=la, lon=lo)
+    return jax.jit(jax.vmap(make))(jnp.asarray(friction), jnp.asarray(lat), jnp.asarray(lon))
 
 
 def hypervolume(F, ref):

@@ -1,0 +1,123 @@
+"""Where the NSGA-II batch solver's compile time goes, one fresh process per variant.
+
+    python -m benchmarks.gpu_compile --out DIR [--batch 1024] [--generations 2000]
+        [--variants default,autotune0,timers] [--populations 120] [--timeout-s 150]
+
+Each variant compiles the batch solver of ``jaxgrasp sweep`` (seed-1 picking stage) ahead of
+time in its own process, with an empty compilation cache, and reports:
+
+- the seconds spent tracing and lowering to StableHLO, and in XLA's compiler;
+- XLA's buffer sizes (``memory_analysis``: arguments, outputs, temporaries, code), which give the
+  memory per scenario without running;
+- two runs of the compiled program, so that a variant that compiles faster is seen not to run
+  slower.
+
+Variants: ``default`` (XLA's flags as they are), ``autotune0`` (``--xla_gpu_autotune_level=0``: no
+autotuning of GEMMs, convolutions or fusions) and ``timers`` (the default again, with XLA's scoped
+timers logged: the seconds of every HLO pass and compiler stage, summed by name, top ones kept).
+One JSON line per variant and population to stdout and DIR/gpu_compile.jsonl.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CHILD = r"""
+import json, sys, time
+import jax, numpy as np
+from benchmarks.nsga2_throughput import scenarios
+from jaxgrasp import problem as P
+from jaxgrasp.solve import Settings, batch_solver, scenario_keys
+b, g, pop = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+fn = batch_solver(P.Spec(num_contacts=3), Settings(population=pop, generations=g, refine=False))
+scs = scenarios(b); keys = scenario_keys(0, np.arange(b))
+jax.block_until_ready((scs, keys))
+t = time.perf_counter(); lowered = fn.lower(keys, scs); t_lower = time.perf_counter() - t
+t = time.perf_counter(); compiled = lowered.compile(); t_compile = time.perf_counter() - t
+m = compiled.memory_analysis()
+mem = {k: int(getattr(m, k + "_size_in_bytes")) for k in ("argument", "output", "temp", "generated_code")}
+runs = []
+for r in range(2):
+    t = time.perf_counter(); jax.block_until_ready(compiled(scenario_keys(r, np.arange(b)), scs))
+    runs.append(time.perf_counter() - t)
+print("RESULT " + json.dumps({"platform": jax.devices()[0].platform, "lower_s": t_lower, "compile_s": t_compile,
+                              "memory_analysis": mem, "run_s": runs}))
+"""
+
+VARIANTS = {
+    "default": {},
+    "autotune0": {"XLA_FLAGS": "--xla_gpu_autotune_level=0"},
+    "timers": {"TF_CPP_MIN_LOG_LEVEL": "0",
+               "TF_CPP_VMODULE": "hlo_pass_pipeline=1,gpu_compiler=1,nvptx_compiler=1,cpu_compiler=1"},
+}
+
+# XLA's ScopedLoggingTimer: "<label> time: 1.23 s (1.23 s) (cumulative: ..., #called: n)".
+_TIMER = re.compile(r"\] (.+?) time: ([\d.]+) (us|ms|s|min)\b")
+_UNIT = {"us": 1e-6, "ms": 1e-3, "s": 1.0, "min": 60.0}
+
+
+def timer_totals(log: str, top: int = 25) -> list[tuple[str, float, int]]:
+    """(label, total seconds, times called) of every XLA scoped timer in ``log``, largest first."""
+    tot, n = defaultdict(float), defaultdict(int)
+    for label, x, unit in _TIMER.findall(log):
+        tot[label] += float(x) * _UNIT[unit]
+        n[label] += 1
+    return sorted(((k, round(v, 3), n[k]) for k, v in tot.items()), key=lambda r: -r[1])[:top]
+
+
+def run_variant(name, batch, generations, population, timeout_s):
+    env = {**os.environ, **VARIANTS[name], "PYTHONPATH": os.pathsep.join(
+        [p for p in (os.environ.get("PYTHONPATH"), str(ROOT)) if p])}
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    t = time.perf_counter()
+    try:
+        r = subprocess.run([sys.executable, "-c", CHILD, str(batch), str(generations), str(population)],
+                           capture_output=True, text=True, cwd=ROOT, env=env, timeout=timeout_s)
+    except subprocess.TimeoutExpired as e:
+        return {"error": f"timed out after {timeout_s} s", "stderr_tail": str(e.stderr or "")[-300:]}
+    rec = {"process_wall_s": time.perf_counter() - t}
+    line = [ln for ln in r.stdout.splitlines() if ln.startswith("RESULT ")]
+    if not line:
+        return {**rec, "error": f"exit {r.returncode}", "stderr_tail": r.stderr[-600:]}
+    rec.update(json.loads(line[-1][len("RESULT "):]))
+    if name == "timers":
+        rec["timers"] = timer_totals(r.stderr)
+    return rec
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default="runs/gpu_compile")
+    ap.add_argument("--batch", type=int, default=1024)
+    ap.add_argument("--generations", type=int, default=2000)
+    ap.add_argument("--variants", default="default,autotune0,timers")
+    ap.add_argument("--populations", default="120", help="comma-separated population sizes")
+    ap.add_argument("--timeout-s", type=float, default=150)
+    args = ap.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for name in args.variants.split(","):
+        if name not in VARIANTS:
+            ap.error(f"--variants: {name!r} is not one of {', '.join(VARIANTS)}")
+    for pop in (int(p) for p in args.populations.split(",")):
+        for name in args.variants.split(","):
+            rec = {"section": "compile", "variant": name, "batch": args.batch, "generations": args.generations,
+                   "population": pop, **run_variant(name, args.batch, args.generations, pop, args.timeout_s)}
+            line = json.dumps(rec)
+            print(line, flush=True)
+            with open(out / "gpu_compile.jsonl", "a") as f:
+                f.write(line + "\n")
+
+
+if __name__ == "__main__":
+    main()
