@@ -133,14 +133,19 @@ def profile(batch: int, generations: int, top: int = 25, out_dir: str | None = N
     fn = batch_solver(P.Spec(num_contacts=3), Settings(population=120, generations=generations, refine=False))
     scs = scenarios(batch)
     keys = scenario_keys(0, np.arange(batch))
+    # Compiled once, ahead of time: the runs, the HLO and the trace all use this one program.
     t = time.perf_counter()
-    jax.block_until_ready(fn(keys, scs))
-    first = time.perf_counter() - t
-    print(json.dumps({"batch": batch, "generations": generations, "first_call_s": first}), flush=True)
+    compiled = fn.lower(keys, scs).compile()
+    t_compile = time.perf_counter() - t
     t = time.perf_counter()
-    jax.block_until_ready(fn(scenario_keys(1, np.arange(batch)), scs))
+    jax.block_until_ready(compiled(keys, scs))
+    first = t_compile + time.perf_counter() - t
+    print(json.dumps({"batch": batch, "generations": generations, "first_call_s": first, "compile_s": t_compile}),
+          flush=True)
+    t = time.perf_counter()
+    jax.block_until_ready(compiled(scenario_keys(1, np.arange(batch)), scs))
     wall = time.perf_counter() - t
-    hlo = fn.lower(keys, scs).compile().as_text()
+    hlo = compiled.as_text()
     if hlo_path:
         with open(hlo_path, "w") as f:
             f.write(hlo)
@@ -153,7 +158,7 @@ def profile(batch: int, generations: int, top: int = 25, out_dir: str | None = N
     src = hlo_sources(hlo)
     d = out_dir or tempfile.mkdtemp(prefix="jaxgrasp_prof_")
     with jax.profiler.trace(d):
-        jax.block_until_ready(fn(scenario_keys(2, np.arange(batch)), scs))
+        jax.block_until_ready(compiled(scenario_keys(2, np.arange(batch)), scs))
     xp = glob.glob(f"{d}/**/*.xplane.pb", recursive=True)[0]
     times, where = op_times(xp)
     if out_dir is None:
