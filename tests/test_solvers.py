@@ -333,3 +333,32 @@ def test_profile_tool_names_the_source_lines_of_compiled_ops():
     hlo = jax.jit(nsga2.crowding_distance).lower(F, rank, CV).compile().as_text()
     sources = {src for _, src in hlo_sources(hlo).values()}
     assert any(s.startswith("jaxgrasp/nsga2.py:") and "crowding_distance" in s for s in sources), sorted(sources)[:10]
+
+
+def test_compile_tool_sums_xla_scoped_timers_by_label():
+    from benchmarks.gpu_compile import timer_totals
+
+    log = "\n".join([
+        "I1215 17:06:15.07 1 hlo_pass_pipeline.cc:176] HLO pass: dce time: 7 us (7 us) (cumulative: 7 us, #called: 1)",
+        "I1215 17:06:15.08 1 hlo_pass_pipeline.cc:176] HLO pass: dce time: 1.5 ms (1.5 ms) (cumulative: 1.5 ms)",
+        "I1215 17:06:16.00 1 gpu_compiler.cc:1] GpuCompiler::RunBackend time: 2.25 s (2.25 s) (cumulative: 2.25 s)",
+        "I1215 17:06:17.00 1 autotuner.cc:1] Autotuning time: 1.5 min (1.5 min)",
+        "an unrelated line",
+    ])
+    assert timer_totals(log) == [("Autotuning", 90.0, 1), ("GpuCompiler::RunBackend", 2.25, 1),
+                                 ("HLO pass: dce", 0.002, 2)]
+
+
+def test_benchmark_scenarios_are_the_per_scenario_draws():
+    """The vmapped builder gives, field by field, what one make_scenario per scenario gave."""
+    from benchmarks.nsga2_throughput import WRENCH, scenarios
+
+    rng = np.random.default_rng(3)
+    loop = []
+    for _ in range(3):
+        lon = np.deg2rad([0, 120, 240]) + rng.uniform(-0.2, 0.2, 3)
+        loop.append(P.make_scenario(radius=0.062, mass=0.112, friction=rng.uniform(0.45, 0.7), grasp_limit=7.5,
+                                    manipulation_limit=3.5, wrench=WRENCH, lat=rng.uniform(-0.1, 0.1, 3), lon=lon))
+    want = jax.tree.map(lambda *a: jnp.stack(a), *loop)
+    for a, b in zip(jax.tree.leaves(want), jax.tree.leaves(scenarios(3, seed=3))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
