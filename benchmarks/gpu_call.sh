@@ -4,9 +4,10 @@
 # NSGA-II at 1,024 and 4,096, MJX at 4,096 and 16,384 and the 1,008-row GPU sweep; these parts
 # measure the rest. Run from the repository root, with wheels for the packages the machine lacks in
 # .whl/ (see docs/performance.md):
-#   bash benchmarks/gpu_call.sh OUTDIR a   # compile time by XLA pass, with and without autotuning; NSGA-II 16,384; JADE
+#   bash benchmarks/gpu_call.sh OUTDIR a   # compile time by XLA pass, with and without autotuning; NSGA-II 16,384;
+#                                          # profile at 4,096; JADE
 #   bash benchmarks/gpu_call.sh OUTDIR b   # NSGA-II 65,536; the largest batch that fits
-#   bash benchmarks/gpu_call.sh OUTDIR c   # profile at 4,096; NSGA-II 1 and EvoX; MJX 65,536; CPU-device sweeps 1 vs 8
+#   bash benchmarks/gpu_call.sh OUTDIR c   # NSGA-II 1 and EvoX; MJX 65,536; CPU-device sweeps 1 vs 8
 set -u
 OUT=${1:?output directory}
 PART=${2:-a}
@@ -30,17 +31,19 @@ compile_split() {
     --variants timers,autotune0 --timeout-s 125
 }
 jade() { timeout 110 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 110 --only jade --jade-batches 1,1024,8192; }
+profile4096() {  # where a generation's time goes at the roofline's batch (the eighth session's try ran out of time)
+  timeout 130 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 20 > "$OUT/prof4096.jsonl"
+  head -c 3000 "$OUT/prof4096.jsonl"
+}
 case "$PART" in
   a) compile_split
-     timeout 250 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 600 --only nsga2 --nsga2-batches 16384
+     timeout 200 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 600 --only nsga2 --nsga2-batches 16384
+     profile4096
      jade ;;
   b) timeout 420 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 900 --only nsga2 --nsga2-batches 65536
      timeout 150 python3 -m benchmarks.gpu_suite --out "$OUT" --only fit --fit-batches "${FIT:-262144}" \
        ${FIT_AUTOTUNE0:+--fit-autotune0} ;;
-  c) # Where a generation's time goes at the roofline's batch (the eighth session's try ran out of time).
-     timeout 150 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 20 > "$OUT/prof4096.jsonl"
-     head -c 3000 "$OUT/prof4096.jsonl"
-     timeout 200 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 200 --only nsga2,evox --nsga2-batches 1 --evox-runs 1
+  c) timeout 200 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 200 --only nsga2,evox --nsga2-batches 1 --evox-runs 1
      timeout 120 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 170 --only mjx --mjx-batches 65536
      sweep 1
      sweep 8

@@ -105,9 +105,9 @@ def nsga2_section(out, batches, generations, deadline):
             F = np.asarray(res.front_objectives[0])[np.asarray(res.front_mask[0])]
             emit(out, {"section": "nsga2_quality", "min_psi": float(F[:, 0].min()), "front_points": len(F),
                        "hv_ref_200": hypervolume(F, np.array([200.0, 0.0]))})
-        # Past 16,384 the first run is the measurement: compilation was timed apart, and one more
-        # run at 65,536 would take minutes of the lease.
-        reps = 3 if b <= 4096 else 1 if b <= 16384 else 0
+        # Past 4,096 the first run is the measurement: compilation was timed apart, and more runs
+        # at 16,384 and 65,536 would take minutes of the lease.
+        reps = 3 if b <= 4096 else 0
         ts = []
         for r in range(reps):
             k = scenario_keys(r + 1, np.arange(b))
