@@ -4,7 +4,7 @@
 # NSGA-II at 1,024 and 4,096, MJX at 4,096 and 16,384 and the 1,008-row GPU sweep; these parts
 # measure the rest. Run from the repository root, with wheels for the packages the machine lacks in
 # .whl/ (see docs/performance.md):
-#   bash benchmarks/gpu_call.sh OUTDIR a   # NSGA-II 16,384; the largest batch (50 generations); profile at
+#   bash benchmarks/gpu_call.sh OUTDIR a   # the largest batch (50 generations); NSGA-II 16,384; profile at
 #                                          # 4,096; compile time by XLA pass (about 590 s)
 #   bash benchmarks/gpu_call.sh OUTDIR b   # NSGA-II 65,536; compile with and without autotuning
 #   bash benchmarks/gpu_call.sh OUTDIR c   # JADE; NSGA-II 1 and EvoX; MJX 65,536; CPU-device sweeps 1 vs 8
@@ -36,8 +36,8 @@ profile4096() {  # where a generation's time goes at the roofline's batch (the e
   head -c 3000 "$OUT/prof4096.jsonl"
 }
 case "$PART" in
-  a) timeout 190 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 600 --only nsga2 --nsga2-batches 16384
-     timeout 150 python3 -m benchmarks.gpu_suite --out "$OUT" --only fit --fit-batches "${FIT:-262144}" --fit-generations 50
+  a) timeout 150 python3 -m benchmarks.gpu_suite --out "$OUT" --only fit --fit-batches "${FIT:-262144}" --fit-generations 50
+     timeout 190 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 600 --only nsga2 --nsga2-batches 16384
      profile4096
      timeout 110 python3 -m benchmarks.gpu_compile --out "$OUT" --batch 1024 --generations 100 --variants timers \
        --timeout-s 105 ;;
