@@ -153,6 +153,10 @@ def fit_section(out, batches, generations, compiler_options):
         except Exception as e:  # noqa: BLE001 - out of memory is the answer, not a failure
             rec.update(fits=False, error=repr(e)[:400])
         rec["peak_bytes"], rec["bytes_limit"] = peak_bytes()
+        if rec["peak_bytes"] is None:  # CPU: the process's peak resident memory (Linux reports KiB)
+            import resource
+
+            rec["max_rss_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
         emit(out, rec)
 
 
