@@ -4,7 +4,7 @@
         [--variants default,autotune0,timers] [--populations 120] [--timeout-s 150]
 
 Each variant compiles the batch solver of ``jaxgrasp sweep`` (seed-1 picking stage) ahead of
-time in its own process, with an empty compilation cache, and reports:
+time in its own process, with no persistent compilation cache, and reports:
 
 - the seconds spent tracing and lowering to StableHLO, and in XLA's compiler;
 - XLA's buffer sizes (``memory_analysis``: arguments, outputs, temporaries, code), which give the
