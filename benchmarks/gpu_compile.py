@@ -35,6 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CHILD = r"""
 import json, sys, time
 import jax, numpy as np
+from benchmarks.gpu_suite import memory
 from benchmarks.nsga2_throughput import scenarios
 from jaxgrasp import problem as P
 from jaxgrasp.solve import Settings, batch_solver, scenario_keys
@@ -44,14 +45,12 @@ scs = scenarios(b); keys = scenario_keys(0, np.arange(b))
 jax.block_until_ready((scs, keys))
 t = time.perf_counter(); lowered = fn.lower(keys, scs); t_lower = time.perf_counter() - t
 t = time.perf_counter(); compiled = lowered.compile(); t_compile = time.perf_counter() - t
-m = compiled.memory_analysis()
-mem = {k: int(getattr(m, k + "_size_in_bytes")) for k in ("argument", "output", "temp", "generated_code")}
 runs = []
 for r in range(2):
     t = time.perf_counter(); jax.block_until_ready(compiled(scenario_keys(r, np.arange(b)), scs))
     runs.append(time.perf_counter() - t)
 print("RESULT " + json.dumps({"platform": jax.devices()[0].platform, "lower_s": t_lower, "compile_s": t_compile,
-                              "memory_analysis": mem, "run_s": runs}))
+                              "memory_analysis": memory(compiled), "run_s": runs}))
 """
 
 VARIANTS = {
