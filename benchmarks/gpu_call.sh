@@ -6,7 +6,7 @@
 # .whl/ (see docs/performance.md):
 #   bash benchmarks/gpu_call.sh OUTDIR a   # the largest batch (50 generations); NSGA-II 16,384; profile at
 #                                          # 4,096; compile time by XLA pass (about 590 s)
-#   bash benchmarks/gpu_call.sh OUTDIR b   # NSGA-II 65,536; compile with and without autotuning
+#   bash benchmarks/gpu_call.sh OUTDIR b   # NSGA-II 65,536; compile without autotuning, without Triton GEMMs
 #   bash benchmarks/gpu_call.sh OUTDIR c   # JADE; NSGA-II 1 and EvoX; MJX 65,536; CPU-device sweeps 1 vs 8
 set -u
 OUT=${1:?output directory}
@@ -26,9 +26,11 @@ sweep() {  # sweep DEVICES: the main job's 63 rows on the host's CPUs as DEVICES
 }
 compile_split() {
   # The first call at batch 1,024 took 67.6 s in the eighth session (12.1 s in an earlier run), nearly
-  # all of it compilation: XLA's pass timers, and a compile without autotuning, say where it goes.
-  timeout 260 python3 -m benchmarks.gpu_compile --out "$OUT" --batch 1024 --generations 2000 \
-    --variants timers,autotune0 --timeout-s 125
+  # all of it compilation: compiles without autotuning and without Triton GEMM fusions say whether
+  # they cost it (part a logs XLA's pass timers). 100 generations: the compile does not depend on them.
+  # A variant that still takes 50 s (the default took 67 s) is not the cause.
+  timeout 110 python3 -m benchmarks.gpu_compile --out "$OUT" --batch 1024 --generations 100 \
+    --variants autotune0,no_triton_gemm --timeout-s 52
 }
 jade() { timeout 110 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 110 --only jade --jade-batches 1,1024,8192; }
 profile4096() {  # where a generation's time goes at the roofline's batch (the eighth session's try ran out of time)
@@ -41,7 +43,7 @@ case "$PART" in
      profile4096
      timeout 110 python3 -m benchmarks.gpu_compile --out "$OUT" --batch 1024 --generations 100 --variants timers \
        --timeout-s 105 ;;
-  b) timeout 420 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 900 --only nsga2 --nsga2-batches 65536
+  b) timeout 470 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 900 --only nsga2 --nsga2-batches 65536
      compile_split ;;
   c) jade
      timeout 200 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 200 --only nsga2,evox --nsga2-batches 1 --evox-runs 1

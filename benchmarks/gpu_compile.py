@@ -13,7 +13,9 @@ time in its own process, with no persistent compilation cache, and reports:
   slower.
 
 Variants: ``default`` (XLA's flags as they are), ``autotune0`` (``--xla_gpu_autotune_level=0``: no
-autotuning of GEMMs, convolutions or fusions) and ``timers`` (the default again, with XLA's scoped
+autotuning of GEMMs, convolutions or fusions), ``no_triton_gemm``
+(``--xla_gpu_enable_triton_gemm=false``: dots go to cuBLAS or plain fusions, not to Triton GEMM
+fusions, whose tilings XLA autotunes per shape) and ``timers`` (the default again, with XLA's scoped
 timers logged: the seconds of every HLO pass and compiler stage, summed by name, top ones kept).
 One JSON line per variant and population to stdout and DIR/gpu_compile.jsonl.
 """
@@ -56,6 +58,7 @@ print("RESULT " + json.dumps({"platform": jax.devices()[0].platform, "lower_s": 
 VARIANTS = {
     "default": {},
     "autotune0": {"XLA_FLAGS": "--xla_gpu_autotune_level=0"},
+    "no_triton_gemm": {"XLA_FLAGS": "--xla_gpu_enable_triton_gemm=false"},
     "timers": {"TF_CPP_MIN_LOG_LEVEL": "0",
                "TF_CPP_VMODULE": "hlo_pass_pipeline=1,gpu_compiler=1,nvptx_compiler=1,cpu_compiler=1"},
 }
