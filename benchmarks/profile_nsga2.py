@@ -102,19 +102,23 @@ def hlo_sources(hlo_text: str) -> dict:
     return out
 
 
-def op_times(xplane: str) -> tuple[dict, str]:
-    """Summed duration (s) per op name from the device plane (or, on CPU, XLA's host thunks)."""
+def op_times(xplane: str, counts: dict | None = None) -> tuple[dict, str]:
+    """Summed duration (s) per op name from the device plane (or, on CPU, XLA's host thunks).
+
+    ``counts``, if given, receives the number of executions of each op (kernel launches on GPU)."""
     from jax.profiler import ProfileData
 
     pd = ProfileData.from_file(xplane)
     gpu = [p for p in pd.planes if p.name.startswith("/device:GPU")]
     times = defaultdict(float)
+    counts = {} if counts is None else counts
     if gpu:
         for line in gpu[0].lines:
             if line.name != "XLA Ops":
                 continue
             for ev in line.events:
                 times[ev.name] += ev.duration_ns * 1e-9
+                counts[ev.name] = counts.get(ev.name, 0) + 1
         return times, "gpu XLA Ops"
     skip = ("$", "ThunkExecutor", "PjRt", "Execute", "jit_", "while.", "conditional.", "call.")
     for p in pd.planes:
@@ -126,6 +130,7 @@ def op_times(xplane: str) -> tuple[dict, str]:
             for ev in line.events:
                 if not ev.name.startswith(skip):
                     times[ev.name] += ev.duration_ns * 1e-9
+                    counts[ev.name] = counts.get(ev.name, 0) + 1
     return times, "cpu thunks"
 
 
@@ -160,12 +165,16 @@ def profile(batch: int, generations: int, top: int = 25, out_dir: str | None = N
     with jax.profiler.trace(d):
         jax.block_until_ready(compiled(scenario_keys(2, np.arange(batch)), scs))
     xp = glob.glob(f"{d}/**/*.xplane.pb", recursive=True)[0]
-    times, where = op_times(xp)
+    counts = {}
+    times, where = op_times(xp, counts)
     if out_dir is None:
         shutil.rmtree(d, ignore_errors=True)
     total = sum(times.values())
+    # op_time_s well below wall_s: the device idles between ops (launches, while-loop predicates
+    # read back by the host); many launches a generation with short ops say the same.
     print(json.dumps({"batch": batch, "generations": generations, "wall_s": wall, "op_time_s": total,
-                      "source": where, "ms_per_generation": 1e3 * wall / generations}), flush=True)
+                      "source": where, "ms_per_generation": 1e3 * wall / generations,
+                      "ops_per_generation": sum(counts.values()) / generations}), flush=True)
     by_line, by_kind = defaultdict(float), defaultdict(float)
     for name, s in times.items():
         op, line = src.get(name, ("?", "?"))
@@ -175,6 +184,7 @@ def profile(batch: int, generations: int, top: int = 25, out_dir: str | None = N
         for name, s in sorted(table.items(), key=lambda x: -x[1])[:top]:
             rec = {"table": label, "name": name, "s": s, "share": s / total}
             if label == "op":
+                rec["calls"] = counts.get(name, 0)
                 rec["op_name"], rec["source"] = src.get(name, ("?", "?"))
                 rec["op_name"] = rec["op_name"][-160:]
             print(json.dumps(rec), flush=True)
