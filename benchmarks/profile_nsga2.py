@@ -102,6 +102,24 @@ def hlo_sources(hlo_text: str) -> dict:
     return out
 
 
+def _gpu_op_events(plane) -> tuple[list, str]:
+    """(op name, seconds) of every op executed on a GPU plane, and which lines they came from.
+
+    Where the plane has an ``XLA Ops`` line (derived per op), its events; otherwise (jax 0.11's
+    raw traces) the kernels on the stream lines, each named by its ``hlo_op`` stat (the HLO
+    instruction that launched it), or by the kernel's own name where that stat is missing."""
+    lines = {ln.name: ln for ln in plane.lines}
+    if "XLA Ops" in lines and any(True for _ in lines["XLA Ops"].events):
+        return [(ev.name, ev.duration_ns * 1e-9) for ev in lines["XLA Ops"].events], "gpu XLA Ops"
+    streams = [ln for name, ln in lines.items() if name.startswith("Stream")] or list(lines.values())
+    out = []
+    for ln in streams:
+        for ev in ln.events:
+            stats = dict(st for st in ev.stats if isinstance(st, tuple) and len(st) == 2)
+            out.append((str(stats.get("hlo_op") or ev.name), ev.duration_ns * 1e-9))
+    return out, "gpu kernels on lines " + ",".join(ln.name for ln in streams)
+
+
 def op_times(xplane: str, counts: dict | None = None) -> tuple[dict, str]:
     """Summed duration (s) per op name from the device plane (or, on CPU, XLA's host thunks).
 
@@ -113,13 +131,11 @@ def op_times(xplane: str, counts: dict | None = None) -> tuple[dict, str]:
     times = defaultdict(float)
     counts = {} if counts is None else counts
     if gpu:
-        for line in gpu[0].lines:
-            if line.name != "XLA Ops":
-                continue
-            for ev in line.events:
-                times[ev.name] += ev.duration_ns * 1e-9
-                counts[ev.name] = counts.get(ev.name, 0) + 1
-        return times, "gpu XLA Ops"
+        events, where = _gpu_op_events(gpu[0])
+        for name, sec in events:
+            times[name] += sec
+            counts[name] = counts.get(name, 0) + 1
+        return times, where
     skip = ("$", "ThunkExecutor", "PjRt", "Execute", "jit_", "while.", "conditional.", "call.")
     for p in pd.planes:
         if p.name != "/host:CPU":
@@ -161,6 +177,8 @@ def profile(batch: int, generations: int, top: int = 25, out_dir: str | None = N
     print(json.dumps({"custom_calls": dict(calls), "dots": len(re.findall(r"\bdot\(", hlo)),
                       "fusions": len(re.findall(r"\bfusion\(", hlo))}), flush=True)
     src = hlo_sources(hlo)
+    # Kernels without an hlo_op stat carry the instruction's name with '.' and '-' as '_'.
+    src.update({re.sub(r"[.\-]", "_", k): v for k, v in list(src.items())})
     d = out_dir or tempfile.mkdtemp(prefix="jaxgrasp_prof_")
     with jax.profiler.trace(d):
         jax.block_until_ready(compiled(scenario_keys(2, np.arange(batch)), scs))

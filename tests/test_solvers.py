@@ -335,6 +335,37 @@ def test_profile_tool_names_the_source_lines_of_compiled_ops():
     assert any(s.startswith("jaxgrasp/nsga2.py:") and "crowding_distance" in s for s in sources), sorted(sources)[:10]
 
 
+def test_solver_compile_options_per_backend():
+    from jaxgrasp.numerics import solver_compiler_options
+
+    # this XLA knows both options (a misspelt one would be rejected and dropped)
+    assert solver_compiler_options(True, backend="cpu") == {"xla_cpu_experimental_ynn_fusion_type": ""}
+    assert solver_compiler_options(False, backend="cpu") == {}
+    for layout in (True, False):  # no autotuning on GPU for every solver
+        assert solver_compiler_options(layout, backend="gpu") == {"xla_gpu_autotune_level": 0}
+    assert solver_compiler_options(backend="tpu") == {}
+
+
+def test_profile_tool_reads_gpu_kernels_by_their_hlo_op():
+    from types import SimpleNamespace as NS
+
+    from benchmarks.profile_nsga2 import _gpu_op_events
+
+    ev = lambda name, ns, **st: NS(name=name, duration_ns=ns, stats=list(st.items()))  # noqa: E731
+    # jax 0.11's raw GPU trace: kernels on stream lines, each with the HLO op that launched it
+    plane = NS(lines=[NS(name="Stream #13(Compute)", events=[
+        ev("loop_add_fusion_3", 2000, hlo_op="add_fusion.3", hlo_module="jit_f"),
+        ev("input_reduce_fusion", 500, hlo_op="reduce.1"), ev("sort_kernel", 1000)]),
+        NS(name="XLA Modules", events=[ev("jit_f(1)", 99999)])])
+    events, where = _gpu_op_events(plane)
+    assert [n for n, _ in events] == ["add_fusion.3", "reduce.1", "sort_kernel"]
+    assert [t for _, t in events] == pytest.approx([2e-6, 5e-7, 1e-6])
+    assert "Stream #13" in where
+    plane.lines.append(NS(name="XLA Ops", events=[ev("fusion.1", 3000)]))  # a derived per-op line wins
+    (name, t), = _gpu_op_events(plane)[0]
+    assert name == "fusion.1" and t == pytest.approx(3e-6)
+
+
 def test_compile_tool_sums_xla_scoped_timers_by_label():
     from benchmarks.gpu_compile import timer_totals
 
