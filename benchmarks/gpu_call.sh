@@ -9,7 +9,8 @@
 #   bash benchmarks/gpu_call.sh OUTDIR b   # NSGA-II 65,536; compile without autotuning, without Triton GEMMs
 #   bash benchmarks/gpu_call.sh OUTDIR c   # JADE; NSGA-II 1 and EvoX; MJX 65,536; CPU-device sweeps 1 vs 8
 #   bash benchmarks/gpu_call.sh OUTDIR d   # after GPU autotuning went off (tenth session): profile at 4,096,
-#                                          # the largest batch (50 generations), NSGA-II 16,384 (about 300 s)
+#                                          # the largest batch (50 generations), NSGA-II 16,384, then JADE
+#                                          # as far as the call lasts (about 300 s before JADE)
 set -u
 OUT=${1:?output directory}
 PART=${2:-a}
@@ -56,6 +57,7 @@ case "$PART" in
   d) timeout 80 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 25 > "$OUT/prof4096.jsonl"
      head -c 4000 "$OUT/prof4096.jsonl"
      timeout 100 python3 -m benchmarks.gpu_suite --out "$OUT" --only fit --fit-batches "${FIT:-262144}" --fit-generations 50
-     timeout 120 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 900 --only nsga2 --nsga2-batches 16384 ;;
+     timeout 120 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 900 --only nsga2 --nsga2-batches 16384
+     timeout 100 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 90 --only jade --jade-batches 1,1024,8192 ;;
   *) echo "part must be a, b, c or d" >&2; exit 2 ;;
 esac
