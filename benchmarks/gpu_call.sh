@@ -11,6 +11,7 @@
 #   bash benchmarks/gpu_call.sh OUTDIR d   # after GPU autotuning went off (tenth session): profile at 4,096,
 #                                          # the largest batch (50 generations), NSGA-II 16,384, then JADE
 #                                          # as far as the call lasts (about 300 s before JADE)
+#   bash benchmarks/gpu_call.sh OUTDIR e   # part d's first two steps alone, 20 generations (about 140 s)
 set -u
 OUT=${1:?output directory}
 PART=${2:-a}
@@ -59,5 +60,8 @@ case "$PART" in
      timeout 100 python3 -m benchmarks.gpu_suite --out "$OUT" --only fit --fit-batches "${FIT:-262144}" --fit-generations 50
      timeout 120 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 900 --only nsga2 --nsga2-batches 16384
      timeout 100 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 90 --only jade --jade-batches 1,1024,8192 ;;
-  *) echo "part must be a, b, c or d" >&2; exit 2 ;;
+  e) timeout 60 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 25 > "$OUT/prof4096.jsonl"
+     head -c 4000 "$OUT/prof4096.jsonl"
+     timeout 75 python3 -m benchmarks.gpu_suite --out "$OUT" --only fit --fit-batches "${FIT:-262144}" --fit-generations 20 ;;
+  *) echo "part must be a, b, c, d or e" >&2; exit 2 ;;
 esac
