@@ -1,6 +1,7 @@
 """Where one NSGA-II generation's time goes: a JAX profiler trace, summed by XLA op and source line.
 
     python -m benchmarks.profile_nsga2 --batch 4096 --generations 100 [--out DIR] [--hlo FILE] [--top 25]
+        [--no-command-buffers]
 
 Compiles the batch solver used by ``jaxgrasp sweep`` (seed-1 picking stage, population
 120), runs it once to warm up, traces one more call, and sums the device time of every
@@ -15,6 +16,7 @@ from __future__ import annotations
 import argparse
 import glob
 import json
+import os
 import re
 import shutil
 import tempfile
@@ -107,7 +109,9 @@ def _gpu_op_events(plane) -> tuple[list, str]:
 
     Where the plane has an ``XLA Ops`` line (derived per op), its events; otherwise (jax 0.11's
     raw traces) the kernels on the stream lines, each named by its ``hlo_op`` stat (the HLO
-    instruction that launched it), or by the kernel's own name where that stat is missing."""
+    instruction that launched it). A kernel replayed from one of XLA's command buffers (a CUDA
+    graph of several fusions) has the command buffer as its ``hlo_op``; it, and a kernel without
+    that stat, is named by its own kernel name, which is its fusion's name with '.' as '_'."""
     lines = {ln.name: ln for ln in plane.lines}
     if "XLA Ops" in lines and any(True for _ in lines["XLA Ops"].events):
         return [(ev.name, ev.duration_ns * 1e-9) for ev in lines["XLA Ops"].events], "gpu XLA Ops"
@@ -115,8 +119,9 @@ def _gpu_op_events(plane) -> tuple[list, str]:
     out = []
     for ln in streams:
         for ev in ln.events:
-            stats = dict(st for st in ev.stats if isinstance(st, tuple) and len(st) == 2)
-            out.append((str(stats.get("hlo_op") or ev.name), ev.duration_ns * 1e-9))
+            stats = {st[0]: st[1] for st in ev.stats}
+            op = str(stats.get("hlo_op") or "")
+            out.append((ev.name if not op or op.startswith("command_buffer") else op, ev.duration_ns * 1e-9))
     return out, "gpu kernels on lines " + ",".join(ln.name for ln in streams)
 
 
@@ -215,7 +220,12 @@ def main():
     ap.add_argument("--top", type=int, default=25)
     ap.add_argument("--out", help="keep the trace in this folder")
     ap.add_argument("--hlo", help="write the compiled HLO text to this file")
+    ap.add_argument("--no-command-buffers", action="store_true",
+                    help="GPU: launch every kernel on its own rather than from XLA's command buffers (CUDA "
+                         "graphs), so that the trace times each fusion apart (the replay is a little slower)")
     a = ap.parse_args()
+    if a.no_command_buffers:  # read when the backend starts, which is after this
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_gpu_enable_command_buffer=").strip()
     profile(a.batch, a.generations, a.top, a.out, a.hlo)
 
 

@@ -355,11 +355,12 @@ def test_profile_tool_reads_gpu_kernels_by_their_hlo_op():
     # jax 0.11's raw GPU trace: kernels on stream lines, each with the HLO op that launched it
     plane = NS(lines=[NS(name="Stream #13(Compute)", events=[
         ev("loop_add_fusion_3", 2000, hlo_op="add_fusion.3", hlo_module="jit_f"),
-        ev("input_reduce_fusion", 500, hlo_op="reduce.1"), ev("sort_kernel", 1000)]),
+        ev("input_reduce_fusion", 500, hlo_op="reduce.1"), ev("sort_kernel", 1000),
+        ev("loop_select_fusion_2", 700, hlo_op="command_buffer_59")]),  # replayed from a CUDA graph
         NS(name="XLA Modules", events=[ev("jit_f(1)", 99999)])])
     events, where = _gpu_op_events(plane)
-    assert [n for n, _ in events] == ["add_fusion.3", "reduce.1", "sort_kernel"]
-    assert [t for _, t in events] == pytest.approx([2e-6, 5e-7, 1e-6])
+    assert [n for n, _ in events] == ["add_fusion.3", "reduce.1", "sort_kernel", "loop_select_fusion_2"]
+    assert [t for _, t in events] == pytest.approx([2e-6, 5e-7, 1e-6, 7e-7])
     assert "Stream #13" in where
     plane.lines.append(NS(name="XLA Ops", events=[ev("fusion.1", 3000)]))  # a derived per-op line wins
     (name, t), = _gpu_op_events(plane)[0]
