@@ -1,7 +1,7 @@
 """Where the NSGA-II batch solver's compile time goes, one fresh process per variant.
 
     python -m benchmarks.gpu_compile --out DIR [--batch 1024] [--generations 2000]
-        [--variants default,autotune0,timers] [--populations 120] [--timeout-s 150]
+        [--variants default,xla,autotune0,timers] [--populations 120] [--timeout-s 150]
 
 Each variant compiles the batch solver of ``jaxgrasp sweep`` (seed-1 picking stage) ahead of
 time in its own process, with no persistent compilation cache, and reports:
@@ -12,11 +12,14 @@ time in its own process, with no persistent compilation cache, and reports:
 - two runs of the compiled program, so that a variant that compiles faster is seen not to run
   slower.
 
-Variants: ``default`` (XLA's flags as they are), ``autotune0`` (``--xla_gpu_autotune_level=0``: no
-autotuning of GEMMs, convolutions or fusions), ``no_triton_gemm``
-(``--xla_gpu_enable_triton_gemm=false``: dots go to cuBLAS or plain fusions, not to Triton GEMM
-fusions, whose tilings XLA autotunes per shape) and ``timers`` (the default again, with XLA's scoped
-timers logged: the seconds of every HLO pass and compiler stage, summed by name, top ones kept).
+Variants: ``default`` (the solver as jaxgrasp compiles it, with
+``numerics.solver_compiler_options``: on a GPU, no autotuning), ``xla`` (the same function compiled
+with XLA's own defaults, autotuning on), ``autotune0`` (XLA's defaults with
+``--xla_gpu_autotune_level=0``: no autotuning of GEMMs, convolutions or fusions), ``no_triton_gemm``
+(XLA's defaults with ``--xla_gpu_enable_triton_gemm=false``: dots go to cuBLAS or plain fusions, not to
+Triton GEMM fusions, whose tilings XLA autotunes per shape) and ``timers`` (XLA's defaults again, with
+XLA's scoped timers logged: the seconds of every HLO pass and compiler stage, summed by name, top ones
+kept). Before commit ed2f9da jaxgrasp passed no GPU options, so ``default`` was ``xla``.
 One JSON line per variant and population to stdout and DIR/gpu_compile.jsonl.
 """
 
@@ -43,6 +46,8 @@ from jaxgrasp import problem as P
 from jaxgrasp.solve import Settings, batch_solver, scenario_keys
 b, g, pop = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
 fn = batch_solver(P.Spec(num_contacts=3), Settings(population=pop, generations=g, refine=False))
+if sys.argv[4] == "xla":  # the same function, without jaxgrasp's compile options
+    fn = jax.jit(fn.__wrapped__)
 scs = scenarios(b); keys = scenario_keys(0, np.arange(b))
 jax.block_until_ready((scs, keys))
 t = time.perf_counter(); lowered = fn.lower(keys, scs); t_lower = time.perf_counter() - t
@@ -55,12 +60,14 @@ print("RESULT " + json.dumps({"platform": jax.devices()[0].platform, "lower_s": 
                               "memory_analysis": memory(compiled), "run_s": runs}))
 """
 
+# name: (which options the jit gets: jaxgrasp's or XLA's defaults, environment of the process)
 VARIANTS = {
-    "default": {},
-    "autotune0": {"XLA_FLAGS": "--xla_gpu_autotune_level=0"},
-    "no_triton_gemm": {"XLA_FLAGS": "--xla_gpu_enable_triton_gemm=false"},
-    "timers": {"TF_CPP_MIN_LOG_LEVEL": "0",
-               "TF_CPP_VMODULE": "hlo_pass_pipeline=1,gpu_compiler=1,nvptx_compiler=1,cpu_compiler=1"},
+    "default": ("jaxgrasp", {}),
+    "xla": ("xla", {}),
+    "autotune0": ("xla", {"XLA_FLAGS": "--xla_gpu_autotune_level=0"}),
+    "no_triton_gemm": ("xla", {"XLA_FLAGS": "--xla_gpu_enable_triton_gemm=false"}),
+    "timers": ("xla", {"TF_CPP_MIN_LOG_LEVEL": "0",
+                       "TF_CPP_VMODULE": "hlo_pass_pipeline=1,gpu_compiler=1,nvptx_compiler=1,cpu_compiler=1"}),
 }
 
 # XLA's ScopedLoggingTimer: "<label> time: 1.23 s (1.23 s) (cumulative: ..., #called: n)".
@@ -78,12 +85,13 @@ def timer_totals(log: str, top: int = 25) -> list[tuple[str, float, int]]:
 
 
 def run_variant(name, batch, generations, population, timeout_s):
-    env = {**os.environ, **VARIANTS[name], "PYTHONPATH": os.pathsep.join(
+    options, extra_env = VARIANTS[name]
+    env = {**os.environ, **extra_env, "PYTHONPATH": os.pathsep.join(
         [p for p in (os.environ.get("PYTHONPATH"), str(ROOT)) if p])}
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     t = time.perf_counter()
     try:
-        r = subprocess.run([sys.executable, "-c", CHILD, str(batch), str(generations), str(population)],
+        r = subprocess.run([sys.executable, "-c", CHILD, str(batch), str(generations), str(population), options],
                            capture_output=True, text=True, cwd=ROOT, env=env, timeout=timeout_s)
     except subprocess.TimeoutExpired as e:
         return {"error": f"timed out after {timeout_s} s", "stderr_tail": str(e.stderr or "")[-300:]}
@@ -102,7 +110,7 @@ def main():
     ap.add_argument("--out", default="runs/gpu_compile")
     ap.add_argument("--batch", type=int, default=1024)
     ap.add_argument("--generations", type=int, default=2000)
-    ap.add_argument("--variants", default="default,autotune0,timers")
+    ap.add_argument("--variants", default="default,xla,autotune0,timers")
     ap.add_argument("--populations", default="120", help="comma-separated population sizes")
     ap.add_argument("--timeout-s", type=float, default=150)
     args = ap.parse_args()

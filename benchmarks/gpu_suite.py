@@ -125,7 +125,7 @@ def nsga2_section(out, batches, generations, deadline):
         emit(out, rec)
 
 
-def fit_section(out, batches, generations, compiler_options):
+def fit_section(out, batches, generations):
     """The largest batch that fits: compile (XLA's buffer sizes) and run a short solve at each size.
 
     Memory does not depend on the number of generations (one loop), so a short run shows whether
@@ -135,15 +135,18 @@ def fit_section(out, batches, generations, compiler_options):
 
     from benchmarks.nsga2_throughput import scenarios
     from jaxgrasp import problem as P
+    from jaxgrasp.numerics import solver_compiler_options
     from jaxgrasp.solve import Settings, batch_solver, scenario_keys
 
-    fn = batch_solver(P.Spec(num_contacts=3), Settings(population=120, generations=generations, refine=False))
+    spec = P.Spec(num_contacts=3)
+    fn = batch_solver(spec, Settings(population=120, generations=generations, refine=False))
     for b in batches:
-        rec = {"section": "fit", "batch": b, "generations": generations, "compiler_options": compiler_options}
+        rec = {"section": "fit", "batch": b, "generations": generations,
+               "compiler_options": solver_compiler_options(spec.search_layout)}  # the ones batch_solver uses
         try:
             scs, keys = scenarios(b), scenario_keys(0, np.arange(b))
             t = time.perf_counter()
-            compiled = fn.lower(keys, scs).compile(compiler_options or None)
+            compiled = fn.lower(keys, scs).compile()
             rec.update(compile_s=time.perf_counter() - t, memory_analysis=memory(compiled))
             t = time.perf_counter()
             res = jax.block_until_ready(compiled(keys, scs))
@@ -347,7 +350,6 @@ def main():
     ap.add_argument("--jade-batches", help="comma-separated batch sizes (default 1 … 8192)")
     ap.add_argument("--fit-batches", help="comma-separated batch sizes for the 'fit' section (default 262144)")
     ap.add_argument("--fit-generations", type=int, default=20)
-    ap.add_argument("--fit-autotune0", action="store_true", help="compile the 'fit' programs without autotuning")
     ap.add_argument("--evox-runs", type=int, default=3, help="seeds per EvoX mode (eager, torch.compile)")
     args = ap.parse_args()
     out = Path(args.out)
@@ -373,8 +375,7 @@ def main():
         except Exception as e:  # noqa: BLE001
             emit(out, {"section": "evox", "error": repr(e)[:500]})
     if "fit" in only:
-        fit_section(out, _batches(args.fit_batches, [8, 16] if args.small else [262144]), args.fit_generations,
-                    {"xla_gpu_autotune_level": 0} if args.fit_autotune0 else {})
+        fit_section(out, _batches(args.fit_batches, [8, 16] if args.small else [262144]), args.fit_generations)
     if "cache" in only and time.perf_counter() < deadline - 60:
         cache_section(out, 4 if args.small else 64, g)
 
