@@ -222,7 +222,8 @@ def main():
     ap.add_argument("--hlo", help="write the compiled HLO text to this file")
     ap.add_argument("--no-command-buffers", action="store_true",
                     help="GPU: launch every kernel on its own rather than from XLA's command buffers (CUDA "
-                         "graphs), so that the trace times each fusion apart (the replay is a little slower)")
+                         "graphs), so that the trace times each fusion apart (compare its ms_per_generation with a run "
+                         "without this flag before reading its times as the program's)")
     a = ap.parse_args()
     if a.no_command_buffers:  # read when the backend starts, which is after this
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_gpu_enable_command_buffer=").strip()
