@@ -111,7 +111,8 @@ def _gpu_op_events(plane) -> tuple[list, str]:
     raw traces) the kernels on the stream lines, each named by its ``hlo_op`` stat (the HLO
     instruction that launched it). A kernel replayed from one of XLA's command buffers (a CUDA
     graph of several fusions) has the command buffer as its ``hlo_op``; it, and a kernel without
-    that stat, is named by its own kernel name, which is its fusion's name with '.' as '_'."""
+    that stat, is named by the event's own name: the kernel's (its fusion's name with '.' as '_')
+    where the trace gives it. ``--no-command-buffers`` launches every fusion on its own."""
     lines = {ln.name: ln for ln in plane.lines}
     if "XLA Ops" in lines and any(True for _ in lines["XLA Ops"].events):
         return [(ev.name, ev.duration_ns * 1e-9) for ev in lines["XLA Ops"].events], "gpu XLA Ops"
