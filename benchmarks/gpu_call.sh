@@ -5,8 +5,8 @@
 # scenarios fit), where compilation goes (autotuning: now off), a profile at 4,096, MJX at 4,096
 # and 16,384, the 1,008-row GPU sweep. These parts measure the rest. Run from the repository root,
 # with wheels for the packages the machine lacks in .whl/ (see docs/performance.md):
-#   bash benchmarks/gpu_call.sh OUTDIR a   # profile at 4,096 with each kernel timed apart; NSGA-II 65,536
-#                                          # (about 420 s)
+#   bash benchmarks/gpu_call.sh OUTDIR a   # profile at 4,096 with each kernel timed apart; NSGA-II
+#                                          # 8,192 and 65,536 (about 460 s)
 #   bash benchmarks/gpu_call.sh OUTDIR b   # JADE over batch; NSGA-II 1 and EvoX; MJX 65,536 (about 430 s)
 #   bash benchmarks/gpu_call.sh OUTDIR c   # the main job's sweep on the host's CPUs, 1 vs 8 devices
 set -u
@@ -31,7 +31,8 @@ case "$PART" in
      timeout 60 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 25 \
        --no-command-buffers > "$OUT/prof4096.jsonl"
      head -c 4000 "$OUT/prof4096.jsonl"
-     timeout 380 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 900 --only nsga2 --nsga2-batches 65536 ;;
+     # 8,192 in the same call, so that the scaling to 65,536 is read on one card.
+     timeout 480 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 470 --only nsga2 --nsga2-batches 8192,65536 ;;
   b) timeout 110 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 110 --only jade --jade-batches 1,1024,8192
      timeout 200 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 200 --only nsga2,evox --nsga2-batches 1 --evox-runs 1
      timeout 120 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 170 --only mjx --mjx-batches 65536 ;;

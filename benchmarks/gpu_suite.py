@@ -80,7 +80,10 @@ def nsga2_section(out, batches, generations, deadline):
     fn = batch_solver(P.Spec(num_contacts=3), st)
     per_scen = None
     for b in batches:
-        if per_scen is not None and time.perf_counter() + 3.5 * b * per_scen + 30 > deadline:
+        # Past 4,096 the first run is the measurement: compilation was timed apart, and more runs
+        # at 16,384 and 65,536 would take minutes of the lease.
+        reps = 3 if b <= 4096 else 0
+        if per_scen is not None and time.perf_counter() + (1.2 + reps) * b * per_scen + 30 > deadline:
             emit(out, {"section": "nsga2", "batch": b, "skipped": "time budget"})
             continue
         scs = scenarios(b)
@@ -105,9 +108,6 @@ def nsga2_section(out, batches, generations, deadline):
             F = np.asarray(res.front_objectives[0])[np.asarray(res.front_mask[0])]
             emit(out, {"section": "nsga2_quality", "min_psi": float(F[:, 0].min()), "front_points": len(F),
                        "hv_ref_200": hypervolume(F, np.array([200.0, 0.0]))})
-        # Past 4,096 the first run is the measurement: compilation was timed apart, and more runs
-        # at 16,384 and 65,536 would take minutes of the lease.
-        reps = 3 if b <= 4096 else 0
         ts = []
         for r in range(reps):
             k = scenario_keys(r + 1, np.arange(b))
@@ -361,14 +361,18 @@ def main():
                "count": jax.device_count()})
     only = set(args.only.split(","))
     deadline = T0 + args.budget_s
+
+    def share(f):  # a section's deadline: its share of the budget, or all of it when it runs alone
+        return T0 + (f if len(only) > 1 else 1.0) * args.budget_s
+
     g = 50 if args.small else 2000
     if "nsga2" in only:
         nsga2_section(out, _batches(args.nsga2_batches, [1, 4] if args.small else [1, 64, 1024, 4096, 16384, 65536]), g,
-                      T0 + 0.45 * args.budget_s)
+                      share(0.45))
     if "mjx" in only:
-        mjx_section(out, _batches(args.mjx_batches, [4, 8] if args.small else [64, 1024, 4096, 16384]), T0 + 0.65 * args.budget_s)
+        mjx_section(out, _batches(args.mjx_batches, [4, 8] if args.small else [64, 1024, 4096, 16384]), share(0.65))
     if "jade" in only:
-        jade_section(out, _batches(args.jade_batches, [2, 4] if args.small else [1, 64, 1024, 8192]), 300, T0 + 0.72 * args.budget_s)
+        jade_section(out, _batches(args.jade_batches, [2, 4] if args.small else [1, 64, 1024, 8192]), 300, share(0.72))
     if "evox" in only:
         try:
             evox_section(out, 50 if args.small else 2000, 1 if args.small else args.evox_runs)
