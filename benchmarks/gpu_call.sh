@@ -6,7 +6,8 @@
 # and 16,384, the 1,008-row GPU sweep. These parts measure the rest. Run from the repository root,
 # with wheels for the packages the machine lacks in .whl/ (see docs/performance.md):
 #   bash benchmarks/gpu_call.sh OUTDIR a   # profile at 4,096 with each kernel timed apart; NSGA-II
-#                                          # 8,192 and 65,536 (about 460 s)
+#                                          # 8,192 (about 130 s)
+#   bash benchmarks/gpu_call.sh OUTDIR a2  # NSGA-II 65,536 (about 350 s)
 #   bash benchmarks/gpu_call.sh OUTDIR b   # JADE over batch; NSGA-II 1 and EvoX; MJX 65,536 (about 430 s)
 #   bash benchmarks/gpu_call.sh OUTDIR c   # the main job's sweep on the host's CPUs, 1 vs 8 devices
 set -u
@@ -31,13 +32,14 @@ case "$PART" in
      timeout 60 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 25 \
        --no-command-buffers > "$OUT/prof4096.jsonl"
      head -c 4000 "$OUT/prof4096.jsonl"
-     # 8,192 in the same call, so that the scaling to 65,536 is read on one card.
-     timeout 480 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 470 --only nsga2 --nsga2-batches 8192,65536 ;;
+     # 8,192 here and 65,536 in part a2, on the same warm machine, so that the scaling is read on one card.
+     timeout 100 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 100 --only nsga2 --nsga2-batches 8192 ;;
+  a2) timeout 400 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 400 --only nsga2 --nsga2-batches 65536 ;;
   b) timeout 110 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 110 --only jade --jade-batches 1,1024,8192
      timeout 200 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 200 --only nsga2,evox --nsga2-batches 1 --evox-runs 1
      timeout 120 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 170 --only mjx --mjx-batches 65536 ;;
   c) sweep 1
      sweep 8
      cmp /tmp/sw_cpu_1/forces.csv /tmp/sw_cpu_8/forces.csv && echo "cpu 1 vs 8 devices: forces.csv identical" ;;
-  *) echo "part must be a, b or c" >&2; exit 2 ;;
+  *) echo "part must be a, a2, b or c" >&2; exit 2 ;;
 esac
