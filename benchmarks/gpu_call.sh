@@ -30,7 +30,7 @@ case "$PART" in
   a) # The tenth session's profile put 83 % of a generation in one command buffer (a CUDA graph of 29
      # kernels), which the trace names as one op: without command buffers each fusion is timed apart.
      timeout 60 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 25 \
-       --no-command-buffers > "$OUT/prof4096.jsonl"
+       --no-command-buffers --hlo "$OUT/prof4096.hlo.txt" > "$OUT/prof4096.jsonl"
      head -c 4000 "$OUT/prof4096.jsonl"
      # 8,192 here and 65,536 in part a2, on the same warm machine, so that the scaling is read on one card.
      timeout 100 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 100 --only nsga2 --nsga2-batches 8192 ;;
