@@ -1,0 +1,144 @@
+"""Candidate rewrites of NSGA-II's hot paths against the library's code, in one process, alternating.
+
+    python -m benchmarks.ab_variants --batch 4096 --generations 100 [--variants packed_peel,lexsort] [--runs 3]
+
+For the GPU, where ``benchmarks.ab_nsga2``'s two checkouts would cost a compile each in two more
+processes. Each variant replaces functions of ``jaxgrasp.nsga2`` while the batch solver is traced
+(the library itself is untouched), is compiled with the library's options, and is run ``--runs``
+times, alternating with the library's program on the same inputs. Prints one JSON line per variant:
+compile time, the runs, the median ratio (library / variant: above 1 means the variant is faster),
+and whether every output array is bit-identical to the library's.
+
+Variants:
+
+* ``packed_peel``: the feasible dominance matrix packed 32 individuals to a uint32 word (an eighth of
+  the bytes), so that each trip of the front peeling reads 7.7 kB a scenario instead of 57.6 kB.
+  On the 2-core CPU it was slower (74–79 s against 54–60 s a call at batch 64, 2000 generations).
+* ``lexsort``: the (rank, value) orders by ``jnp.lexsort`` instead of the pairwise ordinals and
+  one packed-key sort (the CPU's faster form).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks.nsga2_throughput import scenarios
+from jaxgrasp import nsga2, solve
+from jaxgrasp import problem as P
+from jaxgrasp.numerics import solver_compiler_options
+
+_WORD = 32
+
+
+def _pack_bits(mask):
+    """``(N,)`` bool → ``(ceil(N / 32),)`` uint32, bit ``b`` of word ``w`` = ``mask[32 w + b]``."""
+    n = mask.shape[0]
+    words = -(-n // _WORD)
+    m = jnp.pad(mask, (0, words * _WORD - n)).reshape(words, _WORD).astype(jnp.uint32)
+    return jnp.sum(m << jnp.arange(_WORD, dtype=jnp.uint32), axis=1, dtype=jnp.uint32)
+
+
+def _dominance_bits(F, feasible):
+    """``(N, ceil(N / 32))`` uint32: bit ``b`` of word ``w`` of row ``j``: ``32 w + b`` dominates ``j``."""
+    n = F.shape[0]
+    words = -(-n // _WORD)
+    pad = words * _WORD - n
+    Fi = jnp.pad(F, ((0, pad), (0, 0))).reshape(words, _WORD, 1, -1)
+    fi = jnp.pad(feasible, (0, pad)).reshape(words, _WORD, 1)  # padding never dominates
+    Fj = F[None, None, :, :]
+    dom = jnp.all(Fi <= Fj, axis=-1) & jnp.any(Fi < Fj, axis=-1) & fi & feasible[None, None, :]
+    shift = jnp.arange(_WORD, dtype=jnp.uint32)[None, :, None]
+    return jnp.sum(dom.astype(jnp.uint32) << shift, axis=1, dtype=jnp.uint32).T  # distinct bits: sum = or
+
+
+def rank_population_packed(F, CV, needed=None):
+    """``nsga2.rank_population`` with the packed dominance matrix; the same ranks."""
+    n = F.shape[0]
+    needed = n if needed is None else needed
+    feasible = CV <= 0.0
+    bits = _dominance_bits(F, feasible)
+
+    def cond(c):
+        _, remaining, _, ranked = c
+        return jnp.any(remaining) & (ranked < needed)
+
+    def body(c):
+        rank, remaining, r, ranked = c
+        dominated = jnp.any((bits & _pack_bits(remaining)[None, :]) != 0, axis=1)
+        front = remaining & ~dominated
+        return jnp.where(front, r, rank), remaining & ~front, r + 1, ranked + jnp.sum(front)
+
+    init = (jnp.zeros(n, dtype=jnp.int32), feasible, jnp.int32(0), jnp.int32(0))
+    rank, remaining, num_fronts, _ = jax.lax.while_loop(cond, body, init)
+    rank = jnp.where(remaining, num_fronts, rank)
+    num_fronts = num_fronts + jnp.any(remaining)
+    worse_cv = nsga2._count(~feasible[None, :] & (CV[None, :] < CV[:, None]), axis=1)
+    return jnp.where(feasible, rank, num_fronts + worse_cv)
+
+
+VARIANTS = {
+    "packed_peel": {"rank_population": rank_population_packed},
+    "lexsort": {"_order_by_rank_then": lambda rank, v: jnp.lexsort((v, rank))},
+}
+
+
+def compiled_solver(batch, generations, patch):
+    spec = P.Spec(num_contacts=3)
+    st = solve.Settings(population=120, generations=generations, refine=False)
+    fn = jax.jit(jax.vmap(lambda key, sc: solve._solve_one(key, sc, spec, st)),
+                 compiler_options=solver_compiler_options(spec.search_layout))
+    scs = scenarios(batch)
+    keys = solve.scenario_keys(0, np.arange(batch))
+    saved = {k: getattr(nsga2, k) for k in patch}
+    try:
+        for k, f in patch.items():
+            setattr(nsga2, k, f)
+        t = time.perf_counter()
+        compiled = fn.lower(keys, scs).compile()
+        return compiled, scs, keys, time.perf_counter() - t
+    finally:
+        for k, f in saved.items():
+            setattr(nsga2, k, f)
+
+
+def _timed(compiled, keys, scs):
+    t = time.perf_counter()
+    out = jax.block_until_ready(compiled(keys, scs))
+    return out, time.perf_counter() - t
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--generations", type=int, default=100)
+    ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--runs", type=int, default=3)
+    a = ap.parse_args()
+    base, scs, keys, t_base = compiled_solver(a.batch, a.generations, {})
+    ref, _ = _timed(base, keys, scs)  # warm-up; also the outputs every variant is compared with
+    print(json.dumps({"variant": "library", "device": jax.devices()[0].device_kind, "batch": a.batch,
+                      "generations": a.generations, "compile_s": t_base}), flush=True)
+    for name in a.variants.split(","):
+        if name not in VARIANTS:
+            raise SystemExit(f"--variants: {name!r} is not one of {', '.join(VARIANTS)}")
+        comp, _, _, t_c = compiled_solver(a.batch, a.generations, VARIANTS[name])
+        out, _ = _timed(comp, keys, scs)
+        same = all(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
+                   for x, y in zip(jax.tree.leaves(ref), jax.tree.leaves(out)))
+        tb, tv = [], []
+        for r in range(a.runs):
+            k = solve.scenario_keys(r + 1, np.arange(a.batch))
+            tb.append(_timed(base, k, scs)[1])
+            tv.append(_timed(comp, k, scs)[1])
+        print(json.dumps({"variant": name, "compile_s": t_c, "library_s": tb, "variant_s": tv,
+                          "speedup": float(np.median(tb) / np.median(tv)), "bit_identical": same}), flush=True)
+
+
+if __name__ == "__main__":
+    main()
