@@ -6,8 +6,8 @@
 # and 16,384, the 1,008-row GPU sweep. These parts measure the rest. Run from the repository root,
 # with wheels for the packages the machine lacks in .whl/ (see docs/performance.md):
 #   bash benchmarks/gpu_call.sh OUTDIR a   # profile at 4,096 with each kernel timed apart; two
-#                                          # rewrites A/B at 4,096; NSGA-II 8,192 (about 170 s)
-#   bash benchmarks/gpu_call.sh OUTDIR a2  # NSGA-II 65,536 (about 350 s)
+#                                          # rewrites A/B at 4,096 (about 130 s)
+#   bash benchmarks/gpu_call.sh OUTDIR a2  # NSGA-II 8,192 and 65,536 (about 420 s)
 #   bash benchmarks/gpu_call.sh OUTDIR b   # JADE over batch; NSGA-II 1 and EvoX; MJX 65,536 (about 430 s)
 #   bash benchmarks/gpu_call.sh OUTDIR c   # the main job's sweep on the host's CPUs, 1 vs 8 devices
 set -u
@@ -34,9 +34,9 @@ case "$PART" in
      head -c 4000 "$OUT/prof4096.jsonl"
      # Two rewrites of the hot paths against the library's code, same process, alternating.
      timeout 90 python3 -m benchmarks.ab_variants --batch 4096 --generations 100 --runs 3 | tee "$OUT/ab4096.jsonl"
-     # 8,192 here and 65,536 in part a2, on the same warm machine, so that the scaling is read on one card.
-     timeout 100 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 100 --only nsga2 --nsga2-batches 8192 ;;
-  a2) timeout 400 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 400 --only nsga2 --nsga2-batches 65536 ;;
+     ;;
+  a2) # 8,192 beside 65,536, so that the scaling is read on one card.
+     timeout 480 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 470 --only nsga2 --nsga2-batches 8192,65536 ;;
   b) timeout 110 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 110 --only jade --jade-batches 1,1024,8192
      timeout 200 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 200 --only nsga2,evox --nsga2-batches 1 --evox-runs 1
      timeout 120 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 170 --only mjx --mjx-batches 65536 ;;
