@@ -16,6 +16,8 @@ Variants:
   On the 2-core CPU it was slower (74–79 s against 54–60 s a call at batch 64, 2000 generations).
 * ``lexsort``: the (rank, value) orders by ``jnp.lexsort`` instead of the pairwise ordinals and
   one packed-key sort (the CPU's faster form).
+* ``count_order``: the same orders with no sort at all: each index's place counted pairwise (one more
+  fused O(N²) count) and inverted by a scatter.
 """
 
 from __future__ import annotations
@@ -82,9 +84,21 @@ def rank_population_packed(F, CV, needed=None):
     return jnp.where(feasible, rank, num_fronts + worse_cv)
 
 
+def order_by_counting(rank, v):
+    """``nsga2._order_by_rank_then`` without a sort: each index's place in the (rank, v, index) order
+    is counted pairwise, as the ordinals are, and the places are inverted by a scatter."""
+    n = rank.shape[0]
+    idx = jnp.arange(n, dtype=jnp.int32)
+    ri, rk, vi, vk = rank[:, None], rank[None, :], v[:, None], v[None, :]
+    before = (rk < ri) | ((rk == ri) & ((vk < vi) | ((vk == vi) & (idx[None, :] < idx[:, None]))))
+    place = nsga2._count(before, axis=1)
+    return jnp.zeros(n, dtype=jnp.int32).at[place].set(idx, unique_indices=True)
+
+
 VARIANTS = {
     "packed_peel": {"rank_population": rank_population_packed},
     "lexsort": {"_order_by_rank_then": lambda rank, v: jnp.lexsort((v, rank))},
+    "count_order": {"_order_by_rank_then": order_by_counting},
 }
 
 

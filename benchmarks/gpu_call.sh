@@ -5,7 +5,7 @@
 # scenarios fit), where compilation goes (autotuning: now off), a profile at 4,096, MJX at 4,096
 # and 16,384, the 1,008-row GPU sweep. These parts measure the rest. Run from the repository root,
 # with wheels for the packages the machine lacks in .whl/ (see docs/performance.md):
-#   bash benchmarks/gpu_call.sh OUTDIR a   # profile at 4,096 with each kernel timed apart; two
+#   bash benchmarks/gpu_call.sh OUTDIR a   # profile at 4,096 with each kernel timed apart; three
 #                                          # rewrites A/B at 4,096 (about 130 s)
 #   bash benchmarks/gpu_call.sh OUTDIR a2  # NSGA-II 8,192 and 65,536 (about 420 s)
 #   bash benchmarks/gpu_call.sh OUTDIR b   # JADE over batch; NSGA-II 1 and EvoX; MJX 65,536 (about 430 s)
@@ -32,8 +32,8 @@ case "$PART" in
      timeout 60 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 25 \
        --no-command-buffers --hlo "$OUT/prof4096.hlo.txt" > "$OUT/prof4096.jsonl"
      head -c 4000 "$OUT/prof4096.jsonl"
-     # Two rewrites of the hot paths against the library's code, same process, alternating.
-     timeout 90 python3 -m benchmarks.ab_variants --batch 4096 --generations 100 --runs 3 | tee "$OUT/ab4096.jsonl"
+     # Three rewrites of the hot paths against the library's code, same process, alternating.
+     timeout 110 python3 -m benchmarks.ab_variants --batch 4096 --generations 100 --runs 3 | tee "$OUT/ab4096.jsonl"
      ;;
   a2) # 8,192 beside 65,536, so that the scaling is read on one card.
      timeout 480 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 470 --only nsga2 --nsga2-batches 8192,65536 ;;

@@ -166,6 +166,16 @@ def test_the_packed_dominance_variant_ranks_as_the_library_does(n):
         assert np.array_equal(rank_population_packed(F, CV, needed), nsga2.rank_population(F, CV, needed))
 
 
+def test_the_counting_order_variant_orders_as_the_library_does():
+    from benchmarks.ab_variants import order_by_counting
+
+    rng = np.random.default_rng(3)
+    rank = jnp.asarray(rng.integers(0, 5, 240), jnp.int32)
+    v = jnp.asarray(np.round(rng.normal(size=240), 1), jnp.float32)  # ties inside a rank
+    v = v.at[:10].set(jnp.inf).at[10:20].set(-jnp.inf)
+    assert np.array_equal(order_by_counting(rank, v), nsga2._order_by_rank_then(rank, v))
+
+
 def test_nsga2_partial_ranking_keeps_the_survivors_of_the_full_ranking():
     rng = np.random.default_rng(7)
     t = rng.uniform(size=240)
