@@ -23,6 +23,7 @@ Variants:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import time
 
@@ -47,7 +48,8 @@ def _pack_bits(mask):
 
 
 def _dominance_bits(F, feasible):
-    """``(N, ceil(N / 32))`` uint32: bit ``b`` of word ``w`` of row ``j``: ``32 w + b`` dominates ``j``."""
+    """``nsga2._dominance`` packed: ``(N, ceil(N / 32))`` uint32, bit ``b`` of word ``w`` of row ``j``:
+    ``32 w + b`` dominates ``j``."""
     n = F.shape[0]
     words = -(-n // _WORD)
     pad = words * _WORD - n
@@ -59,29 +61,9 @@ def _dominance_bits(F, feasible):
     return jnp.sum(dom.astype(jnp.uint32) << shift, axis=1, dtype=jnp.uint32).T  # distinct bits: sum = or
 
 
-def rank_population_packed(F, CV, needed=None):
-    """``nsga2.rank_population`` with the packed dominance matrix; the same ranks."""
-    n = F.shape[0]
-    needed = n if needed is None else needed
-    feasible = CV <= 0.0
-    bits = _dominance_bits(F, feasible)
-
-    def cond(c):
-        _, remaining, _, ranked = c
-        return jnp.any(remaining) & (ranked < needed)
-
-    def body(c):
-        rank, remaining, r, ranked = c
-        dominated = jnp.any((bits & _pack_bits(remaining)[None, :]) != 0, axis=1)
-        front = remaining & ~dominated
-        return jnp.where(front, r, rank), remaining & ~front, r + 1, ranked + jnp.sum(front)
-
-    init = (jnp.zeros(n, dtype=jnp.int32), feasible, jnp.int32(0), jnp.int32(0))
-    rank, remaining, num_fronts, _ = jax.lax.while_loop(cond, body, init)
-    rank = jnp.where(remaining, num_fronts, rank)
-    num_fronts = num_fronts + jnp.any(remaining)
-    worse_cv = nsga2._count(~feasible[None, :] & (CV[None, :] < CV[:, None]), axis=1)
-    return jnp.where(feasible, rank, num_fronts + worse_cv)
+def _dominated_by_bits(bits, remaining):
+    """``nsga2._dominated_by`` on the packed matrix: any word of (dominators of j) & (remaining) set."""
+    return jnp.any((bits & _pack_bits(remaining)[None, :]) != 0, axis=1)
 
 
 def order_by_counting(rank, v):
@@ -96,10 +78,23 @@ def order_by_counting(rank, v):
 
 
 VARIANTS = {
-    "packed_peel": {"rank_population": rank_population_packed},
+    "packed_peel": {"_dominance": _dominance_bits, "_dominated_by": _dominated_by_bits},
     "lexsort": {"_order_by_rank_then": lambda rank, v: jnp.lexsort((v, rank))},
     "count_order": {"_order_by_rank_then": order_by_counting},
 }
+
+
+@contextlib.contextmanager
+def patched(patch):
+    """``jaxgrasp.nsga2`` with the functions of ``patch`` (a name → function dict) replaced, inside."""
+    saved = {k: getattr(nsga2, k) for k in patch}
+    try:
+        for k, f in patch.items():
+            setattr(nsga2, k, f)
+        yield
+    finally:
+        for k, f in saved.items():
+            setattr(nsga2, k, f)
 
 
 def compiled_solver(batch, generations, patch):
@@ -109,16 +104,10 @@ def compiled_solver(batch, generations, patch):
                  compiler_options=solver_compiler_options(spec.search_layout))
     scs = scenarios(batch)
     keys = solve.scenario_keys(0, np.arange(batch))
-    saved = {k: getattr(nsga2, k) for k in patch}
-    try:
-        for k, f in patch.items():
-            setattr(nsga2, k, f)
+    with patched(patch):
         t = time.perf_counter()
         compiled = fn.lower(keys, scs).compile()
-        return compiled, scs, keys, time.perf_counter() - t
-    finally:
-        for k, f in saved.items():
-            setattr(nsga2, k, f)
+    return compiled, scs, keys, time.perf_counter() - t
 
 
 def _timed(compiled, keys, scs):

@@ -66,6 +66,18 @@ def _count(mask: jnp.ndarray, axis: int) -> jnp.ndarray:
     return jnp.sum(mask, axis=axis, dtype=small).astype(jnp.int32)
 
 
+def _dominance(F: jnp.ndarray, feasible: jnp.ndarray) -> jnp.ndarray:
+    """``(N, N)`` bool, ``dom[i, j]``: ``i`` dominates ``j`` (both feasible, none worse, one better)."""
+    le = jnp.all(F[:, None, :] <= F[None, :, :], axis=-1)
+    lt = jnp.any(F[:, None, :] < F[None, :, :], axis=-1)
+    return le & lt & feasible[:, None] & feasible[None, :]
+
+
+def _dominated_by(dom: jnp.ndarray, remaining: jnp.ndarray) -> jnp.ndarray:
+    """``(N,)``: dominated by a remaining individual."""
+    return jnp.any(remaining[:, None] & dom, axis=0)
+
+
 def rank_population(F: jnp.ndarray, CV: jnp.ndarray, needed: int | None = None) -> jnp.ndarray:
     """Constrained non-dominated ranks ``(N,)``: feasible fronts 0, 1, …, then infeasible by CV.
 
@@ -77,9 +89,7 @@ def rank_population(F: jnp.ndarray, CV: jnp.ndarray, needed: int | None = None) 
     n = F.shape[0]
     needed = n if needed is None else needed
     feasible = CV <= 0.0
-    le = jnp.all(F[:, None, :] <= F[None, :, :], axis=-1)
-    lt = jnp.any(F[:, None, :] < F[None, :, :], axis=-1)
-    dom = le & lt & feasible[:, None] & feasible[None, :]  # dom[i, j]: i dominates j
+    dom = _dominance(F, feasible)
 
     def cond(c):
         _, remaining, _, ranked = c
@@ -87,8 +97,7 @@ def rank_population(F: jnp.ndarray, CV: jnp.ndarray, needed: int | None = None) 
 
     def body(c):
         rank, remaining, r, ranked = c
-        dominated = jnp.any(remaining[:, None] & dom, axis=0)  # by a remaining individual
-        front = remaining & ~dominated
+        front = remaining & ~_dominated_by(dom, remaining)
         return jnp.where(front, r, rank), remaining & ~front, r + 1, ranked + jnp.sum(front)
 
     init = (jnp.zeros(n, dtype=jnp.int32), feasible, jnp.int32(0), jnp.int32(0))

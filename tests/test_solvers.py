@@ -157,13 +157,17 @@ def test_nsga2_crowding_and_survivors_match_a_sort_based_reference(n):
 
 @pytest.mark.parametrize("n", [1, 33, 240])  # one word, a word and a bit, the population's 240
 def test_the_packed_dominance_variant_ranks_as_the_library_does(n):
-    from benchmarks.ab_variants import rank_population_packed
+    from benchmarks.ab_variants import VARIANTS, patched
 
     rng = np.random.default_rng(n)
     F = jnp.asarray(rng.integers(0, 6, (n, 2)), jnp.float32)  # many ties and fronts
     CV = jnp.asarray(np.where(rng.uniform(size=n) < 0.3, rng.uniform(size=n), 0.0), jnp.float32)
     for needed in (None, max(1, n // 2)):
-        assert np.array_equal(rank_population_packed(F, CV, needed), nsga2.rank_population(F, CV, needed))
+        library = nsga2.rank_population(F, CV, needed)
+        with patched(VARIANTS["packed_peel"]):
+            packed = nsga2.rank_population(F, CV, needed)
+            assert nsga2._dominance(F, CV <= 0).dtype == jnp.uint32  # the packed matrix is the one used
+        assert np.array_equal(packed, library)
 
 
 def test_the_counting_order_variant_orders_as_the_library_does():
