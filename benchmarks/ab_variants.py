@@ -34,7 +34,6 @@ import numpy as np
 from benchmarks.nsga2_throughput import scenarios
 from jaxgrasp import nsga2, solve
 from jaxgrasp import problem as P
-from jaxgrasp.numerics import solver_compiler_options
 
 _WORD = 32
 
@@ -97,17 +96,15 @@ def patched(patch):
             setattr(nsga2, k, f)
 
 
-def compiled_solver(batch, generations, patch):
-    spec = P.Spec(num_contacts=3)
+def compiled_solver(keys, scs, generations, patch):
+    """The library's batch solver, traced with ``patch`` applied and compiled: ``(compiled, seconds)``."""
     st = solve.Settings(population=120, generations=generations, refine=False)
-    fn = jax.jit(jax.vmap(lambda key, sc: solve._solve_one(key, sc, spec, st)),
-                 compiler_options=solver_compiler_options(spec.search_layout))
-    scs = scenarios(batch)
-    keys = solve.scenario_keys(0, np.arange(batch))
+    # The uncached builder: a fresh jit (the cached one would reuse the library's trace), same options.
+    fn = solve.batch_solver.__wrapped__(P.Spec(num_contacts=3), st)
     with patched(patch):
         t = time.perf_counter()
         compiled = fn.lower(keys, scs).compile()
-    return compiled, scs, keys, time.perf_counter() - t
+    return compiled, time.perf_counter() - t
 
 
 def _timed(compiled, keys, scs):
@@ -123,14 +120,16 @@ def main():
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--runs", type=int, default=3)
     a = ap.parse_args()
-    base, scs, keys, t_base = compiled_solver(a.batch, a.generations, {})
+    scs = scenarios(a.batch)
+    keys = solve.scenario_keys(0, np.arange(a.batch))
+    base, t_base = compiled_solver(keys, scs, a.generations, {})
     ref, _ = _timed(base, keys, scs)  # warm-up; also the outputs every variant is compared with
     print(json.dumps({"variant": "library", "device": jax.devices()[0].device_kind, "batch": a.batch,
                       "generations": a.generations, "compile_s": t_base}), flush=True)
     for name in a.variants.split(","):
         if name not in VARIANTS:
             raise SystemExit(f"--variants: {name!r} is not one of {', '.join(VARIANTS)}")
-        comp, _, _, t_c = compiled_solver(a.batch, a.generations, VARIANTS[name])
+        comp, t_c = compiled_solver(keys, scs, a.generations, VARIANTS[name])
         out, _ = _timed(comp, keys, scs)
         same = all(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
                    for x, y in zip(jax.tree.leaves(ref), jax.tree.leaves(out)))
