@@ -18,6 +18,9 @@ Variants:
   one packed-key sort (the CPU's faster form).
 * ``count_order``: the same orders with no sort at all: each index's place counted pairwise (one more
   fused O(N²) count) and inverted by a scatter.
+* ``fused_tell`` (``_w4``, ``_w16``: 4 or 16 warps a program instead of 8): the whole environmental
+  selection (ranks, crowding, survivors) as one Pallas kernel a scenario, with the merged population on
+  chip (``benchmarks.fused_tell``). For the GPU; on a CPU it runs in Pallas' interpreter.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from benchmarks import fused_tell
 from benchmarks.nsga2_throughput import scenarios
 from jaxgrasp import nsga2, solve
 from jaxgrasp import problem as P
@@ -80,6 +84,9 @@ VARIANTS = {
     "packed_peel": {"_dominance": _dominance_bits, "_dominated_by": _dominated_by_bits},
     "lexsort": {"_order_by_rank_then": lambda rank, v: jnp.lexsort((v, rank))},
     "count_order": {"_order_by_rank_then": order_by_counting},
+    "fused_tell": {"tell": fused_tell.make_tell(num_warps=8)},
+    "fused_tell_w4": {"tell": fused_tell.make_tell(num_warps=4)},
+    "fused_tell_w16": {"tell": fused_tell.make_tell(num_warps=16)},
 }
 
 
@@ -129,8 +136,12 @@ def main():
     for name in a.variants.split(","):
         if name not in VARIANTS:
             raise SystemExit(f"--variants: {name!r} is not one of {', '.join(VARIANTS)}")
-        comp, t_c = compiled_solver(keys, scs, a.generations, VARIANTS[name])
-        out, _ = _timed(comp, keys, scs)
+        try:
+            comp, t_c = compiled_solver(keys, scs, a.generations, VARIANTS[name])
+            out, _ = _timed(comp, keys, scs)
+        except Exception as e:  # a rewrite the backend cannot compile: say why, go on with the next
+            print(json.dumps({"variant": name, "error": f"{type(e).__name__}: {str(e)[:3000]}"}), flush=True)
+            continue
         same = all(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
                    for x, y in zip(jax.tree.leaves(ref), jax.tree.leaves(out)))
         tb, tv = [], []

@@ -5,8 +5,8 @@
 # scenarios fit), where compilation goes (autotuning: now off), a profile at 4,096, MJX at 4,096
 # and 16,384, the 1,008-row GPU sweep. These parts measure the rest. Run from the repository root,
 # with wheels for the packages the machine lacks in .whl/ (see docs/performance.md):
-#   bash benchmarks/gpu_call.sh OUTDIR a   # profile at 4,096 with each kernel timed apart; three
-#                                          # rewrites A/B at 4,096 (about 130 s)
+#   bash benchmarks/gpu_call.sh OUTDIR a   # the fused-selection kernel A/B at 4,096; profile at 4,096
+#                                          # with each kernel timed apart; three rewrites A/B (about 200 s)
 #   bash benchmarks/gpu_call.sh OUTDIR a2  # NSGA-II 8,192 and 65,536 (about 420 s)
 #   bash benchmarks/gpu_call.sh OUTDIR b   # JADE over batch; NSGA-II 1 and EvoX; MJX 65,536 (about 430 s)
 #   bash benchmarks/gpu_call.sh OUTDIR c   # the main job's sweep on the host's CPUs, 1 vs 8 devices
@@ -30,13 +30,17 @@ sweep() {  # sweep DEVICES: the main job's 63 rows on the host's CPUs as DEVICES
   cp /tmp/sw_cpu_$1/summary.json "$OUT/sweep_cpu_$1.json" 2>/dev/null
 }
 case "$PART" in
-  a) # The tenth session's profile put 83 % of a generation in one command buffer (a CUDA graph of 29
+  a) # The whole selection as one Pallas kernel a scenario (benchmarks/fused_tell.py), 3 warp counts.
+     timeout 100 python3 -m benchmarks.ab_variants --batch 4096 --generations 100 --runs 3 \
+       --variants fused_tell,fused_tell_w4,fused_tell_w16 | tee "$OUT/ab4096_fused.jsonl"
+     # The tenth session's profile put 83 % of a generation in one command buffer (a CUDA graph of 29
      # kernels), which the trace names as one op: without command buffers each fusion is timed apart.
      timeout 60 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 25 \
        --no-command-buffers --hlo "$OUT/prof4096.hlo.txt" > "$OUT/prof4096.jsonl"
      head -c 4000 "$OUT/prof4096.jsonl"
      # Three rewrites of the hot paths against the library's code, same process, alternating.
-     timeout 110 python3 -m benchmarks.ab_variants --batch 4096 --generations 100 --runs 3 | tee "$OUT/ab4096.jsonl"
+     timeout 110 python3 -m benchmarks.ab_variants --batch 4096 --generations 100 --runs 3 \
+       --variants packed_peel,lexsort,count_order | tee "$OUT/ab4096.jsonl"
      ;;
   a2) # 8,192 beside 65,536, so that the scaling is read on one card.
      timeout 480 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 470 --only nsga2 --nsga2-batches 8192,65536 ;;

@@ -1,0 +1,173 @@
+"""NSGA-II's environmental selection (``nsga2.tell``'s ranks, crowding and survivors) as one Pallas kernel.
+
+A candidate for the GPU, A/B'd by ``benchmarks.ab_variants`` (variant ``fused_tell``); the library is
+untouched. One program a scenario keeps the merged population's objectives and violations (240
+individuals, padded to 256) on chip for the whole selection, so the (N, N) dominance matrix, the
+ordinals and the sorts of the XLA program (the 83 % command buffer of the tenth session's profile)
+never reach HBM:
+
+* the fronts are peeled as the library peels them, but each trip recomputes "dominated by a remaining
+  individual" from the objectives (two comparisons a pair) instead of reading the stored matrix;
+* the three (rank, value) orders are counted pairwise (each index's place in the order), not sorted;
+  the places are inverted by a scatter into a small scratch vector, from which the neighbours, the
+  front's ends and the survivors are gathered.
+
+Every step mirrors the library's arithmetic (the same ordinals, keys, spans and the same two additions
+of the crowding), so the outputs are bit-identical to ``nsga2.tell`` where the division rounds as
+XLA's does: on the GPU the crowding's one division is IEEE ``div.rn.f32`` by inline PTX, since Triton's
+own f32 division is the approximate ``div.full.f32``.
+
+On a CPU the kernel runs in Pallas' interpreter (slow, for the tests only).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+from jax.experimental import pallas as pl
+
+from jaxgrasp import nsga2
+
+
+def _pad_size(n: int) -> int:
+    return max(16, 1 << (n - 1).bit_length())
+
+
+def _count(mask, axis=0):
+    return jnp.sum(mask.astype(jnp.int32), axis=axis)
+
+
+def _div(a, b, exact_ptx: bool):
+    if not exact_ptx:
+        return a / b
+    from jax.experimental.pallas import triton as plgpu
+
+    return plgpu.elementwise_inline_asm("div.rn.f32 $0, $1, $2;", args=[a, b], constraints="=f,f,f", pack=1,
+                                        result_shape_dtypes=[jax.ShapeDtypeStruct(a.shape, a.dtype)])[0]
+
+
+def _barrier(on_gpu: bool):
+    if on_gpu:
+        from jax.experimental.pallas import triton as plgpu
+
+        plgpu.debug_barrier()
+
+
+def _kernel(f0_ref, f1_ref, cv_ref, rank_ref, crowd_ref, keep_ref, perm_ref, *, n: int, needed: int,
+            on_gpu: bool):
+    """One scenario: ``(P,)`` inputs (the first ``n`` valid), ``(P,)`` outputs; ``perm_ref`` is scratch.
+
+    Pairwise tiles are ``[k, j]``: ``k`` the other individual (reduced over, axis 0), ``j`` the subject.
+    """
+    p = f0_ref.shape[0]
+    j = jax.lax.broadcasted_iota(jnp.int32, (p,), 0)
+    k2 = jax.lax.broadcasted_iota(jnp.int32, (p, p), 0)
+    j2 = jax.lax.broadcasted_iota(jnp.int32, (p, p), 1)
+    valid = j < n
+    valid_k = k2 < n
+    f0, f1, cv = f0_ref[...], f1_ref[...], cv_ref[...]
+    feas = (cv <= 0.0) & valid
+
+    # nsga2.rank_population: peel feasible fronts until `needed` are ranked
+    def cond(c):
+        _, remaining, _, ranked = c
+        return (jnp.max(remaining) > 0) & (ranked < needed)
+
+    def body(c):
+        rank, remaining, r, ranked = c
+        # recomputed each trip (two comparisons a pair) rather than held: a (P, P) tile live across
+        # the loop would not fit a program's registers
+        dom_kj = ((f0[:, None] <= f0[None, :]) & (f1[:, None] <= f1[None, :])
+                  & ((f0[:, None] < f0[None, :]) | (f1[:, None] < f1[None, :])))
+        # remaining ⊂ feasible, and a remaining subject is feasible: the library's feasibility
+        # factors of the dominance matrix change nothing here.
+        dominated = jnp.max(jnp.where(dom_kj, remaining[:, None], 0), axis=0)
+        front = (remaining > 0) & (dominated == 0)
+        return (jnp.where(front, r, rank), jnp.where(front, 0, remaining), r + 1,
+                ranked + jnp.sum(front.astype(jnp.int32)))
+
+    init = (jnp.zeros((p,), jnp.int32), feas.astype(jnp.int32), jnp.int32(0), jnp.int32(0))
+    rank, remaining, num_fronts, _ = jax.lax.while_loop(cond, body, init)
+    left = remaining > 0
+    rank = jnp.where(left, num_fronts, rank)
+    num_fronts = num_fronts + (jnp.max(remaining) > 0).astype(jnp.int32)
+    infeas_k = valid_k & ~feas[:, None]
+    worse_cv = _count(infeas_k & (cv[:, None] < cv[None, :]))
+    rank = jnp.where(feas, rank, num_fronts + worse_cv)
+
+    # the (rank, ·) orders: each front's first and last places are shared by every order
+    rk, rj = rank[:, None], rank[None, :]
+    start = _count(valid_k & (rk < rj))
+    stop = _count(valid_k & (rk <= rj)) - 1
+    last_place = jnp.int32(n - 1)
+
+    def places(v):
+        """Each valid index's place in the library's (rank, ordinal of v, index) order; padding keeps its own."""
+        vk, vj = v[:, None], v[None, :]
+        ordinal = _count(valid_k & ((vk < vj) | ((vk == vj) & (k2 < j2))))
+        key = (rank * n + ordinal) * n + j
+        place = _count(valid_k & (key[:, None] < key[None, :]))
+        return jnp.where(valid, place, j)
+
+    # nsga2.crowding_distance
+    crowd = jnp.zeros((p,), f0.dtype)
+    for v_ref, v in ((f0_ref, f0), (f1_ref, f1)):
+        place = places(v)
+        perm_ref[place] = j  # perm[place] = index
+        _barrier(on_gpu)
+        at = lambda q: v_ref[perm_ref[jnp.clip(q, 0, last_place)]]  # noqa: E731 (value at a place)
+        f_prev, f_next, f_start, f_stop = at(place - 1), at(place + 1), at(start), at(stop)
+        _barrier(on_gpu)  # every gather done before the next order overwrites perm
+        span = f_stop - f_start
+        span = jnp.where(span > 0, span, 1.0)
+        interior = (place != start) & (place != stop)
+        crowd = crowd + jnp.where(interior, _div(f_next - f_prev, span, on_gpu), jnp.inf)
+    crowd = jnp.where(feas, crowd, 0.0)
+
+    # nsga2.survivors: the order by (rank, −crowding)
+    keep_ref[places(-crowd)] = j
+    rank_ref[...] = rank
+    crowd_ref[...] = crowd
+
+
+@functools.lru_cache(maxsize=None)
+def _call(n: int, needed: int, p: int, dtype, on_gpu: bool, num_warps: int):
+    kernel = functools.partial(_kernel, n=n, needed=needed, on_gpu=on_gpu)
+    out_shape = (jax.ShapeDtypeStruct((p,), jnp.int32), jax.ShapeDtypeStruct((p,), dtype),
+                 jax.ShapeDtypeStruct((p,), jnp.int32), jax.ShapeDtypeStruct((p,), jnp.int32))
+    kw = {}
+    if on_gpu:
+        from jax.experimental.pallas import triton as plgpu
+
+        kw["compiler_params"] = plgpu.CompilerParams(num_warps=num_warps, num_stages=1)
+    return pl.pallas_call(kernel, out_shape=out_shape, interpret=not on_gpu, **kw)
+
+
+def select(F, CV, needed: int, *, num_warps: int = 8, on_gpu: bool | None = None):
+    """``(rank (n,), crowding (n,), keep (needed,))`` of a merged population ``F (n, 2)``, ``CV (n,)``:
+    what ``nsga2.tell`` computes with ``rank_population``, ``crowding_distance`` and ``survivors``."""
+    n, m = F.shape
+    if m != 2:
+        raise ValueError(f"fused_tell: F has {m} objectives; the kernel is written for 2")
+    if on_gpu is None:
+        on_gpu = jax.default_backend() == "gpu"
+    p = _pad_size(n)
+    pad = lambda x: jnp.pad(x, (0, p - n))  # noqa: E731
+    rank, crowd, keep, _ = _call(n, needed, p, F.dtype, on_gpu, num_warps)(pad(F[:, 0]), pad(F[:, 1]), pad(CV))
+    return rank[:n], crowd[:n], keep[:needed]
+
+
+def make_tell(num_warps: int = 8, on_gpu: bool | None = None):
+    """A drop-in for ``nsga2.tell`` that selects with the kernel."""
+
+    def tell(X, F, CV, state: nsga2.State) -> nsga2.State:
+        n = state.X.shape[0]
+        Xa = jnp.concatenate([state.X, X])
+        Fa = jnp.concatenate([state.F, F])
+        Ca = jnp.concatenate([state.CV, CV])
+        rank, crowd, keep = select(Fa, Ca, n, num_warps=num_warps, on_gpu=on_gpu)
+        return nsga2.State(Xa[keep], Fa[keep], Ca[keep], rank[keep], crowd[keep], state.generation + 1)
+
+    return tell
