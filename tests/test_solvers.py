@@ -180,6 +180,27 @@ def test_the_counting_order_variant_orders_as_the_library_does():
     assert np.array_equal(order_by_counting(rank, v), nsga2._order_by_rank_then(rank, v))
 
 
+@pytest.mark.parametrize("n,needed", [(240, 120), (20, 10)])
+def test_the_fused_selection_kernel_selects_as_the_library_does(n, needed):
+    """The Pallas kernel (here in its interpreter) against rank_population, crowding_distance and
+    survivors: ties, duplicates, infinities, infeasible individuals, a population not a power of 2."""
+    from benchmarks import fused_tell
+
+    rng = np.random.default_rng(n)
+    select = jax.jit(lambda F, CV: fused_tell.select(F, CV, needed, on_gpu=False))
+    for case in range(3):
+        F = np.round(rng.normal(size=(n, 2)), 1).astype(np.float32)
+        F[::7] = F[3]  # duplicates
+        F[5, 0] = np.inf
+        CV = np.where(rng.uniform(size=n) < (0.2, 0.6, 1.0)[case], np.round(rng.uniform(size=n), 1), 0.0)
+        F, CV = jnp.asarray(F), jnp.asarray(CV, jnp.float32)
+        rank = nsga2.rank_population(F, CV, needed)
+        crowd = nsga2.crowding_distance(F, rank, CV)
+        library = (rank, crowd, nsga2.survivors(rank, crowd, needed))
+        for got, want in zip(select(F, CV), library):
+            assert got.dtype == want.dtype and np.array_equal(got, want, equal_nan=True)
+
+
 def test_nsga2_partial_ranking_keeps_the_survivors_of_the_full_ranking():
     rng = np.random.default_rng(7)
     t = rng.uniform(size=240)
