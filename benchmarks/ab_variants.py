@@ -18,7 +18,8 @@ Variants:
   one packed-key sort (the CPU's faster form).
 * ``count_order``: the same orders with no sort at all: each index's place counted pairwise (one more
   fused O(N²) count) and inverted by a scatter.
-* ``fused_tell`` (``_w4``, ``_w16``: 4 or 16 warps a program instead of 8): the whole environmental
+* ``fused_tell`` (``_w4``, ``_w16``: 4 or 16 warps a program instead of 8; ``_c256``: pairwise tiles
+  of (256, 256) instead of (32, 256)): the whole environmental
   selection (ranks, crowding, survivors) as one Pallas kernel a scenario, with the merged population on
   chip (``benchmarks.fused_tell``). For the GPU; on a CPU it runs in Pallas' interpreter.
 """
@@ -84,9 +85,10 @@ VARIANTS = {
     "packed_peel": {"_dominance": _dominance_bits, "_dominated_by": _dominated_by_bits},
     "lexsort": {"_order_by_rank_then": lambda rank, v: jnp.lexsort((v, rank))},
     "count_order": {"_order_by_rank_then": order_by_counting},
-    "fused_tell": {"tell": fused_tell.make_tell(num_warps=8)},
-    "fused_tell_w4": {"tell": fused_tell.make_tell(num_warps=4)},
-    "fused_tell_w16": {"tell": fused_tell.make_tell(num_warps=16)},
+    "fused_tell": {"tell": fused_tell.make_tell(num_warps=8, chunk=32)},
+    "fused_tell_c256": {"tell": fused_tell.make_tell(num_warps=8, chunk=256)},
+    "fused_tell_w4": {"tell": fused_tell.make_tell(num_warps=4, chunk=32)},
+    "fused_tell_w16": {"tell": fused_tell.make_tell(num_warps=16, chunk=32)},
 }
 
 

@@ -35,10 +35,6 @@ def _pad_size(n: int) -> int:
     return max(16, 1 << (n - 1).bit_length())
 
 
-def _count(mask, axis=0):
-    return jnp.sum(mask.astype(jnp.int32), axis=axis)
-
-
 def _div(a, b, exact_ptx: bool):
     if not exact_ptx:
         return a / b
@@ -55,20 +51,39 @@ def _barrier(on_gpu: bool):
         plgpu.debug_barrier()
 
 
-def _kernel(f0_ref, f1_ref, cv_ref, rank_ref, crowd_ref, keep_ref, perm_ref, *, n: int, needed: int,
-            on_gpu: bool):
-    """One scenario: ``(P,)`` inputs (the first ``n`` valid), ``(P,)`` outputs; ``perm_ref`` is scratch.
+def _pairwise(reduce, fn, k_side, j_side, *, n: int, chunk: int):
+    """``reduce`` over the other individual ``k`` of ``fn(k, *k_side, *j_side)`` → ``(P,)``, one per subject ``j``.
 
-    Pairwise tiles are ``[k, j]``: ``k`` the other individual (reduced over, axis 0), ``j`` the subject.
+    ``fn`` sees ``(c, 1)`` slices of the ``k`` side (``k`` its indices, padding excluded by the caller's
+    ``k < n``) and ``(1, P)`` rows of the ``j`` side. The ``k`` axis is cut into ``P / chunk`` tiles
+    of ``(chunk, P)``, each reduced and folded in: a (256, 256) tile is 256 values a thread at 8 warps,
+    a (32, 256) one 32.
     """
+    p = j_side[0].shape[0]
+    parts = p // chunk
+    k = jax.lax.broadcasted_iota(jnp.int32, (p,), 0)
+    cut = [jnp.split(x, parts) if parts > 1 else [x] for x in (k, *k_side)]
+    rows = [x[None, :] for x in j_side]
+    total = None
+    for c in range(parts):
+        part = reduce(fn(*(x[c][:, None] for x in cut), *rows), axis=0)
+        total = part if total is None else (total + part if reduce is jnp.sum else jnp.maximum(total, part))
+    return total
+
+
+def _kernel(f0_ref, f1_ref, cv_ref, rank_ref, crowd_ref, keep_ref, perm_ref, *, n: int, needed: int,
+            on_gpu: bool, chunk: int):
+    """One scenario: ``(P,)`` inputs (the first ``n`` valid), ``(P,)`` outputs; ``perm_ref`` is scratch."""
     p = f0_ref.shape[0]
     j = jax.lax.broadcasted_iota(jnp.int32, (p,), 0)
-    k2 = jax.lax.broadcasted_iota(jnp.int32, (p, p), 0)
-    j2 = jax.lax.broadcasted_iota(jnp.int32, (p, p), 1)
     valid = j < n
-    valid_k = k2 < n
     f0, f1, cv = f0_ref[...], f1_ref[...], cv_ref[...]
     feas = (cv <= 0.0) & valid
+    pair = functools.partial(_pairwise, n=n, chunk=chunk)
+
+    def count(fn, k_side, j_side):
+        """The number of valid ``k`` for which ``fn`` holds, for each subject."""
+        return pair(jnp.sum, lambda k, *a: ((k < n) & fn(k, *a)).astype(jnp.int32), k_side, j_side)
 
     # nsga2.rank_population: peel feasible fronts until `needed` are ranked
     def cond(c):
@@ -77,39 +92,32 @@ def _kernel(f0_ref, f1_ref, cv_ref, rank_ref, crowd_ref, keep_ref, perm_ref, *, 
 
     def body(c):
         rank, remaining, r, ranked = c
-        # recomputed each trip (two comparisons a pair) rather than held: a (P, P) tile live across
-        # the loop would not fit a program's registers
-        dom_kj = ((f0[:, None] <= f0[None, :]) & (f1[:, None] <= f1[None, :])
-                  & ((f0[:, None] < f0[None, :]) | (f1[:, None] < f1[None, :])))
-        # remaining ⊂ feasible, and a remaining subject is feasible: the library's feasibility
-        # factors of the dominance matrix change nothing here.
-        dominated = jnp.max(jnp.where(dom_kj, remaining[:, None], 0), axis=0)
+        # "dominated by a remaining individual", recomputed each trip from the objectives (two
+        # comparisons a pair) rather than held. remaining ⊂ feasible, and a remaining subject is
+        # feasible: the library's feasibility factors of the dominance matrix change nothing here.
+        dominated = pair(jnp.max, lambda k, a0, a1, rem, b0, b1: jnp.where(
+            (a0 <= b0) & (a1 <= b1) & ((a0 < b0) | (a1 < b1)), rem, 0), (f0, f1, remaining), (f0, f1))
         front = (remaining > 0) & (dominated == 0)
         return (jnp.where(front, r, rank), jnp.where(front, 0, remaining), r + 1,
                 ranked + jnp.sum(front.astype(jnp.int32)))
 
     init = (jnp.zeros((p,), jnp.int32), feas.astype(jnp.int32), jnp.int32(0), jnp.int32(0))
     rank, remaining, num_fronts, _ = jax.lax.while_loop(cond, body, init)
-    left = remaining > 0
-    rank = jnp.where(left, num_fronts, rank)
+    rank = jnp.where(remaining > 0, num_fronts, rank)
     num_fronts = num_fronts + (jnp.max(remaining) > 0).astype(jnp.int32)
-    infeas_k = valid_k & ~feas[:, None]
-    worse_cv = _count(infeas_k & (cv[:, None] < cv[None, :]))
+    worse_cv = count(lambda k, ck, fk, cj: (fk == 0) & (ck < cj), (cv, feas.astype(jnp.int32)), (cv,))
     rank = jnp.where(feas, rank, num_fronts + worse_cv)
 
     # the (rank, ·) orders: each front's first and last places are shared by every order
-    rk, rj = rank[:, None], rank[None, :]
-    start = _count(valid_k & (rk < rj))
-    stop = _count(valid_k & (rk <= rj)) - 1
+    start = count(lambda k, rk, rj: rk < rj, (rank,), (rank,))
+    stop = count(lambda k, rk, rj: rk <= rj, (rank,), (rank,)) - 1
     last_place = jnp.int32(n - 1)
 
     def places(v):
         """Each valid index's place in the library's (rank, ordinal of v, index) order; padding keeps its own."""
-        vk, vj = v[:, None], v[None, :]
-        ordinal = _count(valid_k & ((vk < vj) | ((vk == vj) & (k2 < j2))))
+        ordinal = count(lambda k, vk, vj, jj: (vk < vj) | ((vk == vj) & (k < jj)), (v,), (v, j))
         key = (rank * n + ordinal) * n + j
-        place = _count(valid_k & (key[:, None] < key[None, :]))
-        return jnp.where(valid, place, j)
+        return jnp.where(valid, count(lambda k, a, b: a < b, (key,), (key,)), j)
 
     # nsga2.crowding_distance
     crowd = jnp.zeros((p,), f0.dtype)
@@ -133,8 +141,8 @@ def _kernel(f0_ref, f1_ref, cv_ref, rank_ref, crowd_ref, keep_ref, perm_ref, *, 
 
 
 @functools.lru_cache(maxsize=None)
-def _call(n: int, needed: int, p: int, dtype, on_gpu: bool, num_warps: int):
-    kernel = functools.partial(_kernel, n=n, needed=needed, on_gpu=on_gpu)
+def _call(n: int, needed: int, p: int, dtype, on_gpu: bool, num_warps: int, chunk: int):
+    kernel = functools.partial(_kernel, n=n, needed=needed, on_gpu=on_gpu, chunk=min(chunk, p))
     out_shape = (jax.ShapeDtypeStruct((p,), jnp.int32), jax.ShapeDtypeStruct((p,), dtype),
                  jax.ShapeDtypeStruct((p,), jnp.int32), jax.ShapeDtypeStruct((p,), jnp.int32))
     kw = {}
@@ -145,7 +153,7 @@ def _call(n: int, needed: int, p: int, dtype, on_gpu: bool, num_warps: int):
     return pl.pallas_call(kernel, out_shape=out_shape, interpret=not on_gpu, **kw)
 
 
-def select(F, CV, needed: int, *, num_warps: int = 8, on_gpu: bool | None = None):
+def select(F, CV, needed: int, *, num_warps: int = 8, chunk: int = 32, on_gpu: bool | None = None):
     """``(rank (n,), crowding (n,), keep (needed,))`` of a merged population ``F (n, 2)``, ``CV (n,)``:
     what ``nsga2.tell`` computes with ``rank_population``, ``crowding_distance`` and ``survivors``."""
     n, m = F.shape
@@ -155,11 +163,11 @@ def select(F, CV, needed: int, *, num_warps: int = 8, on_gpu: bool | None = None
         on_gpu = jax.default_backend() == "gpu"
     p = _pad_size(n)
     pad = lambda x: jnp.pad(x, (0, p - n))  # noqa: E731
-    rank, crowd, keep, _ = _call(n, needed, p, F.dtype, on_gpu, num_warps)(pad(F[:, 0]), pad(F[:, 1]), pad(CV))
+    rank, crowd, keep, _ = _call(n, needed, p, F.dtype, on_gpu, num_warps, chunk)(pad(F[:, 0]), pad(F[:, 1]), pad(CV))
     return rank[:n], crowd[:n], keep[:needed]
 
 
-def make_tell(num_warps: int = 8, on_gpu: bool | None = None):
+def make_tell(num_warps: int = 8, chunk: int = 32, on_gpu: bool | None = None):
     """A drop-in for ``nsga2.tell`` that selects with the kernel."""
 
     def tell(X, F, CV, state: nsga2.State) -> nsga2.State:
@@ -167,7 +175,7 @@ def make_tell(num_warps: int = 8, on_gpu: bool | None = None):
         Xa = jnp.concatenate([state.X, X])
         Fa = jnp.concatenate([state.F, F])
         Ca = jnp.concatenate([state.CV, CV])
-        rank, crowd, keep = select(Fa, Ca, n, num_warps=num_warps, on_gpu=on_gpu)
+        rank, crowd, keep = select(Fa, Ca, n, num_warps=num_warps, chunk=chunk, on_gpu=on_gpu)
         return nsga2.State(Xa[keep], Fa[keep], Ca[keep], rank[keep], crowd[keep], state.generation + 1)
 
     return tell

@@ -30,9 +30,9 @@ sweep() {  # sweep DEVICES: the main job's 63 rows on the host's CPUs as DEVICES
   cp /tmp/sw_cpu_$1/summary.json "$OUT/sweep_cpu_$1.json" 2>/dev/null
 }
 case "$PART" in
-  a) # The whole selection as one Pallas kernel a scenario (benchmarks/fused_tell.py), 3 warp counts.
-     timeout 100 python3 -m benchmarks.ab_variants --batch 4096 --generations 100 --runs 3 \
-       --variants fused_tell,fused_tell_w4,fused_tell_w16 | tee "$OUT/ab4096_fused.jsonl"
+  a) # The whole selection as one Pallas kernel a scenario (benchmarks/fused_tell.py): tiles, warps.
+     timeout 130 python3 -m benchmarks.ab_variants --batch 4096 --generations 100 --runs 3 \
+       --variants fused_tell,fused_tell_c256,fused_tell_w4,fused_tell_w16 | tee "$OUT/ab4096_fused.jsonl"
      # The tenth session's profile put 83 % of a generation in one command buffer (a CUDA graph of 29
      # kernels), which the trace names as one op: without command buffers each fusion is timed apart.
      timeout 60 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 25 \

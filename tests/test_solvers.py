@@ -180,14 +180,14 @@ def test_the_counting_order_variant_orders_as_the_library_does():
     assert np.array_equal(order_by_counting(rank, v), nsga2._order_by_rank_then(rank, v))
 
 
-@pytest.mark.parametrize("n,needed", [(240, 120), (20, 10)])
-def test_the_fused_selection_kernel_selects_as_the_library_does(n, needed):
+@pytest.mark.parametrize("n,needed,chunk", [(240, 120, 32), (20, 10, 256)])
+def test_the_fused_selection_kernel_selects_as_the_library_does(n, needed, chunk):
     """The Pallas kernel (here in its interpreter) against rank_population, crowding_distance and
     survivors: ties, duplicates, infinities, infeasible individuals, a population not a power of 2."""
     from benchmarks import fused_tell
 
     rng = np.random.default_rng(n)
-    select = jax.jit(lambda F, CV: fused_tell.select(F, CV, needed, on_gpu=False))
+    select = jax.jit(lambda F, CV: fused_tell.select(F, CV, needed, chunk=chunk, on_gpu=False))
     for case in range(3):
         F = np.round(rng.normal(size=(n, 2)), 1).astype(np.float32)
         F[::7] = F[3]  # duplicates
