@@ -33,6 +33,10 @@ case "$PART" in
   a) # The whole selection as one Pallas kernel a scenario (benchmarks/fused_tell.py): tiles, warps.
      timeout 130 python3 -m benchmarks.ab_variants --batch 4096 --generations 100 --runs 3 \
        --variants fused_tell,fused_tell_c256,fused_tell_w4,fused_tell_w16 | tee "$OUT/ab4096_fused.jsonl"
+     # The kernel in a whole run: 16,384 scenarios, 2000 generations (the library: 78.7 s, 208/s).
+     timeout 100 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 95 --only nsga2 --nsga2-batches 16384 \
+       --nsga2-variant fused_tell
+     tail -n 3 "$OUT/gpu_suite.jsonl"
      # The tenth session's profile put 83 % of a generation in one command buffer (a CUDA graph of 29
      # kernels), which the trace names as one op: without command buffers each fusion is timed apart.
      timeout 60 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 25 \

@@ -69,7 +69,9 @@ def cost(compiled):
         return {"error": repr(e)[:200]}
 
 
-def nsga2_section(out, batches, generations, deadline):
+def nsga2_section(out, batches, generations, deadline, variant=None):
+    import contextlib
+
     import jax
 
     from benchmarks.nsga2_throughput import scenarios
@@ -77,7 +79,13 @@ def nsga2_section(out, batches, generations, deadline):
     from jaxgrasp.solve import Settings, batch_solver, scenario_keys
 
     st = Settings(population=120, generations=generations, refine=False)
-    fn = batch_solver(P.Spec(num_contacts=3), st)
+    if variant is None:
+        fn, traced = batch_solver(P.Spec(num_contacts=3), st), contextlib.nullcontext()
+    else:  # one of benchmarks.ab_variants' rewrites, applied while a fresh jit of the solver is traced
+        from benchmarks.ab_variants import VARIANTS, patched
+
+        fn, traced = batch_solver.__wrapped__(P.Spec(num_contacts=3), st), patched(VARIANTS[variant])
+    tag = {} if variant is None else {"variant": variant}
     per_scen = None
     for b in batches:
         # Past 4,096 the first run is the measurement: compilation was timed apart, and more runs
@@ -90,7 +98,8 @@ def nsga2_section(out, batches, generations, deadline):
         keys = scenario_keys(0, np.arange(b))
         # Compiled ahead of time, so that compilation and the first run are timed apart.
         t = time.perf_counter()
-        lowered = fn.lower(keys, scs)
+        with traced:
+            lowered = fn.lower(keys, scs)
         t_lower = time.perf_counter() - t
         compiled = lowered.compile()
         t_compile = time.perf_counter() - t - t_lower
@@ -99,14 +108,14 @@ def nsga2_section(out, batches, generations, deadline):
         t_run = time.perf_counter() - t
         first = t_lower + t_compile + t_run
         # Written at once: a call cut off during the repeats still says what the first call cost.
-        emit(out, {"section": "nsga2_first_call", "batch": b, "generations": generations, "first_call_s": first,
+        emit(out, {"section": "nsga2_first_call", **tag, "batch": b, "generations": generations, "first_call_s": first,
                    "lower_s": t_lower, "compile_s": t_compile, "first_run_s": t_run,
                    "memory_analysis": memory(compiled)})
         if b == 1:
             from benchmarks.nsga2_throughput import hypervolume
 
             F = np.asarray(res.front_objectives[0])[np.asarray(res.front_mask[0])]
-            emit(out, {"section": "nsga2_quality", "min_psi": float(F[:, 0].min()), "front_points": len(F),
+            emit(out, {"section": "nsga2_quality", **tag, "min_psi": float(F[:, 0].min()), "front_points": len(F),
                        "hv_ref_200": hypervolume(F, np.array([200.0, 0.0]))})
         ts = []
         for r in range(reps):
@@ -117,7 +126,7 @@ def nsga2_section(out, batches, generations, deadline):
         med = float(np.median(ts)) if ts else t_run
         per_scen = med / b
         peak, limit = peak_bytes()
-        rec = {"section": "nsga2", "batch": b, "generations": generations, "first_call_s": first,
+        rec = {"section": "nsga2", **tag, "batch": b, "generations": generations, "first_call_s": first,
                "median_s": med, "repeats": reps, "scenarios_per_s": b / med, "peak_bytes": peak,
                "bytes_limit": limit}
         if b in (1, 64, 4096):
@@ -346,6 +355,7 @@ def main():
     ap.add_argument("--small", action="store_true")
     ap.add_argument("--only", default="nsga2,cache,jade,mjx,evox")
     ap.add_argument("--nsga2-batches", help="comma-separated batch sizes (default 1 … 65536)")
+    ap.add_argument("--nsga2-variant", help="solve with one of benchmarks.ab_variants' rewrites (e.g. fused_tell)")
     ap.add_argument("--mjx-batches", help="comma-separated batch sizes (default 64 … 16384)")
     ap.add_argument("--jade-batches", help="comma-separated batch sizes (default 1 … 8192)")
     ap.add_argument("--fit-batches", help="comma-separated batch sizes for the 'fit' section (default 262144)")
@@ -368,7 +378,7 @@ def main():
     g = 50 if args.small else 2000
     if "nsga2" in only:
         nsga2_section(out, _batches(args.nsga2_batches, [1, 4] if args.small else [1, 64, 1024, 4096, 16384, 65536]), g,
-                      share(0.45))
+                      share(0.45), args.nsga2_variant)
     if "mjx" in only:
         mjx_section(out, _batches(args.mjx_batches, [4, 8] if args.small else [64, 1024, 4096, 16384]), share(0.65))
     if "jade" in only:
