@@ -19,7 +19,7 @@ Variants:
 * ``count_order``: the same orders with no sort at all: each index's place counted pairwise (one more
   fused O(N²) count) and inverted by a scatter.
 * ``fused_tell`` (``_w4``, ``_w16``: 4 or 16 warps a program instead of 8; ``_c256``: pairwise tiles
-  of (256, 256) instead of (32, 256)): the whole environmental
+  of (256, 256) instead of (32, 256); ``_div``: Triton's own f32 division): the whole environmental
   selection (ranks, crowding, survivors) as one Pallas kernel a scenario, with the merged population on
   chip (``benchmarks.fused_tell``). For the GPU; on a CPU it runs in Pallas' interpreter.
 """
@@ -89,6 +89,7 @@ VARIANTS = {
     "fused_tell_c256": {"tell": fused_tell.make_tell(num_warps=8, chunk=256)},
     "fused_tell_w4": {"tell": fused_tell.make_tell(num_warps=4, chunk=32)},
     "fused_tell_w16": {"tell": fused_tell.make_tell(num_warps=16, chunk=32)},
+    "fused_tell_div": {"tell": fused_tell.make_tell(num_warps=8, chunk=32, ptx_div=False)},
 }
 
 

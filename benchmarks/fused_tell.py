@@ -72,7 +72,7 @@ def _pairwise(reduce, fn, k_side, j_side, *, n: int, chunk: int):
 
 
 def _kernel(f0_ref, f1_ref, cv_ref, rank_ref, crowd_ref, keep_ref, perm_ref, *, n: int, needed: int,
-            on_gpu: bool, chunk: int):
+            on_gpu: bool, chunk: int, ptx_div: bool):
     """One scenario: ``(P,)`` inputs (the first ``n`` valid), ``(P,)`` outputs; ``perm_ref`` is scratch."""
     p = f0_ref.shape[0]
     j = jax.lax.broadcasted_iota(jnp.int32, (p,), 0)
@@ -131,7 +131,7 @@ def _kernel(f0_ref, f1_ref, cv_ref, rank_ref, crowd_ref, keep_ref, perm_ref, *, 
         span = f_stop - f_start
         span = jnp.where(span > 0, span, 1.0)
         interior = (place != start) & (place != stop)
-        crowd = crowd + jnp.where(interior, _div(f_next - f_prev, span, on_gpu), jnp.inf)
+        crowd = crowd + jnp.where(interior, _div(f_next - f_prev, span, on_gpu and ptx_div), jnp.inf)
     crowd = jnp.where(feas, crowd, 0.0)
 
     # nsga2.survivors: the order by (rank, −crowding)
@@ -141,8 +141,8 @@ def _kernel(f0_ref, f1_ref, cv_ref, rank_ref, crowd_ref, keep_ref, perm_ref, *, 
 
 
 @functools.lru_cache(maxsize=None)
-def _call(n: int, needed: int, p: int, dtype, on_gpu: bool, num_warps: int, chunk: int):
-    kernel = functools.partial(_kernel, n=n, needed=needed, on_gpu=on_gpu, chunk=min(chunk, p))
+def _call(n: int, needed: int, p: int, dtype, on_gpu: bool, num_warps: int, chunk: int, ptx_div: bool):
+    kernel = functools.partial(_kernel, n=n, needed=needed, on_gpu=on_gpu, chunk=min(chunk, p), ptx_div=ptx_div)
     out_shape = (jax.ShapeDtypeStruct((p,), jnp.int32), jax.ShapeDtypeStruct((p,), dtype),
                  jax.ShapeDtypeStruct((p,), jnp.int32), jax.ShapeDtypeStruct((p,), jnp.int32))
     kw = {}
@@ -153,9 +153,13 @@ def _call(n: int, needed: int, p: int, dtype, on_gpu: bool, num_warps: int, chun
     return pl.pallas_call(kernel, out_shape=out_shape, interpret=not on_gpu, **kw)
 
 
-def select(F, CV, needed: int, *, num_warps: int = 8, chunk: int = 32, on_gpu: bool | None = None):
+def select(F, CV, needed: int, *, num_warps: int = 8, chunk: int = 32, ptx_div: bool = True,
+           on_gpu: bool | None = None):
     """``(rank (n,), crowding (n,), keep (needed,))`` of a merged population ``F (n, 2)``, ``CV (n,)``:
-    what ``nsga2.tell`` computes with ``rank_population``, ``crowding_distance`` and ``survivors``."""
+    what ``nsga2.tell`` computes with ``rank_population``, ``crowding_distance`` and ``survivors``.
+
+    ``num_warps``: a program's warps (GPU); ``chunk``: rows of a pairwise tile; ``ptx_div``: on the GPU,
+    the crowding's division as IEEE ``div.rn.f32`` (inline PTX) rather than Triton's own."""
     n, m = F.shape
     if m != 2:
         raise ValueError(f"fused_tell: F has {m} objectives; the kernel is written for 2")
@@ -163,11 +167,11 @@ def select(F, CV, needed: int, *, num_warps: int = 8, chunk: int = 32, on_gpu: b
         on_gpu = jax.default_backend() == "gpu"
     p = _pad_size(n)
     pad = lambda x: jnp.pad(x, (0, p - n))  # noqa: E731
-    rank, crowd, keep, _ = _call(n, needed, p, F.dtype, on_gpu, num_warps, chunk)(pad(F[:, 0]), pad(F[:, 1]), pad(CV))
+    rank, crowd, keep, _ = _call(n, needed, p, F.dtype, on_gpu, num_warps, chunk, ptx_div)(pad(F[:, 0]), pad(F[:, 1]), pad(CV))
     return rank[:n], crowd[:n], keep[:needed]
 
 
-def make_tell(num_warps: int = 8, chunk: int = 32, on_gpu: bool | None = None):
+def make_tell(num_warps: int = 8, chunk: int = 32, ptx_div: bool = True, on_gpu: bool | None = None):
     """A drop-in for ``nsga2.tell`` that selects with the kernel."""
 
     def tell(X, F, CV, state: nsga2.State) -> nsga2.State:
@@ -175,7 +179,7 @@ def make_tell(num_warps: int = 8, chunk: int = 32, on_gpu: bool | None = None):
         Xa = jnp.concatenate([state.X, X])
         Fa = jnp.concatenate([state.F, F])
         Ca = jnp.concatenate([state.CV, CV])
-        rank, crowd, keep = select(Fa, Ca, n, num_warps=num_warps, chunk=chunk, on_gpu=on_gpu)
+        rank, crowd, keep = select(Fa, Ca, n, num_warps=num_warps, chunk=chunk, ptx_div=ptx_div, on_gpu=on_gpu)
         return nsga2.State(Xa[keep], Fa[keep], Ca[keep], rank[keep], crowd[keep], state.generation + 1)
 
     return tell

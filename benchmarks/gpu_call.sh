@@ -31,8 +31,8 @@ sweep() {  # sweep DEVICES: the main job's 63 rows on the host's CPUs as DEVICES
 }
 case "$PART" in
   a) # The whole selection as one Pallas kernel a scenario (benchmarks/fused_tell.py): tiles, warps.
-     timeout 130 python3 -m benchmarks.ab_variants --batch 4096 --generations 100 --runs 3 \
-       --variants fused_tell,fused_tell_c256,fused_tell_w4,fused_tell_w16 | tee "$OUT/ab4096_fused.jsonl"
+     timeout 150 python3 -m benchmarks.ab_variants --batch 4096 --generations 100 --runs 3 \
+       --variants fused_tell,fused_tell_c256,fused_tell_w4,fused_tell_w16,fused_tell_div | tee "$OUT/ab4096_fused.jsonl"
      # The kernel in a whole run: 16,384 scenarios, 2000 generations (the library: 78.7 s, 208/s).
      timeout 100 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 95 --only nsga2 --nsga2-batches 16384 \
        --nsga2-variant fused_tell
