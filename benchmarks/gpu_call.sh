@@ -5,8 +5,8 @@
 # scenarios fit), where compilation goes (autotuning: now off), a profile at 4,096, MJX at 4,096
 # and 16,384, the 1,008-row GPU sweep. These parts measure the rest. Run from the repository root,
 # with wheels for the packages the machine lacks in .whl/ (see docs/performance.md):
-#   bash benchmarks/gpu_call.sh OUTDIR a   # the fused-selection kernel A/B at 4,096; profile at 4,096
-#                                          # with each kernel timed apart; three rewrites A/B (about 200 s)
+#   bash benchmarks/gpu_call.sh OUTDIR a   # the fused-selection kernel A/B at 4,096 and a 16,384 run; profiles at 4,096
+#                                          # with each kernel timed apart; three rewrites A/B (at most 530 s)
 #   bash benchmarks/gpu_call.sh OUTDIR a2  # NSGA-II 8,192 and 65,536 (about 420 s)
 #   bash benchmarks/gpu_call.sh OUTDIR b   # JADE over batch; NSGA-II 1 and EvoX; MJX 65,536 (about 430 s)
 #   bash benchmarks/gpu_call.sh OUTDIR c   # the main job's sweep on the host's CPUs, 1 vs 8 devices
@@ -31,7 +31,7 @@ sweep() {  # sweep DEVICES: the main job's 63 rows on the host's CPUs as DEVICES
 }
 case "$PART" in
   a) # The whole selection as one Pallas kernel a scenario (benchmarks/fused_tell.py): tiles, warps.
-     timeout 150 python3 -m benchmarks.ab_variants --batch 4096 --generations 100 --runs 3 \
+     timeout 200 python3 -m benchmarks.ab_variants --batch 4096 --generations 100 --runs 3 \
        --variants fused_tell,fused_tell_c256,fused_tell_w4,fused_tell_w16,fused_tell_div | tee "$OUT/ab4096_fused.jsonl"
      # The kernel in a whole run: 16,384 scenarios, 2000 generations (the library: 78.7 s, 208/s).
      # With the fastest bit-identical form of it (else the fastest that ran).
