@@ -85,22 +85,34 @@ VARIANTS = {
     "packed_peel": {"_dominance": _dominance_bits, "_dominated_by": _dominated_by_bits},
     "lexsort": {"_order_by_rank_then": lambda rank, v: jnp.lexsort((v, rank))},
     "count_order": {"_order_by_rank_then": order_by_counting},
-    "fused_tell": {"tell": fused_tell.make_tell(num_warps=8, chunk=32)},
-    "fused_tell_c256": {"tell": fused_tell.make_tell(num_warps=8, chunk=256)},
-    "fused_tell_w4": {"tell": fused_tell.make_tell(num_warps=4, chunk=32)},
-    "fused_tell_w16": {"tell": fused_tell.make_tell(num_warps=16, chunk=32)},
-    "fused_tell_div": {"tell": fused_tell.make_tell(num_warps=8, chunk=32, ptx_div=False)},
+    "fused_tell": {"_selection": fused_tell.make_selection(num_warps=8, chunk=32)},
+    "fused_tell_c256": {"_selection": fused_tell.make_selection(num_warps=8, chunk=256)},
+    "fused_tell_w4": {"_selection": fused_tell.make_selection(num_warps=4, chunk=32)},
+    "fused_tell_w16": {"_selection": fused_tell.make_selection(num_warps=16, chunk=32)},
+    "fused_tell_div": {"_selection": fused_tell.make_selection(num_warps=8, chunk=32, ptx_div=False)},
 }
 
 
 @contextlib.contextmanager
 def patched(patch):
-    """``jaxgrasp.nsga2`` with the functions of ``patch`` (a name → function dict) replaced, inside."""
+    """``jaxgrasp.nsga2`` with the functions of ``patch`` (a name → function dict) replaced, inside.
+
+    Yields the set of the names whose replacement was called, so that a caller can tell a rewrite that
+    was traced from one the library's code never reached (whose "bit-identical" would mean nothing)."""
     saved = {k: getattr(nsga2, k) for k in patch}
+    called = set()
+
+    def recording(name, f):
+        def g(*args, **kwargs):
+            called.add(name)
+            return f(*args, **kwargs)
+
+        return g
+
     try:
         for k, f in patch.items():
-            setattr(nsga2, k, f)
-        yield
+            setattr(nsga2, k, recording(k, f))
+        yield called
     finally:
         for k, f in saved.items():
             setattr(nsga2, k, f)
@@ -111,9 +123,11 @@ def compiled_solver(keys, scs, generations, patch):
     st = solve.Settings(population=120, generations=generations, refine=False)
     # The uncached builder: a fresh jit (the cached one would reuse the library's trace), same options.
     fn = solve.batch_solver.__wrapped__(P.Spec(num_contacts=3), st)
-    with patched(patch):
+    with patched(patch) as called:
         t = time.perf_counter()
         compiled = fn.lower(keys, scs).compile()
+    if called != set(patch):
+        raise RuntimeError(f"the solver's trace never called the rewrite's {sorted(set(patch) - called)}")
     return compiled, time.perf_counter() - t
 
 

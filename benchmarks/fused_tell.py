@@ -28,8 +28,6 @@ import jax
 import jax.numpy as jnp
 from jax.experimental import pallas as pl
 
-from jaxgrasp import nsga2
-
 
 def _pad_size(n: int) -> int:
     return max(16, 1 << (n - 1).bit_length())
@@ -171,15 +169,6 @@ def select(F, CV, needed: int, *, num_warps: int = 8, chunk: int = 32, ptx_div: 
     return rank[:n], crowd[:n], keep[:needed]
 
 
-def make_tell(num_warps: int = 8, chunk: int = 32, ptx_div: bool = True, on_gpu: bool | None = None):
-    """A drop-in for ``nsga2.tell`` that selects with the kernel."""
-
-    def tell(X, F, CV, state: nsga2.State) -> nsga2.State:
-        n = state.X.shape[0]
-        Xa = jnp.concatenate([state.X, X])
-        Fa = jnp.concatenate([state.F, F])
-        Ca = jnp.concatenate([state.CV, CV])
-        rank, crowd, keep = select(Fa, Ca, n, num_warps=num_warps, chunk=chunk, ptx_div=ptx_div, on_gpu=on_gpu)
-        return nsga2.State(Xa[keep], Fa[keep], Ca[keep], rank[keep], crowd[keep], state.generation + 1)
-
-    return tell
+def make_selection(num_warps: int = 8, chunk: int = 32, ptx_div: bool = True, on_gpu: bool | None = None):
+    """A drop-in for ``nsga2._selection`` (what ``nsga2.tell`` selects with) that runs the kernel."""
+    return functools.partial(select, num_warps=num_warps, chunk=chunk, ptx_div=ptx_div, on_gpu=on_gpu)

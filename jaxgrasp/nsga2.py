@@ -262,15 +262,20 @@ def ask(key, state: State, params: Params, lower, upper) -> jnp.ndarray:
     return jnp.where(dup[:, None], forced, off)
 
 
+def _selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
+    """``(rank, crowding, keep)`` of a merged population: its ranks and crowding, and the indices of its best ``n``."""
+    rank = rank_population(F, CV, needed=n)
+    crowd = crowding_distance(F, rank, CV)
+    return rank, crowd, survivors(rank, crowd, n)
+
+
 def tell(X: jnp.ndarray, F: jnp.ndarray, CV: jnp.ndarray, state: State) -> State:
     """Environmental selection: the best N of parents ∪ offspring by (rank, −crowding)."""
     n = state.X.shape[0]
     Xa = jnp.concatenate([state.X, X])
     Fa = jnp.concatenate([state.F, F])
     Ca = jnp.concatenate([state.CV, CV])
-    rank = rank_population(Fa, Ca, needed=n)
-    crowd = crowding_distance(Fa, rank, Ca)
-    keep = survivors(rank, crowd, n)
+    rank, crowd, keep = _selection(Fa, Ca, n)
     # As in Deb's NSGA-II and pymoo, survivors keep the rank and crowding computed on
     # the merged population; the tournament of the next generation uses them.
     return State(Xa[keep], Fa[keep], Ca[keep], rank[keep], crowd[keep], state.generation + 1)
