@@ -1,7 +1,7 @@
 """NSGA-II's environmental selection (``nsga2.tell``'s ranks, crowding and survivors) as one Pallas kernel.
 
-A candidate for the GPU, A/B'd by ``benchmarks.ab_variants`` (variant ``fused_tell``); the library is
-untouched. One program a scenario keeps the merged population's objectives and violations (240
+A candidate for the GPU, A/B'd by ``benchmarks.ab_variants`` (variant ``fused_tell``, which replaces
+``nsga2._selection`` while the solver is traced; the library's code is untouched). One program a scenario keeps the merged population's objectives and violations (240
 individuals, padded to 256) on chip for the whole selection, so the (N, N) dominance matrix, the
 ordinals and the sorts of the XLA program (the 83 % command buffer of the tenth session's profile)
 never reach HBM:
@@ -161,6 +161,8 @@ def select(F, CV, needed: int, *, num_warps: int = 8, chunk: int = 32, ptx_div: 
     n, m = F.shape
     if m != 2:
         raise ValueError(f"fused_tell: F has {m} objectives; the kernel is written for 2")
+    if chunk < 1 or chunk & (chunk - 1):
+        raise ValueError(f"fused_tell: chunk = {chunk}; allowed: a power of 2 (rows of a pairwise tile)")
     if on_gpu is None:
         on_gpu = jax.default_backend() == "gpu"
     p = _pad_size(n)
