@@ -97,8 +97,8 @@ VARIANTS = {
 def patched(patch):
     """``jaxgrasp.nsga2`` with the functions of ``patch`` (a name → function dict) replaced, inside.
 
-    Yields the set of the names whose replacement was called, so that a caller can tell a rewrite that
-    was traced from one the library's code never reached (whose "bit-identical" would mean nothing)."""
+    Leaving the block raises if a replacement was never called: a rewrite the library's code never
+    reached would be "bit-identical" by running the library twice."""
     saved = {k: getattr(nsga2, k) for k in patch}
     called = set()
 
@@ -112,10 +112,12 @@ def patched(patch):
     try:
         for k, f in patch.items():
             setattr(nsga2, k, recording(k, f))
-        yield called
+        yield
     finally:
         for k, f in saved.items():
             setattr(nsga2, k, f)
+    if called != set(patch):
+        raise RuntimeError(f"the trace never called the rewrite's {sorted(set(patch) - called)}")
 
 
 def compiled_solver(keys, scs, generations, patch):
@@ -123,11 +125,9 @@ def compiled_solver(keys, scs, generations, patch):
     st = solve.Settings(population=120, generations=generations, refine=False)
     # The uncached builder: a fresh jit (the cached one would reuse the library's trace), same options.
     fn = solve.batch_solver.__wrapped__(P.Spec(num_contacts=3), st)
-    with patched(patch) as called:
+    with patched(patch):
         t = time.perf_counter()
         compiled = fn.lower(keys, scs).compile()
-    if called != set(patch):
-        raise RuntimeError(f"the solver's trace never called the rewrite's {sorted(set(patch) - called)}")
     return compiled, time.perf_counter() - t
 
 

@@ -80,11 +80,12 @@ def nsga2_section(out, batches, generations, deadline, variant=None):
 
     st = Settings(population=120, generations=generations, refine=False)
     if variant is None:
-        fn, traced = batch_solver(P.Spec(num_contacts=3), st), contextlib.nullcontext()
+        fn, traced = batch_solver(P.Spec(num_contacts=3), st), contextlib.nullcontext
     else:  # one of benchmarks.ab_variants' rewrites, applied while a fresh jit of the solver is traced
         from benchmarks.ab_variants import VARIANTS, patched
 
-        fn, traced = batch_solver.__wrapped__(P.Spec(num_contacts=3), st), patched(VARIANTS[variant])
+        # a fresh context for each batch: each new shape is traced anew
+        fn, traced = batch_solver.__wrapped__(P.Spec(num_contacts=3), st), lambda: patched(VARIANTS[variant])
     tag = {} if variant is None else {"variant": variant}
     per_scen = None
     for b in batches:
@@ -98,7 +99,7 @@ def nsga2_section(out, batches, generations, deadline, variant=None):
         keys = scenario_keys(0, np.arange(b))
         # Compiled ahead of time, so that compilation and the first run are timed apart.
         t = time.perf_counter()
-        with traced:
+        with traced():
             lowered = fn.lower(keys, scs)
         t_lower = time.perf_counter() - t
         compiled = lowered.compile()

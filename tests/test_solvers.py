@@ -194,10 +194,7 @@ def test_the_fused_selection_kernel_selects_as_the_library_does(n, needed, chunk
         F[5, 0] = np.inf
         CV = np.where(rng.uniform(size=n) < (0.2, 0.6, 1.0)[case], np.round(rng.uniform(size=n), 1), 0.0)
         F, CV = jnp.asarray(F), jnp.asarray(CV, jnp.float32)
-        rank = nsga2.rank_population(F, CV, needed)
-        crowd = nsga2.crowding_distance(F, rank, CV)
-        library = (rank, crowd, nsga2.survivors(rank, crowd, needed))
-        for got, want in zip(select(F, CV), library):
+        for got, want in zip(select(F, CV), nsga2._selection(F, CV, needed)):
             assert got.dtype == want.dtype and np.array_equal(got, want, equal_nan=True)
 
 
