@@ -157,7 +157,9 @@ def main():
             comp, t_c = compiled_solver(keys, scs, a.generations, VARIANTS[name])
             out, _ = _timed(comp, keys, scs)
         except Exception as e:  # a rewrite the backend cannot compile: say why, go on with the next
-            print(json.dumps({"variant": name, "error": f"{type(e).__name__}: {str(e)[:3000]}"}), flush=True)
+            msg = f"{type(e).__name__}: {e}"  # a compiler's reason is often at the end of a long message
+            msg = msg if len(msg) <= 4000 else msg[:1500] + " ... " + msg[-2500:]
+            print(json.dumps({"variant": name, "error": msg}), flush=True)
             continue
         same = all(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
                    for x, y in zip(jax.tree.leaves(ref), jax.tree.leaves(out)))

@@ -36,20 +36,26 @@ case "$PART" in
      # The kernel in a whole run: 16,384 scenarios, 2000 generations (the library: 78.7 s, 208/s).
      # With the fastest bit-identical form of it (else the fastest that ran).
      BEST=$(python3 -c "import json,sys; r=[json.loads(l) for l in open(sys.argv[1]) if '\"speedup\"' in l]
-r.sort(key=lambda x: (x['bit_identical'], x['speedup'])); print(r[-1]['variant'] if r else 'fused_tell')" \
+r.sort(key=lambda x: (x['bit_identical'], x['speedup'])); print(r[-1]['variant'] if r else '')" \
        "$OUT/ab4096_fused.jsonl")
-     echo "whole run with $BEST"
-     timeout 100 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 95 --only nsga2 --nsga2-batches 16384 \
-       --nsga2-variant "$BEST"
-     tail -n 3 "$OUT/gpu_suite.jsonl"
+     if [ -n "$BEST" ]; then
+       echo "whole run with $BEST"
+       timeout 100 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 95 --only nsga2 --nsga2-batches 16384 \
+         --nsga2-variant "$BEST"
+       tail -n 3 "$OUT/gpu_suite.jsonl"
+     else
+       echo "no fused form ran: no whole run with it"
+     fi
      # The tenth session's profile put 83 % of a generation in one command buffer (a CUDA graph of 29
      # kernels), which the trace names as one op: without command buffers each fusion is timed apart.
      timeout 60 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 25 \
        --no-command-buffers --hlo "$OUT/prof4096.hlo.txt" > "$OUT/prof4096.jsonl"
      head -c 4000 "$OUT/prof4096.jsonl"
-     timeout 60 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 25 \
-       --no-command-buffers --variant "$BEST" > "$OUT/prof4096_fused.jsonl"
-     head -c 3000 "$OUT/prof4096_fused.jsonl"
+     if [ -n "$BEST" ]; then
+       timeout 60 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 25 \
+         --no-command-buffers --variant "$BEST" > "$OUT/prof4096_fused.jsonl"
+       head -c 3000 "$OUT/prof4096_fused.jsonl"
+     fi
      # Three rewrites of the hot paths against the library's code, same process, alternating.
      timeout 110 python3 -m benchmarks.ab_variants --batch 4096 --generations 100 --runs 3 \
        --variants packed_peel,lexsort,count_order | tee "$OUT/ab4096.jsonl"
