@@ -21,7 +21,11 @@ Variants:
 * ``fused_tell`` (``_w4``, ``_w16``: 4 or 16 warps a program instead of 8; ``_c256``: pairwise tiles
   of (256, 256) instead of (32, 256); ``_div``: Triton's own f32 division): the whole environmental
   selection (ranks, crowding, survivors) as one Pallas kernel a scenario, with the merged population on
-  chip (``benchmarks.fused_tell``). For the GPU; on a CPU it runs in Pallas' interpreter.
+  chip (``jaxgrasp.selection_kernel``, which the library itself runs on an NVIDIA GPU). For the GPU;
+  on a CPU it runs in Pallas' interpreter.
+
+The "library" every variant is compared with is the XLA form of the selection everywhere
+(``JAXGRASP_SELECTION=xla``), so that the kernel's forms are A/B'd against the program it replaces.
 """
 
 from __future__ import annotations
@@ -29,16 +33,17 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks import fused_tell
 from benchmarks.nsga2_throughput import scenarios
 from jaxgrasp import nsga2, solve
 from jaxgrasp import problem as P
+from jaxgrasp import selection_kernel as fused_tell
 
 _WORD = 32
 
@@ -144,6 +149,7 @@ def main():
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--runs", type=int, default=3)
     a = ap.parse_args()
+    os.environ["JAXGRASP_SELECTION"] = "xla"  # the baseline: the XLA program the kernel replaces
     scs = scenarios(a.batch)
     keys = solve.scenario_keys(0, np.arange(a.batch))
     base, t_base = compiled_solver(keys, scs, a.generations, {})

@@ -40,15 +40,17 @@ r.sort(key=lambda x: (x['bit_identical'], x['speedup'])); print(r[-1]['variant']
        "$OUT/ab4096_fused.jsonl")
      if [ -n "$BEST" ]; then
        echo "whole run with $BEST"
-       timeout 100 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 95 --only nsga2 --nsga2-batches 16384 \
+       JAXGRASP_SELECTION=xla timeout 100 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 95 --only nsga2 --nsga2-batches 16384 \
          --nsga2-variant "$BEST"
        tail -n 3 "$OUT/gpu_suite.jsonl"
      else
        echo "no fused form ran: no whole run with it"
      fi
+     # (JAXGRASP_SELECTION=xla: the library's XLA form, which the kernel replaces on an NVIDIA GPU;
+     # the variant replaces it while tracing.)
      # The tenth session's profile put 83 % of a generation in one command buffer (a CUDA graph of 29
      # kernels), which the trace names as one op: without command buffers each fusion is timed apart.
-     timeout 60 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 25 \
+     JAXGRASP_SELECTION=xla timeout 60 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 25 \
        --no-command-buffers --hlo "$OUT/prof4096.hlo.txt" > "$OUT/prof4096.jsonl"
      head -c 4000 "$OUT/prof4096.jsonl"
      if [ -n "$BEST" ]; then

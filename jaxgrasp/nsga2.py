@@ -19,6 +19,7 @@ infeasible individuals of smaller CV instead (SPEC §6).
 
 from __future__ import annotations
 
+import os
 from typing import Callable, NamedTuple
 
 import jax
@@ -262,11 +263,31 @@ def ask(key, state: State, params: Params, lower, upper) -> jnp.ndarray:
     return jnp.where(dup[:, None], forced, off)
 
 
-def _selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
+def _xla_selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
     """``(rank, crowding, keep)`` of a merged population: its ranks and crowding, and the indices of its best ``n``."""
     rank = rank_population(F, CV, needed=n)
     crowd = crowding_distance(F, rank, CV)
     return rank, crowd, survivors(rank, crowd, n)
+
+
+def _selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
+    """:func:`_xla_selection`; on an NVIDIA GPU with two objectives, the same outputs from one kernel a scenario.
+
+    The kernel (:mod:`jaxgrasp.selection_kernel`) keeps the merged population on chip for the whole
+    selection and gives bit-identical ranks, crowding and survivors (docs/performance.md). Which one
+    runs is fixed when the program is lowered for its platform; ``JAXGRASP_SELECTION=xla`` (read while
+    tracing) keeps the XLA form everywhere.
+    """
+    xla = lambda F, CV: _xla_selection(F, CV, n)  # noqa: E731
+    how = os.environ.get("JAXGRASP_SELECTION", "auto")
+    if how not in ("auto", "xla"):
+        raise ValueError(f"JAXGRASP_SELECTION = {how!r}; allowed: 'auto' (the kernel on an NVIDIA GPU) or 'xla'")
+    if F.shape[1] != 2 or how == "xla":
+        return xla(F, CV)
+    from . import selection_kernel
+
+    kernel = lambda F, CV: selection_kernel.select(F, CV, n, on_gpu=True)  # noqa: E731
+    return jax.lax.platform_dependent(F, CV, default=xla, cuda=kernel)
 
 
 def tell(X: jnp.ndarray, F: jnp.ndarray, CV: jnp.ndarray, state: State) -> State:

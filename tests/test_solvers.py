@@ -1,5 +1,7 @@
 """Solvers: contracts, certificates and answers against the convex optimum (float32)."""
 
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -184,7 +186,7 @@ def test_the_counting_order_variant_orders_as_the_library_does():
 def test_the_fused_selection_kernel_selects_as_the_library_does(n, needed, chunk):
     """The Pallas kernel (here in its interpreter) against rank_population, crowding_distance and
     survivors: ties, duplicates, infinities, infeasible individuals, a population not a power of 2."""
-    from benchmarks import fused_tell
+    from jaxgrasp import selection_kernel as fused_tell
 
     rng = np.random.default_rng(n)
     select = jax.jit(lambda F, CV: fused_tell.select(F, CV, needed, chunk=chunk, on_gpu=False))
@@ -194,8 +196,36 @@ def test_the_fused_selection_kernel_selects_as_the_library_does(n, needed, chunk
         F[5, 0] = np.inf
         CV = np.where(rng.uniform(size=n) < (0.2, 0.6, 1.0)[case], np.round(rng.uniform(size=n), 1), 0.0)
         F, CV = jnp.asarray(F), jnp.asarray(CV, jnp.float32)
-        for got, want in zip(select(F, CV), nsga2._selection(F, CV, needed)):
+        for got, want in zip(select(F, CV), nsga2._xla_selection(F, CV, needed)):
             assert got.dtype == want.dtype and np.array_equal(got, want, equal_nan=True)
+
+
+def test_the_selection_is_the_kernel_only_where_lowered_for_an_nvidia_gpu(monkeypatch):
+    """On the CPU the XLA form is lowered (no kernel, same HLO as _xla_selection); for CUDA the kernel
+    and none of the sorts; JAXGRASP_SELECTION=xla keeps the XLA form for CUDA too."""
+    F, CV = jnp.zeros((2, 40, 2)), jnp.zeros((2, 40))
+
+    def lowered(name, platform):  # a fresh function each time: jit's trace cache does not see the variable
+        f = jax.vmap(lambda F, CV: getattr(nsga2, name)(F, CV, 20))
+        return jax.jit(f).trace(F, CV).lower(lowering_platforms=(platform,))
+
+    def hlo(name, platform):
+        return lowered(name, platform).as_text()
+
+    def instructions(name):  # the CPU program as compiled, without its source-location metadata
+        text = re.sub(r", metadata=\{[^}]*\}", "", lowered(name, "cpu").compile().as_text())
+        return [line for line in text.splitlines() if " = " in line and not re.match(r"\s*\d+ ", line)]
+
+    assert "triton" not in hlo("_selection", "cpu").lower()
+    assert instructions("_selection") == instructions("_xla_selection")
+    for_cuda = hlo("_selection", "cuda")
+    assert "__gpu$xla.gpu.triton" in for_cuda and "sort" not in for_cuda
+    monkeypatch.setenv("JAXGRASP_SELECTION", "xla")
+    kept = hlo("_selection", "cuda")
+    assert "triton" not in kept.lower() and kept == hlo("_xla_selection", "cuda")
+    monkeypatch.setenv("JAXGRASP_SELECTION", "fused")
+    with pytest.raises(ValueError, match="JAXGRASP_SELECTION.*allowed"):
+        hlo("_selection", "cpu")
 
 
 def test_nsga2_partial_ranking_keeps_the_survivors_of_the_full_ranking():
