@@ -30,7 +30,7 @@ sweep() {  # sweep DEVICES: the main job's 63 rows on the host's CPUs as DEVICES
   cp /tmp/sw_cpu_$1/summary.json "$OUT/sweep_cpu_$1.json" 2>/dev/null
 }
 case "$PART" in
-  a) # The whole selection as one Pallas kernel a scenario (benchmarks/fused_tell.py): tiles, warps.
+  a) # The whole selection as one Pallas kernel a scenario (jaxgrasp/selection_kernel.py): tiles, warps.
      timeout 200 python3 -m benchmarks.ab_variants --batch 4096 --generations 100 --runs 3 \
        --variants fused_tell,fused_tell_c256,fused_tell_w4,fused_tell_w16,fused_tell_div | tee "$OUT/ab4096_fused.jsonl"
      # The kernel in a whole run: 16,384 scenarios, 2000 generations (the library: 78.7 s, 208/s).
@@ -39,9 +39,10 @@ case "$PART" in
 r.sort(key=lambda x: (x['bit_identical'], x['speedup'])); print(r[-1]['variant'] if r else '')" \
        "$OUT/ab4096_fused.jsonl")
      if [ -n "$BEST" ]; then
-       echo "whole run with $BEST"
-       JAXGRASP_SELECTION=xla timeout 100 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 95 --only nsga2 --nsga2-batches 16384 \
-         --nsga2-variant "$BEST"
+       echo "whole run with $BEST"  # fused_tell is the library's own form on the GPU: run it so
+       VARIANT=(--nsga2-variant "$BEST"); [ "$BEST" = fused_tell ] && VARIANT=()
+       timeout 100 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 95 --only nsga2 --nsga2-batches 16384 \
+         "${VARIANT[@]}"
        tail -n 3 "$OUT/gpu_suite.jsonl"
      else
        echo "no fused form ran: no whole run with it"
