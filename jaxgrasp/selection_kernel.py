@@ -151,7 +151,7 @@ def _call(n: int, needed: int, p: int, dtype, on_gpu: bool, num_warps: int, chun
     return pl.pallas_call(kernel, out_shape=out_shape, interpret=not on_gpu, **kw)
 
 
-def select(F, CV, needed: int, *, num_warps: int = 8, chunk: int = 32, ptx_div: bool = True,
+def select(F, CV, needed: int, *, num_warps: int = 16, chunk: int = 32, ptx_div: bool = True,
            on_gpu: bool | None = None):
     """``(rank (n,), crowding (n,), keep (needed,))`` of a merged population ``F (n, 2)``, ``CV (n,)``:
     what ``nsga2.tell`` computes with ``rank_population``, ``crowding_distance`` and ``survivors``.
@@ -171,6 +171,6 @@ def select(F, CV, needed: int, *, num_warps: int = 8, chunk: int = 32, ptx_div: 
     return rank[:n], crowd[:n], keep[:needed]
 
 
-def make_selection(num_warps: int = 8, chunk: int = 32, ptx_div: bool = True, on_gpu: bool | None = None):
+def make_selection(num_warps: int = 16, chunk: int = 32, ptx_div: bool = True, on_gpu: bool | None = None):
     """A drop-in for ``nsga2._selection`` (what ``nsga2.tell`` selects with) that runs the kernel."""
     return functools.partial(select, num_warps=num_warps, chunk=chunk, ptx_div=ptx_div, on_gpu=on_gpu)
