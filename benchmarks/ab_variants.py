@@ -18,8 +18,10 @@ Variants:
   one packed-key sort (the CPU's faster form).
 * ``count_order``: the same orders with no sort at all: each index's place counted pairwise (one more
   fused O(N²) count) and inverted by a scatter.
-* ``fused_tell`` (16 warps a program, (32, 256) pairwise tiles: the library's form on the GPU; ``_w8``,
-  ``_w32``: 8 or 32 warps; ``_c256``: (256, 256) tiles at 32 warps; ``_div``: Triton's own f32 division): the whole environmental
+* ``fused_tell`` (the library's form on the GPU: the pairwise tiles as a loop's trips of (16, 256), 8
+  warps a program; ``_l8``, ``_l32``: (8, 256) or (32, 256) tiles; ``_w4``: 4 warps; ``_unrolled``: the
+  8 tiles of (32, 256) unrolled at 16 warps, the twelfth session's form; ``_div``: Triton's own f32
+  division): the whole environmental
   selection (ranks, crowding, survivors) as one Pallas kernel a scenario, with the merged population on
   chip (``jaxgrasp.selection_kernel``, which the library itself runs on an NVIDIA GPU). For the GPU;
   on a CPU it runs in Pallas' interpreter.
@@ -90,11 +92,12 @@ VARIANTS = {
     "packed_peel": {"_dominance": _dominance_bits, "_dominated_by": _dominated_by_bits},
     "lexsort": {"_order_by_rank_then": lambda rank, v: jnp.lexsort((v, rank))},
     "count_order": {"_order_by_rank_then": order_by_counting},
-    "fused_tell": {"_selection": fused_tell.make_selection(num_warps=16, chunk=32)},
-    "fused_tell_w8": {"_selection": fused_tell.make_selection(num_warps=8, chunk=32)},
-    "fused_tell_w32": {"_selection": fused_tell.make_selection(num_warps=32, chunk=32)},
-    "fused_tell_c256": {"_selection": fused_tell.make_selection(num_warps=32, chunk=256)},
-    "fused_tell_div": {"_selection": fused_tell.make_selection(num_warps=16, chunk=32, ptx_div=False)},
+    "fused_tell": {"_selection": fused_tell.make_selection()},
+    "fused_tell_l8": {"_selection": fused_tell.make_selection(chunk=8)},
+    "fused_tell_l32": {"_selection": fused_tell.make_selection(chunk=32)},
+    "fused_tell_w4": {"_selection": fused_tell.make_selection(num_warps=4)},
+    "fused_tell_unrolled": {"_selection": fused_tell.make_selection(num_warps=16, chunk=32, looped=False)},
+    "fused_tell_div": {"_selection": fused_tell.make_selection(ptx_div=False)},
 }
 
 

@@ -69,15 +69,43 @@ def _pairwise(reduce, fn, k_side, j_side, *, n: int, chunk: int):
     return total
 
 
-def _kernel(f0_ref, f1_ref, cv_ref, rank_ref, crowd_ref, keep_ref, perm_ref, *, n: int, needed: int,
-            on_gpu: bool, chunk: int, ptx_div: bool):
-    """One scenario: ``(P,)`` inputs (the first ``n`` valid), ``(P,)`` outputs; ``perm_ref`` is scratch."""
+def _pairwise_looped(reduce, fn, k_side, j_side, *, n: int, chunk: int, side_ref, on_gpu: bool):
+    """:func:`_pairwise` with the tiles as the trips of a loop, not unrolled: the ``k`` side is stored
+    in ``side_ref`` (``(3, P)`` f32 scratch, integers bit-cast) and each trip loads its ``chunk`` rows,
+    so that one tile's values are live at a time. The folds are of int32 counts or 0/1 maxima: the
+    order of the trips changes nothing."""
+    p = j_side[0].shape[0]
+    as_f32 = lambda x: x if x.dtype == jnp.float32 else jax.lax.bitcast_convert_type(x, jnp.float32)  # noqa: E731
+    _barrier(on_gpu)  # the previous pairwise pass has read side_ref
+    for i, x in enumerate(k_side):
+        side_ref[i, :] = as_f32(x)
+    _barrier(on_gpu)
+    rows = [x[None, :] for x in j_side]
+
+    def trip(c, total):
+        lo = pl.multiple_of(c * chunk, chunk)
+        ks = [side_ref[i, pl.ds(lo, chunk)] for i in range(len(k_side))]
+        ks = [v if x.dtype == jnp.float32 else jax.lax.bitcast_convert_type(v, x.dtype) for v, x in zip(ks, k_side)]
+        k = lo + jax.lax.broadcasted_iota(jnp.int32, (chunk,), 0)
+        part = reduce(fn(k[:, None], *(v[:, None] for v in ks), *rows), axis=0)
+        return total + part if reduce is jnp.sum else jnp.maximum(total, part)
+
+    return jax.lax.fori_loop(0, p // chunk, trip, jnp.zeros((p,), jnp.int32))
+
+
+def _kernel(f0_ref, f1_ref, cv_ref, rank_ref, crowd_ref, keep_ref, perm_ref, side_ref, *, n: int, needed: int,
+            on_gpu: bool, chunk: int, ptx_div: bool, looped: bool):
+    """One scenario: ``(P,)`` inputs (the first ``n`` valid), ``(P,)`` outputs; ``perm_ref`` and
+    ``side_ref`` are scratch."""
     p = f0_ref.shape[0]
     j = jax.lax.broadcasted_iota(jnp.int32, (p,), 0)
     valid = j < n
     f0, f1, cv = f0_ref[...], f1_ref[...], cv_ref[...]
     feas = (cv <= 0.0) & valid
-    pair = functools.partial(_pairwise, n=n, chunk=chunk)
+    if looped:
+        pair = functools.partial(_pairwise_looped, n=n, chunk=chunk, side_ref=side_ref, on_gpu=on_gpu)
+    else:
+        pair = functools.partial(_pairwise, n=n, chunk=chunk)
 
     def count(fn, k_side, j_side):
         """The number of valid ``k`` for which ``fn`` holds, for each subject."""
@@ -139,10 +167,13 @@ def _kernel(f0_ref, f1_ref, cv_ref, rank_ref, crowd_ref, keep_ref, perm_ref, *, 
 
 
 @functools.lru_cache(maxsize=None)
-def _call(n: int, needed: int, p: int, dtype, on_gpu: bool, num_warps: int, chunk: int, ptx_div: bool):
-    kernel = functools.partial(_kernel, n=n, needed=needed, on_gpu=on_gpu, chunk=min(chunk, p), ptx_div=ptx_div)
+def _call(n: int, needed: int, p: int, dtype, on_gpu: bool, num_warps: int, chunk: int, ptx_div: bool,
+          looped: bool):
+    kernel = functools.partial(_kernel, n=n, needed=needed, on_gpu=on_gpu, chunk=min(chunk, p), ptx_div=ptx_div,
+                               looped=looped)
     out_shape = (jax.ShapeDtypeStruct((p,), jnp.int32), jax.ShapeDtypeStruct((p,), dtype),
-                 jax.ShapeDtypeStruct((p,), jnp.int32), jax.ShapeDtypeStruct((p,), jnp.int32))
+                 jax.ShapeDtypeStruct((p,), jnp.int32), jax.ShapeDtypeStruct((p,), jnp.int32),
+                 jax.ShapeDtypeStruct((3, p) if looped else (1,), jnp.float32))
     kw = {}
     if on_gpu:
         from jax.experimental.pallas import triton as plgpu
@@ -151,13 +182,14 @@ def _call(n: int, needed: int, p: int, dtype, on_gpu: bool, num_warps: int, chun
     return pl.pallas_call(kernel, out_shape=out_shape, interpret=not on_gpu, **kw)
 
 
-def select(F, CV, needed: int, *, num_warps: int = 16, chunk: int = 32, ptx_div: bool = True,
-           on_gpu: bool | None = None):
+def select(F, CV, needed: int, *, num_warps: int = 8, chunk: int = 16, ptx_div: bool = True,
+           looped: bool = True, on_gpu: bool | None = None):
     """``(rank (n,), crowding (n,), keep (needed,))`` of a merged population ``F (n, 2)``, ``CV (n,)``:
     what ``nsga2.tell`` computes with ``rank_population``, ``crowding_distance`` and ``survivors``.
 
     ``num_warps``: a program's warps (GPU); ``chunk``: rows of a pairwise tile; ``ptx_div``: on the GPU,
-    the crowding's division as IEEE ``div.rn.f32`` (inline PTX) rather than Triton's own."""
+    the crowding's division as IEEE ``div.rn.f32`` (inline PTX) rather than Triton's own; ``looped``:
+    the pairwise tiles as a loop's trips (:func:`_pairwise_looped`) rather than unrolled."""
     n, m = F.shape
     if m != 2:
         raise ValueError(f"fused_tell: F has {m} objectives; the kernel is written for 2")
@@ -167,10 +199,13 @@ def select(F, CV, needed: int, *, num_warps: int = 16, chunk: int = 32, ptx_div:
         on_gpu = jax.default_backend() == "gpu"
     p = _pad_size(n)
     pad = lambda x: jnp.pad(x, (0, p - n))  # noqa: E731
-    rank, crowd, keep, _ = _call(n, needed, p, F.dtype, on_gpu, num_warps, chunk, ptx_div)(pad(F[:, 0]), pad(F[:, 1]), pad(CV))
+    call = _call(n, needed, p, F.dtype, on_gpu, num_warps, chunk, ptx_div, looped)
+    rank, crowd, keep, *_ = call(pad(F[:, 0]), pad(F[:, 1]), pad(CV))
     return rank[:n], crowd[:n], keep[:needed]
 
 
-def make_selection(num_warps: int = 16, chunk: int = 32, ptx_div: bool = True, on_gpu: bool | None = None):
+def make_selection(num_warps: int = 8, chunk: int = 16, ptx_div: bool = True, looped: bool = True,
+                   on_gpu: bool | None = None):
     """A drop-in for ``nsga2._selection`` (what ``nsga2.tell`` selects with) that runs the kernel."""
-    return functools.partial(select, num_warps=num_warps, chunk=chunk, ptx_div=ptx_div, on_gpu=on_gpu)
+    return functools.partial(select, num_warps=num_warps, chunk=chunk, ptx_div=ptx_div, looped=looped,
+                             on_gpu=on_gpu)
