@@ -5,8 +5,8 @@
 # scenarios fit), where compilation goes (autotuning: now off), a profile at 4,096, MJX at 4,096
 # and 16,384, the 1,008-row GPU sweep. These parts measure the rest. Run from the repository root,
 # with wheels for the packages the machine lacks in .whl/ (see docs/performance.md):
-#   bash benchmarks/gpu_call.sh OUTDIR a   # the fused-selection kernel A/B at 4,096 and a 16,384 run; profiles at 4,096
-#                                          # with each kernel timed apart; three rewrites A/B (at most 530 s)
+#   bash benchmarks/gpu_call.sh OUTDIR a   # the selection kernel's forms A/B at 4,096, a 16,384 run with the best,
+#                                          # a profile at 4,096 with each kernel timed apart (at most 360 s)
 #   bash benchmarks/gpu_call.sh OUTDIR a2  # NSGA-II 8,192 and 65,536 (about 420 s)
 #   bash benchmarks/gpu_call.sh OUTDIR b   # JADE over batch; NSGA-II 1 and EvoX; MJX 65,536 (about 430 s)
 #   bash benchmarks/gpu_call.sh OUTDIR c   # the main job's sweep on the host's CPUs, 1 vs 8 devices
@@ -47,21 +47,12 @@ r.sort(key=lambda x: (x['bit_identical'], x['speedup'])); print(r[-1]['variant']
      else
        echo "no fused form ran: no whole run with it"
      fi
-     # (JAXGRASP_SELECTION=xla: the library's XLA form, which the kernel replaces on an NVIDIA GPU;
-     # the variant replaces it while tracing.)
-     # The tenth session's profile put 83 % of a generation in one command buffer (a CUDA graph of 29
-     # kernels), which the trace names as one op: without command buffers each fusion is timed apart.
-     JAXGRASP_SELECTION=xla timeout 60 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 25 \
-       --no-command-buffers --hlo "$OUT/prof4096.hlo.txt" > "$OUT/prof4096.jsonl"
+     # Each kernel timed apart (no command buffers): with the kernel where one ran, else the XLA form
+     # (JAXGRASP_SELECTION=xla) that the tenth session profiled as one 83 % command buffer.
+     if [ -n "$BEST" ]; then PROF=(--variant "$BEST"); else PROF=(); export JAXGRASP_SELECTION=xla; fi
+     timeout 60 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 25 \
+       --no-command-buffers --hlo "$OUT/prof4096.hlo.txt" "${PROF[@]}" > "$OUT/prof4096.jsonl"
      head -c 4000 "$OUT/prof4096.jsonl"
-     if [ -n "$BEST" ]; then
-       timeout 60 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 25 \
-         --no-command-buffers --variant "$BEST" > "$OUT/prof4096_fused.jsonl"
-       head -c 3000 "$OUT/prof4096_fused.jsonl"
-     fi
-     # Three rewrites of the hot paths against the library's code, same process, alternating.
-     timeout 110 python3 -m benchmarks.ab_variants --batch 4096 --generations 100 --runs 3 \
-       --variants packed_peel,lexsort,count_order | tee "$OUT/ab4096.jsonl"
      ;;
   a2) # 8,192 beside 65,536, so that the scaling is read on one card.
      timeout 480 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 470 --only nsga2 --nsga2-batches 8192,65536 ;;

@@ -182,14 +182,14 @@ def test_the_counting_order_variant_orders_as_the_library_does():
     assert np.array_equal(order_by_counting(rank, v), nsga2._order_by_rank_then(rank, v))
 
 
-@pytest.mark.parametrize("n,needed,chunk", [(240, 120, 32), (20, 10, 256)])
-def test_the_fused_selection_kernel_selects_as_the_library_does(n, needed, chunk):
+@pytest.mark.parametrize("n,needed,chunk,looped", [(240, 120, 16, True), (240, 120, 32, False), (20, 10, 256, True)])
+def test_the_fused_selection_kernel_selects_as_the_library_does(n, needed, chunk, looped):
     """The Pallas kernel (here in its interpreter) against rank_population, crowding_distance and
     survivors: ties, duplicates, infinities, infeasible individuals, a population not a power of 2."""
     from jaxgrasp import selection_kernel as fused_tell
 
     rng = np.random.default_rng(n)
-    select = jax.jit(lambda F, CV: fused_tell.select(F, CV, needed, chunk=chunk, on_gpu=False))
+    select = jax.jit(lambda F, CV: fused_tell.select(F, CV, needed, chunk=chunk, looped=looped, on_gpu=False))
     for case in range(3):
         F = np.round(rng.normal(size=(n, 2)), 1).astype(np.float32)
         F[::7] = F[3]  # duplicates
