@@ -39,9 +39,9 @@ case "$PART" in
 r.sort(key=lambda x: (x['bit_identical'], x['speedup'])); print(r[-1]['variant'] if r else '')" \
        "$OUT/ab4096_fused.jsonl")
      if [ -n "$BEST" ]; then
-       echo "whole run with $BEST"  # fused_tell is the library's own form on the GPU: run it so
-       VARIANT=(--nsga2-variant "$BEST"); [ "$BEST" = fused_tell ] && VARIANT=()
-       timeout 100 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 95 --only nsga2 --nsga2-batches 16384 \
+       echo "whole run with $BEST"  # fused_tell is the library's own form (JAXGRASP_SELECTION=auto): run it so
+       VARIANT=(--nsga2-variant "$BEST"); SEL=xla; [ "$BEST" = fused_tell ] && VARIANT=() && SEL=auto
+       JAXGRASP_SELECTION=$SEL timeout 100 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 95 --only nsga2 --nsga2-batches 16384 \
          "${VARIANT[@]}"
        tail -n 3 "$OUT/gpu_suite.jsonl"
      else

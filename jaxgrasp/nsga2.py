@@ -270,16 +270,22 @@ def _xla_selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
     return rank, crowd, survivors(rank, crowd, n)
 
 
+# Where the selection kernel runs unless JAXGRASP_SELECTION says: "xla" (nowhere) or "auto" (wherever
+# the program is lowered for an NVIDIA GPU). "xla" until the kernel has been timed on a GPU.
+DEFAULT_SELECTION = "xla"
+
+
 def _selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
-    """:func:`_xla_selection`; on an NVIDIA GPU with two objectives, the same outputs from one kernel a scenario.
+    """:func:`_xla_selection`, or with ``JAXGRASP_SELECTION=auto`` on an NVIDIA GPU and two objectives,
+    the same outputs from one kernel a scenario.
 
     The kernel (:mod:`jaxgrasp.selection_kernel`) keeps the merged population on chip for the whole
     selection and gives bit-identical ranks, crowding and survivors (docs/performance.md). Which one
-    runs is fixed when the program is lowered for its platform; ``JAXGRASP_SELECTION=xla`` (read while
-    tracing) keeps the XLA form everywhere.
+    runs is fixed when the program is lowered for its platform: never the kernel on a CPU. The
+    variable is read while tracing; :data:`DEFAULT_SELECTION` when it is unset.
     """
     xla = lambda F, CV: _xla_selection(F, CV, n)  # noqa: E731
-    how = os.environ.get("JAXGRASP_SELECTION", "auto")
+    how = os.environ.get("JAXGRASP_SELECTION", DEFAULT_SELECTION)
     if how not in ("auto", "xla"):
         raise ValueError(f"JAXGRASP_SELECTION = {how!r}; allowed: 'auto' (the kernel on an NVIDIA GPU) or 'xla'")
     if F.shape[1] != 2 or how == "xla":

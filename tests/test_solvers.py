@@ -201,8 +201,10 @@ def test_the_fused_selection_kernel_selects_as_the_library_does(n, needed, chunk
 
 
 def test_the_selection_is_the_kernel_only_where_lowered_for_an_nvidia_gpu(monkeypatch):
-    """On the CPU the XLA form is lowered (no kernel, same HLO as _xla_selection); for CUDA the kernel
-    and none of the sorts; JAXGRASP_SELECTION=xla keeps the XLA form for CUDA too."""
+    """With JAXGRASP_SELECTION=auto, on the CPU the XLA form is compiled (no kernel, the same
+    instructions as _xla_selection); for CUDA the kernel and none of the sorts; JAXGRASP_SELECTION=xla
+    keeps the XLA form for CUDA too."""
+    monkeypatch.setenv("JAXGRASP_SELECTION", "auto")
     F, CV = jnp.zeros((2, 40, 2)), jnp.zeros((2, 40))
 
     def lowered(name, platform):  # a fresh function each time: jit's trace cache does not see the variable
