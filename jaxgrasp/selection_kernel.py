@@ -1,7 +1,8 @@
 """NSGA-II's environmental selection (``nsga2.tell``'s ranks, crowding and survivors) as one Pallas kernel.
 
-A candidate for the GPU, A/B'd by ``benchmarks.ab_variants`` (variant ``fused_tell``, which replaces
-``nsga2._selection`` while the solver is traced; the library's code is untouched). One program a scenario keeps the merged population's objectives and violations (240
+``nsga2._selection`` runs it where the program is lowered for an NVIDIA GPU and
+``JAXGRASP_SELECTION=auto``; ``benchmarks.ab_variants`` A/B's its forms (``fused_tell…``) against the XLA
+form. One program a scenario keeps the merged population's objectives and violations (240
 individuals, padded to 256) on chip for the whole selection, so the (N, N) dominance matrix, the
 ordinals and the sorts of the XLA program (the 83 % command buffer of the tenth session's profile)
 never reach HBM:
@@ -10,7 +11,10 @@ never reach HBM:
   individual" from the objectives (two comparisons a pair) instead of reading the stored matrix;
 * the three (rank, value) orders are counted pairwise (each index's place in the order), not sorted;
   the places are inverted by a scatter into a small scratch vector, from which the neighbours, the
-  front's ends and the survivors are gathered.
+  front's ends and the survivors are gathered;
+* each pairwise pass is a loop over tiles of (16, 256) (``chunk``), one tile live at a time (74
+  registers a thread for sm_90a and no spills; unrolled, 255 and 2 KB of spills:
+  ``benchmarks.kernel_registers``).
 
 Every step mirrors the library's arithmetic (the same ordinals, keys, spans and the same two additions
 of the crowding), so the outputs are bit-identical to ``nsga2.tell`` where the division rounds as
