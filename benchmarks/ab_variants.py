@@ -139,6 +139,19 @@ def compiled_solver(keys, scs, generations, patch):
     return compiled, time.perf_counter() - t
 
 
+def _differences(ref, out):
+    """Where two outputs differ: per differing leaf, its path, how many elements and the largest gap."""
+    found = []
+    for (path, x), y in zip(jax.tree_util.tree_leaves_with_path(ref), jax.tree.leaves(out)):
+        x, y = np.asarray(x), np.asarray(y)
+        bad = ~((x == y) | (np.isnan(x) & np.isnan(y)) if x.dtype.kind == "f" else (x == y))
+        if bad.any():
+            gap = np.abs(x.astype(np.float64) - y.astype(np.float64))[bad]
+            found.append({"leaf": jax.tree_util.keystr(path), "elements": int(bad.sum()), "of": int(bad.size),
+                          "largest_gap": float(np.nanmax(gap)) if np.isfinite(gap).any() else float("inf")})
+    return found
+
+
 def _timed(compiled, keys, scs):
     t = time.perf_counter()
     out = jax.block_until_ready(compiled(keys, scs))
@@ -170,15 +183,16 @@ def main():
             msg = msg if len(msg) <= 4000 else msg[:1500] + " ... " + msg[-2500:]
             print(json.dumps({"variant": name, "error": msg}), flush=True)
             continue
-        same = all(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
-                   for x, y in zip(jax.tree.leaves(ref), jax.tree.leaves(out)))
+        diff = _differences(ref, out)
+        same = not diff
         tb, tv = [], []
         for r in range(a.runs):
             k = solve.scenario_keys(r + 1, np.arange(a.batch))
             tb.append(_timed(base, k, scs)[1])
             tv.append(_timed(comp, k, scs)[1])
         print(json.dumps({"variant": name, "compile_s": t_c, "library_s": tb, "variant_s": tv,
-                          "speedup": float(np.median(tb) / np.median(tv)), "bit_identical": same}), flush=True)
+                          "speedup": float(np.median(tb) / np.median(tv)), "bit_identical": same,
+                          **({"differences": diff} if diff else {})}), flush=True)
 
 
 if __name__ == "__main__":
