@@ -31,8 +31,8 @@ sweep() {  # sweep DEVICES: the main job's 63 rows on the host's CPUs as DEVICES
 }
 case "$PART" in
   a) # The whole selection as one Pallas kernel a scenario (jaxgrasp/selection_kernel.py): tiles, warps.
-     timeout 200 python3 -m benchmarks.ab_variants --batch 4096 --generations 100 --runs 3 \
-       --variants fused_tell,fused_tell_l8,fused_tell_l32,fused_tell_w4,fused_tell_unrolled,fused_tell_div | tee "$OUT/ab4096_fused.jsonl"
+     timeout 160 python3 -m benchmarks.ab_variants --batch 4096 --generations 100 --runs 3 \
+       --variants fused_tell,fused_tell_l8,fused_tell_l32,fused_tell_unrolled | tee "$OUT/ab4096_fused.jsonl"
      # The kernel in a whole run: 16,384 scenarios, 2000 generations (the library: 78.7 s, 208/s).
      # With the fastest bit-identical form of it (else the fastest that ran).
      BEST=$(python3 -c "import json,sys; r=[json.loads(l) for l in open(sys.argv[1]) if '\"speedup\"' in l]
