@@ -6,7 +6,7 @@
 # and 16,384, the 1,008-row GPU sweep. These parts measure the rest. Run from the repository root,
 # with wheels for the packages the machine lacks in .whl/ (see docs/performance.md):
 #   bash benchmarks/gpu_call.sh OUTDIR a   # the selection kernel's forms A/B at 4,096, a 16,384 run with the best,
-#                                          # a profile at 4,096 with each kernel timed apart (at most 360 s)
+#                                          # a profile at 4,096 with each kernel timed apart (at most 320 s)
 #   bash benchmarks/gpu_call.sh OUTDIR a2  # NSGA-II 8,192 and 65,536 (about 420 s)
 #   bash benchmarks/gpu_call.sh OUTDIR b   # JADE over batch; NSGA-II 1 and EvoX; MJX 65,536 (about 430 s)
 #   bash benchmarks/gpu_call.sh OUTDIR c   # the main job's sweep on the host's CPUs, 1 vs 8 devices
