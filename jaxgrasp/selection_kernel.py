@@ -53,7 +53,12 @@ def _barrier(on_gpu: bool):
         plgpu.debug_barrier()
 
 
-def _pairwise(reduce, fn, k_side, j_side, *, n: int, chunk: int):
+def _fold(reduce, total, part):
+    """One tile's reduction folded into the running one (a sum or a maximum)."""
+    return total + part if reduce is jnp.sum else jnp.maximum(total, part)
+
+
+def _pairwise(reduce, fn, k_side, j_side, *, chunk: int):
     """``reduce`` over the other individual ``k`` of ``fn(k, *k_side, *j_side)`` → ``(P,)``, one per subject ``j``.
 
     ``fn`` sees ``(c, 1)`` slices of the ``k`` side (``k`` its indices, padding excluded by the caller's
@@ -69,11 +74,11 @@ def _pairwise(reduce, fn, k_side, j_side, *, n: int, chunk: int):
     total = None
     for c in range(parts):
         part = reduce(fn(*(x[c][:, None] for x in cut), *rows), axis=0)
-        total = part if total is None else (total + part if reduce is jnp.sum else jnp.maximum(total, part))
+        total = part if total is None else _fold(reduce, total, part)
     return total
 
 
-def _pairwise_looped(reduce, fn, k_side, j_side, *, n: int, chunk: int, side_ref, on_gpu: bool):
+def _pairwise_looped(reduce, fn, k_side, j_side, *, chunk: int, side_ref, on_gpu: bool):
     """:func:`_pairwise` with the tiles as the trips of a loop, not unrolled: the ``k`` side is stored
     in ``side_ref`` (``(3, P)`` f32 scratch, integers bit-cast) and each trip loads its ``chunk`` rows,
     so that one tile's values are live at a time. The folds are of int32 counts or 0/1 maxima: the
@@ -92,7 +97,7 @@ def _pairwise_looped(reduce, fn, k_side, j_side, *, n: int, chunk: int, side_ref
         ks = [v if x.dtype == jnp.float32 else jax.lax.bitcast_convert_type(v, x.dtype) for v, x in zip(ks, k_side)]
         k = lo + jax.lax.broadcasted_iota(jnp.int32, (chunk,), 0)
         part = reduce(fn(k[:, None], *(v[:, None] for v in ks), *rows), axis=0)
-        return total + part if reduce is jnp.sum else jnp.maximum(total, part)
+        return _fold(reduce, total, part)
 
     return jax.lax.fori_loop(0, p // chunk, trip, jnp.zeros((p,), jnp.int32))
 
@@ -107,9 +112,9 @@ def _kernel(f0_ref, f1_ref, cv_ref, rank_ref, crowd_ref, keep_ref, perm_ref, sid
     f0, f1, cv = f0_ref[...], f1_ref[...], cv_ref[...]
     feas = (cv <= 0.0) & valid
     if looped:
-        pair = functools.partial(_pairwise_looped, n=n, chunk=chunk, side_ref=side_ref, on_gpu=on_gpu)
+        pair = functools.partial(_pairwise_looped, chunk=chunk, side_ref=side_ref, on_gpu=on_gpu)
     else:
-        pair = functools.partial(_pairwise, n=n, chunk=chunk)
+        pair = functools.partial(_pairwise, chunk=chunk)
 
     def count(fn, k_side, j_side):
         """The number of valid ``k`` for which ``fn`` holds, for each subject."""
