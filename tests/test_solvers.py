@@ -456,6 +456,24 @@ def test_compile_tool_sums_xla_scoped_timers_by_label():
                                  ("HLO pass: dce", 0.002, 2)]
 
 
+def test_roofline_tool_counts_one_iteration_of_a_loop():
+    """A loop of L iterations, each one multiply-add over 1,000 floats of 8 scenarios, between 3,000
+    flops before and after it: the count of the L-iteration program less that of the 0-iteration one
+    is the body's 2,000 flops a scenario (the L-iteration program alone counts 5,000)."""
+    from benchmarks.roofline_cpu import _per_iteration
+
+    def make(L):
+        def one(x):
+            x = x * 3.0 + 1.0
+            return 2.0 * jax.lax.fori_loop(0, L, lambda i, y: y * 1.0001 + x, x)
+
+        return jax.jit(jax.vmap(one))
+
+    row = _per_iteration(make, (20, 60), 8, (jnp.ones((8, 1000), jnp.float32),))
+    assert row["flops"] == pytest.approx(2000.0, rel=0.05)
+    assert row["seconds"] > 0 and set(row["run_seconds"]) == {"20", "60"}
+
+
 def test_benchmark_scenarios_are_the_per_scenario_draws():
     """The vmapped builder gives, field by field, what one make_scenario per scenario gave."""
     from benchmarks.nsga2_throughput import WRENCH, scenarios

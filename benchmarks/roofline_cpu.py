@@ -1,0 +1,168 @@
+"""Each solver's distance from this CPU's roofline: NSGA-II, JADE and the MJX rollout.
+
+XLA's cost analysis of a compiled program counts a loop's body once, whatever its trip count. So
+one generation (one MJX step) is counted as the run of G generations less the run of none, compiled
+apart. Its time is the difference of two runs' times over the difference of their lengths, so that
+compilation, the initial population, the final selection and the transfers drop out. The ceilings
+are measured here, in the same process: an f32 matrix product's flop rate and a streaming
+multiply's bytes per second. Loops inside a generation (the front peeling's ``while_loop``, MJX's
+constraint solver) are counted once by XLA too, so their bytes are a lower bound.
+
+    python -m benchmarks.roofline_cpu [--out runs/roofline_cpu.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks.gpu_suite import cost
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _median_s(f, *args, repeats=5):
+    jax.block_until_ready(f(*args))
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(f(*args))
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts))
+
+
+def ceilings(n=2048, stream_mb=256):
+    """This machine's f32 matmul flops/s, and its streaming bytes/s (read + write): the faster of
+    XLA's and NumPy's ``x * 1.0001`` over ``stream_mb`` MB (each is reported)."""
+    a = jnp.ones((n, n), jnp.float32)
+    mm = jax.jit(lambda a, b: a @ b)
+    flops = 2.0 * n**3 / _median_s(mm, a, a + 1.0)
+    x = jnp.ones((stream_mb * 2**20 // 4,), jnp.float32)
+    xla_bw = 2.0 * x.nbytes / _median_s(jax.jit(lambda x: x * 1.0001), x)
+    xn, yn = np.ones(x.shape, np.float32), np.empty(x.shape, np.float32)
+    np_bw = 2.0 * xn.nbytes / _median_s(lambda: np.multiply(xn, np.float32(1.0001), out=yn))
+    # The same on 2 × 512 kB, 200 times over: what a working set that stays in cache can move.
+    xs, ys = xn[: 2**17].copy(), yn[: 2**17].copy()
+
+    def cached():
+        for _ in range(200):
+            np.multiply(xs, np.float32(1.0001), out=ys)
+
+    cache_bw = 200 * 2.0 * xs.nbytes / _median_s(cached)
+    return {"matmul_f32_flops_per_s": flops, "stream_bytes_per_s": max(xla_bw, np_bw),
+            "stream_bytes_per_s_xla": xla_bw, "stream_bytes_per_s_numpy": np_bw,
+            "cache_bytes_per_s": cache_bw, "matmul_n": n, "stream_mb": stream_mb}
+
+
+def _per_iteration(make, lengths, batch, args):
+    """``make(L)``: the jitted program of L iterations. Per iteration and scenario: XLA's count and the time."""
+    c0 = cost(make(0).lower(*args).compile())
+    c1 = cost(make(lengths[0]).lower(*args).compile())
+    t = [_median_s(make(L), *args) for L in lengths]
+    if "error" in c1:
+        raise RuntimeError(f"XLA's cost analysis failed: {c1['error']}")
+    # A program whose loop ran zero times may have no flops at all: XLA then leaves the key out.
+    per = {k: (c1[k] - c0.get(k, 0.0)) / batch for k in ("flops", "bytes accessed", "transcendentals") if k in c1}
+    per["seconds"] = (t[1] - t[0]) / (lengths[1] - lengths[0]) / batch
+    per["run_seconds"] = dict(zip(map(str, lengths), t))
+    return per
+
+
+def nsga2(batch=64, lengths=(100, 500)):
+    from benchmarks.nsga2_throughput import scenarios
+    from jaxgrasp import problem as P
+    from jaxgrasp.solve import Settings, batch_solver, scenario_keys
+
+    args = (scenario_keys(0, np.arange(batch)), scenarios(batch))
+    make = lambda G: batch_solver(P.Spec(num_contacts=3),  # noqa: E731
+                                  Settings(population=120, generations=G, refine=False))
+    return {"solver": "NSGA-II 120, seed 1 picking stage", "batch": batch, "unit": "generation",
+            **_per_iteration(make, lengths, batch, args)}
+
+
+def jade(batch=256, lengths=(100, 500)):
+    spec_ = importlib.util.spec_from_file_location("seed2", ROOT / "experiments" / "seed2_min_normal.py")
+    seed2 = importlib.util.module_from_spec(spec_)
+    spec_.loader.exec_module(seed2)
+    from jaxgrasp import ade
+    from jaxgrasp import problem as P
+    from jaxgrasp.numerics import solver_compiler_options
+
+    sc, spec = seed2.scenario()
+    eq = P.prepare(sc)
+    lo, hi = P.bounds(sc, spec)
+    strat = ade.AdaptiveDE(seed2.POP, lo.shape[0])
+    params = strat.default_params(lo, hi)
+    fit = lambda X: P.scalar_fitness(P.evaluate_population(X, sc, eq, spec), sc)  # noqa: E731
+
+    def make(G):
+        return jax.jit(jax.vmap(lambda k: ade.run_scalar(strat, k, fit, lo, hi, params, generations=G)),
+                       compiler_options=solver_compiler_options())
+
+    return {"solver": f"JADE {seed2.POP}, seed 2 (forces and contact positions)", "batch": batch,
+            "unit": "generation", **_per_iteration(make, lengths, batch, (jax.random.split(jax.random.key(0), batch),))}
+
+
+def mjx(batch=32, hold_s=(0.1, 0.6)):
+    from benchmarks.mjx_throughput import inputs
+    from jaxgrasp.validate import SimOptions, rollout_fn
+
+    base = SimOptions()
+    opts = {0: replace(base, settle_s=0.0, ramp_s=0.0, hold_s=0.0)}
+    for h in hold_s:
+        o = replace(base, hold_s=h)
+        opts[o.steps] = o
+    lengths = sorted(k for k in opts if k)
+    args = inputs(batch, base)  # the models and data do not depend on the number of steps
+    return {"solver": "MJX validation rollout, 3 fingertips", "batch": batch, "unit": "step",
+            **_per_iteration(lambda L: rollout_fn(opts[L], 3), lengths, batch, args)}
+
+
+def floors(row, ceil):
+    f = row.get("flops", 0.0) / ceil["matmul_f32_flops_per_s"]
+    m = row.get("bytes accessed", 0.0) / ceil["stream_bytes_per_s"]
+    c = row.get("bytes accessed", 0.0) / ceil["cache_bytes_per_s"]
+    return {"compute_floor_s": f, "memory_floor_s": m, "cache_floor_s": c,
+            "above_floor": row["seconds"] / max(f, m), "above_cache_floor": row["seconds"] / max(f, c),
+            "bound": "memory" if m >= f else "compute"}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default="runs/roofline_cpu.json")
+    ap.add_argument("--only", default="nsga2,jade,mjx")
+    a = ap.parse_args()
+    d = jax.devices()[0]
+    out = {"device": f"{d.platform} {d.device_kind}", "jax": jax.__version__, "ceilings": ceilings(), "rows": []}
+    print(json.dumps(out), flush=True)
+    for name in a.only.split(","):
+        row = {"nsga2": nsga2, "jade": jade, "mjx": mjx}[name]()
+        row.update(floors(row, out["ceilings"]))
+        out["rows"].append(row)
+        print(json.dumps(row), flush=True)
+    c = out["ceilings"]
+    print(f"\nceilings: f32 matmul {c['matmul_f32_flops_per_s'] / 1e9:.1f} GFLOP/s, "
+          f"stream {c['stream_bytes_per_s'] / 1e9:.1f} GB/s (XLA {c['stream_bytes_per_s_xla'] / 1e9:.1f}), "
+          f"in cache {c['cache_bytes_per_s'] / 1e9:.1f} GB/s")
+    print("| per scenario and iteration | flops | bytes | measured | compute floor | memory floor (stream / "
+          "cache) | measured ÷ floor (stream / cache) |")
+    print("|---|---|---|---|---|---|---|")
+    for r in out["rows"]:
+        print(f"| {r['solver']}, batch {r['batch']}, a {r['unit']} | {r.get('flops', 0) / 1e3:.1f} k | "
+              f"{r.get('bytes accessed', 0) / 1e3:.1f} kB | {r['seconds'] * 1e6:.2f} µs | "
+              f"{r['compute_floor_s'] * 1e6:.2f} µs | {r['memory_floor_s'] * 1e6:.2f} / "
+              f"{r['cache_floor_s'] * 1e6:.2f} µs | {r['above_floor']:.2f}× / {r['above_cache_floor']:.2f}× |")
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.out).write_text(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
