@@ -469,9 +469,9 @@ def test_roofline_tool_counts_one_iteration_of_a_loop():
 
         return jax.jit(jax.vmap(one))
 
-    row = _per_iteration(make, (20, 60), 8, (jnp.ones((8, 1000), jnp.float32),))
+    row = _per_iteration(make, (200, 20000), 8, (jnp.ones((8, 1000), jnp.float32),))
     assert row["flops"] == pytest.approx(2000.0, rel=0.05)
-    assert row["seconds"] > 0 and set(row["run_seconds"]) == {"20", "60"}
+    assert row["seconds"] > 0 and set(row["run_seconds"]) == {"200", "20000"}  # 19,800 trips apart
 
 
 def test_benchmark_scenarios_are_the_per_scenario_draws():
