@@ -64,12 +64,13 @@ def ceilings(n=2048, stream_mb=256):
 
 def _per_iteration(make, lengths, batch, args):
     """``make(L)``: the jitted program of L iterations. Per iteration and scenario: XLA's count and the time."""
-    c0 = cost(make(0).lower(*args).compile())
-    c1 = cost(make(lengths[0]).lower(*args).compile())
+    # Compiled ahead of time once each; the timed runs call these programs, not a second jit compile.
+    compiled = {L: make(L).lower(*args).compile() for L in (0, *lengths)}
+    c0, c1 = cost(compiled[0]), cost(compiled[lengths[0]])
     for c in (c0, c1):
         if "error" in c:
             raise RuntimeError(f"XLA's cost analysis failed: {c['error']}")
-    t = [_median_s(make(L), *args) for L in lengths]
+    t = [_median_s(compiled[L], *args) for L in lengths]
     # A program whose loop ran zero times may have no flops at all: XLA then leaves the key out.
     per = {k: (c1[k] - c0.get(k, 0.0)) / batch for k in ("flops", "bytes accessed", "transcendentals") if k in c1}
     per["seconds"] = (t[1] - t[0]) / (lengths[1] - lengths[0]) / batch
