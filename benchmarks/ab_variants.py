@@ -25,6 +25,9 @@ Variants:
   selection (ranks, crowding, survivors) as one Pallas kernel a scenario, with the merged population on
   chip (``jaxgrasp.selection_kernel``, which the library itself runs on an NVIDIA GPU). For the GPU;
   on a CPU it runs in Pallas' interpreter.
+* ``count_f32``, ``count_split``: the pairwise counts (ordinals, violations' order) summed in float32,
+  or as two uint8 sums of 8 × 30 so that XLA:CPU's tree-reduction rewrite (a reduce-window of 32, after
+  the 0/1 matrix is written out) is not used. For the CPU.
 
 The "library" every variant is compared with is the XLA form of the selection everywhere
 (``JAXGRASP_SELECTION=xla``), so that the kernel's forms are A/B'd against the program it replaces.
@@ -88,7 +91,24 @@ def order_by_counting(rank, v):
     return jnp.zeros(n, dtype=jnp.int32).at[place].set(idx, unique_indices=True)
 
 
+def _count_f32(mask, axis):
+    """``nsga2._count`` summed in float32 (exact for fewer than 2**24 terms)."""
+    return jnp.sum(mask, axis=axis, dtype=jnp.float32).astype(jnp.int32)
+
+
+def _count_split(mask, axis, parts=8):
+    """``nsga2._count`` as two short uint8 sums (each under XLA:CPU's 32-long tree-reduction window)."""
+    mask = jnp.moveaxis(mask, axis, -1)
+    n = mask.shape[-1]
+    if n % parts:
+        return jnp.sum(mask, axis=-1, dtype=jnp.uint8).astype(jnp.int32)
+    m = mask.reshape(mask.shape[:-1] + (parts, n // parts))
+    return jnp.sum(jnp.sum(m, axis=-1, dtype=jnp.uint8), axis=-1, dtype=jnp.uint8).astype(jnp.int32)
+
+
 VARIANTS = {
+    "count_f32": {"_count": _count_f32},
+    "count_split": {"_count": _count_split},
     "packed_peel": {"_dominance": _dominance_bits, "_dominated_by": _dominated_by_bits},
     "lexsort": {"_order_by_rank_then": lambda rank, v: jnp.lexsort((v, rank))},
     "count_order": {"_order_by_rank_then": order_by_counting},
