@@ -28,6 +28,8 @@ Variants:
 * ``count_f32``, ``count_split``: the pairwise counts (ordinals, violations' order) summed in float32,
   or as two uint8 sums of 8 × 30 so that XLA:CPU's tree-reduction rewrite (a reduce-window of 32, after
   the 0/1 matrix is written out) is not used. For the CPU.
+* ``sort_order``: the (rank, value) orders with each value's place among the smaller ones found by a
+  binary search in ``sort(v)`` instead of counted pairwise.
 
 The "library" every variant is compared with is the XLA form of the selection everywhere
 (``JAXGRASP_SELECTION=xla``), so that the kernel's forms are A/B'd against the program it replaces.
@@ -106,7 +108,20 @@ def _count_split(mask, axis, parts=8):
     return jnp.sum(jnp.sum(m, axis=-1, dtype=jnp.uint8), axis=-1, dtype=jnp.uint8).astype(jnp.int32)
 
 
+def order_by_sorting(rank, v):
+    """``nsga2._order_by_rank_then`` with each value's place among smaller ones found by sorting, not counted.
+
+    ``#{k: v_k < v_i}`` (a binary search of ``v_i`` in ``sort(v)``) orders the packed (rank, place, index)
+    keys exactly as the library's stable ordinal does: equal values share a place and fall back on the
+    index, which is the ordinal's own tie rule."""
+    n = rank.shape[0]
+    place = jnp.searchsorted(jnp.sort(v), v, side="left", method="scan_unrolled").astype(jnp.int32)
+    key = (rank.astype(jnp.int32) * n + place) * n + jnp.arange(n, dtype=jnp.int32)
+    return jax.lax.sort(key) % n
+
+
 VARIANTS = {
+    "sort_order": {"_order_by_rank_then": order_by_sorting},
     "count_f32": {"_count": _count_f32},
     "count_split": {"_count": _count_split},
     "packed_peel": {"_dominance": _dominance_bits, "_dominated_by": _dominated_by_bits},
