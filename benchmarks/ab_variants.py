@@ -98,12 +98,15 @@ def _count_f32(mask, axis):
     return jnp.sum(mask, axis=axis, dtype=jnp.float32).astype(jnp.int32)
 
 
+_library_count = nsga2._count  # kept before any patch: the fallback of _count_split
+
+
 def _count_split(mask, axis, parts=8):
     """``nsga2._count`` as two short uint8 sums (each under XLA:CPU's 32-long tree-reduction window)."""
     mask = jnp.moveaxis(mask, axis, -1)
     n = mask.shape[-1]
-    if n % parts:
-        return jnp.sum(mask, axis=-1, dtype=jnp.uint8).astype(jnp.int32)
+    if n % parts or n >= 2**8:  # the library's own sum where 8 parts do not divide it or uint8 could overflow
+        return _library_count(mask, -1)
     m = mask.reshape(mask.shape[:-1] + (parts, n // parts))
     return jnp.sum(jnp.sum(m, axis=-1, dtype=jnp.uint8), axis=-1, dtype=jnp.uint8).astype(jnp.int32)
 
@@ -115,6 +118,8 @@ def order_by_sorting(rank, v):
     keys exactly as the library's stable ordinal does: equal values share a place and fall back on the
     index, which is the ordinal's own tie rule."""
     n = rank.shape[0]
+    if not nsga2._fits_packed(n):
+        return jnp.lexsort((v, rank))
     place = jnp.searchsorted(jnp.sort(v), v, side="left", method="scan_unrolled").astype(jnp.int32)
     key = (rank.astype(jnp.int32) * n + place) * n + jnp.arange(n, dtype=jnp.int32)
     return jax.lax.sort(key) % n
