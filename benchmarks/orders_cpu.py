@@ -16,26 +16,27 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
+from benchmarks.roofline_cpu import _median_s
 from jaxgrasp import nsga2
 
 
+def _int32(v):
+    return (v * 1000).astype(jnp.int32)  # the values (tenths) as exact integers, ties kept
+
+
 def _argsort_int32(v):
-    n = v.shape[0]
-    keys = (v * 1000).astype(jnp.int32)
-    _, order = jax.lax.sort((keys, jnp.arange(n, dtype=jnp.int32)), num_keys=1, is_stable=True)
+    _, order = jax.lax.sort((_int32(v), jnp.arange(v.shape[0], dtype=jnp.int32)), num_keys=1, is_stable=True)
     return order
 
 
 WAYS = {
     "pairwise_ordinal": nsga2._ordinal,
     "sort_f32": lambda v: jnp.sort(v).astype(jnp.int32),
-    "sort_int32": lambda v: jax.lax.sort((v * 1000).astype(jnp.int32)),
+    "sort_int32": lambda v: jax.lax.sort(_int32(v)),
     "argsort_int32": _argsort_int32,
     "binary_search_place": lambda v: jnp.searchsorted(jnp.sort(v), v, method="scan_unrolled").astype(jnp.int32),
 }
@@ -50,14 +51,7 @@ def time_way(f, v, trips=200, repeats=5):
 
         return jax.lax.fori_loop(0, trips, body, jnp.zeros(v.shape, jnp.int32))
 
-    compiled = jax.jit(loop).lower(v).compile()
-    compiled(v).block_until_ready()
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        compiled(v).block_until_ready()
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts)) / trips
+    return _median_s(jax.jit(loop).lower(v).compile(), v, repeats=repeats) / trips
 
 
 def main():
