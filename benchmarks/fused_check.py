@@ -1,0 +1,172 @@
+"""The selection kernel against the XLA selection: on the same inputs, and in whole runs (for the GPU).
+
+    python -m benchmarks.fused_check --out OUTDIR [--batch 4096] [--generations 100] [--quality-batch 4096]
+
+``benchmarks.ab_variants`` compares whole compiled programs: a run whose selection is the kernel
+against one whose selection is XLA's. When the two differ, that does not yet say the kernel selects
+differently: the two programs also evaluate the population with their own compiled (fused, tuned)
+arithmetic, which may round differently, and one ulp of a Ψ can change a survivor, and from then on
+the whole run. This separates the two:
+
+1. **Same inputs.** NSGA-II follows the library's (XLA) trajectory for ``--generations`` generations
+   at ``--batch`` scenarios; at every generation the kernel selects from the same merged population
+   too, and ranks, crowding distances and survivors are compared element by element. Printed: how many
+   (scenario, generation) selections differ, in which output. The first differing merged population
+   of each scenario (its F, CV and both selections) goes to ``OUTDIR/fused_check.npz``.
+2. **Whole runs.** The library's solver with each selection (``JAXGRASP_SELECTION=xla`` / ``auto``),
+   and with the XLA one again under another seed as the yardstick of run-to-run spread, at
+   ``--quality-batch`` scenarios and ``--quality-generations`` (2000): per scenario the chosen Ψ before the polish
+   and the hypervolume of the first front (reference (200, 0)), to ``OUTDIR/fused_quality.npz``, and
+   their medians and paired differences printed. The scenarios are ``benchmarks.nsga2_throughput``'s,
+   so Ψ* can be certified on another machine from the same seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks.nsga2_throughput import hypervolume, scenarios
+from jaxgrasp import nsga2, selection_kernel, solve
+from jaxgrasp import problem as P
+
+SPEC = P.Spec(num_contacts=3)
+
+
+def _same(a, b):
+    return (a == b) | (jnp.isnan(a) & jnp.isnan(b)) if jnp.issubdtype(a.dtype, jnp.floating) else a == b
+
+
+def paired_run(key, sc, generations: int, on_gpu: bool, population: int = 120):
+    """One scenario's NSGA-II on the XLA selection's trajectory (``nsga2.run``'s steps), with the
+    kernel's selection of each merged population compared: ``((found, generation, Fa, Ca, xla rank,
+    crowding, keep, kernel rank, crowding, keep) of the first difference, (G, 3) differs per output)``."""
+    st = solve.Settings(population=population, generations=generations, refine=False)
+    eq = solve.prepare(sc)
+    lo, hi = solve.bounds(sc, SPEC)
+
+    def ev(X):
+        e = solve.evaluate_population(X, sc, eq, SPEC)
+        return e.objectives, e.cv
+
+    params = nsga2.Params(st.crossover_prob, st.mutation_prob)
+    k0, k_run = jax.random.split(key)
+    X0 = lo + (hi - lo) * jax.random.uniform(k0, (population, lo.shape[0]), dtype=lo.dtype)
+    state = nsga2.init(X0, *ev(X0))
+    n2 = 2 * population
+    first = (jnp.array(False), jnp.int32(-1), jnp.zeros((n2, 2)), jnp.zeros(n2), jnp.zeros(n2, jnp.int32),
+             jnp.zeros(n2), jnp.zeros(population, jnp.int32), jnp.zeros(n2, jnp.int32), jnp.zeros(n2),
+             jnp.zeros(population, jnp.int32))
+
+    def step(carry, gk):
+        state, first = carry
+        g, k = gk
+        Xo = nsga2.ask(k, state, params, lo, hi)
+        Fo, CVo = ev(Xo)
+        Xa, Fa, Ca = (jnp.concatenate([a, b]) for a, b in ((state.X, Xo), (state.F, Fo), (state.CV, CVo)))
+        xla = nsga2._xla_selection(Fa, Ca, population)
+        ker = selection_kernel.select(Fa, Ca, population, on_gpu=on_gpu)
+        differs = jnp.stack([~jnp.all(_same(a, b)) for a, b in zip(xla, ker)])
+        new = ~first[0] & jnp.any(differs)
+        here = (jnp.array(True), g, Fa, Ca, *xla, *ker)
+        first = jax.tree.map(lambda h, f: jnp.where(new, h, f), here, first)
+        rank, crowd, keep = xla
+        state = nsga2.State(Xa[keep], Fa[keep], Ca[keep], rank[keep], crowd[keep], state.generation + 1)
+        return (state, first), differs
+
+    (_, first), differs = jax.lax.scan(step, (state, first),
+                                       (jnp.arange(generations, dtype=jnp.int32), jax.random.split(k_run, generations)))
+    return first, differs
+
+
+def same_inputs(out: Path, batch: int, generations: int, on_gpu: bool):
+    scs = scenarios(batch)
+    keys = solve.scenario_keys(0, np.arange(batch))
+    fn = jax.jit(jax.vmap(lambda k, sc: paired_run(k, sc, generations, on_gpu)))
+    t = time.perf_counter()
+    first, differs = jax.block_until_ready(fn(keys, scs))
+    took = time.perf_counter() - t
+    first = jax.tree.map(np.asarray, first)
+    differs = np.asarray(differs)  # (S, G, 3)
+    found = first[0]
+    names = ("rank", "crowding", "keep")
+    rec = {"check": "same_inputs", "device": jax.devices()[0].device_kind, "batch": batch,
+           "generations": generations, "seconds": took, "selections": int(batch * generations),
+           "differing_selections": int(differs.any(-1).sum()),
+           "differing_by_output": {n: int(differs[..., i].sum()) for i, n in enumerate(names)},
+           "scenarios_with_a_difference": int(found.sum())}
+    idx = np.flatnonzero(found)
+    if len(idx):
+        rec["first_generations"] = first[1][idx][:20].tolist()
+    fields = ("generation", "F", "CV", "xla_rank", "xla_crowding", "xla_keep", "kernel_rank", "kernel_crowding",
+              "kernel_keep")
+    np.savez_compressed(out / "fused_check.npz", scenario=idx, differs=differs.any(-1).sum(1),
+                        **{f: a[idx] for f, a in zip(fields, first[1:])})
+    print(json.dumps(rec), flush=True)
+
+
+def _whole(batch: int, selection: str, seed: int, generations: int):
+    os.environ["JAXGRASP_SELECTION"] = selection  # read while tracing: a fresh jit for each
+    st = solve.Settings(population=120, generations=generations, refine=False)
+    fn = solve.batch_solver.__wrapped__(SPEC, st)
+    scs = scenarios(batch)
+    keys = solve.scenario_keys(seed, np.arange(batch))
+    compiled = fn.lower(keys, scs).compile()
+    t = time.perf_counter()
+    res = jax.block_until_ready(compiled(keys, scs))
+    took = time.perf_counter() - t
+    F, mask = np.asarray(res.front_objectives), np.asarray(res.front_mask)
+    feasible = np.asarray(res.evaluation.cv) <= 0
+    psi = np.where(feasible, np.asarray(res.psi_evolution), np.nan)
+    hv = np.array([hypervolume(F[s][mask[s]], np.array([200.0, 0.0])) for s in range(batch)])
+    return psi, hv, took
+
+
+def quality(out: Path, batch: int, generations: int):
+    runs = {"xla": ("xla", 0), "kernel": ("auto", 0), "xla_seed1": ("xla", 1)}
+    got = {}
+    for name, (sel, seed) in runs.items():
+        psi, hv, took = _whole(batch, sel, seed, generations)
+        got[name] = (psi, hv)
+        print(json.dumps({"check": "whole_run", "run": name, "batch": batch, "generations": generations, "seconds": took,
+                          "scenarios_per_s": batch / took, "feasible": int(np.isfinite(psi).sum()),
+                          "median_psi": float(np.nanmedian(psi)), "median_hv": float(np.median(hv))}), flush=True)
+    np.savez_compressed(out / "fused_quality.npz", **{f"{k}_{q}": v for k, (p, h) in got.items()
+                                                     for q, v in (("psi", p), ("hv", h))})
+    ref_psi, ref_hv = got["xla"]
+    for name in ("kernel", "xla_seed1"):
+        psi, hv = got[name]
+        rel = (psi - ref_psi) / ref_psi
+        print(json.dumps({"check": "against_xla_seed0", "run": name, "identical_psi": int(np.sum(psi == ref_psi)),
+                          "median_rel_psi": float(np.nanmedian(rel)), "mean_rel_psi": float(np.nanmean(rel)),
+                          "lower_psi": int(np.sum(psi < ref_psi)), "higher_psi": int(np.sum(psi > ref_psi)),
+                          "median_rel_hv": float(np.median((hv - ref_hv) / ref_hv))}), flush=True)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--batch", type=int, default=4096)
+    ap.add_argument("--generations", type=int, default=100)
+    ap.add_argument("--quality-batch", type=int, default=4096, help="0: skip the whole runs")
+    ap.add_argument("--quality-generations", type=int, default=2000)
+    ap.add_argument("--skip-same-inputs", action="store_true")
+    a = ap.parse_args()
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    on_gpu = jax.default_backend() == "gpu"
+    if not a.skip_same_inputs:
+        same_inputs(out, a.batch, a.generations, on_gpu)
+    if a.quality_batch:
+        quality(out, a.quality_batch, a.quality_generations)
+
+
+if __name__ == "__main__":
+    main()
