@@ -271,7 +271,9 @@ def _xla_selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
 
 
 # Where the selection kernel runs unless JAXGRASP_SELECTION says: "xla" (nowhere) or "auto" (wherever
-# the program is lowered for an NVIDIA GPU). "xla" until the kernel has been timed on a GPU.
+# the program is lowered for an NVIDIA GPU). On an H100 the kernel made whole runs 10.2x faster, but
+# 32 of 4,096 runs took another path within 100 generations: "xla" until benchmarks.fused_check has
+# shown on a GPU whether the kernel or the evaluation's rounding is the cause (docs/performance.md).
 DEFAULT_SELECTION = "xla"
 
 
@@ -280,7 +282,8 @@ def _selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
     the same outputs from one kernel a scenario.
 
     The kernel (:mod:`jaxgrasp.selection_kernel`) keeps the merged population on chip for the whole
-    selection and gives bit-identical ranks, crowding and survivors (docs/performance.md). Which one
+    selection. Its ranks, crowding and survivors are bit-identical in Pallas' interpreter; on an H100
+    whole runs with it were not (docs/performance.md, seventeenth session). Which one
     runs is fixed when the program is lowered for its platform: never the kernel on a CPU. The
     variable is read while tracing; :data:`DEFAULT_SELECTION` when it is unset.
     """

@@ -19,7 +19,10 @@ never reach HBM:
 Every step mirrors the library's arithmetic (the same ordinals, keys, spans and the same two additions
 of the crowding), so the outputs are bit-identical to ``nsga2.tell`` where the division rounds as
 XLA's does: on the GPU the crowding's one division is IEEE ``div.rn.f32`` by inline PTX, since Triton's
-own f32 division is the approximate ``div.full.f32``.
+own f32 division is the approximate ``div.full.f32``. On an H100 (2026-12-17) whole runs with the kernel
+were 10.2× faster than with the XLA selection but not bit-identical (32 of 4,096 runs differed after 100
+generations); ``benchmarks.fused_check`` compares the two selections on the same inputs to tell whether
+the kernel or the two programs' evaluation is the cause.
 
 On a CPU the kernel runs in Pallas' interpreter (slow, for the tests only).
 """
