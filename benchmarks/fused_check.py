@@ -95,11 +95,12 @@ def same_inputs(out: Path, batch: int, generations: int, on_gpu: bool):
     took = time.perf_counter() - t
     first = jax.tree.map(np.asarray, first)
     differs = np.asarray(differs)  # (S, G, 3)
+    any_output = differs.any(-1)
     found = first[0]
     names = ("rank", "crowding", "keep")
     rec = {"check": "same_inputs", "device": jax.devices()[0].device_kind, "batch": batch,
            "generations": generations, "seconds": took, "selections": int(batch * generations),
-           "differing_selections": int(differs.any(-1).sum()),
+           "differing_selections": int(any_output.sum()),
            "differing_by_output": {n: int(differs[..., i].sum()) for i, n in enumerate(names)},
            "scenarios_with_a_difference": int(found.sum())}
     idx = np.flatnonzero(found)
@@ -107,16 +108,16 @@ def same_inputs(out: Path, batch: int, generations: int, on_gpu: bool):
         rec["first_generations"] = first[1][idx][:20].tolist()
     fields = ("generation", "F", "CV", "xla_rank", "xla_crowding", "xla_keep", "kernel_rank", "kernel_crowding",
               "kernel_keep")
-    np.savez_compressed(out / "fused_check.npz", scenario=idx, differs=differs.any(-1).sum(1),
+    np.savez_compressed(out / "fused_check.npz", scenario=idx, differs=any_output.sum(1),
                         **{f: a[idx] for f, a in zip(fields, first[1:])})
     print(json.dumps(rec), flush=True)
 
 
-def _whole(batch: int, selection: str, seed: int, generations: int):
+def _whole(scs, selection: str, seed: int, generations: int):
     os.environ["JAXGRASP_SELECTION"] = selection  # read while tracing: a fresh jit for each
     st = solve.Settings(population=120, generations=generations, refine=False)
     fn = solve.batch_solver.__wrapped__(SPEC, st)
-    scs = scenarios(batch)
+    batch = scs.radius.shape[0]
     keys = solve.scenario_keys(seed, np.arange(batch))
     compiled = fn.lower(keys, scs).compile()
     t = time.perf_counter()
@@ -131,9 +132,10 @@ def _whole(batch: int, selection: str, seed: int, generations: int):
 
 def quality(out: Path, batch: int, generations: int):
     runs = {"xla": ("xla", 0), "kernel": ("auto", 0), "xla_seed1": ("xla", 1)}
+    scs = scenarios(batch)  # once: each call of scenarios() compiles its builder anew
     got = {}
     for name, (sel, seed) in runs.items():
-        psi, hv, took = _whole(batch, sel, seed, generations)
+        psi, hv, took = _whole(scs, sel, seed, generations)
         got[name] = (psi, hv)
         print(json.dumps({"check": "whole_run", "run": name, "batch": batch, "generations": generations, "seconds": took,
                           "scenarios_per_s": batch / took, "feasible": int(np.isfinite(psi).sum()),
