@@ -1,6 +1,7 @@
 """The selection kernel against the XLA selection: on the same inputs, and in whole runs (for the GPU).
 
     python -m benchmarks.fused_check --out OUTDIR [--batch 4096] [--generations 100] [--quality-batch 4096]
+    python -m benchmarks.fused_check --replay OUTDIR/fused_check.npz      # on a CPU, after a GPU's run
 
 ``benchmarks.ab_variants`` compares whole compiled programs: a run whose selection is the kernel
 against one whose selection is XLA's. When the two differ, that does not yet say the kernel selects
@@ -19,6 +20,10 @@ the whole run. This separates the two:
    and the hypervolume of the first front (reference (200, 0)), to ``OUTDIR/fused_quality.npz``, and
    their medians and paired differences printed. The scenarios are ``benchmarks.nsga2_throughput``'s,
    so Ψ* can be certified on another machine from the same seed.
+3. **Replay** (``--replay``, on any machine): each saved population's selection again, by the XLA
+   selection and by the kernel (in Pallas' interpreter where there is no GPU), each compared with
+   what the GPU's XLA selection and the GPU's kernel chose; which of the two the replays reproduce
+   says which side rounded or selected differently.
 """
 
 from __future__ import annotations
@@ -152,15 +157,42 @@ def quality(out: Path, batch: int, generations: int):
                           "median_rel_hv": float(np.median((hv - ref_hv) / ref_hv))}), flush=True)
 
 
+def replay(npz: Path):
+    """Each saved population's selection again here, by both forms, against both GPU selections."""
+    d = np.load(npz)
+    names = ("rank", "crowding", "keep")
+    n = int(d["F"].shape[1]) if len(d["scenario"]) else 0
+    needed = int(d["xla_keep"].shape[1]) if len(d["scenario"]) else 0
+    forms = {"xla": jax.jit(lambda F, C: nsga2._xla_selection(F, C, needed)),
+             "kernel": jax.jit(lambda F, C: selection_kernel.select(F, C, needed))}
+    tally = {f"{here}_vs_gpu_{there}": {o: 0 for o in names} for here in forms for there in ("xla", "kernel")}
+    for i in range(len(d["scenario"])):
+        F, C = jnp.asarray(d["F"][i]), jnp.asarray(d["CV"][i])
+        for here, fn in forms.items():
+            got = [np.asarray(a) for a in fn(F, C)]
+            for there in ("xla", "kernel"):
+                for o, g in zip(names, got):
+                    ref = d[f"{there}_{o}"][i]
+                    same = np.array_equal(g, ref, equal_nan=g.dtype.kind == "f")
+                    tally[f"{here}_vs_gpu_{there}"][o] += int(not same)
+    print(json.dumps({"check": "replay", "device": jax.devices()[0].device_kind, "populations": len(d["scenario"]),
+                      "population_size": n, "differing": tally}), flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--out", required=True)
+    ap.add_argument("--out")
+    ap.add_argument("--replay", type=Path, help="a fused_check.npz: replay its selections here and stop")
     ap.add_argument("--batch", type=int, default=4096)
     ap.add_argument("--generations", type=int, default=100)
     ap.add_argument("--quality-batch", type=int, default=4096, help="0: skip the whole runs")
     ap.add_argument("--quality-generations", type=int, default=2000)
     ap.add_argument("--skip-same-inputs", action="store_true")
     a = ap.parse_args()
+    if a.replay:
+        return replay(a.replay)
+    if not a.out:
+        ap.error("--out is required (or --replay NPZ)")
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     on_gpu = jax.default_backend() == "gpu"
