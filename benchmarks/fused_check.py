@@ -11,24 +11,32 @@ the whole run. This separates the two:
 
 1. **Same inputs.** NSGA-II follows the library's (XLA) trajectory for ``--generations`` generations
    at ``--batch`` scenarios; at every generation the kernel selects from the same merged population
-   too, and ranks, crowding distances and survivors are compared element by element. Printed: how many
-   (scenario, generation) selections differ, in which output. The first differing merged population
-   of each scenario (its F, CV and both selections) goes to ``OUTDIR/fused_check.npz``.
-2. **Whole runs.** The library's solver with each selection (``JAXGRASP_SELECTION=xla`` / ``auto``),
-   and with the XLA one again under another seed as the yardstick of run-to-run spread, at
+   too, in both of its divisions (:data:`DIVISIONS`), and ranks, crowding distances and survivors are
+   compared element by element. Printed: how many (scenario, generation) selections differ, in which
+   output, for each division. The first differing merged population of each scenario (its F, CV and
+   all three selections) goes to ``OUTDIR/fused_check.npz``.
+2. **Whole runs.** The library's solver with each selection (``JAXGRASP_SELECTION=xla`` / ``auto``,
+   the kernel in each division), and with the XLA one again under another seed as the yardstick of
+   run-to-run spread, at
    ``--quality-batch`` scenarios and ``--quality-generations`` (2000): per scenario the chosen Ψ before the polish
    and the hypervolume of the first front (reference (200, 0)), to ``OUTDIR/fused_quality.npz``, and
    their medians and paired differences printed. The scenarios are ``benchmarks.nsga2_throughput``'s,
    so Ψ* can be certified on another machine from the same seed.
 3. **Replay** (``--replay``, on any machine): each saved population's selection again, by the XLA
    selection and by the kernel (in Pallas' interpreter where there is no GPU), each compared with
-   what the GPU's XLA selection and the GPU's kernel chose; which of the two the replays reproduce
+   what the GPU's XLA selection and the GPU's kernels chose; which of them the replays reproduce
    says which side rounded or selected differently.
+
+Why two divisions: XLA's CUDA backend lowers an f32 division to PTX ``div.full.f32`` (LLVM's
+``-nvptx-prec-divf32=1``, set in XLA's NVPTX backend), which may be up to 2 ulp from the correctly
+rounded quotient; the kernel's default is the correctly rounded ``div.rn.f32``, and Triton's own
+``a / b`` is ``div.full.f32``. One ulp of a crowding distance can reorder two survivors.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import time
@@ -43,6 +51,9 @@ from jaxgrasp import nsga2, selection_kernel, solve
 from jaxgrasp import problem as P
 
 SPEC = P.Spec(num_contacts=3)
+# the kernel's crowding division: name -> selection_kernel.select's ptx_div
+DIVISIONS = {"rn": True, "full": False}
+OUTPUTS = ("rank", "crowding", "keep")
 
 
 def _same(a, b):
@@ -51,8 +62,10 @@ def _same(a, b):
 
 def paired_run(key, sc, generations: int, on_gpu: bool, population: int = 120):
     """One scenario's NSGA-II on the XLA selection's trajectory (``nsga2.run``'s steps), with the
-    kernel's selection of each merged population compared: ``((found, generation, Fa, Ca, xla rank,
-    crowding, keep, kernel rank, crowding, keep) of the first difference, (G, 3) differs per output)``."""
+    kernel's selections (each of :data:`DIVISIONS`) of each merged population compared:
+    ``(first, differs)``: ``first`` is (found, generation, Fa, Ca, then rank, crowding, keep of the XLA
+    selection and of each division) at the first generation where any division differs; ``differs``
+    is ``(G, len(DIVISIONS), 3)``, per division and output."""
     st = solve.Settings(population=population, generations=generations, refine=False)
     eq = solve.prepare(sc)
     lo, hi = solve.bounds(sc, SPEC)
@@ -66,9 +79,8 @@ def paired_run(key, sc, generations: int, on_gpu: bool, population: int = 120):
     X0 = lo + (hi - lo) * jax.random.uniform(k0, (population, lo.shape[0]), dtype=lo.dtype)
     state = nsga2.init(X0, *ev(X0))
     n2 = 2 * population
-    first = (jnp.array(False), jnp.int32(-1), jnp.zeros((n2, 2)), jnp.zeros(n2), jnp.zeros(n2, jnp.int32),
-             jnp.zeros(n2), jnp.zeros(population, jnp.int32), jnp.zeros(n2, jnp.int32), jnp.zeros(n2),
-             jnp.zeros(population, jnp.int32))
+    selection = (jnp.zeros(n2, jnp.int32), jnp.zeros(n2), jnp.zeros(population, jnp.int32))
+    first = (jnp.array(False), jnp.int32(-1), jnp.zeros((n2, 2)), jnp.zeros(n2)) + selection * (1 + len(DIVISIONS))
 
     def step(carry, gk):
         state, first = carry
@@ -77,10 +89,10 @@ def paired_run(key, sc, generations: int, on_gpu: bool, population: int = 120):
         Fo, CVo = ev(Xo)
         Xa, Fa, Ca = (jnp.concatenate([a, b]) for a, b in ((state.X, Xo), (state.F, Fo), (state.CV, CVo)))
         xla = nsga2._xla_selection(Fa, Ca, population)
-        ker = selection_kernel.select(Fa, Ca, population, on_gpu=on_gpu)
-        differs = jnp.stack([~jnp.all(_same(a, b)) for a, b in zip(xla, ker)])
+        kers = [selection_kernel.select(Fa, Ca, population, on_gpu=on_gpu, ptx_div=d) for d in DIVISIONS.values()]
+        differs = jnp.stack([jnp.stack([~jnp.all(_same(a, b)) for a, b in zip(xla, ker)]) for ker in kers])
         new = ~first[0] & jnp.any(differs)
-        here = (jnp.array(True), g, Fa, Ca, *xla, *ker)
+        here = (jnp.array(True), g, Fa, Ca, *xla, *(o for ker in kers for o in ker))
         first = jax.tree.map(lambda h, f: jnp.where(new, h, f), here, first)
         rank, crowd, keep = xla
         state = nsga2.State(Xa[keep], Fa[keep], Ca[keep], rank[keep], crowd[keep], state.generation + 1)
@@ -91,6 +103,10 @@ def paired_run(key, sc, generations: int, on_gpu: bool, population: int = 120):
     return first, differs
 
 
+def _selection_fields():
+    return [f"xla_{o}" for o in OUTPUTS] + [f"kernel_{d}_{o}" for d in DIVISIONS for o in OUTPUTS]
+
+
 def same_inputs(out: Path, batch: int, generations: int, on_gpu: bool):
     scs = scenarios(batch)
     keys = solve.scenario_keys(0, np.arange(batch))
@@ -99,32 +115,37 @@ def same_inputs(out: Path, batch: int, generations: int, on_gpu: bool):
     first, differs = jax.block_until_ready(fn(keys, scs))
     took = time.perf_counter() - t
     first = jax.tree.map(np.asarray, first)
-    differs = np.asarray(differs)  # (S, G, 3)
-    any_output = differs.any(-1)
+    differs = np.asarray(differs)  # (S, G, divisions, 3)
     found = first[0]
-    names = ("rank", "crowding", "keep")
     rec = {"check": "same_inputs", "device": jax.devices()[0].device_kind, "batch": batch,
-           "generations": generations, "seconds": took, "selections": int(batch * generations),
-           "differing_selections": int(any_output.sum()),
-           "differing_by_output": {n: int(differs[..., i].sum()) for i, n in enumerate(names)},
-           "scenarios_with_a_difference": int(found.sum())}
+           "generations": generations, "seconds": took, "selections": int(batch * generations)}
+    for i, d in enumerate(DIVISIONS):
+        dd = differs[:, :, i]
+        rec[f"kernel_{d}"] = {"differing_selections": int(dd.any(-1).sum()),
+                              "scenarios": int(dd.any((1, 2)).sum()),
+                              "by_output": {o: int(dd[..., j].sum()) for j, o in enumerate(OUTPUTS)}}
+    rec["scenarios_with_a_difference"] = int(found.sum())
     idx = np.flatnonzero(found)
     if len(idx):
         rec["first_generations"] = first[1][idx][:20].tolist()
-    fields = ("generation", "F", "CV", "xla_rank", "xla_crowding", "xla_keep", "kernel_rank", "kernel_crowding",
-              "kernel_keep")
-    np.savez_compressed(out / "fused_check.npz", scenario=idx, differs=any_output.sum(1),
+    fields = ["generation", "F", "CV"] + _selection_fields()
+    np.savez_compressed(out / "fused_check.npz", scenario=idx, differs=differs.any(-1).sum(1),
                         **{f: a[idx] for f, a in zip(fields, first[1:])})
     print(json.dumps(rec), flush=True)
 
 
-def _whole(scs, selection: str, seed: int, generations: int):
+def _whole(scs, selection: str, seed: int, generations: int, ptx_div: bool = True):
     os.environ["JAXGRASP_SELECTION"] = selection  # read while tracing: a fresh jit for each
     st = solve.Settings(population=120, generations=generations, refine=False)
     fn = solve.batch_solver.__wrapped__(SPEC, st)
     batch = scs.radius.shape[0]
     keys = solve.scenario_keys(seed, np.arange(batch))
-    compiled = fn.lower(keys, scs).compile()
+    select = selection_kernel.select
+    selection_kernel.select = functools.partial(select, ptx_div=ptx_div)  # nsga2._selection's, while tracing
+    try:
+        compiled = fn.lower(keys, scs).compile()
+    finally:
+        selection_kernel.select = select
     t = time.perf_counter()
     res = jax.block_until_ready(compiled(keys, scs))
     took = time.perf_counter() - t
@@ -136,11 +157,12 @@ def _whole(scs, selection: str, seed: int, generations: int):
 
 
 def quality(out: Path, batch: int, generations: int):
-    runs = {"xla": ("xla", 0), "kernel": ("auto", 0), "xla_seed1": ("xla", 1)}
+    runs = {"xla": ("xla", 0, True), **{f"kernel_{d}": ("auto", 0, p) for d, p in DIVISIONS.items()},
+            "xla_seed1": ("xla", 1, True)}
     scs = scenarios(batch)  # once: each call of scenarios() compiles its builder anew
     got = {}
-    for name, (sel, seed) in runs.items():
-        psi, hv, took = _whole(scs, sel, seed, generations)
+    for name, (sel, seed, ptx_div) in runs.items():
+        psi, hv, took = _whole(scs, sel, seed, generations, ptx_div)
         got[name] = (psi, hv)
         print(json.dumps({"check": "whole_run", "run": name, "batch": batch, "generations": generations, "seconds": took,
                           "scenarios_per_s": batch / took, "feasible": int(np.isfinite(psi).sum()),
@@ -148,7 +170,7 @@ def quality(out: Path, batch: int, generations: int):
     np.savez_compressed(out / "fused_quality.npz", **{f"{k}_{q}": v for k, (p, h) in got.items()
                                                      for q, v in (("psi", p), ("hv", h))})
     ref_psi, ref_hv = got["xla"]
-    for name in ("kernel", "xla_seed1"):
+    for name in [n for n in runs if n != "xla"]:
         psi, hv = got[name]
         rel = (psi - ref_psi) / ref_psi
         print(json.dumps({"check": "against_xla_seed0", "run": name, "identical_psi": int(np.sum(psi == ref_psi)),
@@ -158,25 +180,26 @@ def quality(out: Path, batch: int, generations: int):
 
 
 def replay(npz: Path):
-    """Each saved population's selection again here, by both forms, against both GPU selections."""
+    """Each saved population's selection again here, by the XLA form and the kernel in each division,
+    against each GPU selection: how many populations differ, per pair and output."""
     d = np.load(npz)
-    names = ("rank", "crowding", "keep")
-    n = int(d["F"].shape[1]) if len(d["scenario"]) else 0
-    needed = int(d["xla_keep"].shape[1]) if len(d["scenario"]) else 0
-    forms = {"xla": jax.jit(lambda F, C: nsga2._xla_selection(F, C, needed)),
-             "kernel": jax.jit(lambda F, C: selection_kernel.select(F, C, needed))}
-    tally = {f"{here}_vs_gpu_{there}": {o: 0 for o in names} for here in forms for there in ("xla", "kernel")}
-    for i in range(len(d["scenario"])):
+    count = len(d["scenario"])
+    needed = int(d["xla_keep"].shape[1]) if count else 0
+    forms = {"xla": lambda F, C: nsga2._xla_selection(F, C, needed),
+             **{f"kernel_{k}": functools.partial(lambda F, C, p: selection_kernel.select(F, C, needed, ptx_div=p), p=p)
+                for k, p in DIVISIONS.items()}}
+    forms = {k: jax.jit(f) for k, f in forms.items()}
+    tally = {f"{here}_vs_gpu_{there}": {o: 0 for o in OUTPUTS} for here in forms for there in forms}
+    for i in range(count):
         F, C = jnp.asarray(d["F"][i]), jnp.asarray(d["CV"][i])
         for here, fn in forms.items():
             got = [np.asarray(a) for a in fn(F, C)]
-            for there in ("xla", "kernel"):
-                for o, g in zip(names, got):
-                    ref = d[f"{there}_{o}"][i]
-                    same = np.array_equal(g, ref, equal_nan=g.dtype.kind == "f")
+            for there in forms:
+                for o, g in zip(OUTPUTS, got):
+                    same = np.array_equal(g, d[f"{there}_{o}"][i], equal_nan=g.dtype.kind == "f")
                     tally[f"{here}_vs_gpu_{there}"][o] += int(not same)
-    print(json.dumps({"check": "replay", "device": jax.devices()[0].device_kind, "populations": len(d["scenario"]),
-                      "population_size": n, "differing": tally}), flush=True)
+    print(json.dumps({"check": "replay", "device": jax.devices()[0].device_kind, "populations": count,
+                      "differing": tally}), flush=True)
 
 
 def main():

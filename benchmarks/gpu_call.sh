@@ -6,7 +6,7 @@
 # and 16,384, the 1,008-row GPU sweep. These parts measure the rest. Run from the repository root,
 # with wheels for the packages the machine lacks in .whl/ (see docs/performance.md):
 #   bash benchmarks/gpu_call.sh OUTDIR k   # the kernel against the XLA selection on the same inputs and in
-#                                          # whole runs (fused_check), then the kernel's scaling (about 250 s)
+#                                          # whole runs (fused_check), then the kernel's scaling (about 320 s)
 #   bash benchmarks/gpu_call.sh OUTDIR a   # the selection kernel's forms A/B at 4,096, a 16,384 run with the best,
 #                                          # a profile at 4,096 with each kernel timed apart (at most 320 s)
 #   bash benchmarks/gpu_call.sh OUTDIR a0  # a's A/B of two forms and its whole run only (at most 260 s)
@@ -48,11 +48,12 @@ r.sort(key=lambda x: (x['bit_identical'], x['speedup'])); print(r[-1]['variant']
    fi
 }
 case "$PART" in
-  k) # Why the kernel's runs left the XLA selection's on an H100 (seventeenth session), and whether the
-     # answers are as good; then its throughput from 1 to 65,536 scenarios (16,384: 2,238/s)
-     timeout 170 python3 -m benchmarks.fused_check --out "$OUT" | tee "$OUT/fused_check.jsonl"
-     JAXGRASP_SELECTION=auto timeout 110 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 100 --only nsga2 \
-       --nsga2-batches 1,1024,4096,65536
+  k) # Why the kernel's runs left the XLA selection's on an H100 (seventeenth session): the kernel in both
+     # divisions (div.rn, and XLA's div.full) on the same inputs, and whether the answers are as good;
+     # then its throughput from 1 to 65,536 scenarios (16,384: 2,238/s)
+     timeout 220 python3 -m benchmarks.fused_check --out "$OUT" | tee "$OUT/fused_check.jsonl"
+     JAXGRASP_SELECTION=auto timeout 100 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 90 --only nsga2 \
+       --nsga2-batches 1,4096,65536
      grep -h '"section": "nsga2' "$OUT/gpu_suite.jsonl" | cut -c1-400 ;;
   a0) # the short form of a, for a call late in a session (at most 260 s): two forms, one whole run
      timeout 150 python3 -m benchmarks.ab_variants --batch 4096 --generations 100 --runs 3 \
