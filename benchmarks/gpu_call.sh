@@ -7,6 +7,7 @@
 # with wheels for the packages the machine lacks in .whl/ (see docs/performance.md):
 #   bash benchmarks/gpu_call.sh OUTDIR k   # the kernel against the XLA selection on the same inputs and in
 #                                          # whole runs (fused_check), then the kernel's scaling (about 320 s)
+#   bash benchmarks/gpu_call.sh OUTDIR k0  # k's fused_check alone, its whole runs at 2,048 (at most 200 s)
 #   bash benchmarks/gpu_call.sh OUTDIR a   # the selection kernel's forms A/B at 4,096, a 16,384 run with the best,
 #                                          # a profile at 4,096 with each kernel timed apart (at most 320 s)
 #   bash benchmarks/gpu_call.sh OUTDIR a0  # a's A/B of two forms and its whole run only (at most 260 s)
@@ -55,6 +56,8 @@ case "$PART" in
      JAXGRASP_SELECTION=auto timeout 100 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 90 --only nsga2 \
        --nsga2-batches 1,4096,65536
      grep -h '"section": "nsga2' "$OUT/gpu_suite.jsonl" | cut -c1-400 ;;
+  k0) # the short form of k, for a call late in a session (at most 200 s): fused_check alone
+     timeout 190 python3 -m benchmarks.fused_check --out "$OUT" --quality-batch 2048 | tee "$OUT/fused_check.jsonl" ;;
   a0) # the short form of a, for a call late in a session (at most 260 s): two forms, one whole run
      timeout 150 python3 -m benchmarks.ab_variants --batch 4096 --generations 100 --runs 3 \
        --variants fused_tell,fused_tell_l8 | tee "$OUT/ab4096_fused.jsonl"
