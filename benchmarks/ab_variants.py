@@ -20,8 +20,8 @@ Variants:
   fused O(N²) count) and inverted by a scatter.
 * ``fused_tell`` (the library's form on the GPU: the pairwise tiles as a loop's trips of (16, 256), 8
   warps a program; ``_l8``, ``_l32``: (8, 256) or (32, 256) tiles; ``_w4``: 4 warps; ``_unrolled``: the
-  8 tiles of (32, 256) unrolled at 16 warps, the twelfth session's form; ``_div``: Triton's own f32
-  division): the whole environmental
+  8 tiles of (32, 256) unrolled at 16 warps, the twelfth session's form; ``_rn``: the crowding's
+  division correctly rounded, ``div.rn.f32``, rather than XLA's and Triton's ``div.full.f32``): the whole environmental
   selection (ranks, crowding, survivors) as one Pallas kernel a scenario, with the merged population on
   chip (``jaxgrasp.selection_kernel``, which the library itself runs on an NVIDIA GPU). For the GPU;
   on a CPU it runs in Pallas' interpreter.
@@ -137,7 +137,7 @@ VARIANTS = {
     "fused_tell_l32": {"_selection": fused_tell.make_selection(chunk=32)},
     "fused_tell_w4": {"_selection": fused_tell.make_selection(num_warps=4)},
     "fused_tell_unrolled": {"_selection": fused_tell.make_selection(num_warps=16, chunk=32, looped=False)},
-    "fused_tell_div": {"_selection": fused_tell.make_selection(ptx_div=False)},
+    "fused_tell_rn": {"_selection": fused_tell.make_selection(ptx_div=True)},
 }
 
 

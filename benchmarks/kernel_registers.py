@@ -7,7 +7,9 @@ Pallas lowers ``jaxgrasp.selection_kernel`` to Triton IR here (no GPU needed); t
 package compiles that IR for sm_90a, and its bundled ``ptxas -v`` reports the registers a thread uses
 and the bytes it spills to local memory. XLA compiles the same IR with the Triton it embeds, whose
 version differs, so these are a proxy for the kernel that runs, not its measurement: they choose which
-forms are worth a GPU's time. A form is ``looped|unrolled:chunk:warps``. One JSON line per form.
+forms are worth a GPU's time. A form is ``looped|unrolled:chunk:warps``, with ``:rn`` for the
+correctly rounded division (``ptx_div=True``); ``divisions`` lists the PTX division instructions
+(``div.full.f32`` is XLA's own). One JSON line per form.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import jax.numpy as jnp
 FORMS = "looped:8:8,looped:16:8,looped:16:4,looped:32:8,unrolled:32:8,unrolled:32:16"
 
 
-def triton_ir(chunk: int, looped: bool, n: int = 240, needed: int = 120) -> str:
+def triton_ir(chunk: int, looped: bool, n: int = 240, needed: int = 120, ptx_div: bool = False) -> str:
     """The kernel's Triton IR as Pallas lowers it for CUDA (text, without locations)."""
     import jax._src.pallas.triton.pallas_call_registration as registration
 
@@ -43,7 +45,8 @@ def triton_ir(chunk: int, looped: bool, n: int = 240, needed: int = 120) -> str:
     try:
         selection_kernel._call.cache_clear()
         F, CV = jnp.zeros((8, n, 2)), jnp.zeros((8, n))
-        sel = jax.vmap(lambda F, CV: selection_kernel.select(F, CV, needed, chunk=chunk, looped=looped, on_gpu=True))
+        sel = jax.vmap(lambda F, CV: selection_kernel.select(F, CV, needed, chunk=chunk, looped=looped, on_gpu=True,
+                                                                  ptx_div=ptx_div))
         jax.jit(sel).trace(F, CV).lower(lowering_platforms=("cuda",))
     finally:
         registration.lowering.lower_jaxpr_to_triton_module = lower
@@ -74,7 +77,7 @@ def ptxas_report(ttir_path: str, warps: int) -> dict:
     num = lambda pattern: int(re.search(pattern, err.stderr).group(1))  # noqa: E731
     return {"registers": num(r"Used (\d+) registers"), "spill_store_bytes": num(r"(\d+) bytes spill stores"),
             "spill_load_bytes": num(r"(\d+) bytes spill loads"), "stack_bytes": num(r"(\d+) bytes stack frame"),
-            "ptx_lines": len(ptx.splitlines()), "shared_bytes": k.metadata.shared, "triton": triton.__version__}
+            "ptx_lines": len(ptx.splitlines()), "divisions": sorted(set(re.findall(r"\bdiv\.[a-z0-9.]+", ptx))), "shared_bytes": k.metadata.shared, "triton": triton.__version__}
 
 
 def main():
@@ -85,12 +88,12 @@ def main():
     d = a.keep or tempfile.mkdtemp()
     os.makedirs(d, exist_ok=True)
     for form in a.forms.split(","):
-        how, chunk, warps = form.split(":")
-        if how not in ("looped", "unrolled"):
-            raise SystemExit(f"--forms: {form!r}: the first field must be 'looped' or 'unrolled'")
-        path = os.path.join(d, f"{how}_{chunk}.ttir")
+        how, chunk, warps, *div = form.split(":")
+        if how not in ("looped", "unrolled") or div not in ([], ["rn"]):
+            raise SystemExit(f"--forms: {form!r}: allowed: looped|unrolled:chunk:warps[:rn]")
+        path = os.path.join(d, f"{how}_{chunk}{'_rn' if div else ''}.ttir")
         with open(path, "w") as f:
-            f.write(triton_ir(int(chunk), how == "looped"))
+            f.write(triton_ir(int(chunk), how == "looped", ptx_div=bool(div)))
         print(json.dumps({"form": form, "chunk": int(chunk), "warps": int(warps), **ptxas_report(path, int(warps))}),
               flush=True)
 

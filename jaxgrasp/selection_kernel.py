@@ -17,12 +17,15 @@ never reach HBM:
   ``benchmarks.kernel_registers``).
 
 Every step mirrors the library's arithmetic (the same ordinals, keys, spans and the same two additions
-of the crowding), so the outputs are bit-identical to ``nsga2.tell`` where the division rounds as
-XLA's does: on the GPU the crowding's one division is IEEE ``div.rn.f32`` by inline PTX, since Triton's
-own f32 division is the approximate ``div.full.f32``. On an H100 (2026-12-17) whole runs with the kernel
-were 10.2× faster than with the XLA selection but not bit-identical (32 of 4,096 runs differed after 100
-generations); ``benchmarks.fused_check`` compares the two selections on the same inputs to tell whether
-the kernel or the two programs' evaluation is the cause.
+of the crowding), so the outputs are bit-identical to ``nsga2.tell`` where the crowding's one division
+rounds as the XLA program's does. In Pallas' interpreter (CPU) both are IEEE division. On an NVIDIA GPU
+XLA lowers an f32 division to PTX ``div.full.f32`` (LLVM's ``-nvptx-prec-divf32=1``, set in XLA's
+``nvptx_backend.cc``), which can be up to 2 ulp from the correctly rounded quotient, and so does
+Triton's own ``a / b``: that is the default here. ``ptx_div=True`` divides with the correctly rounded
+``div.rn.f32`` by inline PTX instead; that was the default until 2026-12-17, when on an H100 whole runs
+with the kernel were 10.2x faster than with the XLA selection but not bit-identical (32 of 4,096 runs
+differed after 100 generations). ``benchmarks.fused_check`` compares both divisions with the XLA
+selection on the same inputs.
 
 On a CPU the kernel runs in Pallas' interpreter (slow, for the tests only).
 """
@@ -194,13 +197,14 @@ def _call(n: int, needed: int, p: int, dtype, on_gpu: bool, num_warps: int, chun
     return pl.pallas_call(kernel, out_shape=out_shape, interpret=not on_gpu, **kw)
 
 
-def select(F, CV, needed: int, *, num_warps: int = 8, chunk: int = 16, ptx_div: bool = True,
+def select(F, CV, needed: int, *, num_warps: int = 8, chunk: int = 16, ptx_div: bool = False,
            looped: bool = True, on_gpu: bool | None = None):
     """``(rank (n,), crowding (n,), keep (needed,))`` of a merged population ``F (n, 2)``, ``CV (n,)``:
     what ``nsga2.tell`` computes with ``rank_population``, ``crowding_distance`` and ``survivors``.
 
     ``num_warps``: a program's warps (GPU); ``chunk``: rows of a pairwise tile; ``ptx_div``: on the GPU,
-    the crowding's division as IEEE ``div.rn.f32`` (inline PTX) rather than Triton's own; ``looped``:
+    the crowding's division as IEEE ``div.rn.f32`` (inline PTX) rather than Triton's own
+    ``div.full.f32``, which is XLA's too (the default, so that the outputs are XLA's); ``looped``:
     the pairwise tiles as a loop's trips (:func:`_pairwise_looped`) rather than unrolled."""
     n, m = F.shape
     if m != 2:
@@ -216,7 +220,7 @@ def select(F, CV, needed: int, *, num_warps: int = 8, chunk: int = 16, ptx_div: 
     return rank[:n], crowd[:n], keep[:needed]
 
 
-def make_selection(num_warps: int = 8, chunk: int = 16, ptx_div: bool = True, looped: bool = True,
+def make_selection(num_warps: int = 8, chunk: int = 16, ptx_div: bool = False, looped: bool = True,
                    on_gpu: bool | None = None):
     """A drop-in for ``nsga2._selection`` (what ``nsga2.tell`` selects with) that runs the kernel."""
     return functools.partial(select, num_warps=num_warps, chunk=chunk, ptx_div=ptx_div, looped=looped,
