@@ -230,6 +230,17 @@ def test_the_selection_is_the_kernel_only_where_lowered_for_an_nvidia_gpu(monkey
         hlo("_selection", "cpu")
 
 
+def test_the_kernel_divides_as_xla_does_on_the_gpu_unless_asked_for_the_rounded_division():
+    """XLA's CUDA backend lowers an f32 division to div.full.f32 (-nvptx-prec-divf32=1), as Triton lowers
+    its own arith.divf; the kernel's crowding uses that by default, and div.rn.f32 only with ptx_div=True.
+    (The Triton IR as Pallas lowers it for CUDA, captured on this CPU.)"""
+    from benchmarks.kernel_registers import triton_ir
+
+    default, rounded = triton_ir(16, True, n=40, needed=20), triton_ir(16, True, n=40, needed=20, ptx_div=True)
+    assert "arith.divf" in default and "div.rn.f32" not in default
+    assert "div.rn.f32" in rounded and "arith.divf" not in rounded
+
+
 def test_nsga2_partial_ranking_keeps_the_survivors_of_the_full_ranking():
     rng = np.random.default_rng(7)
     t = rng.uniform(size=240)
