@@ -21,10 +21,10 @@ Variants:
 * ``fused_tell`` (the library's form on the GPU: the pairwise tiles as a loop's trips of (16, 256), 8
   warps a program; ``_l8``, ``_l32``: (8, 256) or (32, 256) tiles; ``_w4``: 4 warps; ``_unrolled``: the
   8 tiles of (32, 256) unrolled at 16 warps, the twelfth session's form; ``_rn``: the crowding's
-  division correctly rounded, ``div.rn.f32``, rather than XLA's and Triton's ``div.full.f32``): the whole environmental
-  selection (ranks, crowding, survivors) as one Pallas kernel a scenario, with the merged population on
-  chip (``jaxgrasp.selection_kernel``, which the library itself runs on an NVIDIA GPU). For the GPU;
-  on a CPU it runs in Pallas' interpreter.
+  division correctly rounded, ``div.rn.f32``, rather than XLA's and Triton's ``div.full.f32``): the
+  whole environmental selection (ranks, crowding, survivors) as one Pallas kernel a scenario, with
+  the merged population on chip (``jaxgrasp.selection_kernel``, which the library itself runs on an
+  NVIDIA GPU). For the GPU; on a CPU it runs in Pallas' interpreter.
 * ``count_f32``, ``count_split``: the pairwise counts (ordinals, violations' order) summed in float32,
   or as two uint8 sums of 8 × 30 so that XLA:CPU's tree-reduction rewrite (a reduce-window of 32, after
   the 0/1 matrix is written out) is not used. For the CPU.

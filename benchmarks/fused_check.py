@@ -29,8 +29,9 @@ the whole run. This separates the two:
 
 Why two divisions: XLA's CUDA backend lowers an f32 division to PTX ``div.full.f32`` (LLVM's
 ``-nvptx-prec-divf32=1``, set in XLA's NVPTX backend), which may be up to 2 ulp from the correctly
-rounded quotient; the kernel's default is the correctly rounded ``div.rn.f32``, and Triton's own
-``a / b`` is ``div.full.f32``. One ulp of a crowding distance can reorder two survivors.
+rounded quotient. The kernel divided with the correctly rounded ``div.rn.f32`` until 2026-12-17; its
+default is now Triton's own ``a / b``, which is ``div.full.f32`` too. One ulp of a crowding distance
+can reorder two survivors (``benchmarks.ulp_sensitivity``).
 """
 
 from __future__ import annotations
@@ -134,7 +135,7 @@ def same_inputs(out: Path, batch: int, generations: int, on_gpu: bool):
     print(json.dumps(rec), flush=True)
 
 
-def _whole(scs, selection: str, seed: int, generations: int, ptx_div: bool = True):
+def _whole(scs, selection: str, seed: int, generations: int, ptx_div: bool):
     os.environ["JAXGRASP_SELECTION"] = selection  # read while tracing: a fresh jit for each
     st = solve.Settings(population=120, generations=generations, refine=False)
     fn = solve.batch_solver.__wrapped__(SPEC, st)

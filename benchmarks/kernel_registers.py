@@ -77,7 +77,8 @@ def ptxas_report(ttir_path: str, warps: int) -> dict:
     num = lambda pattern: int(re.search(pattern, err.stderr).group(1))  # noqa: E731
     return {"registers": num(r"Used (\d+) registers"), "spill_store_bytes": num(r"(\d+) bytes spill stores"),
             "spill_load_bytes": num(r"(\d+) bytes spill loads"), "stack_bytes": num(r"(\d+) bytes stack frame"),
-            "ptx_lines": len(ptx.splitlines()), "divisions": sorted(set(re.findall(r"\bdiv\.[a-z0-9.]+", ptx))), "shared_bytes": k.metadata.shared, "triton": triton.__version__}
+            "ptx_lines": len(ptx.splitlines()), "divisions": sorted(set(re.findall(r"\bdiv\.[a-z0-9.]+", ptx))),
+            "shared_bytes": k.metadata.shared, "triton": triton.__version__}
 
 
 def main():
