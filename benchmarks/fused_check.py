@@ -47,6 +47,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from benchmarks.ab_variants import _timed, compiled_solver
 from benchmarks.nsga2_throughput import hypervolume, scenarios
 from jaxgrasp import nsga2, selection_kernel, solve
 from jaxgrasp import problem as P
@@ -55,6 +56,7 @@ SPEC = P.Spec(num_contacts=3)
 # the kernel's crowding division: name -> selection_kernel.select's ptx_div
 DIVISIONS = {"rn": True, "full": False}
 OUTPUTS = ("rank", "crowding", "keep")
+SELECTIONS = ("xla", *(f"kernel_{d}" for d in DIVISIONS))  # the npz's and the replay's names
 
 
 def _same(a, b):
@@ -104,10 +106,6 @@ def paired_run(key, sc, generations: int, on_gpu: bool, population: int = 120):
     return first, differs
 
 
-def _selection_fields():
-    return [f"xla_{o}" for o in OUTPUTS] + [f"kernel_{d}_{o}" for d in DIVISIONS for o in OUTPUTS]
-
-
 def same_inputs(out: Path, batch: int, generations: int, on_gpu: bool):
     scs = scenarios(batch)
     keys = solve.scenario_keys(0, np.arange(batch))
@@ -129,7 +127,7 @@ def same_inputs(out: Path, batch: int, generations: int, on_gpu: bool):
     idx = np.flatnonzero(found)
     if len(idx):
         rec["first_generations"] = first[1][idx][:20].tolist()
-    fields = ["generation", "F", "CV"] + _selection_fields()
+    fields = ["generation", "F", "CV"] + [f"{sel}_{o}" for sel in SELECTIONS for o in OUTPUTS]
     np.savez_compressed(out / "fused_check.npz", scenario=idx, differs=differs.any(-1).sum(1),
                         **{f: a[idx] for f, a in zip(fields, first[1:])})
     print(json.dumps(rec), flush=True)
@@ -137,19 +135,15 @@ def same_inputs(out: Path, batch: int, generations: int, on_gpu: bool):
 
 def _whole(scs, selection: str, seed: int, generations: int, ptx_div: bool):
     os.environ["JAXGRASP_SELECTION"] = selection  # read while tracing: a fresh jit for each
-    st = solve.Settings(population=120, generations=generations, refine=False)
-    fn = solve.batch_solver.__wrapped__(SPEC, st)
     batch = scs.radius.shape[0]
     keys = solve.scenario_keys(seed, np.arange(batch))
     select = selection_kernel.select
     selection_kernel.select = functools.partial(select, ptx_div=ptx_div)  # nsga2._selection's, while tracing
     try:
-        compiled = fn.lower(keys, scs).compile()
+        compiled, _ = compiled_solver(keys, scs, generations, {})
     finally:
         selection_kernel.select = select
-    t = time.perf_counter()
-    res = jax.block_until_ready(compiled(keys, scs))
-    took = time.perf_counter() - t
+    res, took = _timed(compiled, keys, scs)
     F, mask = np.asarray(res.front_objectives), np.asarray(res.front_mask)
     feasible = np.asarray(res.evaluation.cv) <= 0
     psi = np.where(feasible, np.asarray(res.psi_evolution), np.nan)
@@ -186,10 +180,9 @@ def replay(npz: Path):
     d = np.load(npz)
     count = len(d["scenario"])
     needed = int(d["xla_keep"].shape[1]) if count else 0
-    forms = {"xla": lambda F, C: nsga2._xla_selection(F, C, needed),
-             **{f"kernel_{k}": functools.partial(lambda F, C, p: selection_kernel.select(F, C, needed, ptx_div=p), p=p)
-                for k, p in DIVISIONS.items()}}
-    forms = {k: jax.jit(f) for k, f in forms.items()}
+    forms = [functools.partial(nsga2._xla_selection, n=needed)]
+    forms += [functools.partial(selection_kernel.select, needed=needed, ptx_div=p) for p in DIVISIONS.values()]
+    forms = {name: jax.jit(f) for name, f in zip(SELECTIONS, forms)}
     tally = {f"{here}_vs_gpu_{there}": {o: 0 for o in OUTPUTS} for here in forms for there in forms}
     for i in range(count):
         F, C = jnp.asarray(d["F"][i]), jnp.asarray(d["CV"][i])

@@ -21,15 +21,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from benchmarks.ab_variants import _timed, compiled_solver
 from benchmarks.nsga2_throughput import scenarios
 from jaxgrasp import nsga2, solve
-from jaxgrasp import problem as P
 
 
 def one_ulp_up(crowding_distance, k: int):
@@ -44,18 +43,10 @@ def one_ulp_up(crowding_distance, k: int):
     return perturbed
 
 
-def whole_run(keys, scs, generations: int, crowding_distance):
-    """The library's batch solver traced with ``crowding_distance`` in place, compiled and run once."""
-    st = solve.Settings(population=120, generations=generations, refine=False)
-    saved = nsga2.crowding_distance
-    nsga2.crowding_distance = crowding_distance
-    try:  # the uncached builder: a fresh trace that sees the replacement
-        compiled = solve.batch_solver.__wrapped__(P.Spec(num_contacts=3), st).lower(keys, scs).compile()
-    finally:
-        nsga2.crowding_distance = saved
-    t = time.perf_counter()
-    res = jax.block_until_ready(compiled(keys, scs))
-    return res, time.perf_counter() - t
+def whole_run(keys, scs, generations: int, patch: dict):
+    """The library's batch solver traced with ``patch`` (``ab_variants.patched``), compiled, run once."""
+    compiled, _ = compiled_solver(keys, scs, generations, patch)
+    return _timed(compiled, keys, scs)
 
 
 def main():
@@ -66,12 +57,12 @@ def main():
     a = ap.parse_args()
     scs = scenarios(a.batch)
     keys = solve.scenario_keys(0, np.arange(a.batch))
-    base, took = whole_run(keys, scs, a.generations, nsga2.crowding_distance)
+    base, took = whole_run(keys, scs, a.generations, {})
     psi0, front0 = np.asarray(base.psi_evolution), np.asarray(base.front_objectives).reshape(a.batch, -1)
     print(json.dumps({"run": "as_is", "device": jax.devices()[0].device_kind, "batch": a.batch,
                       "generations": a.generations, "seconds": took}), flush=True)
     for k in (int(x) for x in a.fractions.split(",")):
-        res, took = whole_run(keys, scs, a.generations, one_ulp_up(nsga2.crowding_distance, k))
+        res, took = whole_run(keys, scs, a.generations, {"crowding_distance": one_ulp_up(nsga2.crowding_distance, k)})
         psi, front = np.asarray(res.psi_evolution), np.asarray(res.front_objectives).reshape(a.batch, -1)
         rel = np.abs(psi - psi0) / np.abs(psi0)
         print(json.dumps({"run": f"one_ulp_up_2^-{k}", "batch": a.batch, "generations": a.generations,

@@ -272,8 +272,9 @@ def _xla_selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
 
 # Where the selection kernel runs unless JAXGRASP_SELECTION says: "xla" (nowhere) or "auto" (wherever
 # the program is lowered for an NVIDIA GPU). On an H100 the kernel made whole runs 10.2x faster, but
-# 32 of 4,096 runs took another path within 100 generations: "xla" until benchmarks.fused_check has
-# shown on a GPU whether the kernel or the evaluation's rounding is the cause (docs/performance.md).
+# 32 of 4,096 runs took another path within 100 generations, likely from its crowding division (then
+# div.rn.f32; XLA's is div.full.f32, now the kernel's too): "xla" until benchmarks.fused_check has shown
+# on a GPU that the selections agree (docs/performance.md, eighteenth session).
 DEFAULT_SELECTION = "xla"
 
 
