@@ -244,15 +244,17 @@ def test_the_kernel_divides_as_xla_does_on_the_gpu_unless_asked_for_the_rounded_
 def test_the_ulp_sensitivity_moves_finite_positive_crowding_distances_by_one_ulp():
     from benchmarks.ulp_sensitivity import one_ulp_up
 
-    crowd = jnp.asarray([0.0, 0.5, 1.25, jnp.inf, 3.0], jnp.float32)
+    odd = np.nextafter(np.float32(1.25), np.float32(2))  # low bits 001: k = 3 must leave it
+    crowd = jnp.asarray([0.0, 0.5, 1.25, jnp.inf, 3.0, odd], jnp.float32)
     up = one_ulp_up(lambda F, rank, CV: crowd, 0)(None, None, None)
     assert np.array_equal(up, [0.0, np.nextafter(np.float32(0.5), np.float32(1)),
-                               np.nextafter(np.float32(1.25), np.float32(2)), np.inf,
-                               np.nextafter(np.float32(3.0), np.float32(4))])
+                               odd, np.inf, np.nextafter(np.float32(3.0), np.float32(4)),
+                               np.nextafter(odd, np.float32(2))])
     some = np.asarray(one_ulp_up(lambda F, rank, CV: crowd, 3)(None, None, None))
     bits = np.asarray(crowd).view(np.uint32)
     moved = some != np.asarray(crowd)
     assert np.array_equal(moved, (bits & 7 == 0) & np.isfinite(crowd) & (np.asarray(crowd) > 0))
+    assert moved.tolist() == [False, True, True, False, True, False]  # some moved, not all
 
 
 def test_nsga2_partial_ranking_keeps_the_survivors_of_the_full_ranking():
