@@ -171,7 +171,10 @@ def quality(out: Path, batch: int, generations: int):
         print(json.dumps({"check": "against_xla_seed0", "run": name, "identical_psi": int(np.sum(psi == ref_psi)),
                           "median_rel_psi": float(np.nanmedian(rel)), "mean_rel_psi": float(np.nanmean(rel)),
                           "lower_psi": int(np.sum(psi < ref_psi)), "higher_psi": int(np.sum(psi > ref_psi)),
-                          "median_rel_hv": float(np.median((hv - ref_hv) / ref_hv))}), flush=True)
+                          "identical_hv": int(np.sum(hv == ref_hv)),
+                          # over the scenarios whose reference front has a volume (none: no feasible point)
+                          "median_rel_hv": float(np.median((hv - ref_hv)[ref_hv > 0] / ref_hv[ref_hv > 0]))}),
+              flush=True)
 
 
 def replay(npz: Path):

@@ -69,6 +69,18 @@ def cost(compiled):
         return {"error": repr(e)[:200]}
 
 
+def _call_estimate(last, b):
+    """Seconds a call at batch ``b`` is expected to take, from ``last = (batch, seconds)`` timed before.
+
+    Linear in the scenarios only from a batch of 1,024 up: below that a GPU is mostly idle and a
+    scenario's share of the time says nothing of a larger batch's (on an H200, 0.10 s for one scenario
+    and 0.51 s for 1,024; extrapolated, 1,024 would have been 105 s and skipped). From a smaller batch
+    the estimate is the last call's time, a lower bound.
+    """
+    b0, t0 = last
+    return t0 * b / b0 if b0 >= 1024 else t0
+
+
 def nsga2_section(out, batches, generations, deadline, variant=None):
     import contextlib
 
@@ -87,12 +99,12 @@ def nsga2_section(out, batches, generations, deadline, variant=None):
         # a fresh context for each batch: each new shape is traced anew
         fn, traced = batch_solver.__wrapped__(P.Spec(num_contacts=3), st), lambda: patched(VARIANTS[variant])
     tag = {} if variant is None else {"variant": variant}
-    per_scen = None
+    last = None  # (batch, seconds a call) of the last batch timed
     for b in batches:
         # Past 4,096 the first run is the measurement: compilation was timed apart, and more runs
         # at 16,384 and 65,536 would take minutes of the lease.
         reps = 3 if b <= 4096 else 0
-        if per_scen is not None and time.perf_counter() + (1.2 + reps) * b * per_scen + 30 > deadline:
+        if last is not None and time.perf_counter() + (1.2 + reps) * _call_estimate(last, b) + 30 > deadline:
             emit(out, {"section": "nsga2", "batch": b, "skipped": "time budget"})
             continue
         scs = scenarios(b)
@@ -125,7 +137,7 @@ def nsga2_section(out, batches, generations, deadline, variant=None):
             jax.block_until_ready(compiled(k, scs))
             ts.append(time.perf_counter() - t)
         med = float(np.median(ts)) if ts else t_run
-        per_scen = med / b
+        last = (b, med)
         peak, limit = peak_bytes()
         rec = {"section": "nsga2", **tag, "batch": b, "generations": generations, "first_call_s": first,
                "median_s": med, "repeats": reps, "scenarios_per_s": b / med, "peak_bytes": peak,

@@ -483,6 +483,17 @@ def test_compile_tool_sums_xla_scoped_timers_by_label():
                                  ("HLO pass: dce", 0.002, 2)]
 
 
+def test_gpu_suite_extrapolates_a_call_linearly_only_from_a_full_batch():
+    """The H200 of the forty-first session: one scenario 0.10 s, 1,024 in 0.51 s. From batch 1 the
+    estimate for 1,024 is the last call's time (a lower bound), not 1,024 × 0.10 s; from 1,024 up it
+    is linear."""
+    from benchmarks.gpu_suite import _call_estimate
+
+    assert _call_estimate((1, 0.10), 1024) == pytest.approx(0.10)
+    assert _call_estimate((1024, 0.51), 4096) == pytest.approx(2.04)
+    assert _call_estimate((4096, 1.85), 65536) == pytest.approx(29.6)
+
+
 def test_roofline_tool_counts_one_iteration_of_a_loop():
     """A loop of L iterations, each one multiply-add over 1,000 floats of 8 scenarios, between 3,000
     flops before and after it: the count of the L-iteration program less that of the 0-iteration one
