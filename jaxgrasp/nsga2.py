@@ -270,23 +270,24 @@ def _xla_selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
     return rank, crowd, survivors(rank, crowd, n)
 
 
-# Where the selection kernel runs unless JAXGRASP_SELECTION says: "xla" (nowhere) or "auto" (wherever
-# the program is lowered for an NVIDIA GPU). On an H100 the kernel made whole runs 10.2x faster, but
-# 32 of 4,096 runs took another path within 100 generations, likely from its crowding division (then
-# div.rn.f32; XLA's is div.full.f32, now the kernel's too): "xla" until benchmarks.fused_check has shown
-# on a GPU that the selections agree (docs/performance.md, eighteenth session).
-DEFAULT_SELECTION = "xla"
+# Where the selection kernel runs unless JAXGRASP_SELECTION says: "auto" (wherever the program is
+# lowered for an NVIDIA GPU) or "xla" (nowhere). "auto" since 2026-12-20: on an H200 benchmarks.fused_check
+# found the kernel's selections identical to the XLA form's in all 409,600 of 4,096 scenarios × 100
+# generations, and whole runs at 2,048 identical in every chosen Ψ and hypervolume, 8.8x faster
+# (docs/performance.md, forty-first session). "xla" is the program before the kernel.
+DEFAULT_SELECTION = "auto"
 
 
 def _selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
-    """:func:`_xla_selection`, or with ``JAXGRASP_SELECTION=auto`` on an NVIDIA GPU and two objectives,
-    the same outputs from one kernel a scenario.
+    """:func:`_xla_selection`, or on an NVIDIA GPU with two objectives (``JAXGRASP_SELECTION=auto``, the
+    default) the same outputs from one kernel a scenario.
 
     The kernel (:mod:`jaxgrasp.selection_kernel`) keeps the merged population on chip for the whole
-    selection. Its ranks, crowding and survivors are bit-identical in Pallas' interpreter; on an H100
-    whole runs with it were not (docs/performance.md, seventeenth session). Which one
-    runs is fixed when the program is lowered for its platform: never the kernel on a CPU. The
-    variable is read while tracing; :data:`DEFAULT_SELECTION` when it is unset.
+    selection. Its ranks, crowding and survivors are bit-identical to the XLA form's in Pallas'
+    interpreter and, with the crowding divided as XLA divides (``div.full.f32``), on an H200 too
+    (docs/performance.md, forty-first session). Which one runs is fixed when the program is lowered
+    for its platform: never the kernel on a CPU. The variable is read while tracing;
+    :data:`DEFAULT_SELECTION` when it is unset. ``JAXGRASP_SELECTION=xla`` keeps the XLA form on a GPU.
     """
     xla = lambda F, CV: _xla_selection(F, CV, n)  # noqa: E731
     how = os.environ.get("JAXGRASP_SELECTION", DEFAULT_SELECTION)

@@ -1,7 +1,7 @@
 """NSGA-II's environmental selection (``nsga2.tell``'s ranks, crowding and survivors) as one Pallas kernel.
 
 ``nsga2._selection`` runs it where the program is lowered for an NVIDIA GPU and
-``JAXGRASP_SELECTION=auto``; ``benchmarks.ab_variants`` A/B's its forms (``fused_tell…``) against the XLA
+``JAXGRASP_SELECTION=auto`` (the default since 2026-12-20); ``benchmarks.ab_variants`` A/B's its forms (``fused_tell…``) against the XLA
 form. One program a scenario keeps the merged population's objectives and violations (240
 individuals, padded to 256) on chip for the whole selection, so the (N, N) dominance matrix, the
 ordinals and the sorts of the XLA program (the 83 % command buffer of the tenth session's profile)
@@ -25,7 +25,8 @@ Triton's own ``a / b``: that is the default here. ``ptx_div=True`` divides with 
 ``div.rn.f32`` by inline PTX instead; that was the default until 2026-12-17, when on an H100 whole runs
 with the kernel were 10.2x faster than with the XLA selection but not bit-identical (32 of 4,096 runs
 differed after 100 generations). ``benchmarks.fused_check`` compares both divisions with the XLA
-selection on the same inputs.
+selection on the same inputs: on an H200 (2026-12-20), over 4,096 scenarios × 100 generations, the
+default differed in none of the 409,600 selections and ``div.rn.f32`` in 395,092 (their crowding).
 
 On a CPU the kernel runs in Pallas' interpreter (slow, for the tests only).
 """

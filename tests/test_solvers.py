@@ -201,8 +201,8 @@ def test_the_fused_selection_kernel_selects_as_the_library_does(n, needed, chunk
 
 
 def test_the_selection_is_the_kernel_only_where_lowered_for_an_nvidia_gpu(monkeypatch):
-    """With JAXGRASP_SELECTION=auto, on the CPU the XLA form is compiled (no kernel, the same
-    instructions as _xla_selection); for CUDA the kernel and none of the sorts; JAXGRASP_SELECTION=xla
+    """With JAXGRASP_SELECTION=auto (the default), on the CPU the XLA form is compiled (no kernel, the
+    same instructions as _xla_selection); for CUDA the kernel and none of the sorts; JAXGRASP_SELECTION=xla
     keeps the XLA form for CUDA too."""
     monkeypatch.setenv("JAXGRASP_SELECTION", "auto")
     F, CV = jnp.zeros((2, 40, 2)), jnp.zeros((2, 40))
@@ -225,6 +225,8 @@ def test_the_selection_is_the_kernel_only_where_lowered_for_an_nvidia_gpu(monkey
     monkeypatch.setenv("JAXGRASP_SELECTION", "xla")
     kept = hlo("_selection", "cuda")
     assert "triton" not in kept.lower() and kept == hlo("_xla_selection", "cuda")
+    monkeypatch.delenv("JAXGRASP_SELECTION")  # unset: the default, the kernel for CUDA
+    assert nsga2.DEFAULT_SELECTION == "auto" and hlo("_selection", "cuda") == for_cuda
     monkeypatch.setenv("JAXGRASP_SELECTION", "fused")
     with pytest.raises(ValueError, match="JAXGRASP_SELECTION.*allowed"):
         hlo("_selection", "cpu")
