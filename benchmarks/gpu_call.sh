@@ -15,6 +15,8 @@
 #   bash benchmarks/gpu_call.sh OUTDIR a2  # NSGA-II 8,192 and 65,536 (about 420 s)
 #   bash benchmarks/gpu_call.sh OUTDIR b   # JADE over batch; NSGA-II 1 and EvoX; MJX 65,536 (about 430 s)
 #   bash benchmarks/gpu_call.sh OUTDIR c   # the main job's sweep on the host's CPUs, 1 vs 8 devices
+#   bash benchmarks/gpu_call.sh OUTDIR r   # the roofline on the GPU (its measured ceilings, NSGA-II, JADE,
+#                                          # MJX), then a profile at 4,096 with the kernel (at most 290 s)
 set -u
 OUT=${1:?output directory}
 PART=${2:-a}
@@ -75,6 +77,13 @@ case "$PART" in
        --no-command-buffers --hlo "$OUT/prof4096.hlo.txt" "${PROF[@]}" > "$OUT/prof4096.jsonl"
      head -c 4000 "$OUT/prof4096.jsonl"
      ;;
+  r) # Each solver against the card's own measured ceilings (FP32 matmul, XLA's stream), at batches
+     # that fill it; then where a generation's time goes with the kernel, each kernel timed apart.
+     timeout 200 python3 -m benchmarks.roofline_cpu --out "$OUT/roofline_gpu.json" --nsga2-batch 4096 \
+       --jade-batch 8192 --mjx-batch 16384 --matmul-n 8192 --stream-mb 1024
+     timeout 80 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 25 \
+       --no-command-buffers > "$OUT/prof4096_kernel.jsonl"
+     head -c 3000 "$OUT/prof4096_kernel.jsonl" ;;
   a2) # 8,192 beside 65,536, so that the scaling is read on one card.
      timeout 480 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 470 --only nsga2 --nsga2-batches 8192,65536 ;;
   b) timeout 110 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 110 --only jade --jade-batches 1,1024,8192
@@ -83,5 +92,5 @@ case "$PART" in
   c) sweep 1
      sweep 8
      cmp /tmp/sw_cpu_1/forces.csv /tmp/sw_cpu_8/forces.csv && echo "cpu 1 vs 8 devices: forces.csv identical" ;;
-  *) echo "part must be k, a, a0, a2, b or c" >&2; exit 2 ;;
+  *) echo "part must be k, k0, a, a0, a2, b, c or r" >&2; exit 2 ;;
 esac

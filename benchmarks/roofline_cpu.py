@@ -1,4 +1,5 @@
-"""Each solver's distance from this CPU's roofline: NSGA-II, JADE and the MJX rollout.
+"""Each solver's distance from this machine's roofline: NSGA-II, JADE and the MJX rollout, on the CPU
+or, where JAX's default backend is a GPU, on the GPU.
 
 XLA's cost analysis of a compiled program counts a loop's body once, whatever its trip count. So
 one generation (one MJX step) is counted as the run of G generations less the run of none, compiled
@@ -8,7 +9,13 @@ are measured here, in the same process: an f32 matrix product's flop rate and a 
 multiply's bytes per second. Loops inside a generation (the front peeling's ``while_loop``, MJX's
 constraint solver) are counted once by XLA too, so their bytes are a lower bound.
 
+On a GPU the matrix product is at ``HIGHEST`` precision (FP32, not TF32 tensor cores), the stream is
+XLA's alone (NumPy's would be the host's) and there is no in-cache ceiling; give it batches that fill
+the card:
+
     python -m benchmarks.roofline_cpu [--out runs/roofline_cpu.json]
+    python -m benchmarks.roofline_cpu --out runs/roofline_gpu.json --nsga2-batch 4096 --jade-batch 8192 \
+        --mjx-batch 16384 --matmul-n 8192 --stream-mb 1024       # on a GPU
 """
 
 from __future__ import annotations
@@ -41,12 +48,15 @@ def _median_s(f, *args, repeats=5):
 
 def ceilings(n=2048, stream_mb=256):
     """This machine's f32 matmul flops/s, and its streaming bytes/s (read + write): the faster of
-    XLA's and NumPy's ``x * 1.0001`` over ``stream_mb`` MB (each is reported)."""
+    XLA's and NumPy's ``x * 1.0001`` over ``stream_mb`` MB (each is reported). On a GPU: XLA's only."""
     a = jnp.ones((n, n), jnp.float32)
-    mm = jax.jit(lambda a, b: a @ b)
+    mm = jax.jit(lambda a, b: jnp.matmul(a, b, precision=jax.lax.Precision.HIGHEST))
     flops = 2.0 * n**3 / _median_s(mm, a, a + 1.0)
     x = jnp.ones((stream_mb * 2**20 // 4,), jnp.float32)
     xla_bw = 2.0 * x.nbytes / _median_s(jax.jit(lambda x: x * 1.0001), x)
+    if jax.default_backend() == "gpu":
+        return {"matmul_f32_flops_per_s": flops, "stream_bytes_per_s": xla_bw, "stream_bytes_per_s_xla": xla_bw,
+                "cache_bytes_per_s": None, "matmul_n": n, "stream_mb": stream_mb}
     xn, yn = np.ones(x.shape, np.float32), np.empty(x.shape, np.float32)
     np_bw = 2.0 * xn.nbytes / _median_s(lambda: np.multiply(xn, np.float32(1.0001), out=yn))
     # The same on 2 × 512 kB, 200 times over: what a working set that stays in cache can move.
@@ -131,29 +141,39 @@ def mjx(batch=32, hold_s=(0.1, 0.6)):
 def floors(row, ceil):
     f = row.get("flops", 0.0) / ceil["matmul_f32_flops_per_s"]
     m = row.get("bytes accessed", 0.0) / ceil["stream_bytes_per_s"]
-    c = row.get("bytes accessed", 0.0) / ceil["cache_bytes_per_s"]
-    return {"compute_floor_s": f, "memory_floor_s": m, "cache_floor_s": c,
-            "above_floor": row["seconds"] / max(f, m), "above_cache_floor": row["seconds"] / max(f, c),
-            "bound": "memory" if m >= f else "compute"}
+    out = {"compute_floor_s": f, "memory_floor_s": m, "above_floor": row["seconds"] / max(f, m),
+           "bound": "memory" if m >= f else "compute"}
+    if ceil["cache_bytes_per_s"]:  # none measured on a GPU
+        c = row.get("bytes accessed", 0.0) / ceil["cache_bytes_per_s"]
+        out.update(cache_floor_s=c, above_cache_floor=row["seconds"] / max(f, c))
+    return out
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default="runs/roofline_cpu.json")
     ap.add_argument("--only", default="nsga2,jade,mjx")
+    ap.add_argument("--nsga2-batch", type=int, default=64)
+    ap.add_argument("--jade-batch", type=int, default=256)
+    ap.add_argument("--mjx-batch", type=int, default=32)
+    ap.add_argument("--matmul-n", type=int, default=2048)
+    ap.add_argument("--stream-mb", type=int, default=256)
     a = ap.parse_args()
     d = jax.devices()[0]
-    out = {"device": f"{d.platform} {d.device_kind}", "jax": jax.__version__, "ceilings": ceilings(), "rows": []}
+    out = {"device": f"{d.platform} {d.device_kind}", "jax": jax.__version__,
+           "ceilings": ceilings(a.matmul_n, a.stream_mb), "rows": []}
     print(json.dumps(out), flush=True)
+    batch = {"nsga2": a.nsga2_batch, "jade": a.jade_batch, "mjx": a.mjx_batch}
     for name in a.only.split(","):
-        row = {"nsga2": nsga2, "jade": jade, "mjx": mjx}[name]()
+        row = {"nsga2": nsga2, "jade": jade, "mjx": mjx}[name](batch=batch[name])
         row.update(floors(row, out["ceilings"]))
         out["rows"].append(row)
         print(json.dumps(row), flush=True)
     c = out["ceilings"]
+    cache = c["cache_bytes_per_s"]
     print(f"\nceilings: f32 matmul {c['matmul_f32_flops_per_s'] / 1e9:.1f} GFLOP/s, "
           f"stream {c['stream_bytes_per_s'] / 1e9:.1f} GB/s (XLA {c['stream_bytes_per_s_xla'] / 1e9:.1f}), "
-          f"in cache {c['cache_bytes_per_s'] / 1e9:.1f} GB/s")
+          f"in cache {cache / 1e9 if cache else float('nan'):.1f} GB/s")
     print("| per scenario and iteration | flops | bytes | measured | compute floor | memory floor (stream / "
           "cache) | measured ÷ floor (stream / cache) |")
     print("|---|---|---|---|---|---|---|")
@@ -161,7 +181,8 @@ def main():
         print(f"| {r['solver']}, batch {r['batch']}, a {r['unit']} | {r.get('flops', 0) / 1e3:.1f} k | "
               f"{r.get('bytes accessed', 0) / 1e3:.1f} kB | {r['seconds'] * 1e6:.2f} µs | "
               f"{r['compute_floor_s'] * 1e6:.2f} µs | {r['memory_floor_s'] * 1e6:.2f} / "
-              f"{r['cache_floor_s'] * 1e6:.2f} µs | {r['above_floor']:.2f}× / {r['above_cache_floor']:.2f}× |")
+              f"{r.get('cache_floor_s', float('nan')) * 1e6:.2f} µs | {r['above_floor']:.2f}× / "
+              f"{r.get('above_cache_floor', float('nan')):.2f}× |")
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(out, indent=1))
 
