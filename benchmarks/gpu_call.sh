@@ -4,7 +4,7 @@
 # (eighth and tenth sessions): NSGA-II at 1,024, 4,096 and 16,384, the largest batch (262,144
 # scenarios fit), where compilation goes (autotuning: now off), a profile at 4,096, MJX at 4,096
 # and 16,384, the 1,008-row GPU sweep. On an H200 (forty-first session): k0, the kernel's scaling
-# from 1 to 65,536 and b. These parts measure the rest, or again. Run from the repository root,
+# from 1 to 65,536, b and r. These parts measure the rest, or again. Run from the repository root,
 # with wheels for the packages the machine lacks in .whl/ (see docs/performance.md):
 #   bash benchmarks/gpu_call.sh OUTDIR k   # the kernel against the XLA selection on the same inputs and in
 #                                          # whole runs (fused_check), then the kernel's scaling (about 320 s)
