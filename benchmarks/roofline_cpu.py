@@ -54,9 +54,10 @@ def ceilings(n=2048, stream_mb=256):
     flops = 2.0 * n**3 / _median_s(mm, a, a + 1.0)
     x = jnp.ones((stream_mb * 2**20 // 4,), jnp.float32)
     xla_bw = 2.0 * x.nbytes / _median_s(jax.jit(lambda x: x * 1.0001), x)
-    if jax.default_backend() == "gpu":
-        return {"matmul_f32_flops_per_s": flops, "stream_bytes_per_s": xla_bw, "stream_bytes_per_s_xla": xla_bw,
-                "cache_bytes_per_s": None, "matmul_n": n, "stream_mb": stream_mb}
+    out = {"matmul_f32_flops_per_s": flops, "stream_bytes_per_s": xla_bw, "stream_bytes_per_s_xla": xla_bw,
+           "cache_bytes_per_s": None, "matmul_n": n, "stream_mb": stream_mb}
+    if jax.default_backend() == "gpu":  # NumPy's stream and cache would be the host's
+        return out
     xn, yn = np.ones(x.shape, np.float32), np.empty(x.shape, np.float32)
     np_bw = 2.0 * xn.nbytes / _median_s(lambda: np.multiply(xn, np.float32(1.0001), out=yn))
     # The same on 2 × 512 kB, 200 times over: what a working set that stays in cache can move.
@@ -67,9 +68,8 @@ def ceilings(n=2048, stream_mb=256):
             np.multiply(xs, np.float32(1.0001), out=ys)
 
     cache_bw = 200 * 2.0 * xs.nbytes / _median_s(cached)
-    return {"matmul_f32_flops_per_s": flops, "stream_bytes_per_s": max(xla_bw, np_bw),
-            "stream_bytes_per_s_xla": xla_bw, "stream_bytes_per_s_numpy": np_bw,
-            "cache_bytes_per_s": cache_bw, "matmul_n": n, "stream_mb": stream_mb}
+    return {**out, "stream_bytes_per_s": max(xla_bw, np_bw), "stream_bytes_per_s_numpy": np_bw,
+            "cache_bytes_per_s": cache_bw}
 
 
 def _per_iteration(make, lengths, batch, args):
