@@ -31,9 +31,9 @@ import numpy as np
 
 def nsga2_part(G, rounds):
     from benchmarks.nsga2_throughput import bench_pymoo, hypervolume, scenarios
-    from jaxgrasp import problem as P
-    from jaxgrasp.certificate import certify
-    from jaxgrasp.solve import Settings, batch_solver, scenario_keys
+    from jaxgrasp.model import problem as P
+    from jaxgrasp.solvers.certificate import certify
+    from jaxgrasp.pipeline.solve import Settings, batch_solver, scenario_keys
 
     out = {}
     fn = batch_solver(P.Spec(num_contacts=3), Settings(population=120, generations=G, refine=False))
@@ -114,7 +114,7 @@ def evox_part(G):
 def mjx_part(batches):
 
     from benchmarks.mjx_throughput import inputs
-    from jaxgrasp.validate import SimOptions, rollout_fn
+    from jaxgrasp.sim.validate import SimOptions, rollout_fn
 
     opt = SimOptions()
     fn = rollout_fn(opt, 3)

@@ -20,8 +20,8 @@ CHILD = r"""
 import json, sys, time
 import jax, numpy as np
 from benchmarks.nsga2_throughput import scenarios
-from jaxgrasp import problem as P
-from jaxgrasp.solve import Settings, batch_solver, scenario_keys
+from jaxgrasp.model import problem as P
+from jaxgrasp.pipeline.solve import Settings, batch_solver, scenario_keys
 import jaxgrasp
 b, g = int(sys.argv[1]), int(sys.argv[2])
 fn = batch_solver(P.Spec(num_contacts=3), Settings(population=120, generations=g, refine=False))

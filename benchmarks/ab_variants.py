@@ -48,9 +48,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks.nsga2_throughput import scenarios
-from jaxgrasp import nsga2, solve
-from jaxgrasp import problem as P
-from jaxgrasp import selection_kernel as fused_tell
+from jaxgrasp.solvers import nsga2
+from jaxgrasp.pipeline import solve
+from jaxgrasp.model import problem as P
+from jaxgrasp.solvers import selection_kernel as fused_tell
 
 _WORD = 32
 

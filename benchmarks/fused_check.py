@@ -49,8 +49,9 @@ import numpy as np
 
 from benchmarks.ab_variants import _timed, compiled_solver
 from benchmarks.nsga2_throughput import hypervolume, scenarios
-from jaxgrasp import nsga2, selection_kernel, solve
-from jaxgrasp import problem as P
+from jaxgrasp.solvers import nsga2, selection_kernel
+from jaxgrasp.pipeline import solve
+from jaxgrasp.model import problem as P
 
 SPEC = P.Spec(num_contacts=3)
 # the kernel's crowding division: name -> selection_kernel.select's ptx_div

@@ -42,8 +42,8 @@ import json, sys, time
 import jax, numpy as np
 from benchmarks.gpu_suite import memory
 from benchmarks.nsga2_throughput import scenarios
-from jaxgrasp import problem as P
-from jaxgrasp.solve import Settings, batch_solver, scenario_keys
+from jaxgrasp.model import problem as P
+from jaxgrasp.pipeline.solve import Settings, batch_solver, scenario_keys
 b, g, pop = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
 fn = batch_solver(P.Spec(num_contacts=3), Settings(population=pop, generations=g, refine=False))
 if sys.argv[4] == "xla":  # the same function, without jaxgrasp's compile options

@@ -87,8 +87,8 @@ def nsga2_section(out, batches, generations, deadline, variant=None):
     import jax
 
     from benchmarks.nsga2_throughput import scenarios
-    from jaxgrasp import problem as P
-    from jaxgrasp.solve import Settings, batch_solver, scenario_keys
+    from jaxgrasp.model import problem as P
+    from jaxgrasp.pipeline.solve import Settings, batch_solver, scenario_keys
 
     st = Settings(population=120, generations=generations, refine=False)
     if variant is None:
@@ -156,9 +156,9 @@ def fit_section(out, batches, generations):
     import jax
 
     from benchmarks.nsga2_throughput import scenarios
-    from jaxgrasp import problem as P
+    from jaxgrasp.model import problem as P
     from jaxgrasp.numerics import solver_compiler_options
-    from jaxgrasp.solve import Settings, batch_solver, scenario_keys
+    from jaxgrasp.pipeline.solve import Settings, batch_solver, scenario_keys
 
     spec = P.Spec(num_contacts=3)
     fn = batch_solver(spec, Settings(population=120, generations=generations, refine=False))
@@ -191,8 +191,8 @@ jax.config.update("jax_compilation_cache_dir", sys.argv[1])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
 from benchmarks.nsga2_throughput import scenarios
-from jaxgrasp import problem as P
-from jaxgrasp.solve import Settings, batch_solver, scenario_keys
+from jaxgrasp.model import problem as P
+from jaxgrasp.pipeline.solve import Settings, batch_solver, scenario_keys
 b = int(sys.argv[2]); g = int(sys.argv[3])
 fn = batch_solver(P.Spec(num_contacts=3), Settings(population=120, generations=g, refine=False))
 scs = scenarios(b); k = scenario_keys(0, np.arange(b))
@@ -224,8 +224,8 @@ def jade_section(out, batches, generations, deadline):
     import jax
 
     from experiments.seed2_min_normal import POP, scenario
-    from jaxgrasp import ade
-    from jaxgrasp import problem as P
+    from jaxgrasp.solvers import ade
+    from jaxgrasp.model import problem as P
     from jaxgrasp.numerics import solver_compiler_options
 
     sc, spec = scenario()
@@ -256,7 +256,7 @@ def mjx_section(out, batches, deadline):
     import jax
 
     from benchmarks.mjx_throughput import inputs
-    from jaxgrasp.validate import SimOptions, rollout_fn
+    from jaxgrasp.sim.validate import SimOptions, rollout_fn
 
     opt = SimOptions()
     fn = rollout_fn(opt, 3)
@@ -287,7 +287,7 @@ def evox_section(out, generations, runs):
     from evox.workflows import StdWorkflow
 
     from benchmarks.nsga2_throughput import hypervolume, scenarios
-    from jaxgrasp import problem as P
+    from jaxgrasp.model import problem as P
 
     dev = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     sc = jax.tree.map(lambda a: a[0], scenarios(1))

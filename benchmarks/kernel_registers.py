@@ -31,7 +31,7 @@ def triton_ir(chunk: int, looped: bool, n: int = 240, needed: int = 120, ptx_div
     """The kernel's Triton IR as Pallas lowers it for CUDA (text, without locations)."""
     import jax._src.pallas.triton.pallas_call_registration as registration
 
-    from jaxgrasp import selection_kernel
+    from jaxgrasp.solvers import selection_kernel
 
     lower = registration.lowering.lower_jaxpr_to_triton_module
     got = []

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgrasp.validate import SimOptions, batch_models, rollout_fn
+from jaxgrasp.sim.validate import SimOptions, batch_models, rollout_fn
 
 
 def rows(n, seed=0):

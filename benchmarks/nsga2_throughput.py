@@ -20,9 +20,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgrasp import problem as P
-from jaxgrasp.certificate import certify
-from jaxgrasp.solve import Settings, batch_solver, scenario_keys
+from jaxgrasp.model import problem as P
+from jaxgrasp.solvers.certificate import certify
+from jaxgrasp.pipeline.solve import Settings, batch_solver, scenario_keys
 
 WRENCH = np.array([0, -3, -5.2, 0, -0.1, -0.17])
 

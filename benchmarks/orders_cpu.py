@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from benchmarks.roofline_cpu import _median_s
-from jaxgrasp import nsga2
+from jaxgrasp.solvers import nsga2
 
 
 def _int32(v):

@@ -27,8 +27,8 @@ import jax
 import numpy as np
 
 from benchmarks.nsga2_throughput import scenarios
-from jaxgrasp import problem as P
-from jaxgrasp.solve import Settings, batch_solver, scenario_keys
+from jaxgrasp.model import problem as P
+from jaxgrasp.pipeline.solve import Settings, batch_solver, scenario_keys
 
 _INSTR = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=.*?metadata=\{([^}]*)\}")
 _OPNAME = re.compile(r'op_name="([^"]*)"')

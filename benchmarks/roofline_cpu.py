@@ -90,8 +90,8 @@ def _per_iteration(make, lengths, batch, args):
 
 def nsga2(batch=64, lengths=(100, 500)):
     from benchmarks.nsga2_throughput import scenarios
-    from jaxgrasp import problem as P
-    from jaxgrasp.solve import Settings, batch_solver, scenario_keys
+    from jaxgrasp.model import problem as P
+    from jaxgrasp.pipeline.solve import Settings, batch_solver, scenario_keys
 
     args = (scenario_keys(0, np.arange(batch)), scenarios(batch))
     make = lambda G: batch_solver(P.Spec(num_contacts=3),  # noqa: E731
@@ -104,8 +104,8 @@ def jade(batch=256, lengths=(100, 500)):
     spec_ = importlib.util.spec_from_file_location("seed2", ROOT / "experiments" / "seed2_min_normal.py")
     seed2 = importlib.util.module_from_spec(spec_)
     spec_.loader.exec_module(seed2)
-    from jaxgrasp import ade
-    from jaxgrasp import problem as P
+    from jaxgrasp.solvers import ade
+    from jaxgrasp.model import problem as P
     from jaxgrasp.numerics import solver_compiler_options
 
     sc, spec = seed2.scenario()
@@ -125,7 +125,7 @@ def jade(batch=256, lengths=(100, 500)):
 
 def mjx(batch=32, hold_s=(0.1, 0.6)):
     from benchmarks.mjx_throughput import inputs
-    from jaxgrasp.validate import SimOptions, rollout_fn
+    from jaxgrasp.sim.validate import SimOptions, rollout_fn
 
     base = SimOptions()
     opts = {0: replace(base, settle_s=0.0, ramp_s=0.0, hold_s=0.0)}

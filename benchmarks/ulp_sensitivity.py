@@ -28,7 +28,8 @@ import numpy as np
 
 from benchmarks.ab_variants import _timed, compiled_solver
 from benchmarks.nsga2_throughput import scenarios
-from jaxgrasp import nsga2, solve
+from jaxgrasp.solvers import nsga2
+from jaxgrasp.pipeline import solve
 
 
 def one_ulp_up(crowding_distance, k: int):

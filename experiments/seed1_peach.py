@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxgrasp.config import parse_config
-from jaxgrasp.solve import run_solve
+from jaxgrasp.pipeline.config import parse_config
+from jaxgrasp.pipeline.solve import run_solve
 
 HERE = Path(__file__).resolve().parent
 

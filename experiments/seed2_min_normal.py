@@ -19,9 +19,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgrasp import ade
-from jaxgrasp import problem as P
-from jaxgrasp.certificate import certify
+from jaxgrasp.solvers import ade
+from jaxgrasp.model import problem as P
+from jaxgrasp.solvers.certificate import certify
 from jaxgrasp.numerics import solver_compiler_options
 
 HERE = Path(__file__).resolve().parent

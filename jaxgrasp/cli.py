@@ -35,7 +35,6 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--quiet", action="store_true")
     v = sub.add_parser("validate", help="simulate every feasible row of a solve/sweep output in MuJoCo MJX")
     v.add_argument("run_dir")
-    v.add_argument("--force-scale", type=float, default=1.0, help="multiply the planned normal forces (margin)")
     v.add_argument("--batch", type=int, default=256, help="rows per vmapped MJX call")
     v.add_argument("--fingertips", action="store_true",
                    help="simulate free fingertips even when the run has a [hand] (default: the hand itself)")
@@ -56,35 +55,34 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    from .config import ConfigError, load_config
+    from .pipeline.config import ConfigError, load_config
 
     log = (lambda *a, **k: None) if args.quiet else print
     try:
         if args.command == "solve":
             cfg = load_config(args.config)  # validate before importing JAX: bad input fails fast
-            from .solve import run_solve
+            from .pipeline.solve import run_solve
 
             run_solve(cfg, args.out, certificate=False if args.no_certificate else None, log=log)
         elif args.command == "sweep":
             cfg = load_config(args.config)
-            from .distributed import initialize
-            from .sweep import run_sweep
+            from .pipeline.distributed import initialize
+            from .pipeline.sweep import run_sweep
 
             initialize(args.coordinator, args.num_processes, args.process_id, args.distributed)
             run_sweep(cfg, args.out, resume=args.resume, chunk=args.chunk, devices=args.devices, merge=args.merge,
                       certificate=False if args.no_certificate else None, log=log)
         elif args.command == "validate":
-            from .validate import run_validate
+            from .sim.validate import run_validate
 
-            run_validate(args.run_dir, force_scale=args.force_scale, batch=args.batch, fingertips=args.fingertips,
-                         log=log)
+            run_validate(args.run_dir, batch=args.batch, fingertips=args.fingertips, log=log)
         elif args.command == "trial":
             cfg = load_config(args.config)
-            from .trial import run_trial
+            from .sim.trial import run_trial
 
             run_trial(cfg, args.out, trials=args.trials, log=log)
         elif args.command == "export":
-            from .export import export_table
+            from .pipeline.export import export_table
 
             fingers = args.fingers.split(",") if args.fingers else None
             t = export_table(args.run_dir, args.out, fingers)

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
+
+from .pipeline.outputs import save_figure
 
 
 def Figure(**kw):
@@ -127,3 +130,27 @@ def _edges(v):
         return np.array([v[0] - half, v[0] + half])
     mid = (v[1:] + v[:-1]) / 2
     return np.concatenate([[v[0] - (mid[0] - v[0])], mid, [v[-1] + (v[-1] - mid[-1])]])
+
+
+def plot_fronts(path: Path, res, rows, stage_names):
+    """``fronts.png``: each stage's first front (Ψ, Φ), the selected point and Ψ*."""
+    S = len(stage_names)
+    fig = Figure(figsize=(4.2 * S, 3.6))
+    axes = fig.subplots(1, S, squeeze=False)
+    for s, ax in enumerate(axes[0]):
+        m = res.front_mask[s]
+        F = res.front_objectives[s][m]
+        if len(F):
+            o = np.argsort(F[:, 0])
+            ax.plot(F[o, 0], F[o, 1], ".-", ms=4, lw=0.8, label="first front")
+        sel = res.evaluation.objectives[s]
+        ax.plot(sel[0], sel[1], "r*", ms=11, label="selected")
+        if math.isfinite(rows[s]["psi_star"]):
+            ax.axvline(rows[s]["psi_star"], color="k", ls="--", lw=0.8, label="Ψ* (SOCP)")
+        ax.set_title(f"{stage_names[s]} — {rows[s]['status']}")
+        ax.set_xlabel("Ψ = Σ Q f_z²  [N²]")
+        ax.set_ylabel("Φ (−1 along normals, 0 cone edge)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_figure(path, fig)

@@ -39,8 +39,8 @@ evolutionary answer is."""),
     ("code", PARAMS + '''POPULATION = 40 if SMALL else 120
 GENERATIONS = 100 if SMALL else 2000  # the seed's settings: 120 × 2000
 '''),
-    ("code", SETUP + '''from jaxgrasp.config import load_config
-from jaxgrasp.solve import Settings, build_scenarios, solve_batch
+    ("code", SETUP + '''from jaxgrasp.pipeline.config import load_config
+from jaxgrasp.pipeline.solve import Settings, build_scenarios, solve_batch
 from dataclasses import replace
 
 cfg = load_config(ROOT / "experiments" / "peach_fixed.toml")
@@ -73,7 +73,7 @@ slip. The min-Ψ answer squeezes just hard enough, so its forces sit on the cone
 further along the front trade squeeze for margin.
 
 Below: the picking stage's forces drawn on the sphere, with each contact's friction cone."""),
-    ("code", '''from jaxgrasp.contact import contact_pos, contact_frame
+    ("code", '''from jaxgrasp.model.contact import contact_pos, contact_frame
 s = names.index("picking")
 R = float(scen.radius[s])
 lat, lon = res.evaluation.lat[s], res.evaluation.lon[s]
@@ -97,8 +97,8 @@ ax.set_box_aspect((1, 1, 1))'''),
 
 `jaxgrasp.certificate.certify` solves the same stage as a convex SOCP (minimise Ψ subject to equilibrium,
 the cones and the limits). It returns Ψ*, or a diagnosis when the stage is infeasible."""),
-    ("code", '''from jaxgrasp.certificate import certify
-from jaxgrasp.problem import layout_grasp
+    ("code", '''from jaxgrasp.solvers.certificate import certify
+from jaxgrasp.model.problem import layout_grasp
 _, _, G = layout_grasp(scen.radius[s], lat, lon)
 c = certify(np.asarray(G, float), np.asarray(scen.wrench[s], float), mu, 7.5, 3.5)
 print(c.status, "Ψ* =", c.psi_star, "N²")
@@ -120,8 +120,8 @@ FRICTIONS = [0.41, 0.61] if SMALL else [0.35, 0.41, 0.51, 0.61, 0.7]
 POPULATION, GENERATIONS = (24, 60) if SMALL else (80, 400)
 '''),
     ("code", SETUP + '''import tempfile, tomllib, csv
-from jaxgrasp.config import parse_config
-from jaxgrasp.sweep import run_sweep
+from jaxgrasp.pipeline.config import parse_config
+from jaxgrasp.pipeline.sweep import run_sweep
 
 src = tomllib.loads((ROOT / "experiments" / "peach_sweep.toml").read_text())
 src["solver"].update(population=POPULATION, generations=GENERATIONS)
@@ -150,8 +150,8 @@ for r in rows:
 
 For the picking stage we scale the wrench and re-solve one peach (r = 3.1 cm) with the convex
 certificate alone, which is exact and fast for a fixed layout."""),
-    ("code", '''from jaxgrasp.certificate import certify
-from jaxgrasp.problem import layout_grasp
+    ("code", '''from jaxgrasp.solvers.certificate import certify
+from jaxgrasp.model.problem import layout_grasp
 lat = np.zeros(3); lon = np.deg2rad([0, 120, 240])
 _, _, G = layout_grasp(0.031, jnp.asarray(lat), jnp.asarray(lon))
 G = np.asarray(G, float)
@@ -198,8 +198,8 @@ GRID = 12 if SMALL else 36
 '''),
     ("code", SETUP + '''import sys; sys.path.insert(0, str(ROOT))
 from experiments.seed2_min_normal import POP, scenario
-from jaxgrasp import ade
-from jaxgrasp import problem as P
+from jaxgrasp.solvers import ade
+from jaxgrasp.model import problem as P
 
 sc, spec = scenario()
 eq = P.prepare(sc)
@@ -223,7 +223,7 @@ ax.set(yscale="log", xlabel="generation", ylabel="best fitness (Ψ once feasible
 Move contact 3 over the sphere while contacts 1 and 2 stay where JADE put them, and map σ_min(G) and ε.
 σ_min uses torque rows divided by the radius so that both have units of force. The optimum sits where
 both are comfortably above zero."""),
-    ("code", '''from jaxgrasp.quality import ferrari_canny, sigma_min
+    ("code", '''from jaxgrasp.model.quality import ferrari_canny, sigma_min
 R = float(sc.radius)
 lats = np.linspace(-1.3, 1.3, GRID); lons = np.linspace(-np.pi, np.pi, 2 * GRID)
 S = np.zeros((len(lats), len(lons))); E = np.zeros_like(S)
@@ -254,15 +254,15 @@ placement error and friction uncertainty."""),
 POPULATION, GENERATIONS = (24, 60) if SMALL else (60, 400)
 '''),
     ("code", SETUP + '''import tempfile, tomllib, csv
-from jaxgrasp.config import parse_config
-from jaxgrasp.solve import run_solve
-from jaxgrasp.validate import run_validate
+from jaxgrasp.pipeline.config import parse_config
+from jaxgrasp.pipeline.solve import run_solve
+from jaxgrasp.sim.validate import run_validate
 
 src = tomllib.loads((ROOT / "experiments" / "peach_trial.toml").read_text())
 src["solver"].update(population=POPULATION, generations=GENERATIONS)
 work = Path(tempfile.mkdtemp())
 run_solve(parse_config(src), work / "solve", log=lambda *a: None)
-v = run_validate(work / "solve", force_scale=1.25, log=lambda *a: None)
+v = run_validate(work / "solve", log=lambda *a: None)
 print({k: v[k] for k in ("simulated", "held", "mean_abs_fz_error_N")})
 val = list(csv.DictReader(open(work / "solve" / "validation.csv")))
 for r in val:
@@ -276,7 +276,7 @@ display(Image(filename=str(work / "solve" / "validation.png")))'''),
 Each trial is one peach (radius 2.6–5 cm) picked through all three stages by each mode. Success means
 the fruit was held through every stage. Non-destructive means the peak normal force stayed under f_g and
 the peak tangential force under f_m."""),
-    ("code", '''from jaxgrasp.trial import run_trial
+    ("code", '''from jaxgrasp.sim.trial import run_trial
 src["trial"].update(trials=TRIALS, batch=3 * TRIALS if SMALL else 90)
 if SMALL:
     src["trial"].update(stage_s=0.05)

@@ -5,10 +5,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgrasp import objectives as O
-from jaxgrasp import quality as Q
-from jaxgrasp.contact import contact_frame, contact_normal, contact_pos
-from jaxgrasp.grasp import (
+from jaxgrasp.model import objectives as O
+from jaxgrasp.model import quality as Q
+from jaxgrasp.model.contact import contact_frame, contact_normal, contact_pos
+from jaxgrasp.model.grasp import (
     continuous_equilibrium,
     equilibrium,
     grasp_matrix,
@@ -16,7 +16,7 @@ from jaxgrasp.grasp import (
     sphere_internal_forces,
     sphere_layouts_batch_last,
 )
-from jaxgrasp.problem import continuous_null_basis
+from jaxgrasp.model.problem import continuous_null_basis
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -238,8 +238,8 @@ def test_sigma_min_is_scale_free_with_radius_scaling():
 def test_evaluation_asks_for_full_precision_products(search):
     """No matrix product in the compiled evaluation may run at JAX's default precision (TF32 on
     NVIDIA GPUs); the check reads the lowered program, so it holds on CPU too."""
-    from jaxgrasp import problem as P
-    from jaxgrasp.hand import finger_effort_map, load_hand
+    from jaxgrasp.model import problem as P
+    from jaxgrasp.model.hand import finger_effort_map, load_hand
 
     sc = P.make_scenario(radius=0.04, mass=0.1, friction=0.5, grasp_limit=7.5, manipulation_limit=3.5,
                          wrench=[0, 0, 1.0, 0, 0, 0], lat=np.zeros(3), lon=np.radians([0, 120, 240]),
@@ -257,8 +257,8 @@ def test_evaluation_asks_for_full_precision_products(search):
 def test_searched_layout_evaluation_matches_the_per_contact_formulas():
     """A searched layout's evaluation, batched and per individual, against the same quantities built
     from the contact, grasp and objectives formulas."""
-    from jaxgrasp import problem as P
-    from jaxgrasp.contact import angular_separation
+    from jaxgrasp.model import problem as P
+    from jaxgrasp.model.contact import angular_separation
 
     emap = np.random.default_rng(0).normal(size=(3, 2, 3)) * 0.02  # actuator efforts per newton (any map)
     sc = P.make_scenario(radius=0.035, mass=0.12, friction=0.45, grasp_limit=7.5, manipulation_limit=3.5,

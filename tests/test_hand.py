@@ -4,8 +4,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgrasp import kinematics as K
-from jaxgrasp.hand import SHIPPED_HANDS, inverse_kinematics, load_hand, pad_position
+from jaxgrasp.model import kinematics as K
+from jaxgrasp.model.hand import SHIPPED_HANDS, inverse_kinematics, load_hand, pad_position
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -51,7 +51,7 @@ def test_ik_reaches_reachable_points_and_reports_unreachable():
 
 
 def test_effort_map_matches_virtual_work(tmp_path):
-    from jaxgrasp.hand import finger_effort_map
+    from jaxgrasp.model.hand import finger_effort_map
 
     h = load_hand("rh56dfx")
     i = h.finger_index("thumb")
@@ -61,7 +61,7 @@ def test_effort_map_matches_virtual_work(tmp_path):
     f = np.array([0.3, -1.0, 2.0])
     # The force acts at the contact point: one pad radius from the pad centre along the contact
     # z axis (here the base frame's z), a point fixed on the last link.
-    from jaxgrasp.kinematics import fk_space
+    from jaxgrasp.model.kinematics import fk_space
 
     def tip(x):
         return np.asarray(fk_space(jnp.asarray(h.joint_screw[i]), jnp.asarray(h.home[i]), h.joint_angles(i, x)))
@@ -137,7 +137,7 @@ def test_generated_mjcf_matches_poe_kinematics(name, x64):
     """One description, two models: MuJoCo's FK of the generated MJCF equals fk_space."""
     import mujoco
 
-    from jaxgrasp.hand_mjcf import hand_mjcf
+    from jaxgrasp.sim.hand_mjcf import hand_mjcf
 
     h = load_hand(name)
     T = np.asarray(K.make_transform(jnp.asarray(np.eye(3)), jnp.asarray([0.01, -0.02, 0.03])))
@@ -167,7 +167,7 @@ def test_generated_mjcf_coupling_and_tendon_efforts():
     """Coupled joints follow their actuator in simulation; tendon moment arms are the coupling."""
     import mujoco
 
-    from jaxgrasp.hand_mjcf import hand_mjcf
+    from jaxgrasp.sim.hand_mjcf import hand_mjcf
 
     h = load_hand("rh56dfx")
     m = mujoco.MjModel.from_xml_string(hand_mjcf(h))

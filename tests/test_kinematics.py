@@ -6,7 +6,7 @@ import modern_robotics as mr
 import numpy as np
 import pytest
 
-from jaxgrasp import kinematics as K
+from jaxgrasp.model import kinematics as K
 
 pytestmark = pytest.mark.usefixtures("x64")
 

@@ -4,8 +4,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgrasp.contact import contact_frame, contact_normal
-from jaxgrasp.grasp import sphere_grasp_matrix
+from jaxgrasp.model.contact import contact_frame, contact_normal
+from jaxgrasp.model.grasp import sphere_grasp_matrix
 from jaxgrasp.numerics import materialise, sincos
 
 

@@ -7,11 +7,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgrasp import ade, nsga2
-from jaxgrasp import problem as P
-from jaxgrasp.certificate import certify, grasp_mod, relative_gap
+from jaxgrasp.solvers import ade, nsga2
+from jaxgrasp.model import problem as P
+from jaxgrasp.solvers.certificate import certify, grasp_mod, relative_gap
 from jaxgrasp.numerics import uniform_index
-from jaxgrasp.solve import FEASIBILITY_TOL, Settings, batch_solver, classify, scenario_keys
+from jaxgrasp.pipeline.solve import FEASIBILITY_TOL, Settings, batch_solver, classify, scenario_keys
 
 SETTINGS = Settings(population=60, generations=200)
 SPEC = P.Spec(num_contacts=3)
@@ -186,7 +186,7 @@ def test_the_counting_order_variant_orders_as_the_library_does():
 def test_the_fused_selection_kernel_selects_as_the_library_does(n, needed, chunk, looped):
     """The Pallas kernel (here in its interpreter) against rank_population, crowding_distance and
     survivors: ties, duplicates, infinities, infeasible individuals, a population not a power of 2."""
-    from jaxgrasp import selection_kernel as fused_tell
+    from jaxgrasp.solvers import selection_kernel as fused_tell
 
     rng = np.random.default_rng(n)
     select = jax.jit(lambda F, CV: fused_tell.select(F, CV, needed, chunk=chunk, looped=looped, on_gpu=False))

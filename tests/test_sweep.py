@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from jaxgrasp.config import ConfigError, parse_config
-from jaxgrasp.sweep import expand
+from jaxgrasp.pipeline.config import ConfigError, parse_config
+from jaxgrasp.pipeline.config import expand_sweep as expand
 
 CONFIG = """
 [fruit]

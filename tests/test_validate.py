@@ -5,7 +5,7 @@ import csv
 import numpy as np
 import pytest
 
-from jaxgrasp.validate import SimOptions, scene_xml, validate_rows
+from jaxgrasp.sim.validate import SimOptions, scene_xml, validate_rows
 
 MU, N = 0.5, 2.0
 
@@ -40,7 +40,7 @@ def test_known_coulomb_margin_holds_and_drops_below():
 def test_planned_table_scaled_below_its_coulomb_bound_fails(tmp_path):
     """A solved picking table holds with a margin and fails when its normals are scaled down."""
     from jaxgrasp.cli import main
-    from jaxgrasp.validate import run_validate
+    from jaxgrasp.sim.validate import run_validate
 
     cfg = tmp_path / "c.toml"
     cfg.write_text("""
@@ -73,8 +73,8 @@ select = "knee"
 
 
 def test_malformed_rows_get_per_row_errors_and_the_rest_is_simulated(tmp_path):
-    from jaxgrasp.config import ConfigError
-    from jaxgrasp.validate import run_validate
+    from jaxgrasp.pipeline.config import ConfigError
+    from jaxgrasp.sim.validate import run_validate
 
     cols = ["scenario", "stage", "radius", "mass", "friction", "status"] + [
         f"{c}_{i}" for i in (1, 2) for c in ("lat_deg", "lon_deg", "fz", "Fx", "Fy", "Fz")]
@@ -109,7 +109,7 @@ def test_the_hand_itself_holds_its_plan_and_drops_it_scaled_down(tmp_path):
     from pathlib import Path
 
     from jaxgrasp.cli import main
-    from jaxgrasp.validate import run_validate
+    from jaxgrasp.sim.validate import run_validate
 
     text = (Path(__file__).parents[1] / "experiments" / "peach_hand.toml").read_text()
     text = text.replace("population = 120", "population = 40").replace("generations = 2000", "generations = 150")

@@ -37,14 +37,14 @@ from . import objectives as obj
 from .contact import angular_separation, contact_frame, contact_normal, contact_pos
 from .grasp import (
     Equilibrium,
-    _fixed_directions,
+    fixed_directions,
     continuous_equilibrium,
     equilibrium,
     generic_rank,
     sphere_grasp_matrix,
     sphere_layouts_batch_last,
 )
-from .numerics import HIGHEST, mm
+from ..numerics import HIGHEST, mm
 
 GRAVITY = 9.81
 
@@ -163,7 +163,7 @@ def continuous_null_basis(basis: jnp.ndarray) -> jnp.ndarray:
     invertible, unlike the SVD's columns. ``(*, 3k, d) -> (*, 3k, d)``.
     """
     n, d = basis.shape[-2:]
-    E = _fixed_directions(n, d)
+    E = fixed_directions(n, d)
     Q, R = jnp.linalg.qr(mm(basis, mm(jnp.swapaxes(basis, -1, -2), jnp.asarray(E, dtype=basis.dtype))))
     sign = jnp.where(jnp.diagonal(R, axis1=-2, axis2=-1) < 0, -1.0, 1.0)
     return Q * sign[..., None, :]

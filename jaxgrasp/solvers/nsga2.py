@@ -7,7 +7,8 @@ Pure functions in the optax/evosax style:
   tournament on (rank, crowding), SBX crossover and polynomial mutation;
 * :func:`tell` ``(X, F, CV, state) -> State`` keeps the best N of parents ∪ offspring.
 
-:func:`run` is one whole run as a ``lax.scan``; vmap it over scenarios.
+:func:`solver` wraps them in the common contract (:mod:`jaxgrasp.solvers.base`), and :func:`run`
+is one whole run through the common runner; vmap it over scenarios.
 
 Constrained domination (Deb 2002, §VI): a feasible individual beats an infeasible one;
 two infeasible ones compare by total violation CV; two feasible ones by Pareto
@@ -25,7 +26,8 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .numerics import uniform_index
+from ..numerics import uniform_index
+from . import base
 
 
 class Params(NamedTuple):
@@ -271,10 +273,9 @@ def _xla_selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
 
 
 # Where the selection kernel runs unless JAXGRASP_SELECTION says: "auto" (wherever the program is
-# lowered for an NVIDIA GPU) or "xla" (nowhere). "auto" since 2026-12-20: on an H200 benchmarks.fused_check
-# found the kernel's selections identical to the XLA form's in all 409,600 of 4,096 scenarios × 100
-# generations, and whole runs at 2,048 identical in every chosen Ψ and hypervolume, 8.8x faster
-# (docs/performance.md, forty-first session). "xla" is the program before the kernel.
+# lowered for an NVIDIA GPU) or "xla" (nowhere). On an H200, benchmarks.fused_check found the kernel's
+# selections identical to the XLA form's in all 409,600 of 4,096 scenarios × 100 generations, and whole
+# runs 8.8x faster (docs/performance.md).
 DEFAULT_SELECTION = "auto"
 
 
@@ -285,7 +286,7 @@ def _selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
     The kernel (:mod:`jaxgrasp.selection_kernel`) keeps the merged population on chip for the whole
     selection. Its ranks, crowding and survivors are bit-identical to the XLA form's in Pallas'
     interpreter and, with the crowding divided as XLA divides (``div.full.f32``), on an H200 too
-    (docs/performance.md, forty-first session). Which one runs is fixed when the program is lowered
+    (docs/performance.md). Which one runs is fixed when the program is lowered
     for its platform: never the kernel on a CPU. The variable is read while tracing;
     :data:`DEFAULT_SELECTION` when it is unset. ``JAXGRASP_SELECTION=xla`` keeps the XLA form on a GPU.
     """
@@ -313,64 +314,24 @@ def tell(X: jnp.ndarray, F: jnp.ndarray, CV: jnp.ndarray, state: State) -> State
     return State(Xa[keep], Fa[keep], Ca[keep], rank[keep], crowd[keep], state.generation + 1)
 
 
-class History(NamedTuple):
-    """Per-generation convergence record."""
+History = base.History
 
-    best_psi: jnp.ndarray  # (G,) smallest feasible Ψ (inf while none is feasible)
-    feasible_fraction: jnp.ndarray  # (G,)
-    min_cv: jnp.ndarray  # (G,)
+
+def solver(lower, upper) -> base.Solver:
+    """NSGA-II as a :class:`~jaxgrasp.solvers.base.Solver` within the box ``[lower, upper]``; params: :class:`Params`."""
+    return base.Solver(init=lambda key, X, F, CV, params: init(X, F, CV),
+                       ask=lambda key, state, params: (ask(key, state, params, lower, upper), state),
+                       tell=lambda state, X, F, CV, params: tell(X, F, CV, state),
+                       population=lambda state: (state.X, state.F, state.CV))
 
 
 def run(key, evaluate_fn: Callable, lower, upper, *, population_size: int = 120, generations: int = 2000,
         params: Params = Params()):
-    """One NSGA-II run as a ``lax.scan``.
-
-    Args:
-      key: PRNG key (one per scenario: vmap over it with the scenario data).
-      evaluate_fn: ``X (N, D) -> (F (N, M), CV (N,))``.
-      lower, upper: ``(D,)`` bounds.
-      population_size, generations: static sizes.
-
-    Returns:
-      ``(State, History)`` of the final population.
-    """
-    k0, k_run = jax.random.split(key)
-    d = lower.shape[0]
-    X0 = lower + (upper - lower) * jax.random.uniform(k0, (population_size, d), dtype=lower.dtype)
-    F0, CV0 = evaluate_fn(X0)
-    state = init(X0, F0, CV0)
-
-    def step(state, k):
-        Xo = ask(k, state, params, lower, upper)
-        Fo, CVo = evaluate_fn(Xo)
-        state = tell(Xo, Fo, CVo, state)
-        feas = state.CV <= 0
-        log = History(jnp.min(jnp.where(feas, state.F[:, 0], jnp.inf)), jnp.mean(feas), jnp.min(state.CV))
-        return state, log
-
-    return jax.lax.scan(step, state, jax.random.split(k_run, generations))
+    """One NSGA-II run: :func:`jaxgrasp.solvers.base.run` of :func:`solver`. Returns ``(State, History)``."""
+    return base.run(solver(lower, upper), key, evaluate_fn, lower, upper, params, population_size=population_size,
+                    generations=generations)
 
 
 def select(state: State, how: str = "min_psi") -> jnp.ndarray:
-    """Index of one solution of the first feasible front.
-
-    ``min_psi``: smallest Ψ; ``min_phi``: smallest Φ; ``knee``: smallest distance to
-    the ideal point after normalising each objective to [0, 1] over the front.
-    Without a feasible individual, the one of least CV is returned.
-    """
-    front = (state.rank == 0) & (state.CV <= 0)
-    any_front = jnp.any(front)
-    if how == "min_psi":
-        score = state.F[:, 0] + 1e-12 * state.F[:, 1]
-    elif how == "min_phi":
-        score = state.F[:, 1] + 1e-12 * state.F[:, 0]
-    elif how == "knee":
-        big = jnp.inf
-        fmin = jnp.min(jnp.where(front[:, None], state.F, big), axis=0)
-        fmax = jnp.max(jnp.where(front[:, None], state.F, -big), axis=0)
-        span = jnp.where(fmax - fmin > 0, fmax - fmin, 1.0)
-        score = jnp.linalg.norm((state.F - fmin) / span, axis=-1)
-    else:
-        raise ValueError(f"solver.select = {how!r}: allowed 'min_psi', 'knee', 'min_phi'")
-    score = jnp.where(front, score, jnp.inf)
-    return jnp.where(any_front, jnp.argmin(score), jnp.argmin(state.CV))
+    """Index of one solution of the first feasible front (:func:`jaxgrasp.solvers.base.choose`)."""
+    return base.choose(state.F, state.CV, (state.rank == 0) & (state.CV <= 0), how)

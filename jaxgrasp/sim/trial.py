@@ -34,7 +34,6 @@ The report puts the rates beside seed 1's Table 3.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass, replace
@@ -44,8 +43,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .config import Config, ConfigError, _num
-from .validate import MIN_CONTROL_N, SimOptions
+from ..pipeline import outputs
+from ..pipeline.config import Config, ConfigError, number
+from .scene import MIN_CONTROL_N, SimOptions, batch_models, rotation_deg
 
 MODES = ("optimised", "constant", "position")
 BANDS = ((0, 3.5), (3.5, 5), (5, 100))  # radius bands of the report, cm
@@ -89,21 +89,21 @@ def trial_options(cfg: Config) -> TrialOptions:
         v = t.get(key, getattr(o, key))
         if not (isinstance(v, (list, tuple)) and len(v) == 2):
             raise ConfigError(f"[trial] {key} = {v!r}: must be [low, high]")
-        a, b = (_num("trial", f"{key}[{i}]", x, lo=lo, hi=hi, lo_open=True) for i, x in enumerate(v))
+        a, b = (number("trial", f"{key}[{i}]", x, lo=lo, hi=hi, lo_open=True) for i, x in enumerate(v))
         if a > b:
             raise ConfigError(f"[trial] {key}: low = {a} must be <= high = {b}")
         return (a, b)
 
-    kw["trials"] = _num("trial", "trials", t.get("trials", o.trials), lo=1, hi=10**6, integer=True)
+    kw["trials"] = number("trial", "trials", t.get("trials", o.trials), lo=1, hi=10**6, integer=True)
     kw["radius"] = rng("radius", 0, 1.0)
     kw["stiffness_n_per_mm"] = rng("stiffness_n_per_mm", 0, 1e4)
     for key, lo, hi, lo_open in (("density", 0, None, True), ("friction_rel_error", 0, 0.9, False),
                                  ("placement_error_mm", 0, 50, False), ("constant_force", 0, None, False),
                                  ("indentation_mm", 0, 50, False), ("margin", 0, 10, True),
                                  ("stage_s", 0, 10, True), ("ramp_s", 0, 10, True), ("settle_s", 0, 10, True)):
-        kw[key] = _num("trial", key, t.get(key, getattr(o, key)), lo=lo, hi=hi, lo_open=lo_open)
-    kw["seed"] = _num("trial", "seed", t.get("seed", cfg.solver.seed), lo=0, integer=True)
-    kw["batch"] = _num("trial", "batch", t.get("batch", o.batch), lo=1, hi=10**6, integer=True)
+        kw[key] = number("trial", key, t.get(key, getattr(o, key)), lo=lo, hi=hi, lo_open=lo_open)
+    kw["seed"] = number("trial", "seed", t.get("seed", cfg.solver.seed), lo=0, integer=True)
+    kw["batch"] = number("trial", "batch", t.get("batch", o.batch), lo=1, hi=10**6, integer=True)
     modes = t.get("modes", list(MODES))
     if not (isinstance(modes, list) and modes and all(m in MODES for m in modes) and len(set(modes)) == len(modes)):
         raise ConfigError(f"[trial] modes = {modes!r}: a non-empty list of distinct modes from {list(MODES)}")
@@ -127,8 +127,8 @@ def draw(cfg: Config, to: TrialOptions):
 
 def plan(cfg: Config, fruits, log=print):
     """jaxgrasp's plan for every trial × stage (radius and mass known, friction nominal)."""
-    from .solve import Settings, batch_solver, classify, scenario_keys
-    from .sweep import build_rows
+    from ..pipeline.solve import Settings, batch_solver, classify, scenario_keys
+    from ..pipeline.sweep import build_rows
 
     combos = [dict(radius=float(r), mass=float(m)) for r, m in zip(fruits["radius"], fruits["mass"])]
     scen, spec = build_rows(cfg, combos)
@@ -199,9 +199,7 @@ def _quat_rel(q, q0):
 
 
 def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print) -> dict:
-    from .contact import contact_normal
-    from .solve import _atomic_write, write_csv
-    from .validate import batch_models, rotation_deg
+    from ..model.contact import contact_normal
 
     to = trial_options(cfg)
     if trials is not None:
@@ -269,7 +267,7 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print) -> 
             records.append(rec)
         log(f"  simulated {min(b0 + to.batch, len(jobs))}/{len(jobs)} picks")
     t_sim = time.perf_counter() - t1
-    write_csv(out / "trials.csv", records)
+    outputs.write_csv(out / "trials.csv", records)
     summary = {"trials": to.trials, "options": to.__dict__, "seconds": {"plan": t_plan, "simulate": t_sim},
                "env_steps_per_second": len(jobs) * steps / t_sim, "steps_per_pick": steps, "modes": {}}
     for m in to.modes:
@@ -281,9 +279,9 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print) -> 
             **{f"success_{a}_{b}cm": _rate([r["success"] for r in rs if a <= r["radius"] * 100 < b])
                for a, b in BANDS})
     summary["plan_feasible_percent"] = 100 * float(np.mean(np.all(plan_status == "feasible", axis=1)))
-    _atomic_write(out / "trials.json", lambda tmp: tmp.write_text(json.dumps(summary, indent=1, default=float)))
+    outputs.write_json(out / "trials.json", summary)
     md = _report(cfg, to, summary)
-    _atomic_write(out / "trials.md", lambda tmp: tmp.write_text(md))
+    outputs.write_text(out / "trials.md", md)
     _plot(out / "trials.png", records, cfg)
     log(md.split("\n\n", 2)[2] if md.count("\n\n") >= 2 else md)
     return summary
@@ -354,4 +352,4 @@ def _plot(path, records, cfg):
     axes[1].set_ylabel("success [%]")
     axes[1].set_ylim(-5, 105)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    outputs.save_figure(path, fig, dpi=100)

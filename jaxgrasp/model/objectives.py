@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .numerics import safe_atan2, safe_norm
+from ..numerics import safe_atan2, safe_norm
 
 CONTACT_CONSTRAINTS = ("friction", "manipulation_limit", "grasp_limit", "min_normal")
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .numerics import sincos_table
+from ..numerics import sincos_table
 
 
 def contact_normal(lat: jnp.ndarray, lon: jnp.ndarray) -> jnp.ndarray:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .hand import Hand
+from ..model.hand import Hand
 
 
 def _quat(R: np.ndarray) -> np.ndarray:

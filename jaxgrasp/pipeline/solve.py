@@ -19,11 +19,8 @@ infeasibility is not proven (searched layouts, or the certificate switched off).
 
 from __future__ import annotations
 
-import csv
 import functools
-import json
 import math
-import platform
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,11 +30,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import __version__, ade, nsga2
-from .certificate import certify, relative_gap
-from .config import Config, ConfigError
-from .numerics import solver_compiler_options
-from .problem import (
+from ..model.kinematics import rpy_matrix
+from ..model.problem import (
     Scenario,
     Spec,
     bounds,
@@ -46,9 +40,17 @@ from .problem import (
     layout_grasp,
     make_scenario,
     prepare,
-    scalar_fitness,
+    psi_upper_bound,
+    stage_wrench,
 )
-from .refine import refine as refine_one
+from ..numerics import solver_compiler_options
+from ..plots import plot_fronts
+from ..solvers import ade, base, nsga2
+from ..solvers.certificate import certify, relative_gap
+from ..solvers.refine import refine as refine_one
+from . import outputs
+from .config import Config, ConfigError
+from .outputs import force_table
 
 FEASIBILITY_TOL = 1e-6  # N: a constraint counts as satisfied when g <= this
 
@@ -72,15 +74,6 @@ class Settings:
         return cls(**{name: getattr(cfg.solver, name) for name in cls.__dataclass_fields__})
 
 
-def _rpy_matrix(rpy):
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    return Rz @ Ry @ Rx
-
-
 def check_stage_holdable(cfg_fruit, k: int, stage_name: str, wrench) -> None:
     """Layout-independent necessary conditions; raise ConfigError when no layout can hold a stage.
 
@@ -102,7 +95,7 @@ def check_stage_holdable(cfg_fruit, k: int, stage_name: str, wrench) -> None:
 
 def build_scenarios(cfg: Config):
     """Batch of scenarios (one per stage, leading axis S) and the problem's Spec."""
-    from .hand import layout_effort_maps, load_hand
+    from ..model.hand import layout_effort_maps, load_hand
 
     fr, ct = cfg.fruit, cfg.contacts
     k = ct.count
@@ -123,7 +116,7 @@ def build_scenarios(cfg: Config):
             if f not in hand.finger_names:
                 raise ConfigError(f"[hand] fingers: {f!r} is not a finger of {hand.name}; allowed: {list(hand.finger_names)}")
         T = np.eye(4)
-        T[:3, :3] = _rpy_matrix(np.deg2rad(cfg.hand.rpy_deg))
+        T[:3, :3] = rpy_matrix(np.deg2rad(cfg.hand.rpy_deg))
         T[:3, 3] = cfg.hand.position
         emap, elim, err, ok = layout_effort_maps(hand, cfg.hand.fingers, T, fr.radius, lat0, lon0)
         bad = [i for i in range(k) if not bool(ok[i])]
@@ -134,10 +127,7 @@ def build_scenarios(cfg: Config):
         num_act = emap.shape[1]
     scs = []
     for st in cfg.stages:
-        w = np.asarray(st.wrench, dtype=float)
-        if st.include_gravity:
-            w = w + np.array([0, 0, fr.mass * 9.81, 0, 0, 0])
-        check_stage_holdable(fr, k, st.name, w)
+        check_stage_holdable(fr, k, st.name, np.asarray(stage_wrench(st.wrench, fr.mass, st.include_gravity)))
         scs.append(make_scenario(
             radius=fr.radius, mass=fr.mass, friction=fr.friction, grasp_limit=fr.grasp_limit,
             manipulation_limit=fr.manipulation_limit, min_normal=fr.min_normal, weights=cfg.weights,
@@ -164,40 +154,35 @@ class BatchResult(NamedTuple):
     best_psi: jnp.ndarray  # (S, G) convergence record
 
 
+# Each algorithm as (solver, params) for one scenario's bounds: the pipeline runs them all alike.
+SOLVERS = {
+    "nsga2": lambda st, lo, hi, sc: (nsga2.solver(lo, hi), nsga2.Params(st.crossover_prob, st.mutation_prob)),
+    "ade": lambda st, lo, hi, sc: (ade.solver(st.population, lo.shape[0], psi_upper_bound(sc)),
+                                   ade.AdaptiveDE(st.population, lo.shape[0]).default_params(lo, hi)),
+}
+
+
 def _solve_one(key, sc: Scenario, spec: Spec, settings: Settings):
     eq = prepare(sc)
     lo, hi = bounds(sc, spec)
-    if settings.algorithm == "nsga2":
-        def ev(X):
-            e = evaluate_population(X, sc, eq, spec)
-            return e.objectives, e.cv
 
-        params = nsga2.Params(settings.crossover_prob, settings.mutation_prob)
-        state, hist = nsga2.run(key, ev, lo, hi, population_size=settings.population,
-                                generations=settings.generations, params=params)
-        i = nsga2.select(state, settings.select)
-        x = state.X[i]
-        pop = evaluate_population(state.X, sc, eq, spec)
-        mask = (state.rank == 0) & (state.CV <= 0)
-        front = (state.F, mask, pop.force_contact, pop.lat, pop.lon)
-        best_psi = hist.best_psi
-    else:
-        strat = ade.AdaptiveDE(settings.population, lo.shape[0])
-        fit = lambda X: scalar_fitness(evaluate_population(X, sc, eq, spec), sc)  # noqa: E731
-        x, _, hist = ade.run_scalar(strat, key, fit, lo, hi, strat.default_params(lo, hi),
-                                    generations=settings.generations)
-        e = evaluate(x, sc, eq, spec)
-        n = settings.population
-        mask = jnp.zeros(n, bool).at[0].set(e.cv <= 0)
-        pad = lambda a: jnp.zeros((n,) + a.shape, a.dtype).at[0].set(a)  # noqa: E731
-        front = (pad(e.objectives), mask, pad(e.force_contact), pad(e.lat), pad(e.lon))
-        best_psi = jnp.where(hist.best_fitness <= jnp.sum(sc.weights) * sc.grasp_limit**2, hist.best_fitness, jnp.inf)
+    def ev(X):
+        e = evaluate_population(X, sc, eq, spec)
+        return e.objectives, e.cv
+
+    solver, params = SOLVERS[settings.algorithm](settings, lo, hi, sc)
+    state, hist = base.run(solver, key, ev, lo, hi, params, population_size=settings.population,
+                           generations=settings.generations)
+    X, F, CV = solver.population(state)
+    mask = base.first_front(F, CV)
+    x = X[base.choose(F, CV, mask, settings.select)]
+    pop = evaluate_population(X, sc, eq, spec)
     ev0 = evaluate(x, sc, eq, spec)
     if settings.refine and not spec.search_layout and spec.formulation == "nullspace":
-        x, ev, took = refine_one(x, sc, eq, spec)
+        x, ev_x, took = refine_one(x, sc, eq, spec)
     else:
-        ev, took = ev0, jnp.array(False)
-    return BatchResult(x, ev, ev0.objectives[0], took, *front, best_psi)
+        ev_x, took = ev0, jnp.array(False)
+    return BatchResult(x, ev_x, ev0.objectives[0], took, F, mask, pop.force_contact, pop.lat, pop.lon, hist.best_psi)
 
 
 @functools.lru_cache(maxsize=32)
@@ -265,88 +250,6 @@ def solve_batch(scenarios: Scenario, spec: Spec, settings: Settings, seed: int =
     return res, rows, t_solve
 
 
-# ------------------------------------------------------------------ outputs
-
-def _f32(v) -> float:
-    return float(f"{float(v):.7g}")
-
-
-def force_table(scenarios: Scenario, res: BatchResult, rows, stage_names, k: int, scenario_index=None):
-    """The rows of ``forces.csv`` (list of dicts, column order fixed; see the README)."""
-    ev = res.evaluation
-    out = []
-    for s, info in enumerate(rows):
-        row = {
-            "scenario": int(s if scenario_index is None else scenario_index[s]),
-            "stage": stage_names[s],
-            # Inputs are held in float32: written back at float32 precision (0.062, not 0.061999999).
-            "radius": _f32(scenarios.radius[s]), "mass": _f32(scenarios.mass[s]),
-            "friction": _f32(scenarios.friction[s]), "grasp_limit": _f32(scenarios.grasp_limit[s]),
-            "manipulation_limit": _f32(scenarios.manipulation_limit[s]), "min_normal": _f32(scenarios.min_normal[s]),
-            "status": info["status"],
-            "psi": float(ev.objectives[s, 0]), "phi": float(ev.objectives[s, 1]), "cv": float(ev.cv[s]),
-            "equilibrium_residual": float(ev.residual[s]),
-            "psi_star": info["psi_star"], "gap": info["gap"],
-            "psi_evolution": float(res.psi_evolution[s]), "refined": bool(res.refined[s]),
-            "reason": info["reason"],
-        }
-        for i in range(k):
-            j = i + 1
-            row[f"lat_deg_{j}"] = math.degrees(float(ev.lat[s, i]))
-            row[f"lon_deg_{j}"] = math.degrees(float(ev.lon[s, i]))
-            row[f"fx_{j}"], row[f"fy_{j}"], row[f"fz_{j}"] = (float(v) for v in ev.force_contact[s, i])
-            row[f"Fx_{j}"], row[f"Fy_{j}"], row[f"Fz_{j}"] = (float(v) for v in ev.force_fruit[s, i])
-        out.append(row)
-    return out
-
-
-def _atomic_write(path: Path, write):
-    tmp = path.with_name(path.name + ".tmp")
-    write(tmp)
-    tmp.replace(path)
-
-
-def write_csv(path: Path, table):
-    def w(tmp):
-        with open(tmp, "w", newline="") as fh:
-            wr = csv.DictWriter(fh, fieldnames=list(table[0]))
-            wr.writeheader()
-            for row in table:
-                wr.writerow({k: (f"{v:.9g}" if isinstance(v, float) else v) for k, v in row.items()})
-    _atomic_write(path, w)
-
-
-def plot_fronts(path: Path, res: BatchResult, rows, stage_names):
-    from matplotlib.figure import Figure  # no pyplot: leaves the caller's backend alone (notebooks)
-
-    S = len(stage_names)
-    fig = Figure(figsize=(4.2 * S, 3.6))
-    axes = fig.subplots(1, S, squeeze=False)
-    for s, ax in enumerate(axes[0]):
-        m = res.front_mask[s]
-        F = res.front_objectives[s][m]
-        if len(F):
-            o = np.argsort(F[:, 0])
-            ax.plot(F[o, 0], F[o, 1], ".-", ms=4, lw=0.8, label="first front")
-        sel = res.evaluation.objectives[s]
-        ax.plot(sel[0], sel[1], "r*", ms=11, label="selected")
-        if math.isfinite(rows[s]["psi_star"]):
-            ax.axvline(rows[s]["psi_star"], color="k", ls="--", lw=0.8, label="Ψ* (SOCP)")
-        ax.set_title(f"{stage_names[s]} — {rows[s]['status']}")
-        ax.set_xlabel("Ψ = Σ Q f_z²  [N²]")
-        ax.set_ylabel("Φ (−1 along normals, 0 cone edge)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    _atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-
-
-def device_info() -> dict:
-    d = jax.devices()[0]
-    return {"platform": d.platform, "device": str(d.device_kind), "count": jax.device_count(),
-            "host": platform.node(), "jax": jax.__version__, "jaxgrasp": __version__}
-
-
 def run_solve(cfg: Config, out_dir: str | Path, *, certificate: bool | None = None, log=print) -> dict:
     """``jaxgrasp solve``: solve every stage of the config and write the outputs."""
     out = Path(out_dir)
@@ -361,26 +264,22 @@ def run_solve(cfg: Config, out_dir: str | Path, *, certificate: bool | None = No
         f"× {settings.generations} generations on {jax.devices()[0].platform}")
     res, rows, t_solve = solve_batch(scenarios, spec, settings, cfg.solver.seed, certificate=cert_on)
     table = force_table(scenarios, res, rows, names, spec.num_contacts, scenario_index=[0] * len(names))
-    write_csv(out / "forces.csv", table)
-    def fronts(tmp):
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, stage=np.array(names), objectives=res.front_objectives, mask=res.front_mask,
-                                force_contact=res.front_forces, lat=res.front_lat, lon=res.front_lon,
-                                best_psi=res.best_psi)
-    _atomic_write(out / "fronts.npz", fronts)
+    outputs.write_csv(out / "forces.csv", table)
+    outputs.write_npz(out / "fronts.npz", stage=np.array(names), objectives=res.front_objectives, mask=res.front_mask,
+                      force_contact=res.front_forces, lat=res.front_lat, lon=res.front_lon, best_psi=res.best_psi)
     plot_fronts(out / "fronts.png", res, rows, names)
     summary = {
         "config_sha256": cfg.digest(), "stages": names,
         "counts": {st: sum(r["status"] == st for r in rows) for st in ("feasible", "infeasible", "unsolved")},
         "solver": settings.__dict__, "formulation": spec.formulation, "search_layout": spec.search_layout,
         "seconds": {"solve_including_compile": t_solve, "total": time.perf_counter() - t0},
-        "device": device_info(),
+        "device": outputs.device_info(),
         "stages_detail": [{"stage": n, **{k: table[i][k] for k in ("status", "psi", "phi", "psi_star", "gap",
                                                                    "equilibrium_residual", "reason")}}
                           for i, n in enumerate(names)],
     }
-    _atomic_write(out / "config.json", lambda tmp: tmp.write_text(json.dumps(cfg.source, indent=1)))
-    _atomic_write(out / "summary.json", lambda tmp: tmp.write_text(json.dumps(summary, indent=2, default=float)))
+    outputs.write_json(out / "config.json", cfg.source)
+    outputs.write_json(out / "summary.json", summary, indent=2)
     for r in summary["stages_detail"]:
         gap = f", gap {100 * r['gap']:.3f} % to Ψ* = {r['psi_star']:.6g}" if math.isfinite(r["gap"]) else ""
         why = f" — {r['reason']}" if r["reason"] else ""

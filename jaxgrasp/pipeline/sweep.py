@@ -23,7 +23,6 @@ checkpoints in both cases, so it is bit-for-bit the table of an uninterrupted ru
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 import shutil
@@ -34,107 +33,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import __version__
-from .config import Config, ConfigError, _num
-from .numerics import solver_compiler_options
-from .problem import Scenario, Spec
-from .solve import (
-    BatchResult,
-    Settings,
-    _atomic_write,
-    batch_solver,
-    classify,
-    device_info,
-    force_table,
-    scenario_keys,
-    write_csv,
-)
+from .. import __version__
+from ..model.kinematics import rpy_matrix
+from ..model.problem import Evaluation, Scenario, Spec, stage_wrench
+from ..numerics import solver_compiler_options
+from . import distributed, outputs
+from .config import Config, ConfigError, expand_sweep
+from .outputs import atomic_write, device_info, force_table, write_csv
+from .solve import BatchResult, Settings, batch_solver, build_scenarios, classify, scenario_keys
 
 FRUIT_KEYS = ("radius", "mass", "friction", "grasp_limit", "manipulation_limit", "min_normal")
-GRID_KEYS = FRUIT_KEYS + ("wrench_scale", "lat_offset_deg", "lon_offset_deg")
-SWEEP_KEYS = set(GRID_KEYS) | {"mode", "samples", "chunk", "seed", "density", "confirm_large"}
-MAX_ROWS = 10**6  # more rows than this need [sweep] confirm_large = true
-RANGES = {"radius": (0, 1.0, True), "mass": (0, None, True), "friction": (0, 10.0, True),
-          "grasp_limit": (0, None, True), "manipulation_limit": (0, None, True), "min_normal": (0, None, False),
-          "wrench_scale": (None, None, False), "lat_offset_deg": (-90, 90, False), "lon_offset_deg": (-360, 360, False)}
-
-
-def _values(key, spec):
-    lo, hi, lo_open = RANGES[key]
-    kw = dict(lo=lo, hi=hi, lo_open=lo_open)
-    if isinstance(spec, list):
-        if not spec:
-            raise ConfigError(f"[sweep] {key}: empty list")
-        return [_num("sweep", f"{key}[{i}]", v, **kw) for i, v in enumerate(spec)]
-    if isinstance(spec, dict) and set(spec) == {"start", "stop", "num"}:
-        n = _num("sweep", f"{key}.num", spec["num"], lo=1, hi=10**7, integer=True)
-        a = _num("sweep", f"{key}.start", spec["start"], **kw)
-        b = _num("sweep", f"{key}.stop", spec["stop"], **kw)
-        if a > b:
-            raise ConfigError(f"[sweep] {key}: start = {a} must be <= stop = {b}")
-        return list(np.linspace(a, b, n))
-    raise ConfigError(f"[sweep] {key} = {spec!r}: a grid value is a list or {{start, stop, num}}")
-
-
-def expand(cfg: Config) -> list[dict]:
-    """One dict of overrides per fruit scenario, in a fixed order."""
-    sw = cfg.source.get("sweep")
-    if not isinstance(sw, dict):
-        raise ConfigError("[sweep]: missing; `jaxgrasp sweep` needs a [sweep] section (see docs/config.md)")
-    for key in sw:
-        if key not in SWEEP_KEYS:
-            raise ConfigError(f"[sweep] {key}: unknown key; allowed: {', '.join(sorted(SWEEP_KEYS))}")
-    if cfg.contacts.search and ("lat_offset_deg" in sw or "lon_offset_deg" in sw):
-        raise ConfigError("[sweep] lat_offset_deg/lon_offset_deg: need a fixed layout (contacts.search = false)")
-    mode = sw.get("mode", "grid")
-    keys = [k for k in GRID_KEYS if k in sw]
-    confirm = sw.get("confirm_large", False)
-    if not isinstance(confirm, bool):
-        raise ConfigError(f"[sweep] confirm_large = {confirm!r}: must be true or false")
-    if mode == "grid":
-        grids = [_values(k, sw[k]) for k in keys]
-        rows = math.prod(len(g) for g in grids) * len(cfg.stages)
-        if rows > MAX_ROWS and not confirm:
-            raise ConfigError(f"[sweep] the grid has {rows:,} rows (scenarios × stages), above {MAX_ROWS:,}: "
-                              f"set confirm_large = true to run it")
-        combos = [dict(zip(keys, c)) for c in itertools.product(*grids)] if keys else [{}]
-    elif mode == "random":
-        n = _num("sweep", "samples", sw.get("samples", 0), lo=1, hi=10**9, integer=True)
-        if n * len(cfg.stages) > MAX_ROWS and not confirm:
-            raise ConfigError(f"[sweep] samples = {n:,} gives {n * len(cfg.stages):,} rows, above {MAX_ROWS:,}: "
-                              f"set confirm_large = true to run it")
-        rng = np.random.default_rng(_num("sweep", "seed", sw.get("seed", cfg.solver.seed), lo=0, integer=True))
-        cols = {}
-        for k in keys:
-            r = sw[k]
-            if not (isinstance(r, dict) and set(r) == {"low", "high"}):
-                raise ConfigError(f"[sweep] {k} = {r!r}: in random mode each key is {{low, high}}")
-            lo, hi = (_num("sweep", f"{k}.{b}", r[b], lo=RANGES[k][0], hi=RANGES[k][1], lo_open=RANGES[k][2])
-                      for b in ("low", "high"))
-            if not lo <= hi:
-                raise ConfigError(f"[sweep] {k}: low = {lo} must be <= high = {hi}")
-            cols[k] = rng.uniform(lo, hi, n)
-        combos = [{k: float(cols[k][i]) for k in keys} for i in range(n)]
-    else:
-        raise ConfigError(f"[sweep] mode = {mode!r}: allowed 'grid', 'random'")
-    if "density" in sw:
-        rho = _num("sweep", "density", sw["density"], lo=0, lo_open=True, unit="kg/m³")
-        if "mass" in sw:
-            raise ConfigError("[sweep] density and mass: give one (density sets the mass from the radius)")
-        for c in combos:
-            r = c.get("radius", cfg.fruit.radius)
-            c["mass"] = rho * 4.0 / 3.0 * math.pi * r**3
-    for c in combos:
-        fmin = c.get("min_normal", cfg.fruit.min_normal)
-        if fmin > c.get("grasp_limit", cfg.fruit.grasp_limit):
-            raise ConfigError(f"[sweep] a scenario has min_normal = {fmin} above its grasp_limit")
-    return combos
 
 
 def build_rows(cfg: Config, combos: list[dict]):
     """Scenario arrays for every row (fruit scenario × stage) and the problem Spec (NumPy)."""
-    from .solve import build_scenarios
-
     base, spec = build_scenarios(_without_unholdable(cfg))
     base = jax.tree.map(np.asarray, base)  # (S, …)
     S = len(cfg.stages)
@@ -149,10 +61,8 @@ def build_rows(cfg: Config, combos: list[dict]):
                 cols[f][i] = getattr(base, f)[s]
             for k in FRUIT_KEYS:
                 cols[k][i] = vals[k]
-            w = np.asarray(st.wrench, float) * c.get("wrench_scale", 1.0)
-            if st.include_gravity:
-                w = w + np.array([0, 0, vals["mass"] * 9.81, 0, 0, 0])
-            cols["wrench"][i] = w
+            cols["wrench"][i] = np.asarray(stage_wrench(np.asarray(st.wrench, float) * c.get("wrench_scale", 1.0),
+                                                        vals["mass"], st.include_gravity))
             cols["lat"][i] = base.lat[s] + np.deg2rad(c.get("lat_offset_deg", 0.0))
             cols["lon"][i] = base.lon[s] + np.deg2rad(c.get("lon_offset_deg", 0.0))
     if cfg.hand is not None and any(k in c for c in combos for k in ("radius", "lat_offset_deg", "lon_offset_deg")):
@@ -169,12 +79,11 @@ def _without_unholdable(cfg: Config) -> Config:
 
 
 def _hand_maps(cfg, cols, combos, S):
-    from .hand import layout_effort_maps, load_hand
-    from .solve import _rpy_matrix
+    from ..model.hand import layout_effort_maps, load_hand
 
     hand = load_hand(cfg.hand.model, **dict(cfg.hand.parameters))
     T = np.eye(4)
-    T[:3, :3] = _rpy_matrix(np.deg2rad(cfg.hand.rpy_deg))
+    T[:3, :3] = rpy_matrix(np.deg2rad(cfg.hand.rpy_deg))
     T[:3, 3] = cfg.hand.position
     for j in range(len(combos)):
         i = j * S
@@ -206,7 +115,7 @@ def _save_chunk(ck_dir: Path, c: int, res: BatchResult, rows):
     import orbax.checkpoint as ocp
 
     info = ck_dir / f"chunk_{c:06d}.json"
-    _atomic_write(info, lambda tmp: tmp.write_text(json.dumps(rows)))
+    atomic_write(info, lambda tmp: tmp.write_text(json.dumps(rows)))
     arrays = _arrays(res)
     path = (ck_dir / f"chunk_{c:06d}").resolve()
     ckpt = ocp.StandardCheckpointer()
@@ -217,18 +126,14 @@ def _save_chunk(ck_dir: Path, c: int, res: BatchResult, rows):
 def _load_chunk(ck_dir: Path, c: int, rounds: dict | None = None):
     import orbax.checkpoint as ocp
 
-    from .problem import Evaluation
-
     path = (ck_dir / f"chunk_{c:06d}").resolve()
     try:
         info = json.loads((ck_dir / f"chunk_{c:06d}.json").read_text())
         if isinstance(info, dict):  # saved by a multi-process run: one slot of a round checkpoint
-            from .distributed import load_round
-
             path = (ck_dir / info["round"]).resolve()
             rounds = {} if rounds is None else rounds
             if info["round"] not in rounds:
-                rounds[info["round"]] = load_round(path)
+                rounds[info["round"]] = distributed.load_round(path)
             arrays = {k: v[info["slot"]][: len(info["rows"])] for k, v in rounds[info["round"]].items()}
             rows = info["rows"]
         else:
@@ -271,11 +176,9 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
     tables are then written by ``merge=True`` in one process (returns None before that).
     ``merge`` computes nothing: it checks that every chunk is present and assembles.
     """
-    from . import distributed
-
     out = Path(out_dir)
     t_start = time.perf_counter()
-    combos = expand(cfg)
+    combos = expand_sweep(cfg)
     scenarios, spec = build_rows(cfg, combos)
     settings = Settings.from_config(cfg)
     S = len(cfg.stages)
@@ -319,7 +222,7 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
                 probe.unlink()
             except OSError as e:
                 raise ConfigError(f"--out {str(out)!r}: cannot write there ({e.strerror})") from None
-            _atomic_write(man_path, lambda tmp: tmp.write_text(json.dumps(manifest, indent=1)))
+            atomic_write(man_path, lambda tmp: tmp.write_text(json.dumps(manifest, indent=1)))
     num_chunks = math.ceil(n / chunk)
     done = _done_chunks(ck_dir) if ck_dir.exists() else set()
     if merge:
@@ -396,7 +299,7 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
             name = f"round_{mine[0]:06d}_{token:010d}"
             distributed.save_round((ck_dir / name).resolve(), arrays)
             if c is not None:  # the round is committed: now this chunk counts as done
-                _atomic_write(ck_dir / f"chunk_{c:06d}.json",
+                atomic_write(ck_dir / f"chunk_{c:06d}.json",
                               lambda tmp: tmp.write_text(json.dumps({"round": name, "slot": pid, "rows": rows})))
                 rows_new += k
             progress(f"round {r + 1}/{rounds}")
@@ -411,7 +314,7 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
     summary["device"] = device_info() | {"devices_used": len(devs)}
     summary["resumed"] = bool(done) and not merge
     summary["merged"] = merge
-    _atomic_write(out / "summary.json", lambda tmp: tmp.write_text(json.dumps(summary, indent=2, default=float)))
+    atomic_write(out / "summary.json", lambda tmp: tmp.write_text(json.dumps(summary, indent=2, default=float)))
     log(f"  {summary['counts']}; wrote {out}/forces.csv, forces.parquet, fronts.npz, summary.json, plots "
         f"({_fmt(summary['seconds']['total_this_run'])})")
     return summary
@@ -440,23 +343,12 @@ def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks,
     names = [cfg.stages[i % S].name for i in range(n)]
     table = force_table(scenarios, res, rows, names, spec.num_contacts, scenario_index=[i // S for i in range(n)])
     write_csv(out / "forces.csv", table)
-    _write_parquet(out / "forces.parquet", table)
-
-    def fronts(tmp):
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, stage=np.array(names), scenario=np.arange(n) // S,
-                                objectives=res.front_objectives, mask=res.front_mask, best_psi=res.best_psi)
-    _atomic_write(out / "fronts.npz", fronts)
-    _atomic_write(out / "config.json", lambda tmp: tmp.write_text(json.dumps(cfg.source, indent=1)))
-    from .plots import sweep_plots
+    outputs.write_parquet(out / "forces.parquet", table)
+    outputs.write_npz(out / "fronts.npz", stage=np.array(names), scenario=np.arange(n) // S,
+                      objectives=res.front_objectives, mask=res.front_mask, best_psi=res.best_psi)
+    outputs.write_json(out / "config.json", cfg.source)
+    from ..plots import sweep_plots
 
     sweep_plots(out, table, res, cfg)
     return {"config_sha256": cfg.digest(), "scenarios": len(combos), "stages": [s.name for s in cfg.stages],
             "rows": n, "chunk": chunk, "counts": {st: sum(r["status"] == st for r in rows) for st in _STATUS}}
-
-
-def _write_parquet(path: Path, table):
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    _atomic_write(path, lambda tmp: pq.write_table(pa.Table.from_pylist(table), tmp))

@@ -37,7 +37,7 @@ from .kinematics import (
     revolute_screw,
     space_jacobian,
 )
-from .numerics import HIGHEST, mm
+from ..numerics import HIGHEST, mm
 
 SHIPPED_HANDS = ("seed_three_finger", "rh56dfx")
 

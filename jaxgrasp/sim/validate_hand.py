@@ -13,10 +13,10 @@ Per row of ``forces.csv``:
    point. Fingers that hold no contact stay at the bottom of their actuator ranges;
 3. each actuator's tendon motor is driven by the planned effort ``e_i = A_i f_i``, with
    ``A_i`` the effort map at that posture and ``f_i`` the planned force in its contact
-   frame, its normal part times ``force_scale``. Nothing else holds the fingers: the
+   frame. Nothing else holds the fingers: the
    contact forces that result are the physics' answer to the plan's efforts;
 4. the stage wrench is ramped in on the fruit through ``xfrc_applied``, as in the
-   fingertip scene (:mod:`jaxgrasp.validate`).
+   fingertip scene (:mod:`jaxgrasp.sim.scene`).
 
 The simulated normal force of finger i sums the normal forces of every contact between
 the fruit and that finger's geoms (pad and links); a link touching the fruit at the start
@@ -26,22 +26,21 @@ makes the row an error (the IK posture would push the fruit before any force is 
 from __future__ import annotations
 
 import functools
-from dataclasses import replace
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .validate import SimOptions, batch_models
+from ..model.kinematics import rpy_matrix
+from .scene import SimOptions, batch_models, row_outcome
 
 
 class HandSetup:
     """The hand, its pose in the fruit frame and the contact fingers of a run's configuration."""
 
     def __init__(self, source: dict):
-        from .config import parse_config
-        from .hand import load_hand
-        from .solve import _rpy_matrix
+        from ..pipeline.config import parse_config
+        from ..model.hand import load_hand
 
         cfg = parse_config(source)
         if cfg.hand is None:
@@ -50,7 +49,7 @@ class HandSetup:
         self.fingers = tuple(cfg.hand.fingers)
         self.index = [self.hand.finger_index(f) for f in self.fingers]
         T = np.eye(4)
-        T[:3, :3] = _rpy_matrix(np.deg2rad(cfg.hand.rpy_deg))
+        T[:3, :3] = rpy_matrix(np.deg2rad(cfg.hand.rpy_deg))
         T[:3, 3] = cfg.hand.position
         self.pose = T
         import mujoco
@@ -90,14 +89,14 @@ class HandSetup:
 
 
 def prepare_rows(setup: HandSetup, rows, opt: SimOptions):
-    """Postures and efforts for validation rows (from :func:`jaxgrasp.validate.rows_from_table`,
+    """Postures and efforts for validation rows (from :func:`jaxgrasp.sim.validate.rows_from_table`,
     which also carry ``lat``, ``lon`` (rad) and ``F (k, 3)`` in the fruit frame).
 
     Adds ``qpos0 (nq,)`` and ``ctrl (nu,)`` to each row; returns ``{row index: error}`` for rows
     that cannot be simulated (a finger that cannot reach its point).
     """
-    from .contact import contact_frame
-    from .hand import finger_effort_map, layout_postures
+    from ..model.contact import contact_frame
+    from ..model.hand import finger_effort_map, layout_postures
 
     hand = setup.hand
     errors = {}
@@ -109,7 +108,6 @@ def prepare_rows(setup: HandSetup, rows, opt: SimOptions):
     frames = np.asarray(contact_frame(jnp.asarray(lat), jnp.asarray(lon)))  # (R, k, 3, 3) R_OC
     F = np.array([r["F"] for r in rows])  # (R, k, 3) fruit frame
     f = np.einsum("rkji,rkj->rki", frames, F)  # contact frames
-    f = f + _squeeze_margin(radius, lat, lon, f, opt.force_scale)
     qpos = np.zeros((len(rows), setup.nq))
     qpos[:, 3] = 1.0  # the fruit's quaternion
     ctrl = np.zeros((len(rows), setup.nu))
@@ -140,26 +138,6 @@ def prepare_rows(setup: HandSetup, rows, opt: SimOptions):
     return {r: "; ".join(v) for r, v in errors.items()}
 
 
-def _squeeze_margin(radius, lat, lon, f, scale):
-    """The internal-force part of scaling every planned normal by ``scale``: ``(R, k, 3)``.
-
-    Scaling the normals alone adds a net force wherever they do not cancel (a twist
-    stage's unequal normals); free fingertips on slides resist it, force-controlled
-    fingers do not and the fruit would be pushed away. The extra normals are projected
-    onto null(G), so the margin squeezes without moving the fruit; where the normals
-    cancel (equal normals at 120°), this is the plain scaling.
-    """
-    from .problem import layout_grasp
-
-    G = np.asarray(jax.vmap(lambda r, a, b: layout_grasp(r, a, b)[2])(
-        jnp.asarray(radius), jnp.asarray(lat), jnp.asarray(lon)), float)  # (R, 6, 3k)
-    extra = np.zeros_like(f)
-    extra[..., 2] = (scale - 1.0) * f[..., 2]
-    d = extra.reshape(len(f), -1)
-    d = d - np.einsum("rij,rj->ri", np.linalg.pinv(G), np.einsum("rij,rj->ri", G, d))
-    return d.reshape(f.shape)
-
-
 def _check_links(setup: HandSetup, rows, opt, errors, tol_m: float = 5e-4):
     """A link (not a pad) inside the fruit at the start posture makes the row an error."""
     import mujoco
@@ -182,9 +160,9 @@ def _check_links(setup: HandSetup, rows, opt, errors, tol_m: float = 5e-4):
 def rollout_fn(opt: SimOptions, setup: HandSetup, k: int):
     """Compiled ``(models, data, ctrl (B, nu), load (B, 6)) -> (fruit qpos (B, T, 7), normal (B, T, k))``.
 
-    One compiled function per timing and hand structure (the force scale does not enter it).
+    One compiled function per timing and hand structure.
     """
-    return _rollout_fn(replace(opt, force_scale=1.0), tuple(int(g) for g in setup.geom_owner), setup.fruit_geom, k)
+    return _rollout_fn(opt, tuple(int(g) for g in setup.geom_owner), setup.fruit_geom, k)
 
 
 @functools.lru_cache(maxsize=8)
@@ -220,9 +198,7 @@ def _rollout_fn(opt: SimOptions, geom_owner: tuple, fruit: int, k: int):
 
 
 def validate_rows(setup: HandSetup, rows, opt: SimOptions, batch: int = 64, log=None):
-    """Like :func:`jaxgrasp.validate.validate_rows`, with the hand: rows need ``qpos0``, ``ctrl``."""
-    from .validate import row_outcome
-
+    """Like :func:`jaxgrasp.sim.scene.validate_rows`, with the hand: rows need ``qpos0``, ``ctrl``."""
     out = []
     if not rows:
         return out

@@ -13,7 +13,7 @@ import datetime
 import json
 from pathlib import Path
 
-from . import __version__
+from .. import __version__
 from .config import ConfigError
 
 FINGER_CHANNEL = {"thumb": "thumb_bend", "index": "index", "middle": "middle", "ring": "ring", "little": "little"}

@@ -31,8 +31,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .grasp import Equilibrium
-from .problem import Evaluation, Scenario, Spec, evaluate, force_scale
+from ..model.grasp import Equilibrium
+from ..model.problem import Evaluation, Scenario, Spec, evaluate, force_scale
 
 
 def refine(x0: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec, *, stages: int = 6, iters: int = 12,

@@ -27,7 +27,8 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .numerics import materialise, uniform_index
+from ..numerics import materialise, uniform_index
+from . import base
 
 
 class Params(NamedTuple):
@@ -195,6 +196,50 @@ def run_scalar(strategy, key, fitness_fn: Callable, lower, upper, params, *, gen
 
     (state, bx, bf), hist = jax.lax.scan(step, (state, X0[b], f0[b]), jax.random.split(k_run, generations))
     return bx, bf, ScalarHistory(hist)
+
+
+class ContractState(NamedTuple):
+    """:func:`solver`'s state: JADE's, the population's objectives and violations, and the key ``tell`` uses."""
+
+    de: State
+    F: jnp.ndarray  # (N, M)
+    CV: jnp.ndarray  # (N,)
+    tell_key: jnp.ndarray
+
+
+def deb_fitness(F: jnp.ndarray, CV: jnp.ndarray, objective_bound) -> jnp.ndarray:
+    """Deb's (2000) feasibility rules as one scalar: ``F[:, 0]`` when feasible, else
+    ``objective_bound + 1 + CV`` (every feasible point beats every infeasible one, and infeasible
+    points compare by violation). ``objective_bound`` bounds ``F[:, 0]`` over the feasible set."""
+    return jnp.where(CV <= 0.0, F[:, 0], objective_bound + 1.0 + CV)
+
+
+def solver(population_size: int, num_dims: int, objective_bound, p_best: float = 0.2) -> base.Solver:
+    """JADE as a :class:`~jaxgrasp.solvers.base.Solver`; params: :meth:`AdaptiveDE.default_params`.
+
+    Selection follows :func:`deb_fitness` on the first objective; the population's objectives and
+    violations are kept beside it, so a caller reads the final population like NSGA-II's.
+    """
+    strat = AdaptiveDE(population_size, num_dims, p_best)
+
+    def init(key, X, F, CV, params):
+        return ContractState(strat.init(key, X, deb_fitness(F, CV, objective_bound), params), F, CV, key)
+
+    def ask(key, state, params):
+        k_ask, k_tell = jax.random.split(key)
+        X, de = strat.ask(k_ask, state.de, params)
+        # Written once: fused into the evaluation, the trial vectors' arithmetic (mutation,
+        # crossover, erfinv) was recomputed for every element that reads them.
+        (X,) = materialise(jnp.clip(X, params.lower, params.upper))
+        return X, state._replace(de=de, tell_key=k_tell)
+
+    def tell(state, X, F, CV, params):
+        fit = _clean(deb_fitness(F, CV, objective_bound))
+        keep = fit <= state.de.fitness
+        de, _ = strat.tell(state.tell_key, X, fit, state.de, params)
+        return ContractState(de, jnp.where(keep[:, None], F, state.F), jnp.where(keep, CV, state.CV), state.tell_key)
+
+    return base.Solver(init, ask, tell, lambda state: (state.de.population, state.F, state.CV))
 
 
 def evosax_de(population_size: int, num_dims: int):

@@ -8,18 +8,22 @@ angles in degrees where the key ends in ``_deg``. See ``docs/config.md``.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 
 class ConfigError(ValueError):
     """A config value is missing, unknown, of the wrong type or out of range."""
 
 
-def _num(section, key, value, *, lo=None, hi=None, lo_open=False, integer=False, unit=""):
+def number(section, key, value, *, lo=None, hi=None, lo_open=False, integer=False, unit=""):
+    """``value`` checked as a number of ``[section] key`` within its range; a one-line ConfigError otherwise."""
     where = f"[{section}] {key} = {value!r}"
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(f"{where}: must be a {'whole ' if integer else ''}number{' (' + unit + ')' if unit else ''}")
@@ -39,7 +43,7 @@ def _list(section, key, value, n=None, **kw):
         raise ConfigError(f"[{section}] {key} = {value!r}: must be a list of numbers")
     if n is not None and len(value) != n:
         raise ConfigError(f"[{section}] {key}: has {len(value)} numbers, needs {n}")
-    return [_num(section, f"{key}[{i}]", v, **kw) for i, v in enumerate(value)]
+    return [number(section, f"{key}[{i}]", v, **kw) for i, v in enumerate(value)]
 
 
 def _check_keys(section, table, allowed):
@@ -132,12 +136,12 @@ def parse_config(data: dict) -> Config:
         if key not in fr:
             raise ConfigError(f"[fruit] {key}: missing (required)")
     fruit = Fruit(
-        radius=_num("fruit", "radius", fr["radius"], lo=0, lo_open=True, hi=1.0, unit="m"),
-        mass=_num("fruit", "mass", fr["mass"], lo=0, lo_open=True, unit="kg"),
-        friction=_num("fruit", "friction", fr["friction"], lo=0, lo_open=True, hi=10.0),
-        grasp_limit=_num("fruit", "grasp_limit", fr["grasp_limit"], lo=0, lo_open=True, unit="N"),
-        manipulation_limit=_num("fruit", "manipulation_limit", fr["manipulation_limit"], lo=0, lo_open=True, unit="N"),
-        min_normal=_num("fruit", "min_normal", fr.get("min_normal", 0.0), lo=0, unit="N"),
+        radius=number("fruit", "radius", fr["radius"], lo=0, lo_open=True, hi=1.0, unit="m"),
+        mass=number("fruit", "mass", fr["mass"], lo=0, lo_open=True, unit="kg"),
+        friction=number("fruit", "friction", fr["friction"], lo=0, lo_open=True, hi=10.0),
+        grasp_limit=number("fruit", "grasp_limit", fr["grasp_limit"], lo=0, lo_open=True, unit="N"),
+        manipulation_limit=number("fruit", "manipulation_limit", fr["manipulation_limit"], lo=0, lo_open=True, unit="N"),
+        min_normal=number("fruit", "min_normal", fr.get("min_normal", 0.0), lo=0, unit="N"),
     )
     if fruit.min_normal > fruit.grasp_limit:
         raise ConfigError(f"[fruit] min_normal = {fruit.min_normal}: must be <= grasp_limit = {fruit.grasp_limit} N")
@@ -147,7 +151,7 @@ def parse_config(data: dict) -> Config:
                                  "min_separation_deg"})
     if "count" not in ct:
         raise ConfigError("[contacts] count: missing (required, >= 2)")
-    k = _num("contacts", "count", ct["count"], lo=2, hi=10, integer=True)
+    k = number("contacts", "count", ct["count"], lo=2, hi=10, integer=True)
     search = ct.get("search", False)
     if not isinstance(search, bool):
         raise ConfigError(f"[contacts] search = {search!r}: must be true or false")
@@ -156,7 +160,7 @@ def parse_config(data: dict) -> Config:
         lonb = _list("contacts", "lon_bounds_deg", ct.get("lon_bounds_deg", [-180.0, 180.0]), 2, lo=-360, hi=360, unit="deg")
         if not (latb[0] < latb[1] and lonb[0] < lonb[1]):
             raise ConfigError("[contacts] lat_bounds_deg / lon_bounds_deg: each must be [lower, upper] with lower < upper")
-        sep = _num("contacts", "min_separation_deg", ct.get("min_separation_deg", 30.0), lo=0, hi=180, unit="deg")
+        sep = number("contacts", "min_separation_deg", ct.get("min_separation_deg", 30.0), lo=0, hi=180, unit="deg")
         contacts = Contacts(k, search=True, lat_bounds_deg=tuple(latb), lon_bounds_deg=tuple(lonb),
                             min_separation_deg=sep)
     else:
@@ -208,11 +212,11 @@ def parse_config(data: dict) -> Config:
             raise ConfigError(f"[solver] {key} = {sv[key]!r}: must be true or false")
     solver = Solver(
         algorithm=algorithm,
-        population=_num("solver", "population", sv.get("population", d.population), lo=8, hi=100000, integer=True),
-        generations=_num("solver", "generations", sv.get("generations", d.generations), lo=1, hi=10**6, integer=True),
-        crossover_prob=_num("solver", "crossover_prob", sv.get("crossover_prob", d.crossover_prob), lo=0, hi=1),
-        mutation_prob=_num("solver", "mutation_prob", sv.get("mutation_prob", d.mutation_prob), lo=0, hi=1),
-        seed=_num("solver", "seed", sv.get("seed", d.seed), lo=0, hi=2**31 - 1, integer=True),
+        population=number("solver", "population", sv.get("population", d.population), lo=8, hi=100000, integer=True),
+        generations=number("solver", "generations", sv.get("generations", d.generations), lo=1, hi=10**6, integer=True),
+        crossover_prob=number("solver", "crossover_prob", sv.get("crossover_prob", d.crossover_prob), lo=0, hi=1),
+        mutation_prob=number("solver", "mutation_prob", sv.get("mutation_prob", d.mutation_prob), lo=0, hi=1),
+        seed=number("solver", "seed", sv.get("seed", d.seed), lo=0, hi=2**31 - 1, integer=True),
         select=select, formulation=formulation,
         certificate=sv.get("certificate", True), refine=sv.get("refine", True),
     )
@@ -237,7 +241,7 @@ def parse_config(data: dict) -> Config:
             model=hd["model"], fingers=tuple(fingers),
             position=tuple(_list("hand", "position", hd.get("position", [0.0, 0.0, 0.0]), 3, unit="m")),
             rpy_deg=tuple(_list("hand", "rpy_deg", hd.get("rpy_deg", [0.0, 0.0, 0.0]), 3, unit="deg")),
-            parameters=tuple(sorted((n, _num("hand.parameters", n, v)) for n, v in params.items())),
+            parameters=tuple(sorted((n, number("hand.parameters", n, v)) for n, v in params.items())),
         )
     return Config(fruit, contacts, tuple(stages), weights, solver, hand, source=data)
 
@@ -268,3 +272,87 @@ def load_config(path: str | Path) -> Config:
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"config file {str(path)!r}: not valid TOML ({e})") from None
     return parse_config(data)
+
+
+# ------------------------------------------------------------------ [sweep]
+
+FRUIT_KEYS = ("radius", "mass", "friction", "grasp_limit", "manipulation_limit", "min_normal")
+GRID_KEYS = FRUIT_KEYS + ("wrench_scale", "lat_offset_deg", "lon_offset_deg")
+SWEEP_KEYS = set(GRID_KEYS) | {"mode", "samples", "chunk", "seed", "density", "confirm_large"}
+MAX_ROWS = 10**6  # more rows than this need [sweep] confirm_large = true
+RANGES = {"radius": (0, 1.0, True), "mass": (0, None, True), "friction": (0, 10.0, True),
+          "grasp_limit": (0, None, True), "manipulation_limit": (0, None, True), "min_normal": (0, None, False),
+          "wrench_scale": (None, None, False), "lat_offset_deg": (-90, 90, False), "lon_offset_deg": (-360, 360, False)}
+
+
+def _values(key, spec):
+    lo, hi, lo_open = RANGES[key]
+    kw = dict(lo=lo, hi=hi, lo_open=lo_open)
+    if isinstance(spec, list):
+        if not spec:
+            raise ConfigError(f"[sweep] {key}: empty list")
+        return [number("sweep", f"{key}[{i}]", v, **kw) for i, v in enumerate(spec)]
+    if isinstance(spec, dict) and set(spec) == {"start", "stop", "num"}:
+        n = number("sweep", f"{key}.num", spec["num"], lo=1, hi=10**7, integer=True)
+        a = number("sweep", f"{key}.start", spec["start"], **kw)
+        b = number("sweep", f"{key}.stop", spec["stop"], **kw)
+        if a > b:
+            raise ConfigError(f"[sweep] {key}: start = {a} must be <= stop = {b}")
+        return list(np.linspace(a, b, n))
+    raise ConfigError(f"[sweep] {key} = {spec!r}: a grid value is a list or {{start, stop, num}}")
+
+
+def expand_sweep(cfg: Config) -> list[dict]:
+    """The ``[sweep]`` section as one dict of ``[fruit]`` (and layout, wrench-scale) overrides per
+    scenario, in a fixed order: a grid's cartesian product, or ``mode = "random"`` samples."""
+    sw = cfg.source.get("sweep")
+    if not isinstance(sw, dict):
+        raise ConfigError("[sweep]: missing; `jaxgrasp sweep` needs a [sweep] section (see docs/config.md)")
+    for key in sw:
+        if key not in SWEEP_KEYS:
+            raise ConfigError(f"[sweep] {key}: unknown key; allowed: {', '.join(sorted(SWEEP_KEYS))}")
+    if cfg.contacts.search and ("lat_offset_deg" in sw or "lon_offset_deg" in sw):
+        raise ConfigError("[sweep] lat_offset_deg/lon_offset_deg: need a fixed layout (contacts.search = false)")
+    mode = sw.get("mode", "grid")
+    keys = [k for k in GRID_KEYS if k in sw]
+    confirm = sw.get("confirm_large", False)
+    if not isinstance(confirm, bool):
+        raise ConfigError(f"[sweep] confirm_large = {confirm!r}: must be true or false")
+    if mode == "grid":
+        grids = [_values(k, sw[k]) for k in keys]
+        rows = math.prod(len(g) for g in grids) * len(cfg.stages)
+        if rows > MAX_ROWS and not confirm:
+            raise ConfigError(f"[sweep] the grid has {rows:,} rows (scenarios × stages), above {MAX_ROWS:,}: "
+                              f"set confirm_large = true to run it")
+        combos = [dict(zip(keys, c)) for c in itertools.product(*grids)] if keys else [{}]
+    elif mode == "random":
+        n = number("sweep", "samples", sw.get("samples", 0), lo=1, hi=10**9, integer=True)
+        if n * len(cfg.stages) > MAX_ROWS and not confirm:
+            raise ConfigError(f"[sweep] samples = {n:,} gives {n * len(cfg.stages):,} rows, above {MAX_ROWS:,}: "
+                              f"set confirm_large = true to run it")
+        rng = np.random.default_rng(number("sweep", "seed", sw.get("seed", cfg.solver.seed), lo=0, integer=True))
+        cols = {}
+        for k in keys:
+            r = sw[k]
+            if not (isinstance(r, dict) and set(r) == {"low", "high"}):
+                raise ConfigError(f"[sweep] {k} = {r!r}: in random mode each key is {{low, high}}")
+            lo, hi = (number("sweep", f"{k}.{b}", r[b], lo=RANGES[k][0], hi=RANGES[k][1], lo_open=RANGES[k][2])
+                      for b in ("low", "high"))
+            if not lo <= hi:
+                raise ConfigError(f"[sweep] {k}: low = {lo} must be <= high = {hi}")
+            cols[k] = rng.uniform(lo, hi, n)
+        combos = [{k: float(cols[k][i]) for k in keys} for i in range(n)]
+    else:
+        raise ConfigError(f"[sweep] mode = {mode!r}: allowed 'grid', 'random'")
+    if "density" in sw:
+        rho = number("sweep", "density", sw["density"], lo=0, lo_open=True, unit="kg/m³")
+        if "mass" in sw:
+            raise ConfigError("[sweep] density and mass: give one (density sets the mass from the radius)")
+        for c in combos:
+            r = c.get("radius", cfg.fruit.radius)
+            c["mass"] = rho * 4.0 / 3.0 * math.pi * r**3
+    for c in combos:
+        fmin = c.get("min_normal", cfg.fruit.min_normal)
+        if fmin > c.get("grasp_limit", cfg.fruit.grasp_limit):
+            raise ConfigError(f"[sweep] a scenario has min_normal = {fmin} above its grasp_limit")
+    return combos

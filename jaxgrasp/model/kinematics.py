@@ -25,8 +25,9 @@ All functions take leading batch axes, documented as ``(*, …)``.
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
-from .numerics import HIGHEST, mm, safe_norm, sinc_coefficients
+from ..numerics import HIGHEST, mm, safe_norm, sinc_coefficients
 
 
 def skew(v: jnp.ndarray) -> jnp.ndarray:
@@ -162,3 +163,13 @@ def actuator_efforts(torques: jnp.ndarray, coupling: jnp.ndarray) -> jnp.ndarray
       coupling: ``(*, a, n)`` coefficients ``c_aj = ∂θ_j/∂θ_a``.
     """
     return jnp.einsum("...aj,...j->...a", coupling, torques, precision=HIGHEST)
+
+
+def rpy_matrix(rpy):
+    """Rotation ``R_z(yaw) R_y(pitch) R_x(roll)`` of ``rpy = (roll, pitch, yaw)`` (rad), NumPy ``(3, 3)``."""
+    r, p, y = rpy
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return Rz @ Ry @ Rx

@@ -147,7 +147,7 @@ def grasp_mod():
     """
     import jax.numpy as jnp
 
-    from .grasp import grasp_matrix
+    from ..model.grasp import grasp_matrix
 
     j = np.arange(1, 6)
     px = 0.3 + np.cos(2 * np.pi * j / 5)

@@ -22,7 +22,7 @@ import numpy as np
 
 from .contact import frame_axes
 from .kinematics import skew
-from .numerics import HIGHEST, mm
+from ..numerics import HIGHEST, mm
 
 
 def generic_rank(num_contacts: int) -> int:
@@ -150,7 +150,7 @@ def equilibrium(G: jnp.ndarray, wrench: jnp.ndarray, rank_tol: float = 1e-7) -> 
     return Equilibrium(particular, V[..., :, r:], residual, s, degenerate)
 
 
-def _fixed_directions(n: int, d: int) -> np.ndarray:
+def fixed_directions(n: int, d: int) -> np.ndarray:
     """The fixed generic orthonormal ``E (n, d)`` that makes a null basis continuous (seeded)."""
     return np.linalg.qr(np.random.default_rng(12345).normal(size=(n, d)))[0]
 
@@ -225,7 +225,7 @@ def continuous_equilibrium(G: jnp.ndarray, wrench: jnp.ndarray, rank_tol: float 
     diag = jnp.stack(diag)
     degenerate = jnp.min(diag, 0) <= rank_tol * jnp.max(diag, 0)
     particular = sum(Q[i] * y[i] for i in range(6))
-    E = _fixed_directions(k3, k3 - 6)
+    E = fixed_directions(k3, k3 - 6)
     m = k3 - 6
     if null_span is None:
         cols = list(Q)

@@ -1,0 +1,1 @@
+"""Physics simulation in MuJoCo MJX: validation of force tables and simulated field trials."""

@@ -1,0 +1,209 @@
+"""The fingertip scene in MuJoCo MJX (SPEC §10): models, batched rollouts and a row's outcome.
+
+Scene (generated from the same data the optimiser uses): the fruit is a free sphere
+with its radius, mass and friction; one spherical fingertip of the pad radius per
+contact, on a slide joint aimed at the fruit centre and placed touching the fruit at
+the planned contact point; a ``motor`` actuator on each slide whose control is the
+planned normal force f_z. Gravity is off in the model: the stage wrench w (gravity
+already in it when the stage asks) is applied to the fruit as the external load
+−w through ``xfrc_applied``, ramped in after the grip settles. Fingertips collide
+only with the fruit. The simulated normal force of finger i is the constraint force
+on its slide joint (friction acts across the slide axis and does not enter it).
+
+Success (``held``): the fruit's centre moves less than ``slip_tol_mm`` and it turns
+less than ``rot_tol_deg`` over the rollout.
+
+Contact defaults and why (``tests/test_validate.py`` holds a fruit with a known
+Coulomb margin and drops it below): elliptic cones, condim 3 (point contact with
+friction, as in the optimiser's model), ``impratio = 10`` so that the soft
+tangential constraint approaches the hard Coulomb cone, ``solref = (0.002, 1)`` and
+``solimp = (0.95, 0.99, 0.001)`` for a stiff, barely penetrating contact, timestep
+0.5 ms. Soft contacts still creep under tangential load, so forces on the cone's edge
+(the min-Ψ solutions sit on it, Φ ≈ 0) slip; robust plans (:mod:`jaxgrasp.solvers.robust`)
+keep them inside.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+MIN_CONTROL_N = 1e-3  # planned normal forces below this are simulated as a resting finger (see validate_rows)
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    timestep: float = 0.0005
+    settle_s: float = 0.05
+    ramp_s: float = 0.05
+    hold_s: float = 0.2
+    impratio: float = 10.0
+    solref: tuple = (0.002, 1.0)
+    solimp: tuple = (0.95, 0.99, 0.001)
+    cone: str = "elliptic"
+    tip_mass: float = 0.01
+    tip_damping: float = 2.0
+    pad_radius: float = 0.005
+    slip_tol_mm: float = 2.0
+    rot_tol_deg: float = 5.0
+
+    @property
+    def steps(self) -> int:
+        return int(round((self.settle_s + self.ramp_s + self.hold_s) / self.timestep))
+
+
+def scene_xml(radius: float, mass: float, friction: float, contact_normals, opt: SimOptions = SimOptions(),
+              centre=None) -> str:
+    """MJCF of one validation scene; ``contact_normals (k, 3)`` outward unit normals.
+
+    ``centre`` (m) puts the fruit off the origin that the fingers aim at (a placement
+    error): each fingertip still moves along its planned axis and starts touching the fruit.
+    """
+    n = np.asarray(contact_normals, float)
+    c = np.zeros(3) if centre is None else np.asarray(centre, float)
+    inertia = 0.4 * mass * radius**2
+    tips = []
+    for i, ni in enumerate(n):
+        # the point t·n on the planned axis at distance r + pad from the fruit's centre
+        b = float(ni @ c)
+        disc = b * b - float(c @ c) + (radius + opt.pad_radius) ** 2
+        if disc <= 0:
+            raise ValueError(f"finger {i + 1}'s axis misses the fruit (centre offset {np.linalg.norm(c) * 1e3:.1f} mm)")
+        pos = (b + math.sqrt(disc)) * ni
+        axis = -ni
+        tips.append(
+            f'<body name="tip{i}" pos="{pos[0]:.9g} {pos[1]:.9g} {pos[2]:.9g}">'
+            f'<joint name="slide{i}" type="slide" axis="{axis[0]:.9g} {axis[1]:.9g} {axis[2]:.9g}" '
+            f'damping="{opt.tip_damping}"/>'
+            f'<geom type="sphere" size="{opt.pad_radius}" mass="{opt.tip_mass}" contype="2" conaffinity="1" '
+            f'friction="{friction} 0.0 0.0"/></body>')
+    acts = "".join(f'<motor joint="slide{i}" gear="1"/>' for i in range(len(n)))
+    return f"""<mujoco>
+  <option timestep="{opt.timestep}" gravity="0 0 0" cone="{opt.cone}" impratio="{opt.impratio}"
+          integrator="implicitfast"/>
+  <default><geom condim="3" solref="{opt.solref[0]} {opt.solref[1]}"
+           solimp="{opt.solimp[0]} {opt.solimp[1]} {opt.solimp[2]}"/></default>
+  <worldbody>
+    <body name="fruit" pos="{c[0]:.9g} {c[1]:.9g} {c[2]:.9g}"><freejoint/>
+      <geom type="sphere" size="{radius}" contype="1" conaffinity="2" friction="{friction} 0.0 0.0"/>
+      <inertial pos="0 0 0" mass="{mass}" diaginertia="{inertia} {inertia} {inertia}"/>
+    </body>
+    {''.join(tips)}
+  </worldbody>
+  <actuator>{acts}</actuator>
+</mujoco>"""
+
+
+def batch_models(rows, opt: SimOptions, xml=None):
+    """Stacked MJX models and their initial data ``(mx, dx)``, leading axis len(rows).
+
+    Each row: ``radius``, ``mass``, ``friction``, ``normals (k, 3)`` and optionally ``centre``
+    (the fruit's offset from where the fingers aim, see :func:`scene_xml`). ``xml(row)`` builds
+    another scene instead (the hand's, :mod:`jaxgrasp.validate_hand`); its models must differ
+    only in values, not in structure.
+    """
+    import mujoco
+    from mujoco import mjx
+
+    xml = xml or (lambda r: scene_xml(r["radius"], r["mass"], r["friction"], r["normals"], opt, centre=r.get("centre")))
+    # Models are converted and stacked on the host, then sent to the device once: per-row
+    # device arrays and a device-side stack of every leaf cost about 4x more (CPU, 256 rows).
+    with jax.default_device(jax.devices("cpu")[0]):
+        mxs = [mjx.put_model(mujoco.MjModel.from_xml_string(xml(r)), impl="jax") for r in rows]
+        # MJX keeps geom_rbound_hfield as static (hashed) metadata: models of different radii
+        # would neither stack nor share a compiled rollout with the next batch. It only bounds
+        # height-field collisions, and these scenes have none: one constant for every model.
+        mxs = [m.replace(_impl=m._impl.replace(geom_rbound_hfield=np.zeros_like(m._impl.geom_rbound_hfield)))
+               for m in mxs]
+        mx = jax.tree.map(lambda *a: np.stack([np.asarray(x) for x in a]), *mxs)
+        dx0 = mjx.make_data(mxs[0], impl="jax")
+    mx = jax.device_put(mx)
+    dx0 = jax.device_put(dx0)
+    return mx, jax.tree.map(lambda a: jnp.broadcast_to(a, (len(rows),) + a.shape), dx0)
+
+
+def rotation_deg(quat):
+    """Rotation angle (deg) of unit quaternions ``(*, 4)``, w first."""
+    return np.degrees(2 * np.arccos(np.clip(np.abs(quat[..., 0]), 0, 1)))
+
+
+@functools.lru_cache(maxsize=8)
+def rollout_fn(opt: SimOptions, k: int):
+    """Compiled ``(models, data, ctrl (B,k), load (B,6)) -> per-row traces``, vmapped over B.
+
+    One compiled function per timing, shared by calls and batches.
+    """
+    from mujoco import mjx
+
+    steps = opt.steps
+    n_settle = int(round(opt.settle_s / opt.timestep))
+    n_ramp = max(1, int(round(opt.ramp_s / opt.timestep)))
+
+    def one(mx, dx, ctrl, load):
+        dx = dx.replace(ctrl=ctrl)
+
+        def step(dx, i):
+            s = jnp.clip((i - n_settle) / n_ramp, 0.0, 1.0)
+            xfrc = dx.xfrc_applied.at[1].set(s * load)
+            dx = mjx.step(mx, dx.replace(xfrc_applied=xfrc))
+            normal = -dx.qfrc_constraint[6:6 + k]  # slide dofs follow the fruit's 6
+            return dx, (dx.qpos[:7], normal)
+
+        dx, (qpos, normal) = jax.lax.scan(step, dx, jnp.arange(steps))
+        return qpos, normal
+
+    return jax.jit(jax.vmap(one))
+
+
+def validate_rows(rows, opt: SimOptions = SimOptions(), batch: int = 256, log=None):
+    """Simulate each row: dicts with radius, mass, friction, normals (k, 3), fz (k,), wrench (6,).
+
+    Returns one dict per row: held, slip_mm, rotation_deg, sim_fz (k,), fz_error (k,), peak_fz.
+    """
+
+    out = []
+    if not rows:
+        return out
+    k = len(rows[0]["fz"])
+    fn = rollout_fn(opt, k)
+    for b0 in range(0, len(rows), batch):
+        part = rows[b0:b0 + batch]
+        pad = part + [part[-1]] * (batch - len(part)) if len(rows) > batch else part
+        mx, dx = batch_models(pad, opt)
+        # Normal forces below 1 mN are simulated as a resting finger (0): vmapped MJX steps
+        # produced NaN for such controls (seen with 1e-6 N and with 4.1e-4 N, a zero-wrench
+        # stage's plan; 0 and 1e-3 N were fine). One NaN row also keeps the whole batch's
+        # constraint solver at its iteration limit: the 1,008-row validation took 417 s, not 158 s.
+        fz = np.asarray([np.asarray(r["fz"], float) for r in pad])
+        ctrl = jnp.asarray(np.where(fz < MIN_CONTROL_N, 0.0, fz), jnp.float32)
+        load = -jnp.asarray([np.asarray(r["wrench"], float) for r in pad], jnp.float32)
+        qpos, normal = jax.block_until_ready(fn(mx, dx, ctrl, load))
+        qpos, normal = np.asarray(qpos), np.asarray(normal)
+        for j, r in enumerate(part):
+            out.append(row_outcome(qpos[j], normal[j], np.asarray(r["fz"], float), opt))
+        if log:
+            log(f"  validated {min(b0 + batch, len(rows))}/{len(rows)} rows")
+    return out
+
+
+def row_outcome(qpos, normal, planned, opt: SimOptions) -> dict:
+    """One row's result from its traces: fruit ``qpos (T, 7)``, per-finger ``normal (T, k)``.
+
+    ``held``: finite, moved less than ``slip_tol_mm`` and turned less than ``rot_tol_deg``; the
+    simulated normal force is the mean over the last fifth of the rollout.
+    """
+    p = qpos[:, :3]
+    slip = float(np.max(np.linalg.norm(p - p[0], axis=1))) * 1e3
+    rot = float(rotation_deg(qpos[:, 3:7]).max())
+    sim = normal[-max(1, len(normal) // 5):].mean(axis=0)
+    held = bool(np.all(np.isfinite(p)) and slip < opt.slip_tol_mm and rot < opt.rot_tol_deg)
+    peak = float(np.nanmax(normal)) if np.isfinite(normal).any() else math.nan
+    return dict(held=held, slip_mm=slip, rotation_deg=rot, sim_fz=sim, fz_error=sim - planned, planned_fz=planned,
+                peak_fz=peak)
+
+
