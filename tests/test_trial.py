@@ -25,6 +25,9 @@ include_gravity = true
 [[stages]]
 name = "pull"
 wrench = [0, -1.0, -1.0, 0, 0, 0]
+[robust]
+friction_rel_error = 0.1
+force_headroom = 0.05
 [solver]
 population = 16
 generations = 40
@@ -58,11 +61,13 @@ def trial(tmp_path_factory):
 def test_outputs_and_table3_report(trial):
     out, stdout = trial
     rows = list(csv.DictReader(open(out / "trials.csv")))
-    assert len(rows) == 9 and [r["mode"] for r in rows[:3]] == ["optimised", "constant", "position"]
+    assert len(rows) == 12 and [r["mode"] for r in rows[:4]] == ["robust", "optimised", "constant", "position"]
     s = json.loads((out / "trials.json").read_text())
-    assert set(s["modes"]) == {"optimised", "constant", "position"}
+    assert set(s["modes"]) == {"robust", "optimised", "constant", "position"}
+    assert all(set(m) >= {"success", "non_destructive", "refused"} for m in s["modes"].values())
     md = (out / "trials.md").read_text()
-    assert "paper: success" in md and "| constant | 3 |" in md and "97.8" in md  # beside seed 1's Table 3
+    assert "seed 1: trials" in md and "| constant | 3 |" in md and "97.8" in md  # beside seed 1's Table 3
+    assert s["robust_psi_ratio_median"] > 1.0  # robustness costs squeeze
     assert (out / "trials.png").stat().st_size > 1000
 
 
@@ -78,9 +83,21 @@ def test_each_mode_presses_what_it_should_without_errors(trial):
         assert r["non_destructive"] == "True"
     for r in (r for r in rows if r["mode"] == "position"):
         assert 3.5 < float(r["peak_normal_N"]) < 7.5  # 5 N/mm × 1 mm, plus the load
-    for r in (r for r in rows if r["mode"] == "optimised"):
-        assert r["plan_status"] == "feasible;feasible"
+    for r in (r for r in rows if r["mode"] in ("optimised", "robust")):
+        assert r["plan_status"] == "feasible;feasible" and r["refused"] == "False"
         assert float(r["peak_normal_N"]) < 6.0  # the plan squeezes less than the constant mode
+
+
+def test_a_plan_the_driver_would_refuse_is_counted_refused_not_capped(tmp_path):
+    """× 10 puts the min-Ψ commands above f_g: every pick is refused (none simulated), none succeeds."""
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(CONFIG.replace("batch = 9", 'batch = 9\nmargin = 10.0\nmodes = ["optimised"]'))
+    r = run([str(cfg), "--out", str(tmp_path / "o")])
+    assert r.returncode == 0, r.stderr
+    s = json.loads((tmp_path / "o" / "trials.json").read_text())["modes"]["optimised"]
+    assert s["refused"] == 100.0 and s["success"] == 0.0
+    rows = list(csv.DictReader(open(tmp_path / "o" / "trials.csv")))
+    assert all(r["refused"] == "True" and r["failed_stage"] == "refused" for r in rows)
 
 
 @pytest.mark.parametrize("edit, msg", [

@@ -37,8 +37,24 @@ def test_known_coulomb_margin_holds_and_drops_below():
         assert o["slip_mm"] < 0.5
 
 
-def test_planned_table_scaled_below_its_coulomb_bound_fails(tmp_path):
-    """A solved picking table holds with a margin and fails when its normals are scaled down."""
+def scaled_copy(run, out, factor):
+    """``run``'s outputs with every planned force of forces.csv times ``factor`` (the stage wrench unchanged)."""
+    import shutil
+
+    shutil.copytree(run, out)
+    rows = list(csv.DictReader(open(run / "forces.csv")))
+    for r in rows:
+        for c in list(r):
+            if c.split("_")[0] in ("fx", "fy", "fz", "Fx", "Fy", "Fz") and c[-1].isdigit():
+                r[c] = str(float(r[c]) * factor)
+    with open(out / "forces.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def test_robust_table_holds_against_its_stage_and_the_same_at_30_percent_does_not(tmp_path):
+    """Validation simulates the stage's own wrench: under-forcing drops the fruit, at every row."""
     from jaxgrasp.cli import main
     from jaxgrasp.sim.validate import run_validate
 
@@ -52,35 +68,58 @@ grasp_limit = 7.5
 manipulation_limit = 3.5
 [contacts]
 count = 3
-lat_deg = [-30.0, -30.0, -30.0]
+lat_deg = [0.0, 0.0, 0.0]
 lon_deg = [0.0, 120.0, 240.0]
 [[stages]]
 name = "carry"
 wrench = [0, 0, 0, 0, 0, 0]
 include_gravity = true
+[[stages]]
+name = "pull"
+wrench = [0, -1.0, -1.5, 0, 0, -0.02]
+[robust]
+friction_rel_error = 0.2
+force_headroom = 0.05
 [solver]
 population = 40
 generations = 60
-select = "knee"
 """)
     assert main(["solve", str(cfg), "--out", str(tmp_path / "run"), "--quiet"]) == 0
-    ok = run_validate(tmp_path / "run", force_scale=1.25, log=lambda *a: None)
+    table = list(csv.DictReader(open(tmp_path / "run" / "forces.csv")))
+    assert [r["status"] for r in table] == ["feasible", "feasible"]
+    assert all(float(r["robust_cost"]) > 1.0 for r in table)  # robustness costs squeeze over Ψ*
+    ok = run_validate(tmp_path / "run", log=lambda *a: None)
     rows = list(csv.DictReader(open(tmp_path / "run" / "validation.csv")))
-    assert ok["held"] == 1 and rows[0]["held"] == "True"
+    assert ok["held"] == 2 and [r["held"] for r in rows] == ["True", "True"], ok["failed"]
     assert ok["mean_abs_fz_error_N"] < 0.05
-    low = run_validate(tmp_path / "run", force_scale=0.3, log=lambda *a: None)
-    assert low["held"] == 0
+    scaled_copy(tmp_path / "run", tmp_path / "low", 0.3)
+    low = run_validate(tmp_path / "low", log=lambda *a: None)
+    assert low["held"] == 0 and len(low["failed"]) == 2
+    assert all("slip" in f["failure"] for f in low["failed"])
+    assert "| carry |" in (tmp_path / "low" / "validation.md").read_text()  # failing rows named
+
+
+def test_a_second_batch_of_other_radii_does_not_recompile():
+    from jaxgrasp.sim.scene import rollout_fn
+
+    opt = SimOptions(hold_s=0.01)
+    fn = rollout_fn(opt, 2)
+    validate_rows([dict(antipodal(0.5), radius=0.03)] * 2, opt)
+    n = fn._cache_size()
+    validate_rows([dict(antipodal(0.5), radius=r) for r in (0.041, 0.052)], opt)
+    assert fn._cache_size() == n
 
 
 def test_malformed_rows_get_per_row_errors_and_the_rest_is_simulated(tmp_path):
     from jaxgrasp.pipeline.config import ConfigError
     from jaxgrasp.sim.validate import run_validate
 
-    cols = ["scenario", "stage", "radius", "mass", "friction", "status"] + [
+    cols = ["scenario", "stage", "radius", "mass", "friction", "status", "wx", "wy", "wz", "tx", "ty", "tz"] + [
         f"{c}_{i}" for i in (1, 2) for c in ("lat_deg", "lon_deg", "fz", "Fx", "Fy", "Fz")]
 
     def row(**kw):
-        r = dict(scenario=0, stage="s", radius=0.03, mass=0.1, friction=0.5, status="feasible", lat_deg_1=0,
+        r = dict(scenario=0, stage="s", radius=0.03, mass=0.1, friction=0.5, status="feasible", wx=0, wy=0, wz=0.5,
+                 tx=0, ty=0, tz=0, lat_deg_1=0,
                  lon_deg_1=0, fz_1=2.0, Fx_1=-2.0, Fy_1=0, Fz_1=0.25, lat_deg_2=0, lon_deg_2=180, fz_2=2.0, Fx_2=2.0,
                  Fy_2=0, Fz_2=0.25)
         r.update(kw)
@@ -103,7 +142,7 @@ def test_malformed_rows_get_per_row_errors_and_the_rest_is_simulated(tmp_path):
         run_validate(d, log=lambda *a: None)
 
 
-def test_the_hand_itself_holds_its_plan_and_drops_it_scaled_down(tmp_path):
+def test_the_hand_itself_holds_its_robust_plan_and_drops_it_scaled_down(tmp_path):
     """With a [hand], validate simulates that hand (IK posture, planned efforts on its tendons)."""
     import json
     from pathlib import Path
@@ -113,18 +152,19 @@ def test_the_hand_itself_holds_its_plan_and_drops_it_scaled_down(tmp_path):
 
     text = (Path(__file__).parents[1] / "experiments" / "peach_hand.toml").read_text()
     text = text.replace("population = 120", "population = 40").replace("generations = 2000", "generations = 150")
-    (tmp_path / "c.toml").write_text(text)
+    (tmp_path / "c.toml").write_text(text + "\n[robust]\nfriction_rel_error = 0.2\n")
     run = tmp_path / "run"
     assert main(["solve", str(tmp_path / "c.toml"), "--out", str(run), "--quiet"]) == 0
-    ok = run_validate(run, force_scale=1.25, log=lambda *a: None)
+    ok = run_validate(run, log=lambda *a: None)
     assert ok["scene"] == "seed_three_finger" and ok["simulated"] == 3
     assert ok["held"] == 3 and ok["mean_abs_fz_error_N"] < 0.01, ok
-    low = run_validate(run, force_scale=0.5, log=lambda *a: None)
+    scaled_copy(run, tmp_path / "low", 0.3)
+    low = run_validate(tmp_path / "low", log=lambda *a: None)
     assert low["held"] < 3
     # A hand pose from which the fingers cannot reach: every row gets its reason, nothing is simulated.
     cfg = json.loads((run / "config.json").read_text())
     cfg["hand"]["position"] = [0.0, 0.0, 0.5]
     (run / "config.json").write_text(json.dumps(cfg))
-    far = run_validate(run, force_scale=1.25, log=lambda *a: None)
+    far = run_validate(run, log=lambda *a: None)
     rows = list(csv.DictReader(open(run / "validation.csv")))
     assert far["simulated"] == 0 and all("cannot reach" in r["error"] for r in rows)

@@ -113,6 +113,7 @@ class Config:
     weights: tuple
     solver: Solver
     hand: HandConfig | None = None
+    robust: object | None = None  # jaxgrasp.solvers.robust.RobustSpec of the [robust] section
     source: dict = field(default_factory=dict, compare=False, hash=False)
 
     def digest(self) -> str:
@@ -120,7 +121,7 @@ class Config:
         return hashlib.sha256(json.dumps(self.source, sort_keys=True).encode()).hexdigest()
 
 
-SECTIONS = {"fruit", "contacts", "stages", "objective", "solver", "hand", "sweep", "trial", "output"}
+SECTIONS = {"fruit", "contacts", "stages", "objective", "solver", "hand", "sweep", "trial", "output", "robust"}
 
 
 def parse_config(data: dict) -> Config:
@@ -243,7 +244,38 @@ def parse_config(data: dict) -> Config:
             rpy_deg=tuple(_list("hand", "rpy_deg", hd.get("rpy_deg", [0.0, 0.0, 0.0]), 3, unit="deg")),
             parameters=tuple(sorted((n, number("hand.parameters", n, v)) for n, v in params.items())),
         )
-    return Config(fruit, contacts, tuple(stages), weights, solver, hand, source=data)
+    robust = parse_robust(data["robust"], k, solver.seed, search) if "robust" in data else None
+    return Config(fruit, contacts, tuple(stages), weights, solver, hand, robust, source=data)
+
+
+ROBUST_KEYS = {"friction_rel_error", "placement_error_mm", "wrench_margin", "force_headroom", "samples", "confidence",
+               "pad_radius", "seed"}
+
+
+def parse_robust(rb: dict, k: int, seed: int, search: bool):
+    """The ``[robust]`` section as a :class:`~jaxgrasp.solvers.robust.RobustSpec` (docs/config.md)."""
+    from ..solvers.robust import DEFAULT_CONFIDENCE, DEFAULT_EPSILON, RobustSpec, default_samples
+
+    _check_keys("robust", rb, ROBUST_KEYS)
+    if search:
+        raise ConfigError("[robust] with [contacts] search = true: robust plans are solved exactly at a fixed layout; "
+                          "give lat_deg/lon_deg")
+    delta = number("robust", "friction_rel_error", rb.get("friction_rel_error", 0.0), lo=0, hi=0.9)
+    sigma = number("robust", "placement_error_mm", rb.get("placement_error_mm", 0.0), lo=0, hi=20, unit="mm")
+    margin = _list("robust", "wrench_margin", rb.get("wrench_margin", [0.0] * 6), 6, lo=0)
+    head = number("robust", "force_headroom", rb.get("force_headroom", 0.0), lo=0, hi=0.9)
+    conf = number("robust", "confidence", rb.get("confidence", DEFAULT_CONFIDENCE), lo=0.5, hi=1 - 1e-9)
+    if "samples" in rb:
+        n = number("robust", "samples", rb["samples"], lo=0, hi=100000, integer=True)
+    else:
+        n = default_samples(k, DEFAULT_EPSILON, conf) if sigma > 0 else 0
+    if sigma > 0 and n < k:
+        raise ConfigError(f"[robust] samples = {n}: placement_error_mm > 0 needs at least {k} samples (one per "
+                          f"normal force); the default, {default_samples(k, DEFAULT_EPSILON, conf)}, guarantees a "
+                          f"violation probability ≤ {DEFAULT_EPSILON} at confidence {conf}")
+    pad = number("robust", "pad_radius", rb.get("pad_radius", 0.005), lo=0, hi=0.05, unit="m")
+    sd = number("robust", "seed", rb.get("seed", seed), lo=0, hi=2**31 - 1, integer=True)
+    return RobustSpec(delta, sigma * 1e-3, tuple(margin), head, n if sigma > 0 else 0, conf, pad, sd)
 
 
 def _check_distinct(lat, lon):

@@ -236,6 +236,64 @@ def classify(result: BatchResult, scenarios: Scenario, spec: Spec, certificate: 
     return rows
 
 
+ROBUST_COLUMNS = ("friction_rel_error", "placement_error_mm", "margin_wx", "margin_wy", "margin_wz", "margin_tx",
+                  "margin_ty", "margin_tz", "force_headroom", "samples", "violation_epsilon", "confidence",
+                  "psi_nominal", "robust_cost", "robust_dual_gap")
+
+
+def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust, log=None):
+    """Each row's forces replaced by its robust plan (:mod:`jaxgrasp.solvers.robust`, SPEC §11).
+
+    The commanded normal forces are the robust program's shared ``f_z``; the tangential forces
+    reported are its witness at the nominal stage. A row whose robust program is infeasible
+    becomes ``infeasible`` with the part of the uncertainty that makes it so. Returns
+    ``(res, rows, extra)``, ``extra`` the robust columns of every row (:data:`ROBUST_COLUMNS`).
+    """
+    from ..model.contact import contact_frame
+    from ..model.objectives import stability
+    from ..solvers.robust import realisations, solve_robust
+
+    ev = res.evaluation
+    fc, ff = np.array(ev.force_contact), np.array(ev.force_fruit)
+    obj, cv, resid = np.array(ev.objectives), np.array(ev.cv), np.array(ev.residual)
+    rows = [dict(r) for r in rows]
+    extra = []
+    k = spec.num_contacts
+    eps = robust.epsilon(k)
+    for s in range(len(rows)):
+        sc = jax.tree.map(lambda a: np.asarray(a[s], dtype=np.float64), scenarios)
+        plan = None
+        if rows[s]["status"] != "infeasible":
+            real = realisations(sc.radius, sc.lat, sc.lon, sc.wrench, sc.friction, robust)
+            emap, elim = (sc.effort_map, sc.effort_limit) if np.isfinite(sc.effort_limit).any() else (None, None)
+            plan = solve_robust(real, sc.grasp_limit, sc.manipulation_limit, sc.min_normal, sc.weights,
+                                robust.force_headroom, emap, elim, friction=sc.friction)
+        if plan is not None and plan.status == "optimal":
+            f = np.concatenate([plan.tangential[0], plan.fz[:, None]], -1)
+            fc[s] = f
+            ff[s] = np.einsum("kij,kj->ki", np.asarray(contact_frame(jnp.asarray(sc.lat), jnp.asarray(sc.lon))), f)
+            obj[s] = (plan.psi, float(stability(jnp.asarray(f), sc.friction)))
+            cv[s] = max(plan.cone_violation, 0.0) if plan.cone_violation > FEASIBILITY_TOL else 0.0
+            resid[s] = plan.residual
+            rows[s].update(status="feasible", reason="", gap=math.nan)
+        elif rows[s]["status"] != "infeasible":
+            why = plan.reason if plan is not None else "no plan"
+            rows[s].update(status="infeasible", reason=f"robust plan: {why}", gap=math.nan)
+        psi_nom = rows[s]["psi_star"]
+        ok = plan is not None and plan.status == "optimal"
+        extra.append({
+            "friction_rel_error": robust.friction_rel_error, "placement_error_mm": robust.placement_error * 1e3,
+            **{f"margin_{c}": float(m) for c, m in zip(("wx", "wy", "wz", "tx", "ty", "tz"), robust.wrench_margin)},
+            "force_headroom": robust.force_headroom, "samples": robust.samples, "violation_epsilon": eps,
+            "confidence": robust.confidence, "psi_nominal": psi_nom,
+            "robust_cost": plan.psi / psi_nom if ok and psi_nom > 0 else math.nan,
+            "robust_dual_gap": plan.psi - plan.dual if ok else math.nan})
+        if log and (s + 1) % 50 == 0:
+            log(f"  robust plans {s + 1}/{len(rows)}")
+    ev = ev._replace(force_contact=fc, force_fruit=ff, objectives=obj, cv=cv, residual=resid)
+    return res._replace(evaluation=ev), rows, extra
+
+
 def solve_batch(scenarios: Scenario, spec: Spec, settings: Settings, seed: int = 0, indices=None,
                 certificate: bool = True):
     """Solve a batch; returns ``(BatchResult as NumPy, rows, seconds)``."""
@@ -262,8 +320,16 @@ def run_solve(cfg: Config, out_dir: str | Path, *, certificate: bool | None = No
     log(f"jaxgrasp solve: {len(names)} stage(s), {cfg.contacts.count} contacts"
         f"{' (layout searched)' if spec.search_layout else ''}, {settings.algorithm} population {settings.population} "
         f"× {settings.generations} generations on {jax.devices()[0].platform}")
+    log(f"  writing {out}/forces.csv, fronts.npz, fronts.png, summary.json, config.json")
     res, rows, t_solve = solve_batch(scenarios, spec, settings, cfg.solver.seed, certificate=cert_on)
-    table = force_table(scenarios, res, rows, names, spec.num_contacts, scenario_index=[0] * len(names))
+    extra = None
+    if cfg.robust is not None:
+        rb = cfg.robust
+        log(f"  robust plans: μ ≥ {1 - rb.friction_rel_error:g} μ, placement σ {rb.placement_error * 1e3:g} mm "
+            f"({rb.samples} samples: violation ≤ {rb.epsilon(spec.num_contacts):.3g} at confidence {rb.confidence:g}), "
+            f"wrench margin {list(rb.wrench_margin)}, headroom {rb.force_headroom:g}")
+        res, rows, extra = robust_plans(res, rows, scenarios, spec, rb)
+    table = force_table(scenarios, res, rows, names, spec.num_contacts, scenario_index=[0] * len(names), extra=extra)
     outputs.write_csv(out / "forces.csv", table)
     outputs.write_npz(out / "fronts.npz", stage=np.array(names), objectives=res.front_objectives, mask=res.front_mask,
                       force_contact=res.front_forces, lat=res.front_lat, lon=res.front_lon, best_psi=res.best_psi)
@@ -272,6 +338,7 @@ def run_solve(cfg: Config, out_dir: str | Path, *, certificate: bool | None = No
         "config_sha256": cfg.digest(), "stages": names,
         "counts": {st: sum(r["status"] == st for r in rows) for st in ("feasible", "infeasible", "unsolved")},
         "solver": settings.__dict__, "formulation": spec.formulation, "search_layout": spec.search_layout,
+        "robust": None if cfg.robust is None else cfg.robust.__dict__ | {"epsilon": cfg.robust.epsilon(spec.num_contacts)},
         "seconds": {"solve_including_compile": t_solve, "total": time.perf_counter() - t0},
         "device": outputs.device_info(),
         "stages_detail": [{"stage": n, **{k: table[i][k] for k in ("status", "psi", "phi", "psi_star", "gap",
@@ -282,6 +349,8 @@ def run_solve(cfg: Config, out_dir: str | Path, *, certificate: bool | None = No
     outputs.write_json(out / "summary.json", summary, indent=2)
     for r in summary["stages_detail"]:
         gap = f", gap {100 * r['gap']:.3f} % to Ψ* = {r['psi_star']:.6g}" if math.isfinite(r["gap"]) else ""
+        if extra is not None and r["status"] == "feasible":
+            gap = f", robust: {r['psi'] / r['psi_star']:.3f} × the min-Ψ plan's Ψ* = {r['psi_star']:.6g}"
         why = f" — {r['reason']}" if r["reason"] else ""
         log(f"  {r['stage']:<14} {r['status']:<10} Ψ = {r['psi']:.6g} N², Φ = {r['phi']:.4f}{gap}{why}")
     log(f"wrote {out}/forces.csv, fronts.npz, fronts.png, summary.json ({summary['seconds']['total']:.1f} s)")

@@ -1,12 +1,13 @@
 """``jaxgrasp trial CONFIG --out DIR``: seed 1's field trials (its Table 3), simulated in MJX.
 
 Each trial is one peach picked through every stage of the config, in one continuous
-rollout. Three grasp modes act on the same fruit:
+rollout. The grasp modes act on the same fruit:
 
-* ``optimised``: each stage's normal forces from jaxgrasp's plan for the fruit as the robot
-  believes it (radius and mass true, friction the nominal ``[fruit] friction``), times
-  ``margin`` (soft contacts need about 25 % over the Coulomb bound, SPEC §10), capped at the
-  grasp limit as the hand driver's interlock caps every command;
+* ``robust`` (when the config has ``[robust]``): each stage's robust plan
+  (:mod:`jaxgrasp.solvers.robust`) for the fruit as the robot believes it (radius and mass
+  true, friction the nominal ``[fruit] friction``), made for the config's ``[robust]``
+  uncertainty;
+* ``optimised``: the min-Ψ plan for the same fruit, times ``margin``;
 * ``constant``: ``constant_force`` newtons on every finger in every stage (seed 1: 6 N);
 * ``position``: position control. Each finger is servoed 1 mm (``indentation_mm``) past its
   contact point. The fruit's compliance is not in the simulator, whose contacts are stiff,
@@ -21,12 +22,17 @@ The world is not the plan:
   along its planned axis, which no longer passes through the centre;
 * radii are uniform in ``radius`` (seed 1: 2.6–8 cm) and the mass follows at ``density``.
 
+Every mode runs what the driver would do: a pick whose plan has a stage that is not
+``feasible``, or a command above the grasp limit, is **refused** (not run, not a success),
+never capped and run.
+
 Per trial and mode, the outputs are:
 
-* ``success``: held through every stage, with slip and rotation under the validation
+* ``refused``: the driver would not run the plan;
+* ``success``: not refused and held through every stage, with slip and rotation under the validation
   tolerances, measured from the grasp as it stands once the hand has closed;
 * ``non_destructive``: peak normal force below ``grasp_limit`` and peak tangential force
-  below ``manipulation_limit``, on every finger over the whole pick;
+  below ``manipulation_limit``, on every finger over the whole pick (rates over the picks run);
 * the peak grasp force, which is the largest normal force of the pick.
 
 The report puts the rates beside seed 1's Table 3.
@@ -47,10 +53,11 @@ from ..pipeline import outputs
 from ..pipeline.config import Config, ConfigError, number
 from .scene import MIN_CONTROL_N, SimOptions, batch_models, rotation_deg
 
-MODES = ("optimised", "constant", "position")
+MODES = ("robust", "optimised", "constant", "position")
 BANDS = ((0, 3.5), (3.5, 5), (5, 100))  # radius bands of the report, cm
 # Seed 1, Table 3 (50 optimised, 30 constant and 30 position-control trials in a peach orchard).
-PAPER = {"optimised": dict(trials=50, peak_N=6.10, time_s=10.3, non_destructive=97.8, success=92.0),
+PAPER = {"robust": dict(trials=50, peak_N=6.10, time_s=10.3, non_destructive=97.8, success=92.0),
+         "optimised": dict(trials=50, peak_N=6.10, time_s=10.3, non_destructive=97.8, success=92.0),
          "constant": dict(trials=30, peak_N=7.72, time_s=9.8, non_destructive=70.4, success=90.0),
          "position": dict(trials=30, peak_N=6.37, time_s=10.7, non_destructive=96.0, success=83.3)}
 
@@ -104,7 +111,9 @@ def trial_options(cfg: Config) -> TrialOptions:
         kw[key] = number("trial", key, t.get(key, getattr(o, key)), lo=lo, hi=hi, lo_open=lo_open)
     kw["seed"] = number("trial", "seed", t.get("seed", cfg.solver.seed), lo=0, integer=True)
     kw["batch"] = number("trial", "batch", t.get("batch", o.batch), lo=1, hi=10**6, integer=True)
-    modes = t.get("modes", list(MODES))
+    modes = t.get("modes", [m for m in MODES if m != "robust" or cfg.robust is not None])
+    if isinstance(modes, list) and "robust" in modes and cfg.robust is None:
+        raise ConfigError("[trial] modes: 'robust' needs a [robust] section (docs/config.md)")
     if not (isinstance(modes, list) and modes and all(m in MODES for m in modes) and len(set(modes)) == len(modes)):
         raise ConfigError(f"[trial] modes = {modes!r}: a non-empty list of distinct modes from {list(MODES)}")
     kw["modes"] = tuple(m for m in MODES if m in modes)
@@ -126,8 +135,13 @@ def draw(cfg: Config, to: TrialOptions):
 
 
 def plan(cfg: Config, fruits, log=print):
-    """jaxgrasp's plan for every trial × stage (radius and mass known, friction nominal)."""
-    from ..pipeline.solve import Settings, batch_solver, classify, scenario_keys
+    """jaxgrasp's plans for every trial × stage (radius and mass known, friction nominal).
+
+    Returns ``{"optimised": (fz, status), "robust": (fz, status)}`` (the robust entry with a
+    ``[robust]`` section), each ``fz (T, S, k)`` and ``status (T, S)``, and the stage wrenches
+    ``(T, S, 6)`` and the layout.
+    """
+    from ..pipeline.solve import Settings, batch_solver, classify, robust_plans, scenario_keys
     from ..pipeline.sweep import build_rows
 
     combos = [dict(radius=float(r), mass=float(m)) for r, m in zip(fruits["radius"], fruits["mass"])]
@@ -137,24 +151,33 @@ def plan(cfg: Config, fruits, log=print):
     S = len(cfg.stages)
     n = len(combos) * S
     chunk = 64
-    fz, status = np.zeros((n, spec.num_contacts)), []
+    kinds = ("optimised",) + (("robust",) if cfg.robust is not None else ())
+    fz = {m: np.zeros((n, spec.num_contacts)) for m in kinds}
+    status = {m: [] for m in kinds}
     for lo in range(0, n, chunk):
         idx = np.minimum(np.arange(lo, lo + chunk), n - 1)
         part = jax.tree.map(lambda a: jnp.asarray(a[idx]), scen)
         res = jax.tree.map(np.asarray, fn(scenario_keys(cfg.solver.seed, idx), part))
         m = min(chunk, n - lo)
-        rows = classify(jax.tree.map(lambda a: a[:m], res), jax.tree.map(lambda a: np.asarray(a)[:m], part), spec)
-        fz[lo:lo + m] = np.maximum(res.evaluation.force_contact[:m, :, 2], 0.0)
-        status += [r["status"] for r in rows]
+        res = jax.tree.map(lambda a: a[:m], res)
+        part = jax.tree.map(lambda a: np.asarray(a)[:m], part)
+        rows = classify(res, part, spec)
+        fz["optimised"][lo:lo + m] = np.maximum(res.evaluation.force_contact[:, :, 2], 0.0)
+        status["optimised"] += [r["status"] for r in rows]
+        if cfg.robust is not None:
+            rres, rrows, _ = robust_plans(res, rows, part, spec, cfg.robust)
+            fz["robust"][lo:lo + m] = np.maximum(rres.evaluation.force_contact[:, :, 2], 0.0)
+            status["robust"] += [r["status"] for r in rrows]
         log(f"  planned {lo + m}/{n} trial stages")
-    wrench = np.asarray(scen.wrench, float)
-    lat, lon = np.asarray(scen.lat[0], float), np.asarray(scen.lon[0], float)
-    return fz.reshape(len(combos), S, -1), wrench.reshape(len(combos), S, 6), np.array(status).reshape(
-        len(combos), S), lat, lon
+    T = len(combos)
+    plans = {m: (fz[m].reshape(T, S, -1), np.array(status[m]).reshape(T, S)) for m in kinds}
+    wrench = np.asarray(scen.wrench, float).reshape(T, S, 6)
+    return plans, wrench, np.asarray(scen.lat[0], float), np.asarray(scen.lon[0], float)
 
 
 def rollout_fn(sim: SimOptions, to: TrialOptions, k: int, S: int):
-    """Compiled, vmapped ``(models, data, mode, fz (S,k), load (S,6), kp, target) -> traces``."""
+    """Compiled, vmapped ``(models, data, servo, fz (S,k), load (S,6), kp, target) -> traces``
+    (``servo``: position control toward ``target`` instead of the commanded forces ``fz``)."""
     from mujoco import mjx
 
     n_settle = int(round(to.settle_s / sim.timestep))
@@ -162,7 +185,7 @@ def rollout_fn(sim: SimOptions, to: TrialOptions, k: int, S: int):
     n_ramp = max(1, int(round(to.ramp_s / sim.timestep)))
     steps = n_settle + S * n_stage
 
-    def one(mx, dx, mode, fz, load, kp, target):
+    def one(mx, dx, servo, fz, load, kp, target):
         def step(dx, i):
             s = jnp.clip((i - n_settle) // n_stage, 0, S - 1)
             into = i - n_settle - s * n_stage
@@ -174,7 +197,7 @@ def rollout_fn(sim: SimOptions, to: TrialOptions, k: int, S: int):
             q, qd = dx.qpos[7:7 + k], dx.qvel[6:6 + k]
             goal = target * jnp.minimum((i + 1) / n_settle, 1.0)
             f_pos = jnp.clip(kp * (goal - q) - 2.0 * jnp.sqrt(kp * sim.tip_mass) * qd, 0.0, 50.0)
-            ctrl = jnp.where(mode == 2, f_pos, f_plan)
+            ctrl = jnp.where(servo, f_pos, f_plan)
             dx = mjx.step(mx, dx.replace(ctrl=ctrl, xfrc_applied=dx.xfrc_applied.at[1].set(-f_load)))
             c = dx._impl.contact
             ef = dx._impl.efc_force
@@ -216,30 +239,48 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print) -> 
     t0 = time.perf_counter()
     fruits = draw(cfg, to)
     log(f"jaxgrasp trial: {to.trials} peaches (r {to.radius[0] * 100:g}–{to.radius[1] * 100:g} cm), {S} stages, "
-        f"3 modes; placement error {to.placement_error_mm:g} mm, friction ±{to.friction_rel_error * 100:g} %")
-    fz, wrench, plan_status, lat, lon = plan(cfg, fruits, log=log)
+        f"modes {', '.join(to.modes)}; placement error {to.placement_error_mm:g} mm, friction "
+        f"±{to.friction_rel_error * 100:g} %; writing {out}/trials.csv, trials.md, trials.json, trials.png")
+    plans, wrench, lat, lon = plan(cfg, fruits, log=log)
     t_plan = time.perf_counter() - t0
     axes = np.asarray(contact_normal(jnp.asarray(lat), jnp.asarray(lon)), float)
     fn, steps, n_settle, n_stage = rollout_fn(sim, to, k, S)
-    jobs = [(t, m) for t in range(to.trials) for m in range(3) if MODES[m] in to.modes]
+    fg = cfg.fruit.grasp_limit
+
+    def commands(t, mode):
+        """The normal forces the driver would send for trial t, or None where it refuses the plan."""
+        if mode == "constant":
+            return np.full((S, k), to.constant_force) if to.constant_force <= fg else None
+        if mode == "position":
+            return np.zeros((S, k))
+        fz, status = plans[mode]
+        f = fz[t] * (to.margin if mode == "optimised" else 1.0)
+        return f if np.all(status[t] == "feasible") and np.all(f <= fg) else None
+
+    cmd = {(t, m): commands(t, m) for t in range(to.trials) for m in to.modes}
+    jobs = [(t, m) for (t, m), f in cmd.items() if f is not None]
+    records = [dict(trial=t, mode=m, radius=float(fruits["radius"][t]), mass=float(fruits["mass"][t]),
+                    true_friction=float(fruits["friction"][t]),
+                    centre_error_mm=float(np.linalg.norm(fruits["centre"][t]) * 1e3),
+                    stiffness_n_per_mm=float(fruits["stiffness"][t] * 1e-3),
+                    plan_status=";".join(plans[m][1][t]) if m in plans else "", refused=True, success=False,
+                    failed_stage="refused", non_destructive="", peak_normal_N=math.nan, peak_tangential_N=math.nan,
+                    max_slip_mm=math.nan, max_rotation_deg=math.nan)
+               for (t, m), f in cmd.items() if f is None]
     win = max(1, int(round(0.005 / sim.timestep)))
-    records = []
     t1 = time.perf_counter()
     for b0 in range(0, len(jobs), to.batch):
         part = jobs[b0:b0 + to.batch]
         pad = part + [part[-1]] * (to.batch - len(part)) if len(jobs) > to.batch else part
         mx, dx = batch_models([dict(radius=fruits["radius"][t], mass=fruits["mass"][t], friction=fruits["friction"][t],
                                     normals=axes, centre=fruits["centre"][t]) for t, _ in pad], sim)
-        mode = jnp.asarray([m for _, m in pad], jnp.int32)
-        F = np.empty((len(pad), S, k))
-        for j, (t, m) in enumerate(pad):
-            # the driver's interlock caps every command at the grasp limit (hardware/safety.py)
-            F[j] = np.minimum(fz[t] * to.margin, cfg.fruit.grasp_limit) if m == 0 else to.constant_force
-        F = np.where(F < MIN_CONTROL_N, 0.0, F)  # see validate.validate_rows: sub-mN controls as 0
+        servo = jnp.asarray([m == "position" for _, m in pad])
+        F = np.array([cmd[j] for j in pad])
+        F = np.where(F < MIN_CONTROL_N, 0.0, F)  # see scene.validate_rows: sub-mN controls as 0
         load = jnp.asarray(wrench[[t for t, _ in pad]], jnp.float32)
         kp = jnp.asarray([fruits["stiffness"][t] for t, _ in pad], jnp.float32)[:, None]
         target = jnp.full((len(pad), k), to.indentation_mm * 1e-3, jnp.float32)
-        qpos, normal, tang = jax.block_until_ready(fn(mx, dx, mode, jnp.asarray(F, jnp.float32), load, kp, target))
+        qpos, normal, tang = jax.block_until_ready(fn(mx, dx, servo, jnp.asarray(F, jnp.float32), load, kp, target))
         qpos, normal, tang = np.asarray(qpos), np.asarray(normal), np.asarray(tang)
         for j, (t, m) in enumerate(part):
             # Held: measured from the grasp as it stands once closed (end of settle), since closing
@@ -254,31 +295,41 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print) -> 
             held_through = [bool(np.all(ok[:e])) for e in stage_end]
             # peaks as a fingertip sensor reads them: a 5 ms moving average (FSR-like), not single-step impulses
             peak_n, peak_t = (_peak(x[j], win) for x in (normal, tang))
-            rec = dict(trial=t, mode=MODES[m], radius=float(fruits["radius"][t]), mass=float(fruits["mass"][t]),
-                       true_friction=float(fruits["friction"][t]),
-                       centre_error_mm=float(np.linalg.norm(fruits["centre"][t]) * 1e3),
-                       stiffness_n_per_mm=float(fruits["stiffness"][t] * 1e-3),
-                       plan_status=";".join(plan_status[t]) if m == 0 else "",
-                       success=held_through[-1], failed_stage="" if held_through[-1] else
-                       cfg.stages[held_through.index(False)].name,
-                       non_destructive=bool(peak_n < cfg.fruit.grasp_limit and peak_t < cfg.fruit.manipulation_limit),
-                       peak_normal_N=peak_n, peak_tangential_N=peak_t, max_slip_mm=float(np.nanmax(slip)),
-                       max_rotation_deg=float(np.nanmax(rot)))
-            records.append(rec)
+            records.append(dict(trial=t, mode=m, radius=float(fruits["radius"][t]), mass=float(fruits["mass"][t]),
+                                true_friction=float(fruits["friction"][t]),
+                                centre_error_mm=float(np.linalg.norm(fruits["centre"][t]) * 1e3),
+                                stiffness_n_per_mm=float(fruits["stiffness"][t] * 1e-3),
+                                plan_status=";".join(plans[m][1][t]) if m in plans else "", refused=False,
+                                success=held_through[-1], failed_stage="" if held_through[-1] else
+                                cfg.stages[held_through.index(False)].name,
+                                non_destructive=bool(peak_n < fg and peak_t < cfg.fruit.manipulation_limit),
+                                peak_normal_N=peak_n, peak_tangential_N=peak_t, max_slip_mm=float(np.nanmax(slip)),
+                                max_rotation_deg=float(np.nanmax(rot))))
         log(f"  simulated {min(b0 + to.batch, len(jobs))}/{len(jobs)} picks")
+    records.sort(key=lambda r: (r["trial"], MODES.index(r["mode"])))
     t_sim = time.perf_counter() - t1
     outputs.write_csv(out / "trials.csv", records)
     summary = {"trials": to.trials, "options": to.__dict__, "seconds": {"plan": t_plan, "simulate": t_sim},
-               "env_steps_per_second": len(jobs) * steps / t_sim, "steps_per_pick": steps, "modes": {}}
+               "env_steps_per_second": len(jobs) * steps / max(t_sim, 1e-9), "steps_per_pick": steps, "modes": {}}
     for m in to.modes:
         rs = [r for r in records if r["mode"] == m]
+        ran = [r for r in rs if not r["refused"]]
         summary["modes"][m] = dict(
             success=100 * np.mean([r["success"] for r in rs]),
-            non_destructive=100 * np.mean([r["non_destructive"] for r in rs]),
-            peak_N=float(np.nanmean([r["peak_normal_N"] for r in rs])),
+            non_destructive=_rate([r["non_destructive"] for r in ran]),
+            refused=100 * np.mean([r["refused"] for r in rs]),
+            peak_N=float(np.nanmean([r["peak_normal_N"] for r in ran])) if ran else math.nan,
             **{f"success_{a}_{b}cm": _rate([r["success"] for r in rs if a <= r["radius"] * 100 < b])
                for a, b in BANDS})
-    summary["plan_feasible_percent"] = 100 * float(np.mean(np.all(plan_status == "feasible", axis=1)))
+    summary["plan_feasible_percent"] = {m: 100 * float(np.mean(np.all(st == "feasible", axis=1)))
+                                        for m, (_, st) in plans.items()}
+    if "robust" in plans and "optimised" in plans:
+        fo, fr = plans["optimised"][0], plans["robust"][0]
+        both = np.all(plans["robust"][1] == "feasible", axis=1)
+        w = np.asarray(cfg.weights)
+        psi = lambda f: np.sum(w * f**2, -1)  # noqa: E731
+        summary["robust_psi_ratio_median"] = float(np.median(psi(fr[both]) / np.maximum(psi(fo[both]), 1e-9))) \
+            if both.any() else math.nan
     outputs.write_json(out / "trials.json", summary)
     md = _report(cfg, to, summary)
     outputs.write_text(out / "trials.md", md)
@@ -299,26 +350,36 @@ def _rate(xs):
 
 
 def _report(cfg, to, s) -> str:
-    L = [f"# Simulated field trials ({to.trials} peaches, three modes)", "",
+    rb = cfg.robust
+    robust = ("" if rb is None else
+              f" Robust plans for μ ≥ {1 - rb.friction_rel_error:g} μ, placement σ {rb.placement_error * 1e3:g} mm "
+              f"({rb.samples} samples), wrench margin {list(rb.wrench_margin)}, headroom {rb.force_headroom:g}.")
+    L = [f"# Simulated field trials ({to.trials} peaches, {len(to.modes)} modes)", "",
          f"MuJoCo MJX, {s['steps_per_pick']} steps of 0.5 ms per pick ({to.settle_s:g} s settle, then "
          f"{to.stage_s:g} s per stage: {', '.join(st.name for st in cfg.stages)}). Radii uniform in "
          f"{to.radius[0] * 100:g}–{to.radius[1] * 100:g} cm, density {to.density:g} kg/m³, true friction nominal "
          f"{cfg.fruit.friction:g} × (1 ± {to.friction_rel_error:g}), fruit centre off the aim point by "
-         f"N(0, {to.placement_error_mm:g} mm) per axis. Optimised forces × {to.margin:g}; constant "
+         f"N(0, {to.placement_error_mm:g} mm) per axis.{robust} Optimised (min-Ψ) forces × {to.margin:g}; constant "
          f"{to.constant_force:g} N; position control {to.indentation_mm:g} mm past contact with stiffness "
-         f"{to.stiffness_n_per_mm[0]:g}–{to.stiffness_n_per_mm[1]:g} N/mm (assumed). Non-destructive: peak normal "
-         f"< {cfg.fruit.grasp_limit:g} N and peak tangential < {cfg.fruit.manipulation_limit:g} N on every finger.",
+         f"{to.stiffness_n_per_mm[0]:g}–{to.stiffness_n_per_mm[1]:g} N/mm (assumed). A plan with an infeasible "
+         f"stage or a command above {cfg.fruit.grasp_limit:g} N is refused, as the driver refuses it. "
+         f"Non-destructive (over the picks run): peak normal < {cfg.fruit.grasp_limit:g} N and peak tangential < "
+         f"{cfg.fruit.manipulation_limit:g} N on every finger.",
          "",
-         "| mode | trials | peak grasp force (N) | non-destructive (%) | success (%) | success by radius "
-         "<3.5 / 3.5–5 / ≥5 cm (%) | paper: trials | paper: peak (N) | paper: non-destructive (%) | "
-         "paper: success (%) |",
-         "|---|---|---|---|---|---|---|---|---|---|"]
+         "| mode | trials | refused (%) | peak grasp force (N) | non-destructive (%) | success (%) | success by radius "
+         "<3.5 / 3.5–5 / ≥5 cm (%) | seed 1: trials | peak (N) | non-destructive (%) | success (%) |",
+         "|---|---|---|---|---|---|---|---|---|---|---|"]
     for m in to.modes:
         r, p = s["modes"][m], PAPER[m]
-        L.append(f"| {m} | {to.trials} | {r['peak_N']:.2f} | {r['non_destructive']:.1f} | {r['success']:.1f} | "
-                 + " / ".join(f"{r[f'success_{a}_{b}cm']:.0f}" for a, b in BANDS) + f" | {p['trials']} | {p['peak_N']:.2f} | {p['non_destructive']:.1f} | "
-                 f"{p['success']:.1f} |")
-    L += ["", f"Plans feasible in every stage: {s['plan_feasible_percent']:.1f} % of the trials. "
+        paper = (f"{p['trials']} | {p['peak_N']:.2f} | {p['non_destructive']:.1f} | {p['success']:.1f}"
+                 if m != "robust" else "– | – | – | –")
+        L.append(f"| {m} | {to.trials} | {r['refused']:.1f} | {r['peak_N']:.2f} | {r['non_destructive']:.1f} | "
+                 f"{r['success']:.1f} | " + " / ".join(f"{r[f'success_{a}_{b}cm']:.0f}" for a, b in BANDS)
+                 + f" | {paper} |")
+    feas = ", ".join(f"{m} {v:.1f} %" for m, v in s["plan_feasible_percent"].items())
+    ratio = (f" The robust plans' Ψ is {s['robust_psi_ratio_median']:.2f} × the min-Ψ plans' (median over the "
+             f"stages of trials with a robust plan)." if "robust_psi_ratio_median" in s else "")
+    L += ["", f"Plans feasible in every stage: {feas} of the trials.{ratio} "
           f"Simulation: {s['env_steps_per_second']:.3g} environment steps/s on {jax.devices()[0].platform} "
           f"({s['seconds']['simulate']:.0f} s; planning {s['seconds']['plan']:.0f} s).", "",
           "Picking time is not simulated: the paper's times (9.8–10.7 s) are dominated by the arm and vision."]
@@ -326,12 +387,12 @@ def _report(cfg, to, s) -> str:
 
 
 def _plot(path, records, cfg):
-    from matplotlib.figure import Figure  # no pyplot: leaves the caller's backend alone (notebooks)
+    from ..plots import Figure
 
     fig = Figure(figsize=(10, 3.8))
 
     axes = fig.subplots(1, 2)
-    colors = dict(optimised="tab:blue", constant="tab:orange", position="tab:green")
+    colors = dict(robust="tab:purple", optimised="tab:blue", constant="tab:orange", position="tab:green")
     for m in dict.fromkeys(x["mode"] for x in records):
         rs = [r for r in records if r["mode"] == m]
         r = np.array([x["radius"] * 100 for x in rs])
