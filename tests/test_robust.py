@@ -1,0 +1,145 @@
+"""Robust plans: the program against an independent cvxpy formulation, feasibility at every realisation,
+the scenario guarantee, and the [robust] config."""
+
+import math
+
+import numpy as np
+import pytest
+
+from jaxgrasp.pipeline.config import ConfigError, parse_config
+from jaxgrasp.solvers import robust as R
+
+
+def random_case(rng, k):
+    lat = rng.uniform(-0.4, 0.4, k)
+    lon = np.sort(rng.uniform(0, 2 * np.pi, k))
+    lon += np.arange(k) * 0.3  # keep contacts apart
+    w = np.concatenate([rng.normal(0, 1.0, 3), rng.normal(0, 0.02, 3)])
+    spec = R.RobustSpec(friction_rel_error=rng.uniform(0, 0.3), placement_error=rng.uniform(0, 0.002),
+                        wrench_margin=(rng.uniform(0, 0.3), 0, 0, 0, 0, rng.uniform(0, 0.01)),
+                        force_headroom=rng.uniform(0, 0.2), samples=8, seed=int(rng.integers(1000)))
+    return dict(radius=rng.uniform(0.02, 0.05), lat=lat, lon=lon, wrench=w, friction=rng.uniform(0.4, 0.9),
+                fg=rng.uniform(5, 10), fm=rng.uniform(2, 5), fmin=rng.uniform(0, 0.3), spec=spec)
+
+
+def cvxpy_robust(real, fg, fm, fmin, headroom):
+    """The same program written independently: full 3-D forces per realisation, their normals tied to one f_z."""
+    import cvxpy as cp
+
+    R_, _, k3 = real.grasp.shape
+    k = k3 // 3
+    fz = cp.Variable(k)
+    fs = [cp.Variable((k, 3)) for _ in range(R_)]
+    cons = [fz <= fg * (1 - headroom), fz >= fmin]
+    for G, w, f in zip(real.grasp, real.wrench, fs):
+        cons += [G @ cp.reshape(f, (k3,), order="C") == w, f[:, 2] == fz]
+        cons += [cp.norm(f[:, :2], axis=1) <= real.friction * fz, cp.norm(f[:, :2], axis=1) <= fm]
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(fz)), cons)
+    prob.solve(solver=cp.CLARABEL)
+    return prob.status, prob.value
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_robust_program_matches_an_independent_cvxpy_formulation(seed):
+    import cvxpy as cp
+
+    rng = np.random.default_rng(seed)
+    c = random_case(rng, 3 + seed % 2)
+    real = R.realisations(c["radius"], c["lat"], c["lon"], c["wrench"], c["friction"], c["spec"])
+    assert real.grasp.shape[0] == 1 + 2 * 2 + 8  # nominal, the box's 4 vertices, 8 samples
+    plan = R.solve_robust(real, c["fg"], c["fm"], c["fmin"], None, c["spec"].force_headroom)
+    status, value = cvxpy_robust(real, c["fg"], c["fm"], c["fmin"], c["spec"].force_headroom)
+    assert (plan.status == "optimal") == (status == cp.OPTIMAL), (plan, status)
+    if plan.status == "optimal":
+        assert plan.psi == pytest.approx(value, rel=1e-5, abs=1e-7)
+        assert plan.dual <= plan.psi + 1e-7 and plan.psi - plan.dual < 1e-5 * max(1.0, plan.psi)
+        assert plan.residual < 1e-7 and plan.cone_violation < 1e-7
+
+
+def test_shared_normal_forces_hold_at_every_realisation():
+    """Fix the plan's f_z; at each realisation alone, tangential forces inside the cones balance it."""
+    import cvxpy as cp
+
+    lat, lon = np.zeros(3), np.deg2rad([0, 120, 240])
+    spec = R.RobustSpec(friction_rel_error=0.2, placement_error=0.0015, wrench_margin=(0.2, 0.2, 0, 0, 0, 0.005),
+                        force_headroom=0.05, samples=40)
+    real = R.realisations(0.04, lat, lon, np.array([0, -1.0, -1.5, 0, 0, -0.02]), 0.6, spec)
+    plan = R.solve_robust(real, 7.5, 3.5, 0.0, None, 0.05)
+    assert plan.status == "optimal" and np.all(plan.fz <= 7.5 * 0.95 + 1e-7)
+    for G, w in zip(real.grasp, real.wrench):
+        t = cp.Variable((3, 2))
+        f = cp.hstack([t, (plan.fz * (1 + 1e-6) + 1e-9)[:, None]])  # the plan's normals (rounding slack)
+        prob = cp.Problem(cp.Minimize(0), [G @ cp.reshape(f, (9,), order="C") == w,
+                                           cp.norm(t, axis=1) <= real.friction * plan.fz * (1 + 1e-6) + 1e-9,
+                                           cp.norm(t, axis=1) <= 3.5])
+        prob.solve(solver=cp.CLARABEL)
+        assert prob.status == cp.OPTIMAL
+    nominal = R.solve_robust(real._replace(grasp=real.grasp[:1], wrench=real.wrench[:1], sampled=real.sampled[:1],
+                                           friction=0.6), 7.5, 3.5)
+    assert nominal.psi < plan.psi  # robustness costs squeeze
+
+
+def test_infeasible_plans_name_the_uncertainty_that_breaks_them():
+    lat, lon = np.zeros(3), np.deg2rad([0, 120, 240])
+    w = np.array([0, -3, -5.2, 0, -0.1, -0.17])  # seed 1's twist-and-pull on a 3.5 cm peach
+    for spec, word in ((R.RobustSpec(friction_rel_error=0.3), "friction_rel_error"),
+                       (R.RobustSpec(force_headroom=0.5), "force_headroom")):
+        real = R.realisations(0.05, lat, lon, w, 0.51, spec)
+        plan = R.solve_robust(real, 7.5, 3.5, 0.0, None, spec.force_headroom, friction=0.51)
+        assert plan.status == "infeasible" and word in plan.reason, plan.reason
+
+
+def test_scenario_guarantee():
+    # d = 1: the bound is (1 − ε)^N exactly
+    assert R.scenario_bound(100, 1, 0.05) == pytest.approx(0.95**100)
+    n = R.default_samples(5)
+    assert R.scenario_bound(n, 5, R.DEFAULT_EPSILON) <= 1 - R.DEFAULT_CONFIDENCE
+    assert R.scenario_bound(n - 1, 5, R.DEFAULT_EPSILON) > 1 - R.DEFAULT_CONFIDENCE
+    eps = R.scenario_epsilon(n, 5, 0.99)
+    assert eps <= R.DEFAULT_EPSILON and R.scenario_epsilon(4 * n, 5, 0.99) < eps
+    assert math.isnan(R.RobustSpec().epsilon(3))
+
+
+def test_displaced_fingers_touch_the_fruit_where_they_move():
+    axes = np.array([[1.0, 0, 0], [0, 1.0, 0], [-1.0, 0, 0]])
+    c = np.array([0.001, -0.002, 0.0005])
+    n = R.displaced_normals(axes, c, 0.03, 0.005)
+    tip = c + 0.035 * n
+    assert np.allclose(np.linalg.norm(n, axis=-1), 1)
+    assert np.allclose(np.cross(tip, axes), 0, atol=1e-12)  # each pad still on its finger's axis
+    assert np.allclose(R.displaced_normals(axes, np.zeros(3), 0.03, 0.005), axes)
+
+
+BASE = """
+[fruit]
+radius = 0.03
+mass = 0.1
+friction = 0.5
+grasp_limit = 7.5
+manipulation_limit = 3.5
+[contacts]
+count = 3
+lat_deg = [0.0, 0.0, 0.0]
+lon_deg = [0.0, 120.0, 240.0]
+[[stages]]
+name = "hold"
+wrench = [0, 0, 0, 0, 0, 0]
+include_gravity = true
+"""
+
+
+def test_robust_config_defaults_and_errors():
+    import tomllib
+
+    cfg = parse_config(tomllib.loads(BASE + "[robust]\nplacement_error_mm = 1.5\n"))
+    assert cfg.robust.samples == R.default_samples(3) and cfg.robust.placement_error == pytest.approx(0.0015)
+    assert parse_config(tomllib.loads(BASE + "[robust]\nfriction_rel_error = 0.1\n")).robust.samples == 0
+    assert parse_config(tomllib.loads(BASE)).robust is None
+    for bad, msg in (("friction_rel_error = 1.5", "friction_rel_error"), ("wrench_margin = [1, 2]", "wrench_margin"),
+                     ("force_headroom = -0.1", "force_headroom"), ("sample = 3", "unknown key"),
+                     ("placement_error_mm = 1.0\nsamples = 2", "samples")):
+        with pytest.raises(ConfigError, match=msg):
+            parse_config(tomllib.loads(BASE + "[robust]\n" + bad + "\n"))
+    with pytest.raises(ConfigError, match="fixed layout"):
+        parse_config(tomllib.loads(BASE.replace('lon_deg = [0.0, 120.0, 240.0]', 'lon_deg = [0.0, 120.0, 240.0]\n'
+                                                'search = true') + "[robust]\nfriction_rel_error = 0.1\n"))
