@@ -7,11 +7,10 @@ import pytest
 
 @pytest.fixture(scope="session", autouse=True)
 def shared_compilation_cache(tmp_path_factory):
-    """Many tests run the CLI as subprocesses that compile the same programs (the sweeps of
-    tests/test_sweep.py took 234 s without, 150 s with): they share JAX's persistent
-    compilation cache in a fresh folder, so only the first pays each compilation. This test
-    process itself read its JAX settings at import and is not affected: giving it the same cache
-    found 1 of its 2,630 compilations there and saved 1.9 s (2026-12-17), so it does not."""
+    """Many tests run the CLI as subprocesses that compile the same programs: they share JAX's
+    persistent compilation cache in a fresh folder, so only the first pays each compilation
+    (the sweeps of tests/test_sweep.py: 150 s against 234 s without). The test process itself
+    read its JAX settings at import and is not affected."""
     with pytest.MonkeyPatch.context() as mp:  # restores the environment afterwards
         mp.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path_factory.mktemp("jax_cache")))
         yield

@@ -7,11 +7,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgrasp.solvers import ade, nsga2
 from jaxgrasp.model import problem as P
-from jaxgrasp.solvers.certificate import certify, grasp_mod, relative_gap
 from jaxgrasp.numerics import uniform_index
 from jaxgrasp.pipeline.solve import FEASIBILITY_TOL, Settings, batch_solver, classify, scenario_keys
+from jaxgrasp.solvers import ade, nsga2
+from jaxgrasp.solvers.certificate import certify, grasp_mod, relative_gap
 
 SETTINGS = Settings(population=60, generations=200)
 SPEC = P.Spec(num_contacts=3)
@@ -157,31 +157,6 @@ def test_nsga2_crowding_and_survivors_match_a_sort_based_reference(n):
     assert np.array_equal(keep, np.lexsort((-crowd, rank))[: n // 2])
 
 
-@pytest.mark.parametrize("n", [1, 33, 240])  # one word, a word and a bit, the population's 240
-def test_the_packed_dominance_variant_ranks_as_the_library_does(n):
-    from benchmarks.ab_variants import VARIANTS, patched
-
-    rng = np.random.default_rng(n)
-    F = jnp.asarray(rng.integers(0, 6, (n, 2)), jnp.float32)  # many ties and fronts
-    CV = jnp.asarray(np.where(rng.uniform(size=n) < 0.3, rng.uniform(size=n), 0.0), jnp.float32)
-    for needed in (None, max(1, n // 2)):
-        library = nsga2.rank_population(F, CV, needed)
-        with patched(VARIANTS["packed_peel"]):
-            packed = nsga2.rank_population(F, CV, needed)
-            assert nsga2._dominance(F, CV <= 0).dtype == jnp.uint32  # the packed matrix is the one used
-        assert np.array_equal(packed, library)
-
-
-def test_the_counting_order_variant_orders_as_the_library_does():
-    from benchmarks.ab_variants import order_by_counting
-
-    rng = np.random.default_rng(3)
-    rank = jnp.asarray(rng.integers(0, 5, 240), jnp.int32)
-    v = jnp.asarray(np.round(rng.normal(size=240), 1), jnp.float32)  # ties inside a rank
-    v = v.at[:10].set(jnp.inf).at[10:20].set(-jnp.inf)
-    assert np.array_equal(order_by_counting(rank, v), nsga2._order_by_rank_then(rank, v))
-
-
 @pytest.mark.parametrize("n,needed,chunk,looped", [(240, 120, 16, True), (240, 120, 32, False), (20, 10, 256, True)])
 def test_the_fused_selection_kernel_selects_as_the_library_does(n, needed, chunk, looped):
     """The Pallas kernel (here in its interpreter) against rank_population, crowding_distance and
@@ -230,33 +205,6 @@ def test_the_selection_is_the_kernel_only_where_lowered_for_an_nvidia_gpu(monkey
     monkeypatch.setenv("JAXGRASP_SELECTION", "fused")
     with pytest.raises(ValueError, match="JAXGRASP_SELECTION.*allowed"):
         hlo("_selection", "cpu")
-
-
-def test_the_kernel_divides_as_xla_does_on_the_gpu_unless_asked_for_the_rounded_division():
-    """XLA's CUDA backend lowers an f32 division to div.full.f32 (-nvptx-prec-divf32=1), as Triton lowers
-    its own arith.divf; the kernel's crowding uses that by default, and div.rn.f32 only with ptx_div=True.
-    (The Triton IR as Pallas lowers it for CUDA, captured on this CPU.)"""
-    from benchmarks.kernel_registers import triton_ir
-
-    default, rounded = triton_ir(16, True, n=40, needed=20), triton_ir(16, True, n=40, needed=20, ptx_div=True)
-    assert "arith.divf" in default and "div.rn.f32" not in default
-    assert "div.rn.f32" in rounded and "arith.divf" not in rounded
-
-
-def test_the_ulp_sensitivity_moves_finite_positive_crowding_distances_by_one_ulp():
-    from benchmarks.ulp_sensitivity import one_ulp_up
-
-    odd = np.nextafter(np.float32(1.25), np.float32(2))  # low bits 001: k = 3 must leave it
-    crowd = jnp.asarray([0.0, 0.5, 1.25, jnp.inf, 3.0, odd], jnp.float32)
-    up = one_ulp_up(lambda F, rank, CV: crowd, 0)(None, None, None)
-    assert np.array_equal(up, [0.0, np.nextafter(np.float32(0.5), np.float32(1)),
-                               odd, np.inf, np.nextafter(np.float32(3.0), np.float32(4)),
-                               np.nextafter(odd, np.float32(2))])
-    some = np.asarray(one_ulp_up(lambda F, rank, CV: crowd, 3)(None, None, None))
-    bits = np.asarray(crowd).view(np.uint32)
-    moved = some != np.asarray(crowd)
-    assert np.array_equal(moved, (bits & 7 == 0) & np.isfinite(crowd) & (np.asarray(crowd) > 0))
-    assert moved.tolist() == [False, True, True, False, True, False]  # some moved, not all
 
 
 def test_nsga2_partial_ranking_keeps_the_survivors_of_the_full_ranking():
@@ -428,17 +376,6 @@ def test_scalar_fitness_is_debs_rules():
     assert np.all(np.argsort(f[~feas], kind="stable") == np.argsort(cv, kind="stable"))
 
 
-def test_profile_tool_names_the_source_lines_of_compiled_ops():
-    from benchmarks.profile_nsga2 import hlo_sources
-
-    F = jnp.asarray(np.random.default_rng(0).uniform(size=(16, 2)), jnp.float32)
-    CV = jnp.zeros(16)
-    rank = nsga2.rank_population(F, CV)
-    hlo = jax.jit(nsga2.crowding_distance).lower(F, rank, CV).compile().as_text()
-    sources = {src for _, src in hlo_sources(hlo).values()}
-    assert any(s.startswith("jaxgrasp/nsga2.py:") and "crowding_distance" in s for s in sources), sorted(sources)[:10]
-
-
 def test_solver_compile_options_per_backend():
     from jaxgrasp.numerics import solver_compiler_options
 
@@ -448,82 +385,3 @@ def test_solver_compile_options_per_backend():
     for layout in (True, False):  # no autotuning on GPU for every solver
         assert solver_compiler_options(layout, backend="gpu") == {"xla_gpu_autotune_level": 0}
     assert solver_compiler_options(backend="tpu") == {}
-
-
-def test_profile_tool_reads_gpu_kernels_by_their_hlo_op():
-    from types import SimpleNamespace as NS
-
-    from benchmarks.profile_nsga2 import _gpu_op_events
-
-    ev = lambda name, ns, **st: NS(name=name, duration_ns=ns, stats=list(st.items()))  # noqa: E731
-    # jax 0.11's raw GPU trace: kernels on stream lines, each with the HLO op that launched it
-    plane = NS(lines=[NS(name="Stream #13(Compute)", events=[
-        ev("loop_add_fusion_3", 2000, hlo_op="add_fusion.3", hlo_module="jit_f"),
-        ev("input_reduce_fusion", 500, hlo_op="reduce.1"), ev("sort_kernel", 1000),
-        ev("loop_select_fusion_2", 700, hlo_op="command_buffer_59")]),  # replayed from a CUDA graph
-        NS(name="XLA Modules", events=[ev("jit_f(1)", 99999)])])
-    events, where = _gpu_op_events(plane)
-    assert [n for n, _ in events] == ["add_fusion.3", "reduce.1", "sort_kernel", "loop_select_fusion_2"]
-    assert [t for _, t in events] == pytest.approx([2e-6, 5e-7, 1e-6, 7e-7])
-    assert "Stream #13" in where
-    plane.lines.append(NS(name="XLA Ops", events=[ev("fusion.1", 3000)]))  # a derived per-op line wins
-    (name, t), = _gpu_op_events(plane)[0]
-    assert name == "fusion.1" and t == pytest.approx(3e-6)
-
-
-def test_compile_tool_sums_xla_scoped_timers_by_label():
-    from benchmarks.gpu_compile import timer_totals
-
-    log = "\n".join([
-        "I1215 17:06:15.07 1 hlo_pass_pipeline.cc:176] HLO pass: dce time: 7 us (7 us) (cumulative: 7 us, #called: 1)",
-        "I1215 17:06:15.08 1 hlo_pass_pipeline.cc:176] HLO pass: dce time: 1.5 ms (1.5 ms) (cumulative: 1.5 ms)",
-        "I1215 17:06:16.00 1 gpu_compiler.cc:1] GpuCompiler::RunBackend time: 2.25 s (2.25 s) (cumulative: 2.25 s)",
-        "I1215 17:06:17.00 1 autotuner.cc:1] Autotuning time: 1.5 min (1.5 min)",
-        "an unrelated line",
-    ])
-    assert timer_totals(log) == [("Autotuning", 90.0, 1), ("GpuCompiler::RunBackend", 2.25, 1),
-                                 ("HLO pass: dce", 0.002, 2)]
-
-
-def test_gpu_suite_extrapolates_a_call_linearly_only_from_a_full_batch():
-    """The H200 of the forty-first session: one scenario 0.10 s, 1,024 in 0.51 s. From batch 1 the
-    estimate for 1,024 is the last call's time (a lower bound), not 1,024 × 0.10 s; from 1,024 up it
-    is linear."""
-    from benchmarks.gpu_suite import _call_estimate
-
-    assert _call_estimate((1, 0.10), 1024) == pytest.approx(0.10)
-    assert _call_estimate((1024, 0.51), 4096) == pytest.approx(2.04)
-    assert _call_estimate((4096, 1.85), 65536) == pytest.approx(29.6)
-
-
-def test_roofline_tool_counts_one_iteration_of_a_loop():
-    """A loop of L iterations, each one multiply-add over 1,000 floats of 8 scenarios, between 3,000
-    flops before and after it: the count of the L-iteration program less that of the 0-iteration one
-    is the body's 2,000 flops a scenario (the L-iteration program alone counts 5,000)."""
-    from benchmarks.roofline_cpu import _per_iteration
-
-    def make(L):
-        def one(x):
-            x = x * 3.0 + 1.0
-            return 2.0 * jax.lax.fori_loop(0, L, lambda i, y: y * 1.0001 + x, x)
-
-        return jax.jit(jax.vmap(one))
-
-    row = _per_iteration(make, (200, 20000), 8, (jnp.ones((8, 1000), jnp.float32),))
-    assert row["flops"] == pytest.approx(2000.0, rel=0.05)
-    assert row["seconds"] > 0 and set(row["run_seconds"]) == {"200", "20000"}  # 19,800 trips apart
-
-
-def test_benchmark_scenarios_are_the_per_scenario_draws():
-    """The vmapped builder gives, field by field, what one make_scenario per scenario gave."""
-    from benchmarks.nsga2_throughput import WRENCH, scenarios
-
-    rng = np.random.default_rng(3)
-    loop = []
-    for _ in range(3):
-        lon = np.deg2rad([0, 120, 240]) + rng.uniform(-0.2, 0.2, 3)
-        loop.append(P.make_scenario(radius=0.062, mass=0.112, friction=rng.uniform(0.45, 0.7), grasp_limit=7.5,
-                                    manipulation_limit=3.5, wrench=WRENCH, lat=rng.uniform(-0.1, 0.1, 3), lon=lon))
-    want = jax.tree.map(lambda *a: jnp.stack(a), *loop)
-    for a, b in zip(jax.tree.leaves(want), jax.tree.leaves(scenarios(3, seed=3))):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

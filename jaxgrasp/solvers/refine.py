@@ -15,12 +15,9 @@ feasible start a barrier needs (an infeasible answer is returned unchanged). A
 polished point replaces the evolutionary one only if it is feasible and has a lower
 Ψ: the polish never makes an answer worse.
 
-Why not an optax optimiser (the issue asked for one): three were tried and measured
-on the same starts (``experiments/refine_methods.md``): an augmented Lagrangian with
-Adam wandered out of the feasible set and ended above the evolutionary Ψ; a barrier
-with Adam steps stalled 1.9 % above Ψ* from some starts; a barrier with optax's
-L-BFGS and zoom line search failed (no improvement) on 4 of 8 random scenarios.
-Newton on a 3 × 3 system is cheap and did not fail on any of them.
+Newton rather than a first-order optax optimiser: the barrier's Hessian is a small
+d × d matrix, and first-order steps (Adam, L-BFGS with a zoom line search) stall short
+of Ψ* or leave the feasible set on these problems, where Newton converges.
 
 Contact coordinates are not polished (the null-space basis comes from an SVD with
 full matrices, whose derivative JAX does not provide).

@@ -1,11 +1,10 @@
 """NSGA-II's environmental selection (``nsga2.tell``'s ranks, crowding and survivors) as one Pallas kernel.
 
 ``nsga2._selection`` runs it where the program is lowered for an NVIDIA GPU and
-``JAXGRASP_SELECTION=auto`` (the default since 2026-12-20); ``benchmarks.ab_variants`` A/B's its forms (``fused_tell…``) against the XLA
-form. One program a scenario keeps the merged population's objectives and violations (240
-individuals, padded to 256) on chip for the whole selection, so the (N, N) dominance matrix, the
-ordinals and the sorts of the XLA program (the 83 % command buffer of the tenth session's profile)
-never reach HBM:
+``JAXGRASP_SELECTION=auto`` (the default); ``benchmarks.ab_variants`` A/B's its forms (``fused_tell…``)
+against the XLA form. One program a scenario keeps the merged population's objectives and violations
+(240 individuals, padded to 256) on chip for the whole selection, so the (N, N) dominance matrix, the
+ordinals and the sorts of the XLA program (83 % of a generation in an H100 profile) never reach HBM:
 
 * the fronts are peeled as the library peels them, but each trip recomputes "dominated by a remaining
   individual" from the objectives (two comparisons a pair) instead of reading the stored matrix;
