@@ -40,7 +40,7 @@ from ..numerics import solver_compiler_options
 from . import distributed, outputs
 from .config import Config, ConfigError, expand_sweep
 from .outputs import atomic_write, device_info, force_table, write_csv
-from .solve import BatchResult, Settings, batch_solver, build_scenarios, classify, scenario_keys
+from .solve import BatchResult, Settings, batch_solver, build_scenarios, classify, robust_plans, scenario_keys
 
 FRUIT_KEYS = ("radius", "mass", "friction", "grasp_limit", "manipulation_limit", "min_normal")
 
@@ -255,8 +255,13 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
         res = jax.tree.map(np.asarray, jax.block_until_ready(fn(scenario_keys(seed, idx), part)))
         t_solve += time.perf_counter() - ts
         tc = time.perf_counter()
-        rows = classify(jax.tree.map(lambda a: a[: hi - lo], res), jax.tree.map(lambda a: np.asarray(a)[: hi - lo],
-                                                                               part), spec, cert_on)
+        res_k = jax.tree.map(lambda a: a[: hi - lo], res)
+        part_k = jax.tree.map(lambda a: np.asarray(a)[: hi - lo], part)
+        rows = classify(res_k, part_k, spec, cert_on)
+        if cfg.robust is not None:  # the rows' commanded forces become their robust plans (saved as such)
+            res_k, rows, extra = robust_plans(res_k, rows, part_k, spec, cfg.robust)
+            rows = [dict(r, robust=e) for r, e in zip(rows, extra)]
+            res = jax.tree.map(lambda full, part_: np.concatenate([part_, full[hi - lo:]]), res, res_k)
         t_cert += time.perf_counter() - tc
         return res, rows, hi - lo
 
@@ -341,7 +346,9 @@ def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks,
     rows = [r for p in parts for r in p[1]]
     S = len(cfg.stages)
     names = [cfg.stages[i % S].name for i in range(n)]
-    table = force_table(scenarios, res, rows, names, spec.num_contacts, scenario_index=[i // S for i in range(n)])
+    extra = [r["robust"] for r in rows] if cfg.robust is not None else None
+    table = force_table(scenarios, res, rows, names, spec.num_contacts, scenario_index=[i // S for i in range(n)],
+                        extra=extra)
     write_csv(out / "forces.csv", table)
     outputs.write_parquet(out / "forces.parquet", table)
     outputs.write_npz(out / "fronts.npz", stage=np.array(names), scenario=np.arange(n) // S,
