@@ -20,7 +20,7 @@ Variants:
   fused O(N²) count) and inverted by a scatter.
 * ``fused_tell`` (the library's form on the GPU: the pairwise tiles as a loop's trips of (16, 256), 8
   warps a program; ``_l8``, ``_l32``: (8, 256) or (32, 256) tiles; ``_w4``: 4 warps; ``_unrolled``: the
-  8 tiles of (32, 256) unrolled at 16 warps, the twelfth session's form; ``_rn``: the crowding's
+  8 tiles of (32, 256) unrolled at 16 warps; ``_rn``: the crowding's
   division correctly rounded, ``div.rn.f32``, rather than XLA's and Triton's ``div.full.f32``): the
   whole environmental selection (ranks, crowding, survivors) as one Pallas kernel a scenario, with
   the merged population on chip (``jaxgrasp.selection_kernel``, which the library itself runs on an

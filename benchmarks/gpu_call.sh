@@ -1,11 +1,7 @@
 #!/bin/bash
-# Lent-GPU calls for what docs/performance.md still lacks from a GPU, in parts that each end inside
-# the device's 10-minute limit (every step under its own time limit). Measured so far on an H100
-# (eighth and tenth sessions): NSGA-II at 1,024, 4,096 and 16,384, the largest batch (262,144
-# scenarios fit), where compilation goes (autotuning: now off), a profile at 4,096, MJX at 4,096
-# and 16,384, the 1,008-row GPU sweep. On an H200 (forty-first session): k0, the kernel's scaling
-# from 1 to 65,536, b and r. These parts measure the rest, or again. Run from the repository root,
-# with wheels for the packages the machine lacks in .whl/ (see docs/performance.md):
+# GPU measurements in parts that each end inside a 10-minute device call (every step under its own
+# time limit); docs/performance.md gives the figures each part produced and their raw logs. Run from
+# the repository root, with wheels for the packages the machine lacks in .whl/ (docs/gpu.md):
 #   bash benchmarks/gpu_call.sh OUTDIR k   # the kernel against the XLA selection on the same inputs and in
 #                                          # whole runs (fused_check), then the kernel's scaling (about 320 s)
 #   bash benchmarks/gpu_call.sh OUTDIR k0  # k's fused_check alone, its whole runs at 2,048 (at most 200 s)
@@ -53,16 +49,15 @@ r.sort(key=lambda x: (x['bit_identical'], x['speedup'])); print(r[-1]['variant']
    fi
 }
 case "$PART" in
-  k) # Why the kernel's runs left the XLA selection's on an H100 (seventeenth session): the kernel in both
-     # divisions (div.rn, and XLA's div.full) on the same inputs, and whether the answers are as good;
-     # then its throughput from 1 to 65,536 scenarios (16,384: 2,238/s)
+  k) # The kernel in both divisions (div.rn, and XLA's div.full) against the XLA selection on the same
+     # inputs, and whether the answers are as good; then its throughput from 1 to 65,536 scenarios
      timeout 220 python3 -m benchmarks.fused_check --out "$OUT" | tee "$OUT/fused_check.jsonl"
      JAXGRASP_SELECTION=auto timeout 100 python3 -m benchmarks.gpu_suite --out "$OUT" --budget-s 90 --only nsga2 \
        --nsga2-batches 1,4096,65536
      grep -h '"section": "nsga2' "$OUT/gpu_suite.jsonl" | cut -c1-400 ;;
-  k0) # the short form of k, for a call late in a session (at most 200 s): fused_check alone
+  k0) # the short form of k (at most 200 s): fused_check alone
      timeout 190 python3 -m benchmarks.fused_check --out "$OUT" --quality-batch 2048 | tee "$OUT/fused_check.jsonl" ;;
-  a0) # the short form of a, for a call late in a session (at most 260 s): two forms, one whole run
+  a0) # the short form of a (at most 260 s): two forms, one whole run
      timeout 150 python3 -m benchmarks.ab_variants --batch 4096 --generations 100 --runs 3 \
        --variants fused_tell,fused_tell_l8 | tee "$OUT/ab4096_fused.jsonl"
      whole_run ;;
@@ -71,7 +66,7 @@ case "$PART" in
        --variants fused_tell,fused_tell_l8,fused_tell_l32,fused_tell_unrolled | tee "$OUT/ab4096_fused.jsonl"
      whole_run
      # Each kernel timed apart (no command buffers): with the kernel where one ran, else the XLA form
-     # (JAXGRASP_SELECTION=xla) that the tenth session profiled as one 83 % command buffer.
+     # (JAXGRASP_SELECTION=xla), which an H100 profile showed as one 83 % command buffer.
      if [ -n "$BEST" ]; then PROF=(--variant "$BEST"); else PROF=(); export JAXGRASP_SELECTION=xla; fi
      timeout 60 python3 -m benchmarks.profile_nsga2 --batch 4096 --generations 100 --top 25 \
        --no-command-buffers --hlo "$OUT/prof4096.hlo.txt" "${PROF[@]}" > "$OUT/prof4096.jsonl"

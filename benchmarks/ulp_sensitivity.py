@@ -6,7 +6,7 @@ On this 2-core CPU (2026-12-17), 4,096 × 100 generations: k = 0, no run changed
 (16 runs' fronts) changed, by up to 2.3 %. About 3 minutes a run.
 
 On an H100 the selection kernel's runs and the XLA selection's parted in 32 of 4,096 scenarios within
-100 generations (docs/performance.md, seventeenth session); their crowding divisions round differently
+100 generations (docs/performance.md); their crowding divisions round differently
 (``div.rn.f32`` against XLA's ``div.full.f32``, at most 2 ulp apart). This measures, with the library's
 own XLA selection, how many runs a 1-ulp change of the crowding distances alone changes: the run with
 ``nsga2.crowding_distance`` as it is, then with about 2^-k of its finite positive distances moved up by

@@ -273,7 +273,7 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
             fc[s] = f
             ff[s] = np.einsum("kij,kj->ki", np.asarray(contact_frame(jnp.asarray(sc.lat), jnp.asarray(sc.lon))), f)
             obj[s] = (plan.psi, float(stability(jnp.asarray(f), sc.friction)))
-            cv[s] = max(plan.cone_violation, 0.0) if plan.cone_violation > FEASIBILITY_TOL else 0.0
+            cv[s] = 0.0 if plan.cone_violation <= FEASIBILITY_TOL else plan.cone_violation
             resid[s] = plan.residual
             rows[s].update(status="feasible", reason="", gap=math.nan)
         elif rows[s]["status"] != "infeasible":

@@ -64,7 +64,7 @@ def read_forces(path: Path) -> tuple[list[dict], int]:
     return table, k
 
 
-def failure(sim: dict, opt: SimOptions, limit: float | None = None) -> str:
+def failure(sim: dict, opt: SimOptions) -> str:
     """Why a simulated row failed, in words ("" when it held)."""
     why = []
     if not math.isfinite(sim["slip_mm"]):
@@ -74,8 +74,6 @@ def failure(sim: dict, opt: SimOptions, limit: float | None = None) -> str:
             why.append(f"slip {sim['slip_mm']:.2f} mm ≥ {opt.slip_tol_mm:g} mm")
         if sim["rotation_deg"] >= opt.rot_tol_deg:
             why.append(f"rotation {sim['rotation_deg']:.2f}° ≥ {opt.rot_tol_deg:g}°")
-    if limit is not None and math.isfinite(sim["peak_fz"]) and sim["peak_fz"] >= limit:
-        why.append(f"peak normal force {sim['peak_fz']:.2f} N ≥ grasp_limit {limit:g} N")
     return "; ".join(why)
 
 
