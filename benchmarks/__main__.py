@@ -32,8 +32,8 @@ import numpy as np
 def nsga2_part(G, rounds):
     from benchmarks.nsga2_throughput import bench_pymoo, hypervolume, scenarios
     from jaxgrasp.model import problem as P
-    from jaxgrasp.solvers.certificate import certify
     from jaxgrasp.pipeline.solve import Settings, batch_solver, scenario_keys
+    from jaxgrasp.solvers.certificate import certify
 
     out = {}
     fn = batch_solver(P.Spec(num_contacts=3), Settings(population=120, generations=G, refine=False))

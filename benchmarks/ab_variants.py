@@ -48,9 +48,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks.nsga2_throughput import scenarios
-from jaxgrasp.solvers import nsga2
-from jaxgrasp.pipeline import solve
 from jaxgrasp.model import problem as P
+from jaxgrasp.pipeline import solve
+from jaxgrasp.solvers import nsga2
 from jaxgrasp.solvers import selection_kernel as fused_tell
 
 _WORD = 32
@@ -65,7 +65,7 @@ def _pack_bits(mask):
 
 
 def _dominance_bits(F, feasible):
-    """``nsga2._dominance`` packed: ``(N, ceil(N / 32))`` uint32, bit ``b`` of word ``w`` of row ``j``:
+    """``nsga2.dominance_matrix`` packed: ``(N, ceil(N / 32))`` uint32, bit ``b`` of word ``w`` of row ``j``:
     ``32 w + b`` dominates ``j``."""
     n = F.shape[0]
     words = -(-n // _WORD)
@@ -84,26 +84,26 @@ def _dominated_by_bits(bits, remaining):
 
 
 def order_by_counting(rank, v):
-    """``nsga2._order_by_rank_then`` without a sort: each index's place in the (rank, v, index) order
+    """``nsga2.order_by_rank_then`` without a sort: each index's place in the (rank, v, index) order
     is counted pairwise, as the ordinals are, and the places are inverted by a scatter."""
     n = rank.shape[0]
     idx = jnp.arange(n, dtype=jnp.int32)
     ri, rk, vi, vk = rank[:, None], rank[None, :], v[:, None], v[None, :]
     before = (rk < ri) | ((rk == ri) & ((vk < vi) | ((vk == vi) & (idx[None, :] < idx[:, None]))))
-    place = nsga2._count(before, axis=1)
+    place = nsga2.count_true(before, axis=1)
     return jnp.zeros(n, dtype=jnp.int32).at[place].set(idx, unique_indices=True)
 
 
 def _count_f32(mask, axis):
-    """``nsga2._count`` summed in float32 (exact for fewer than 2**24 terms)."""
+    """``nsga2.count_true`` summed in float32 (exact for fewer than 2**24 terms)."""
     return jnp.sum(mask, axis=axis, dtype=jnp.float32).astype(jnp.int32)
 
 
-_library_count = nsga2._count  # kept before any patch: the fallback of _count_split
+_library_count = nsga2.count_true  # kept before any patch: the fallback of _count_split
 
 
 def _count_split(mask, axis, parts=8):
-    """``nsga2._count`` as two short uint8 sums (each under XLA:CPU's 32-long tree-reduction window)."""
+    """``nsga2.count_true`` as two short uint8 sums (each under XLA:CPU's 32-long tree-reduction window)."""
     mask = jnp.moveaxis(mask, axis, -1)
     n = mask.shape[-1]
     if n % parts or n >= 2**8:  # the library's own sum where 8 parts do not divide it or uint8 could overflow
@@ -113,13 +113,13 @@ def _count_split(mask, axis, parts=8):
 
 
 def order_by_sorting(rank, v):
-    """``nsga2._order_by_rank_then`` with each value's place among smaller ones found by sorting, not counted.
+    """``nsga2.order_by_rank_then`` with each value's place among smaller ones found by sorting, not counted.
 
     ``#{k: v_k < v_i}`` (a binary search of ``v_i`` in ``sort(v)``) orders the packed (rank, place, index)
     keys exactly as the library's stable ordinal does: equal values share a place and fall back on the
     index, which is the ordinal's own tie rule."""
     n = rank.shape[0]
-    if not nsga2._fits_packed(n):
+    if not nsga2.fits_packed(n):
         return jnp.lexsort((v, rank))
     place = jnp.searchsorted(jnp.sort(v), v, side="left", method="scan_unrolled").astype(jnp.int32)
     key = (rank.astype(jnp.int32) * n + place) * n + jnp.arange(n, dtype=jnp.int32)
@@ -127,12 +127,12 @@ def order_by_sorting(rank, v):
 
 
 VARIANTS = {
-    "sort_order": {"_order_by_rank_then": order_by_sorting},
-    "count_f32": {"_count": _count_f32},
-    "count_split": {"_count": _count_split},
-    "packed_peel": {"_dominance": _dominance_bits, "_dominated_by": _dominated_by_bits},
-    "lexsort": {"_order_by_rank_then": lambda rank, v: jnp.lexsort((v, rank))},
-    "count_order": {"_order_by_rank_then": order_by_counting},
+    "sort_order": {"order_by_rank_then": order_by_sorting},
+    "count_f32": {"count_true": _count_f32},
+    "count_split": {"count_true": _count_split},
+    "packed_peel": {"dominance_matrix": _dominance_bits, "_dominated_by": _dominated_by_bits},
+    "lexsort": {"order_by_rank_then": lambda rank, v: jnp.lexsort((v, rank))},
+    "count_order": {"order_by_rank_then": order_by_counting},
     "fused_tell": {"_selection": fused_tell.make_selection()},
     "fused_tell_l8": {"_selection": fused_tell.make_selection(chunk=8)},
     "fused_tell_l32": {"_selection": fused_tell.make_selection(chunk=32)},
@@ -193,7 +193,7 @@ def _differences(ref, out):
     return found
 
 
-def _timed(compiled, keys, scs):
+def timed(compiled, keys, scs):
     t = time.perf_counter()
     out = jax.block_until_ready(compiled(keys, scs))
     return out, time.perf_counter() - t
@@ -210,7 +210,7 @@ def main():
     scs = scenarios(a.batch)
     keys = solve.scenario_keys(0, np.arange(a.batch))
     base, t_base = compiled_solver(keys, scs, a.generations, {})
-    ref, _ = _timed(base, keys, scs)  # warm-up; also the outputs every variant is compared with
+    ref, _ = timed(base, keys, scs)  # warm-up; also the outputs every variant is compared with
     print(json.dumps({"variant": "library", "device": jax.devices()[0].device_kind, "batch": a.batch,
                       "generations": a.generations, "compile_s": t_base}), flush=True)
     for name in a.variants.split(","):
@@ -218,7 +218,7 @@ def main():
             raise SystemExit(f"--variants: {name!r} is not one of {', '.join(VARIANTS)}")
         try:
             comp, t_c = compiled_solver(keys, scs, a.generations, VARIANTS[name])
-            out, _ = _timed(comp, keys, scs)
+            out, _ = timed(comp, keys, scs)
         except Exception as e:  # a rewrite the backend cannot compile: say why, go on with the next
             msg = f"{type(e).__name__}: {e}"  # a compiler's reason is often at the end of a long message
             msg = msg if len(msg) <= 4000 else msg[:1500] + " ... " + msg[-2500:]
@@ -229,8 +229,8 @@ def main():
         tb, tv = [], []
         for r in range(a.runs):
             k = solve.scenario_keys(r + 1, np.arange(a.batch))
-            tb.append(_timed(base, k, scs)[1])
-            tv.append(_timed(comp, k, scs)[1])
+            tb.append(timed(base, k, scs)[1])
+            tv.append(timed(comp, k, scs)[1])
         print(json.dumps({"variant": name, "compile_s": t_c, "library_s": tb, "variant_s": tv,
                           "speedup": float(np.median(tb) / np.median(tv)), "bit_identical": same,
                           **({"differences": diff} if diff else {})}), flush=True)

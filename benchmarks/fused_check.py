@@ -47,11 +47,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.ab_variants import _timed, compiled_solver
+from benchmarks.ab_variants import compiled_solver, timed
 from benchmarks.nsga2_throughput import hypervolume, scenarios
-from jaxgrasp.solvers import nsga2, selection_kernel
-from jaxgrasp.pipeline import solve
 from jaxgrasp.model import problem as P
+from jaxgrasp.pipeline import solve
+from jaxgrasp.solvers import nsga2, selection_kernel
 
 SPEC = P.Spec(num_contacts=3)
 # the kernel's crowding division: name -> selection_kernel.select's ptx_div
@@ -92,7 +92,7 @@ def paired_run(key, sc, generations: int, on_gpu: bool, population: int = 120):
         Xo = nsga2.ask(k, state, params, lo, hi)
         Fo, CVo = ev(Xo)
         Xa, Fa, Ca = (jnp.concatenate([a, b]) for a, b in ((state.X, Xo), (state.F, Fo), (state.CV, CVo)))
-        xla = nsga2._xla_selection(Fa, Ca, population)
+        xla = nsga2.xla_selection(Fa, Ca, population)
         kers = [selection_kernel.select(Fa, Ca, population, on_gpu=on_gpu, ptx_div=d) for d in DIVISIONS.values()]
         differs = jnp.stack([jnp.stack([~jnp.all(_same(a, b)) for a, b in zip(xla, ker)]) for ker in kers])
         new = ~first[0] & jnp.any(differs)
@@ -144,7 +144,7 @@ def _whole(scs, selection: str, seed: int, generations: int, ptx_div: bool):
         compiled, _ = compiled_solver(keys, scs, generations, {})
     finally:
         selection_kernel.select = select
-    res, took = _timed(compiled, keys, scs)
+    res, took = timed(compiled, keys, scs)
     F, mask = np.asarray(res.front_objectives), np.asarray(res.front_mask)
     feasible = np.asarray(res.evaluation.cv) <= 0
     psi = np.where(feasible, np.asarray(res.psi_evolution), np.nan)
@@ -184,7 +184,7 @@ def replay(npz: Path):
     d = np.load(npz)
     count = len(d["scenario"])
     needed = int(d["xla_keep"].shape[1]) if count else 0
-    forms = [functools.partial(nsga2._xla_selection, n=needed)]
+    forms = [functools.partial(nsga2.xla_selection, n=needed)]
     forms += [functools.partial(selection_kernel.select, needed=needed, ptx_div=p) for p in DIVISIONS.values()]
     forms = {name: jax.jit(f) for name, f in zip(SELECTIONS, forms)}
     tally = {f"{here}_vs_gpu_{there}": {o: 0 for o in OUTPUTS} for here in forms for there in forms}

@@ -69,7 +69,7 @@ def cost(compiled):
         return {"error": repr(e)[:200]}
 
 
-def _call_estimate(last, b):
+def call_estimate(last, b):
     """Seconds a call at batch ``b`` is expected to take, from ``last = (batch, seconds)`` timed before.
 
     Linear in the scenarios only from a batch of 1,024 up: below that a GPU is mostly idle and a
@@ -104,7 +104,7 @@ def nsga2_section(out, batches, generations, deadline, variant=None):
         # Past 4,096 the first run is the measurement: compilation was timed apart, and more runs
         # at 16,384 and 65,536 would take minutes of the lease.
         reps = 3 if b <= 4096 else 0
-        if last is not None and time.perf_counter() + (1.2 + reps) * _call_estimate(last, b) + 30 > deadline:
+        if last is not None and time.perf_counter() + (1.2 + reps) * call_estimate(last, b) + 30 > deadline:
             emit(out, {"section": "nsga2", "batch": b, "skipped": "time budget"})
             continue
         scs = scenarios(b)
@@ -224,9 +224,9 @@ def jade_section(out, batches, generations, deadline):
     import jax
 
     from experiments.seed2_min_normal import POP, scenario
-    from jaxgrasp.solvers import ade
     from jaxgrasp.model import problem as P
     from jaxgrasp.numerics import solver_compiler_options
+    from jaxgrasp.solvers import ade
 
     sc, spec = scenario()
     eq = P.prepare(sc)

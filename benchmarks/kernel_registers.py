@@ -43,14 +43,14 @@ def triton_ir(chunk: int, looped: bool, n: int = 240, needed: int = 120, ptx_div
 
     registration.lowering.lower_jaxpr_to_triton_module = capture
     try:
-        selection_kernel._call.cache_clear()
+        selection_kernel.pallas_call_for.cache_clear()
         F, CV = jnp.zeros((8, n, 2)), jnp.zeros((8, n))
         sel = jax.vmap(lambda F, CV: selection_kernel.select(F, CV, needed, chunk=chunk, looped=looped, on_gpu=True,
                                                                   ptx_div=ptx_div))
         jax.jit(sel).trace(F, CV).lower(lowering_platforms=("cuda",))
     finally:
         registration.lowering.lower_jaxpr_to_triton_module = lower
-        selection_kernel._call.cache_clear()
+        selection_kernel.pallas_call_for.cache_clear()
     return got[0]
 
 

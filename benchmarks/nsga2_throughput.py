@@ -21,8 +21,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgrasp.model import problem as P
-from jaxgrasp.solvers.certificate import certify
 from jaxgrasp.pipeline.solve import Settings, batch_solver, scenario_keys
+from jaxgrasp.solvers.certificate import certify
 
 WRENCH = np.array([0, -3, -5.2, 0, -0.1, -0.17])
 

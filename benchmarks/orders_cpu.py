@@ -4,7 +4,7 @@
 values with ties, each way inside a 200-trip ``fori_loop`` (so that dispatch drops out), medians of 5,
 and prints one JSON line each in µs a call of the whole batch:
 
-* ``pairwise_ordinal``: the library's ``nsga2._ordinal`` (each value's place counted pairwise);
+* ``pairwise_ordinal``: the library's ``nsga2.ordinal_ranks`` (each value's place counted pairwise);
 * ``sort_f32``, ``sort_int32``: a one-operand sort of the floats, or of int32 values;
 * ``argsort_int32``: a stable two-operand sort (values, indices), what ``argsort`` lowers to;
 * ``binary_search_place``: ``searchsorted(sort(v), v)``, each value's place found by sorting.
@@ -20,7 +20,7 @@ import json
 import jax
 import jax.numpy as jnp
 
-from benchmarks.roofline_cpu import _median_s
+from benchmarks.roofline_cpu import median_s
 from jaxgrasp.solvers import nsga2
 
 
@@ -34,7 +34,7 @@ def _argsort_int32(v):
 
 
 WAYS = {
-    "pairwise_ordinal": nsga2._ordinal,
+    "pairwise_ordinal": nsga2.ordinal_ranks,
     "sort_f32": lambda v: jnp.sort(v).astype(jnp.int32),
     "sort_int32": lambda v: jax.lax.sort(_int32(v)),
     "argsort_int32": _argsort_int32,
@@ -51,7 +51,7 @@ def time_way(f, v, trips=200, repeats=5):
 
         return jax.lax.fori_loop(0, trips, body, jnp.zeros(v.shape, jnp.int32))
 
-    return _median_s(jax.jit(loop).lower(v).compile(), v, repeats=repeats) / trips
+    return median_s(jax.jit(loop).lower(v).compile(), v, repeats=repeats) / trips
 
 
 def main():

@@ -104,7 +104,7 @@ def hlo_sources(hlo_text: str) -> dict:
     return out
 
 
-def _gpu_op_events(plane) -> tuple[list, str]:
+def gpu_op_events(plane) -> tuple[list, str]:
     """(op name, seconds) of every op executed on a GPU plane, and which lines they came from.
 
     Where the plane has an ``XLA Ops`` line (derived per op), its events; otherwise (jax 0.11's
@@ -137,7 +137,7 @@ def op_times(xplane: str, counts: dict | None = None) -> tuple[dict, str]:
     times = defaultdict(float)
     counts = {} if counts is None else counts
     if gpu:
-        events, where = _gpu_op_events(gpu[0])
+        events, where = gpu_op_events(gpu[0])
         for name, sec in events:
             times[name] += sec
             counts[name] = counts.get(name, 0) + 1

@@ -36,7 +36,7 @@ from benchmarks.gpu_suite import cost
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _median_s(f, *args, repeats=5):
+def median_s(f, *args, repeats=5):
     jax.block_until_ready(f(*args))
     ts = []
     for _ in range(repeats):
@@ -51,15 +51,15 @@ def ceilings(n=2048, stream_mb=256):
     XLA's and NumPy's ``x * 1.0001`` over ``stream_mb`` MB (each is reported). On a GPU: XLA's only."""
     a = jnp.ones((n, n), jnp.float32)
     mm = jax.jit(lambda a, b: jnp.matmul(a, b, precision=jax.lax.Precision.HIGHEST))
-    flops = 2.0 * n**3 / _median_s(mm, a, a + 1.0)
+    flops = 2.0 * n**3 / median_s(mm, a, a + 1.0)
     x = jnp.ones((stream_mb * 2**20 // 4,), jnp.float32)
-    xla_bw = 2.0 * x.nbytes / _median_s(jax.jit(lambda x: x * 1.0001), x)
+    xla_bw = 2.0 * x.nbytes / median_s(jax.jit(lambda x: x * 1.0001), x)
     out = {"matmul_f32_flops_per_s": flops, "stream_bytes_per_s": xla_bw, "stream_bytes_per_s_xla": xla_bw,
            "cache_bytes_per_s": None, "matmul_n": n, "stream_mb": stream_mb}
     if jax.default_backend() == "gpu":  # NumPy's stream and cache would be the host's
         return out
     xn, yn = np.ones(x.shape, np.float32), np.empty(x.shape, np.float32)
-    np_bw = 2.0 * xn.nbytes / _median_s(lambda: np.multiply(xn, np.float32(1.0001), out=yn))
+    np_bw = 2.0 * xn.nbytes / median_s(lambda: np.multiply(xn, np.float32(1.0001), out=yn))
     # The same on 2 × 512 kB, 200 times over: what a working set that stays in cache can move.
     xs, ys = xn[: 2**17].copy(), yn[: 2**17].copy()
 
@@ -67,12 +67,12 @@ def ceilings(n=2048, stream_mb=256):
         for _ in range(200):
             np.multiply(xs, np.float32(1.0001), out=ys)
 
-    cache_bw = 200 * 2.0 * xs.nbytes / _median_s(cached)
+    cache_bw = 200 * 2.0 * xs.nbytes / median_s(cached)
     return {**out, "stream_bytes_per_s": max(xla_bw, np_bw), "stream_bytes_per_s_numpy": np_bw,
             "cache_bytes_per_s": cache_bw}
 
 
-def _per_iteration(make, lengths, batch, args):
+def per_iteration(make, lengths, batch, args):
     """``make(L)``: the jitted program of L iterations. Per iteration and scenario: XLA's count and the time."""
     # Compiled ahead of time once each; the timed runs call these programs, not a second jit compile.
     compiled = {L: make(L).lower(*args).compile() for L in (0, *lengths)}
@@ -80,7 +80,7 @@ def _per_iteration(make, lengths, batch, args):
     for c in (c0, c1):
         if "error" in c:
             raise RuntimeError(f"XLA's cost analysis failed: {c['error']}")
-    t = [_median_s(compiled[L], *args) for L in lengths]
+    t = [median_s(compiled[L], *args) for L in lengths]
     # A program whose loop ran zero times may have no flops at all: XLA then leaves the key out.
     per = {k: (c1[k] - c0.get(k, 0.0)) / batch for k in ("flops", "bytes accessed", "transcendentals") if k in c1}
     per["seconds"] = (t[1] - t[0]) / (lengths[1] - lengths[0]) / batch
@@ -97,16 +97,16 @@ def nsga2(batch=64, lengths=(100, 500)):
     make = lambda G: batch_solver(P.Spec(num_contacts=3),  # noqa: E731
                                   Settings(population=120, generations=G, refine=False))
     return {"solver": "NSGA-II 120, seed 1 picking stage", "batch": batch, "unit": "generation",
-            **_per_iteration(make, lengths, batch, args)}
+            **per_iteration(make, lengths, batch, args)}
 
 
 def jade(batch=256, lengths=(100, 500)):
     spec_ = importlib.util.spec_from_file_location("seed2", ROOT / "experiments" / "seed2_min_normal.py")
     seed2 = importlib.util.module_from_spec(spec_)
     spec_.loader.exec_module(seed2)
-    from jaxgrasp.solvers import ade
     from jaxgrasp.model import problem as P
     from jaxgrasp.numerics import solver_compiler_options
+    from jaxgrasp.solvers import ade
 
     sc, spec = seed2.scenario()
     eq = P.prepare(sc)
@@ -120,7 +120,7 @@ def jade(batch=256, lengths=(100, 500)):
                        compiler_options=solver_compiler_options())
 
     return {"solver": f"JADE {seed2.POP}, seed 2 (forces and contact positions)", "batch": batch,
-            "unit": "generation", **_per_iteration(make, lengths, batch, (jax.random.split(jax.random.key(0), batch),))}
+            "unit": "generation", **per_iteration(make, lengths, batch, (jax.random.split(jax.random.key(0), batch),))}
 
 
 def mjx(batch=32, hold_s=(0.1, 0.6)):
@@ -135,7 +135,7 @@ def mjx(batch=32, hold_s=(0.1, 0.6)):
     lengths = sorted(k for k in opts if k)
     args = inputs(batch, base)  # the models and data do not depend on the number of steps
     return {"solver": "MJX validation rollout, 3 fingertips", "batch": batch, "unit": "step",
-            **_per_iteration(lambda L: rollout_fn(opts[L], 3), lengths, batch, args)}
+            **per_iteration(lambda L: rollout_fn(opts[L], 3), lengths, batch, args)}
 
 
 def floors(row, ceil):

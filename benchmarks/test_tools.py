@@ -29,7 +29,7 @@ def test_the_packed_dominance_variant_ranks_as_the_library_does(n):
         library = nsga2.rank_population(F, CV, needed)
         with patched(VARIANTS["packed_peel"]):
             packed = nsga2.rank_population(F, CV, needed)
-            assert nsga2._dominance(F, CV <= 0).dtype == jnp.uint32  # the packed matrix is the one used
+            assert nsga2.dominance_matrix(F, CV <= 0).dtype == jnp.uint32  # the packed matrix is the one used
         assert np.array_equal(packed, library)
 
 
@@ -40,7 +40,7 @@ def test_the_counting_order_variant_orders_as_the_library_does():
     rank = jnp.asarray(rng.integers(0, 5, 240), jnp.int32)
     v = jnp.asarray(np.round(rng.normal(size=240), 1), jnp.float32)  # ties inside a rank
     v = v.at[:10].set(jnp.inf).at[10:20].set(-jnp.inf)
-    assert np.array_equal(order_by_counting(rank, v), nsga2._order_by_rank_then(rank, v))
+    assert np.array_equal(order_by_counting(rank, v), nsga2.order_by_rank_then(rank, v))
 
 
 def test_the_kernel_divides_as_xla_does_on_the_gpu_unless_asked_for_the_rounded_division():
@@ -84,7 +84,7 @@ def test_profile_tool_names_the_source_lines_of_compiled_ops():
 def test_profile_tool_reads_gpu_kernels_by_their_hlo_op():
     from types import SimpleNamespace as NS
 
-    from benchmarks.profile_nsga2 import _gpu_op_events
+    from benchmarks.profile_nsga2 import gpu_op_events
 
     ev = lambda name, ns, **st: NS(name=name, duration_ns=ns, stats=list(st.items()))  # noqa: E731
     # jax 0.11's raw GPU trace: kernels on stream lines, each with the HLO op that launched it
@@ -93,12 +93,12 @@ def test_profile_tool_reads_gpu_kernels_by_their_hlo_op():
         ev("input_reduce_fusion", 500, hlo_op="reduce.1"), ev("sort_kernel", 1000),
         ev("loop_select_fusion_2", 700, hlo_op="command_buffer_59")]),  # replayed from a CUDA graph
         NS(name="XLA Modules", events=[ev("jit_f(1)", 99999)])])
-    events, where = _gpu_op_events(plane)
+    events, where = gpu_op_events(plane)
     assert [n for n, _ in events] == ["add_fusion.3", "reduce.1", "sort_kernel", "loop_select_fusion_2"]
     assert [t for _, t in events] == pytest.approx([2e-6, 5e-7, 1e-6, 7e-7])
     assert "Stream #13" in where
     plane.lines.append(NS(name="XLA Ops", events=[ev("fusion.1", 3000)]))  # a derived per-op line wins
-    (name, t), = _gpu_op_events(plane)[0]
+    (name, t), = gpu_op_events(plane)[0]
     assert name == "fusion.1" and t == pytest.approx(3e-6)
 
 
@@ -120,18 +120,18 @@ def test_gpu_suite_extrapolates_a_call_linearly_only_from_a_full_batch():
     """As measured on an H200: one scenario 0.10 s, 1,024 in 0.51 s. From batch 1 the
     estimate for 1,024 is the last call's time (a lower bound), not 1,024 × 0.10 s; from 1,024 up it
     is linear."""
-    from benchmarks.gpu_suite import _call_estimate
+    from benchmarks.gpu_suite import call_estimate
 
-    assert _call_estimate((1, 0.10), 1024) == pytest.approx(0.10)
-    assert _call_estimate((1024, 0.51), 4096) == pytest.approx(2.04)
-    assert _call_estimate((4096, 1.85), 65536) == pytest.approx(29.6)
+    assert call_estimate((1, 0.10), 1024) == pytest.approx(0.10)
+    assert call_estimate((1024, 0.51), 4096) == pytest.approx(2.04)
+    assert call_estimate((4096, 1.85), 65536) == pytest.approx(29.6)
 
 
 def test_roofline_tool_counts_one_iteration_of_a_loop():
     """A loop of L iterations, each one multiply-add over 1,000 floats of 8 scenarios, between 3,000
     flops before and after it: the count of the L-iteration program less that of the 0-iteration one
     is the body's 2,000 flops a scenario (the L-iteration program alone counts 5,000)."""
-    from benchmarks.roofline_cpu import _per_iteration
+    from benchmarks.roofline_cpu import per_iteration
 
     def make(L):
         def one(x):
@@ -140,7 +140,7 @@ def test_roofline_tool_counts_one_iteration_of_a_loop():
 
         return jax.jit(jax.vmap(one))
 
-    row = _per_iteration(make, (200, 20000), 8, (jnp.ones((8, 1000), jnp.float32),))
+    row = per_iteration(make, (200, 20000), 8, (jnp.ones((8, 1000), jnp.float32),))
     assert row["flops"] == pytest.approx(2000.0, rel=0.05)
     assert row["seconds"] > 0 and set(row["run_seconds"]) == {"200", "20000"}  # 19,800 trips apart
 

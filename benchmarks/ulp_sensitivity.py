@@ -26,10 +26,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.ab_variants import _timed, compiled_solver
+from benchmarks.ab_variants import compiled_solver, timed
 from benchmarks.nsga2_throughput import scenarios
-from jaxgrasp.solvers import nsga2
 from jaxgrasp.pipeline import solve
+from jaxgrasp.solvers import nsga2
 
 
 def one_ulp_up(crowding_distance, k: int):
@@ -47,7 +47,7 @@ def one_ulp_up(crowding_distance, k: int):
 def whole_run(keys, scs, generations: int, patch: dict):
     """The library's batch solver traced with ``patch`` (``ab_variants.patched``), compiled, run once."""
     compiled, _ = compiled_solver(keys, scs, generations, patch)
-    return _timed(compiled, keys, scs)
+    return timed(compiled, keys, scs)
 
 
 def main():

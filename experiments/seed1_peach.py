@@ -65,8 +65,9 @@ def main():
               f"(r = 0.031 m) it gives {0.112 / (4 / 3 * np.pi * 0.031 ** 3):.0f} kg/m³. The post-picking wrench "
               "(0, 0, 1.12) N is that mass's weight with g ≈ 10. The main sweep (`experiments/peach_sweep.toml`) "
               "therefore sets the mass from the radius at 900 kg/m³ and the post-picking stage from gravity.",
-              "- **Field trials (Table 3)** and the 0.39 N planned-vs-measured error need the physics validation and "
-              "the hand; they are not reproduced here.", ""]
+              "- **Field trials (Table 3)**: their simulated counterpart (200 peaches, robust plans against the "
+              "min-Ψ forces, a constant force and position control) is `experiments/peach_trial.md`; the "
+              "planned-vs-simulated normal force of the hand in the loop is in `experiments/peach_hand.md`.", ""]
     (HERE / "seed1_peach.md").write_text("\n".join(lines))
     print("\n".join(lines))
 

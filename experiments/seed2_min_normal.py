@@ -19,10 +19,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgrasp.solvers import ade
 from jaxgrasp.model import problem as P
-from jaxgrasp.solvers.certificate import certify
 from jaxgrasp.numerics import solver_compiler_options
+from jaxgrasp.solvers import ade
+from jaxgrasp.solvers.certificate import certify
 
 HERE = Path(__file__).resolve().parent
 POP = 50
@@ -157,7 +157,7 @@ def main():
 
     out = ["# Seed 2: minimum-normal-force planning with adaptive DE", "",
            f"Reproduce: `python experiments/seed2_min_normal.py --seeds {args.seeds} --generations {G}` "
-           f"(this report was written by it on {jax.devices()[0].platform}, {jax.devices()[0].device_kind}).", "",
+           f"(device: {jax.devices()[0].device_kind}).", "",
            "## The stated problem", "",
            "A 0.1 kg sphere of radius 1 mm under gravity alone (the contacts must exert (0, 0, 0.981) N), three "
            "contacts with μ = 0.3, contact positions searched (latitude in ±80°, any longitude, at least 30° apart), "

@@ -10,18 +10,20 @@ import argparse
 import sys
 
 
-def _parser() -> argparse.ArgumentParser:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="jaxgrasp", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("solve", help="optimise the contact forces of every stage of one fruit")
     s.add_argument("config", help="TOML config ([fruit], [contacts], [[stages]], [objective], [solver], [hand])")
     s.add_argument("--out", required=True, help="output directory (created if missing)")
+    s.add_argument("--force", action="store_true", help="replace --out if it holds another run's results")
     s.add_argument("--no-certificate", action="store_true", help="skip the SOCP certificate (faster)")
     s.add_argument("--quiet", action="store_true", help="print nothing but errors")
     w = sub.add_parser("sweep", help="solve a [sweep] grid or sample of scenarios in checkpointed chunks")
     w.add_argument("config", help="a solve config with a [sweep] section")
     w.add_argument("--out", required=True, help="output directory")
     w.add_argument("--resume", action="store_true", help="continue an interrupted sweep in --out")
+    w.add_argument("--force", action="store_true", help="replace --out if it holds another run's results")
     w.add_argument("--chunk", type=int, default=None, help="rows per compiled call (default: [sweep] chunk, or by device)")
     w.add_argument("--no-certificate", action="store_true", help="skip the SOCP certificate")
     w.add_argument("--devices", default=None, help="split each chunk over 'all' or N local devices (default 1)")
@@ -43,6 +45,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("config", help="a solve config with a fixed layout and an optional [trial] section")
     t.add_argument("--out", required=True, help="output directory (trials.csv, trials.md, trials.json, trials.png)")
     t.add_argument("--trials", type=int, default=None, help="number of peaches (default: [trial] trials, 200)")
+    t.add_argument("--force", action="store_true", help="replace --out if it holds another run's results")
     t.add_argument("--quiet", action="store_true")
     e = sub.add_parser("export", help="turn a solve/sweep output into the hand driver's force table")
     e.add_argument("run_dir", help="a directory written by `jaxgrasp solve` or `jaxgrasp sweep`")
@@ -54,7 +57,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    args = _parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     from .pipeline.config import ConfigError, load_config
 
     log = (lambda *a, **k: None) if args.quiet else print
@@ -63,7 +66,7 @@ def main(argv=None) -> int:
             cfg = load_config(args.config)  # validate before importing JAX: bad input fails fast
             from .pipeline.solve import run_solve
 
-            run_solve(cfg, args.out, certificate=False if args.no_certificate else None, log=log)
+            run_solve(cfg, args.out, certificate=False if args.no_certificate else None, force=args.force, log=log)
         elif args.command == "sweep":
             cfg = load_config(args.config)
             from .pipeline.distributed import initialize
@@ -71,7 +74,7 @@ def main(argv=None) -> int:
 
             initialize(args.coordinator, args.num_processes, args.process_id, args.distributed)
             run_sweep(cfg, args.out, resume=args.resume, chunk=args.chunk, devices=args.devices, merge=args.merge,
-                      certificate=False if args.no_certificate else None, log=log)
+                      certificate=False if args.no_certificate else None, force=args.force, log=log)
         elif args.command == "validate":
             from .sim.validate import run_validate
 
@@ -80,7 +83,7 @@ def main(argv=None) -> int:
             cfg = load_config(args.config)
             from .sim.trial import run_trial
 
-            run_trial(cfg, args.out, trials=args.trials, log=log)
+            run_trial(cfg, args.out, trials=args.trials, force=args.force, log=log)
         elif args.command == "export":
             from .pipeline.export import export_table
 

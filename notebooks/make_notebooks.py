@@ -181,8 +181,9 @@ for d in deltas:
 fig, ax = plt.subplots(figsize=(5, 3.2))
 ax.plot(100 * deltas, still, "o-")
 ax.set(xlabel="friction lower than planned by [%]", ylabel="plans still in every cone [%]")'''),
-    ("md", """Min-Ψ plans sit on the cone edge, so any loss of friction breaks them. That is why
-`select = "knee"` (a point further along the front) and the validation's force margin exist."""),
+    ("md", """Min-Ψ plans sit on the cone edge, so any loss of friction breaks them. A `[robust]` section
+(docs/config.md) makes the plan hold for every μ down to μ(1 − δ), for a box of disturbance wrenches
+and for sampled placement errors; notebook 4 validates such plans in MJX."""),
 ]
 
 NB3 = [
@@ -246,20 +247,23 @@ NB4 = [
     ("md", """# Validation in MuJoCo MJX, and simulated field trials
 
 Do the planned forces hold the fruit in physics? `jaxgrasp validate` simulates every feasible row of a
-solved table: the fruit is a free sphere, each fingertip a sphere on a slide joint pressing with the
-planned normal force, and the stage wrench is applied to the fruit. `jaxgrasp trial` then replays seed
-1's Table 3, comparing the optimised forces, a constant 6 N and position control, on peaches with
-placement error and friction uncertainty."""),
+solved table against its stage's own wrench (the `wx … tz` columns of `forces.csv`, gravity included):
+the fruit is a free sphere, each fingertip a sphere on a slide joint pressing with the planned normal
+force, and the tangential forces are whatever friction gives. `experiments/peach_trial.toml` has a
+`[robust]` section, so the table below holds robust plans: one set of normal forces that balances the
+stage for μ down to 0.8 μ and for sampled 1.5 mm placement errors. `jaxgrasp trial` then replays seed 1's
+Table 3 on peaches with placement error and friction uncertainty."""),
     ("code", PARAMS + '''TRIALS = 4 if SMALL else 60
 POPULATION, GENERATIONS = (24, 60) if SMALL else (60, 400)
 '''),
-    ("code", SETUP + '''import tempfile, tomllib, csv
+    ("code", SETUP + '''import csv, shutil, tempfile, tomllib
 from jaxgrasp.pipeline.config import parse_config
 from jaxgrasp.pipeline.solve import run_solve
 from jaxgrasp.sim.validate import run_validate
 
 src = tomllib.loads((ROOT / "experiments" / "peach_trial.toml").read_text())
 src["solver"].update(population=POPULATION, generations=GENERATIONS)
+K = src["contacts"]["count"]
 work = Path(tempfile.mkdtemp())
 run_solve(parse_config(src), work / "solve", log=lambda *a: None)
 v = run_validate(work / "solve", log=lambda *a: None)
@@ -267,13 +271,29 @@ print({k: v[k] for k in ("simulated", "held", "mean_abs_fz_error_N")})
 val = list(csv.DictReader(open(work / "solve" / "validation.csv")))
 for r in val:
     print(r["stage"], "held" if r["held"] == "True" else "dropped", f"slip {float(r['slip_mm']):.3f} mm",
-          "planned", [round(float(r[f"planned_fz_{i}"]), 3) for i in (1, 2, 3)],
-          "simulated", [round(float(r[f"sim_fz_{i}"]), 3) for i in (1, 2, 3)])'''),
+          "planned", [round(float(r[f"planned_fz_{i}"]), 3) for i in range(1, K + 1)],
+          "simulated", [round(float(r[f"sim_fz_{i}"]), 3) for i in range(1, K + 1)])'''),
+    ("md", """The check is against the stage, not against the plan, so it can fail: the same table with every
+force scaled to 30 % must drop the fruit."""),
+    ("code", '''shutil.copytree(work / "solve", work / "low")
+rows = list(csv.DictReader(open(work / "solve" / "forces.csv")))
+for r in rows:
+    for c in r:
+        if c.split("_")[0] in ("fx", "fy", "fz", "Fx", "Fy", "Fz") and c[-1].isdigit():
+            r[c] = str(0.3 * float(r[c]))
+with open(work / "low" / "forces.csv", "w", newline="") as fh:
+    w = csv.DictWriter(fh, fieldnames=list(rows[0])); w.writeheader(); w.writerows(rows)
+low = run_validate(work / "low", log=lambda *a: None)
+print(f"at 30 %: held {low['held']} of {low['simulated']}")
+for f in low["failed"]:
+    print(" ", f["stage"], f["failure"])'''),
     ("code", '''from IPython.display import Image, display
 display(Image(filename=str(work / "solve" / "validation.png")))'''),
     ("md", """## Simulated field trials
 
-Each trial is one peach (radius 2.6–5 cm) picked through all three stages by each mode. Success means
+Each trial is one peach (radius 2.6–5 cm) picked through all three stages by each mode: the robust
+plans, the min-Ψ plans × 1.25, a constant 6 N and position control. A plan the driver would refuse is
+counted as refused, not run. Success means
 the fruit was held through every stage. Non-destructive means the peak normal force stayed under f_g and
 the peak tangential force under f_m."""),
     ("code", '''from jaxgrasp.sim.trial import run_trial

@@ -103,3 +103,63 @@ def test_export_table_feeds_the_driver_dry_run(tmp_path):
     hand = RH56(dry_run=True)
     hand.grasp({k: max(v, 0.1) for k, v in forces.items()}, cal, table.grasp_limit)
     assert len(hand.sent) == 3
+
+
+def test_an_output_directory_of_another_run_is_refused_and_replaced_only_with_force(tmp_path, capsys):
+    cfg = write(tmp_path, small(generations=20))
+    out = tmp_path / "run"
+    assert main(["solve", str(cfg), "--out", str(out), "--quiet", "--no-certificate"]) == 0
+    assert json.loads((out / "run.json").read_text())["command"] == "solve"
+    assert main(["solve", str(cfg), "--out", str(out), "--quiet", "--no-certificate"]) == 0  # same run again: fine
+    (tmp_path / "o").mkdir()
+    other = write(tmp_path / "o", small(generations=21))
+    before = (out / "forces.csv").read_text()
+    assert main(["solve", str(other), "--out", str(out), "--quiet", "--no-certificate"]) == 2
+    assert "holds the results of a `jaxgrasp solve` of another config" in capsys.readouterr().err
+    assert (out / "forces.csv").read_text() == before  # nothing replaced
+    (out / "sweep_maps.png").write_bytes(b"a plot of an older sweep")
+    assert main(["solve", str(other), "--out", str(out), "--quiet", "--no-certificate", "--force"]) == 0
+    assert not (out / "sweep_maps.png").exists()  # replaced as a whole, nothing of the old run left beside it
+    (out / "notes.txt").write_text("mine")
+    assert main(["solve", str(cfg), "--out", str(out), "--quiet", "--no-certificate", "--force"]) == 2
+    assert "files jaxgrasp did not write (notes.txt)" in capsys.readouterr().err and (out / "notes.txt").exists()
+
+
+def test_export_refuses_a_directory_whose_files_come_from_different_runs(tmp_path, capsys):
+    cfg = write(tmp_path, small(generations=20))
+    out = tmp_path / "run"
+    assert main(["solve", str(cfg), "--out", str(out), "--quiet", "--no-certificate"]) == 0
+    src = json.loads((out / "config.json").read_text())
+    src["fruit"]["friction"] = 0.6
+    (out / "config.json").write_text(json.dumps(src))
+    assert main(["export", str(out), "--out", str(tmp_path / "t.json")]) == 2
+    assert "come from different runs" in capsys.readouterr().err and not (tmp_path / "t.json").exists()
+
+
+def test_exported_tables_carry_every_input_and_their_rows_digest(tmp_path):
+    from jaxgrasp_hand.table import ForceTable, rows_digest
+
+    from jaxgrasp.pipeline.export import rows_digest as export_digest
+
+    cfg = write(tmp_path, small(generations=20))
+    assert main(["solve", str(cfg), "--out", str(tmp_path / "run"), "--quiet", "--no-certificate"]) == 0
+    assert main(["export", str(tmp_path / "run"), "--out", str(tmp_path / "t.json"), "--quiet"]) == 0
+    data = json.loads((tmp_path / "t.json").read_text())
+    assert data["provenance"]["rows_sha256"] == rows_digest(data["rows"]) == export_digest(data["rows"])
+    assert data["hand"] == "fingertips" and data["keys"] == ["radius"]
+    assert {"radius", "friction", "mass", "grasp_limit", "manipulation_limit", "min_normal"} <= set(data["rows"][0])
+    ForceTable.load(tmp_path / "t.json")
+    data["rows"][0]["normal_force_N"][0] += 1.0  # a hand edit after export
+    (tmp_path / "t.json").write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="do not match their digest"):
+        ForceTable.load(tmp_path / "t.json")
+    assert main(["export", str(tmp_path / "run"), "--out", str(tmp_path / "t2.json"), "--fingers", "thumb,thumb,index",
+                 "--quiet"]) == 2
+
+
+def test_a_population_the_device_cannot_hold_is_refused_up_front(tmp_path, capsys):
+    cfg = write(tmp_path, PEACH.replace("population = 120", "population = 100000"))
+    assert main(["solve", str(cfg), "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert "population = 100000" in err and "GiB per scenario" in err and "fits" in err
+    assert not (tmp_path / "run").exists()

@@ -13,11 +13,11 @@ DOCS = [ROOT / "README.md", ROOT / "hardware" / "README.md", *sorted((ROOT / "do
 
 
 def _parsers():
-    from jaxgrasp_hand.cli import build_parser
+    from jaxgrasp_hand.cli import build_parser as hand_parser
 
-    from jaxgrasp.cli import _parser
+    from jaxgrasp.cli import build_parser
 
-    return {"jaxgrasp": _parser(), "jaxgrasp-hand": build_parser()}
+    return {"jaxgrasp": build_parser(), "jaxgrasp-hand": hand_parser()}
 
 
 def _subparsers(p):

@@ -50,6 +50,27 @@ def test_ik_reaches_reachable_points_and_reports_unreachable():
     assert not np.any(np.asarray(ok)) and np.asarray(err).min() > 0.3
 
 
+def test_layout_effort_maps_batched_equal_one_layout_at_a_time():
+    from jaxgrasp.model.hand import layout_effort_maps
+    from jaxgrasp.model.kinematics import rpy_matrix
+
+    h = load_hand("seed_three_finger")
+    fingers = ["thumb", "index", "middle"]
+    T = np.eye(4)
+    T[:3, :3] = rpy_matrix(np.deg2rad([0.0, 0.0, 180.0]))
+    T[:3, 3] = [0.0, 0.0, 0.08]
+    radius = np.array([0.03, 0.035, 0.04])
+    lat = np.deg2rad([[0.0, 0.0, 0.0], [5.0, -5.0, 0.0], [-10.0, 0.0, 10.0]])
+    lon = np.deg2rad([[0.0, 120.0, 240.0], [10.0, 125.0, 235.0], [0.0, 120.0, 240.0]])
+    batched = [np.asarray(a) for a in layout_effort_maps(h, fingers, T, radius, lat, lon)]
+    assert batched[0].shape == (3, 3, h.act_lower.shape[1], 3) and batched[1].shape == (3, 3, h.act_lower.shape[1])
+    for b in range(3):
+        one = [np.asarray(a) for a in layout_effort_maps(h, fingers, T, radius[b], lat[b], lon[b])]
+        for x, y in zip(batched, one):
+            np.testing.assert_allclose(x[b], y, rtol=1e-9, atol=1e-12)
+    assert batched[3][:2].all() and not batched[3][2].all()  # one pad cannot reach 10° above the equator
+
+
 def test_effort_map_matches_virtual_work(tmp_path):
     from jaxgrasp.model.hand import finger_effort_map
 

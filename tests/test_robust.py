@@ -140,6 +140,63 @@ def test_robust_config_defaults_and_errors():
                      ("placement_error_mm = 1.0\nsamples = 2", "samples")):
         with pytest.raises(ConfigError, match=msg):
             parse_config(tomllib.loads(BASE + "[robust]\n" + bad + "\n"))
-    with pytest.raises(ConfigError, match="fixed layout"):
-        parse_config(tomllib.loads(BASE.replace('lon_deg = [0.0, 120.0, 240.0]', 'lon_deg = [0.0, 120.0, 240.0]\n'
-                                                'search = true') + "[robust]\nfriction_rel_error = 0.1\n"))
+    searched = parse_config(tomllib.loads(BASE.replace('lon_deg = [0.0, 120.0, 240.0]', 'lon_deg = [0.0, 120.0, 240.0]\n'
+                                                       'search = true') + "[robust]\nfriction_rel_error = 0.1\n"))
+    assert searched.robust.friction_rel_error == 0.1 and searched.contacts.search
+
+
+@pytest.mark.usefixtures("x64")
+@pytest.mark.parametrize("seed", range(4))
+def test_robust_constraints_are_the_exact_program_for_three_contacts(seed):
+    """At the exact robust plan's f_z every constraint holds (to rounding); 3 % less force breaks one."""
+    import jax.numpy as jnp
+
+    rng = np.random.default_rng(100 + seed)
+    for _ in range(20):
+        c = random_case(rng, 3)
+        real = R.realisations(c["radius"], c["lat"], c["lon"], c["wrench"], c["friction"], c["spec"])
+        plan = R.solve_robust(real, c["fg"], c["fm"], c["fmin"], None, c["spec"].force_headroom)
+        if plan.status == "optimal" and plan.psi > 1e-3:
+            break
+    else:
+        pytest.skip("no feasible random case")
+
+    def g(fz):
+        return np.asarray(R.robust_constraints(jnp.asarray(fz), c["radius"], jnp.asarray(c["lat"]), jnp.asarray(c["lon"]),
+                                               jnp.asarray(c["wrench"]), c["friction"], c["fm"], c["fg"], c["spec"]))
+
+    assert g(plan.fz).shape == (3 * 3 + 1,)
+    assert g(plan.fz).max() < 1e-6
+    assert g(0.97 * plan.fz).max() > 1e-4
+
+
+def test_nsga2_with_robust_constraints_reaches_the_exact_robust_plan():
+    """The evolutionary search with [robust] constraints: its best Ψ is the exact program's, to 1 %."""
+    import dataclasses
+    import tomllib
+
+    import jaxgrasp.pipeline.solve as S
+
+    src = tomllib.loads(BASE.replace('radius = 0.03', 'radius = 0.035').replace("mass = 0.1", "mass = 0.162") + """
+[[stages]]
+name = "twist"
+wrench = [0, -1.5, -2.0, 0, 0, -0.05]
+include_gravity = true
+[solver]
+population = 40
+generations = 150
+[robust]
+friction_rel_error = 0.2
+placement_error_mm = 1.5
+force_headroom = 0.05
+samples = 30
+""")
+    cfg = parse_config(src)
+    sc, spec = S.build_scenarios(cfg)
+    assert spec.robust == cfg.robust and spec.num_constraints == dataclasses.replace(spec, robust=None).num_constraints + 10
+    res, rows, _ = S.solve_batch(sc, spec, S.Settings.from_config(cfg))
+    _, exact, extra = S.robust_plans(res, rows, sc, spec, cfg.robust)
+    for r, e, x, psi in zip(rows, exact, extra, res.evaluation.objectives[:, 0]):
+        assert r["status"] == e["status"] == "feasible"
+        exact_psi = x["robust_cost"] * x["psi_nominal"]
+        assert exact_psi * (1 - 1e-4) <= psi <= exact_psi * 1.01, (psi, exact_psi)

@@ -171,13 +171,13 @@ def test_the_fused_selection_kernel_selects_as_the_library_does(n, needed, chunk
         F[5, 0] = np.inf
         CV = np.where(rng.uniform(size=n) < (0.2, 0.6, 1.0)[case], np.round(rng.uniform(size=n), 1), 0.0)
         F, CV = jnp.asarray(F), jnp.asarray(CV, jnp.float32)
-        for got, want in zip(select(F, CV), nsga2._xla_selection(F, CV, needed)):
+        for got, want in zip(select(F, CV), nsga2.xla_selection(F, CV, needed)):
             assert got.dtype == want.dtype and np.array_equal(got, want, equal_nan=True)
 
 
 def test_the_selection_is_the_kernel_only_where_lowered_for_an_nvidia_gpu(monkeypatch):
     """With JAXGRASP_SELECTION=auto (the default), on the CPU the XLA form is compiled (no kernel, the
-    same instructions as _xla_selection); for CUDA the kernel and none of the sorts; JAXGRASP_SELECTION=xla
+    same instructions as xla_selection); for CUDA the kernel and none of the sorts; JAXGRASP_SELECTION=xla
     keeps the XLA form for CUDA too."""
     monkeypatch.setenv("JAXGRASP_SELECTION", "auto")
     F, CV = jnp.zeros((2, 40, 2)), jnp.zeros((2, 40))
@@ -194,12 +194,12 @@ def test_the_selection_is_the_kernel_only_where_lowered_for_an_nvidia_gpu(monkey
         return [line for line in text.splitlines() if " = " in line and not re.match(r"\s*\d+ ", line)]
 
     assert "triton" not in hlo("_selection", "cpu").lower()
-    assert instructions("_selection") == instructions("_xla_selection")
+    assert instructions("_selection") == instructions("xla_selection")
     for_cuda = hlo("_selection", "cuda")
     assert "__gpu$xla.gpu.triton" in for_cuda and "sort" not in for_cuda
     monkeypatch.setenv("JAXGRASP_SELECTION", "xla")
     kept = hlo("_selection", "cuda")
-    assert "triton" not in kept.lower() and kept == hlo("_xla_selection", "cuda")
+    assert "triton" not in kept.lower() and kept == hlo("xla_selection", "cuda")
     monkeypatch.delenv("JAXGRASP_SELECTION")  # unset: the default, the kernel for CUDA
     assert nsga2.DEFAULT_SELECTION == "auto" and hlo("_selection", "cuda") == for_cuda
     monkeypatch.setenv("JAXGRASP_SELECTION", "fused")

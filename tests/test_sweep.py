@@ -178,19 +178,72 @@ def test_resume_refuses_a_changed_config(reference, tmp_path):
     assert r.returncode == 2 and "--resume" in r.stderr
 
 
-def test_corrupt_checkpoint_is_a_clear_error(reference, tmp_path):
+def _copy(reference, tmp_path, name):
     import shutil
 
     cfg, d = reference
-    out = tmp_path / "c"
+    out = tmp_path / name
     shutil.copytree(d / "ref", out)
+    return cfg, d, out
+
+
+def _largest_data_file(chunk_dir):
+    return max((f for f in chunk_dir.rglob("ocdbt.process_*/d/*") if f.is_file()), key=lambda f: f.stat().st_size)
+
+
+def test_damaged_checkpoints_are_recomputed_and_say_so(reference, tmp_path):
+    """Garbage, one flipped bit in an array file, or a sidecar edited to 'feasible': the chunk is redone."""
+    import json
+
+    cfg, d, out = _copy(reference, tmp_path, "garbage")
     for f in (out / "checkpoints" / "chunk_000001").rglob("*"):
         if f.is_file() and f.stat().st_size > 0:
             f.write_bytes(b"garbage")
-    before = read(out)
+    _, _, flip = _copy(reference, tmp_path, "flip")
+    victim = _largest_data_file(flip / "checkpoints" / "chunk_000002")
+    data = bytearray(victim.read_bytes())
+    data[len(data) // 2] ^= 0x04
+    victim.write_bytes(bytes(data))
+    _, _, silent = _copy(reference, tmp_path, "silent")  # a well-formed checkpoint holding another force
+    import orbax.checkpoint as ocp
+
+    path = (silent / "checkpoints" / "chunk_000000").resolve()
+    arrays = ocp.StandardCheckpointer().restore(path)
+    import numpy as np
+
+    fc = np.array(arrays["evaluation_force_contact"])
+    fc[0, 0, 2] += 1.1
+    arrays["evaluation_force_contact"] = fc
+    import shutil
+
+    shutil.rmtree(path)
+    ck = ocp.StandardCheckpointer()
+    ck.save(path, arrays)
+    ck.wait_until_finished()
+    _, _, edit = _copy(reference, tmp_path, "edit")
+    side = edit / "checkpoints" / "chunk_000003.json"
+    info = json.loads(side.read_text())
+    bad = [i for i, r in enumerate(info["rows"]) if r["status"] != "feasible"]
+    assert bad, "the reference sweep has an infeasible row in its last chunk"
+    info["rows"][bad[0]]["status"] = "feasible"
+    side.write_text(json.dumps(info))
+    for out, chunk, why in ((out, 2, ("corrupt",)), (flip, 3, ("digest", "corrupt")), (silent, 1, ("digest",)),
+                            (edit, 4, ("marked feasible",))):
+        r = run([str(cfg), "--out", str(out), "--resume"])
+        assert r.returncode == 0, r.stderr
+        lines = [ln for ln in r.stdout.splitlines() if f"chunk {chunk}: damaged checkpoint" in ln]
+        # A flipped bit in a region the decoder never reads changes nothing; every other damage is reported.
+        if out != flip or lines:
+            assert lines and any(w in lines[0] for w in why) and "recomputing" in lines[0], r.stdout
+        assert read(out) == read(d / "ref")  # byte-identical to the uninterrupted run
+
+
+def test_a_damaged_manifest_is_a_one_line_error(reference, tmp_path):
+    cfg, d, out = _copy(reference, tmp_path, "man")
+    (out / "manifest.json").write_text('{"rows": 1')
     r = run([str(cfg), "--out", str(out), "--resume"])
-    assert r.returncode == 2 and "corrupt" in r.stderr and "Traceback" not in r.stderr
-    assert read(out) == before  # nothing already written is lost
+    assert r.returncode == 2 and "manifest.json is damaged" in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
 
 
 def _table(path):

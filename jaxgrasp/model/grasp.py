@@ -20,9 +20,9 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+from ..numerics import HIGHEST, mm
 from .contact import frame_axes
 from .kinematics import skew
-from ..numerics import HIGHEST, mm
 
 
 def generic_rank(num_contacts: int) -> int:

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..numerics import HIGHEST, mm
 from .kinematics import (
     actuator_efforts,
     fk_space,
@@ -37,7 +38,6 @@ from .kinematics import (
     revolute_screw,
     space_jacobian,
 )
-from ..numerics import HIGHEST, mm
 
 SHIPPED_HANDS = ("seed_three_finger", "rh56dfx")
 
@@ -376,28 +376,30 @@ def _effort_map(screws, M, C, offset, pad, act, rot_base_fruit, contact_frame_fr
 
 
 def layout_postures(hand: Hand, fingers, hand_pose, radius, lat, lon, **ik_kwargs):
-    """IK postures of a fixed contact layout grasped by ``hand`` (see :func:`layout_effort_maps`).
+    """IK postures of contact layouts grasped by ``hand`` (see :func:`layout_effort_maps`).
 
-    Returns ``(act (k, a), ik_error (k,), reachable (k,), rot_base_fruit (k, 3, 3))``:
-    finger i's actuator values that put its pad centre at ``p_i + ρ_i n_i``, and ``R_BO``.
+    Batched: ``radius (*)``, ``lat, lon (*, k)``. Returns ``(act (*, k, a), ik_error (*, k),
+    reachable (*, k), rot_base_fruit (k, 3, 3))``: finger i's actuator values that put its pad
+    centre at ``p_i + ρ_i n_i``, and ``R_BO``.
     """
     from .contact import contact_normal
     from .kinematics import inverse_transform
 
     idx = [hand.finger_index(f) for f in fingers]
-    n = contact_normal(jnp.asarray(lat, dtype=float), jnp.asarray(lon, dtype=float))
+    n = contact_normal(jnp.asarray(lat, dtype=float), jnp.asarray(lon, dtype=float))  # (*, k, 3)
+    r = jnp.asarray(radius, dtype=n.dtype)[..., None]
     T_HO = inverse_transform(jnp.asarray(hand_pose, dtype=float))
     acts, errs, oks, rots = [], [], [], []
     for i, fi in enumerate(idx):
-        pad_centre_O = (radius + hand.pad_radius[fi]) * n[i]
+        pad_centre_O = (r + hand.pad_radius[fi]) * n[..., i, :]
         T_BO = mm(inverse_transform(jnp.asarray(hand.finger_base[fi])), T_HO)
-        target_B = mm(T_BO[:3, :3], pad_centre_O) + T_BO[:3, 3]
+        target_B = pad_centre_O @ T_BO[:3, :3].T + T_BO[:3, 3]
         act, err, ok = inverse_kinematics(hand, fi, target_B, **ik_kwargs)
         acts.append(act)
         errs.append(err)
         oks.append(ok)
         rots.append(T_BO[:3, :3])
-    return jnp.stack(acts), jnp.stack(errs), jnp.stack(oks), jnp.stack(rots)
+    return jnp.stack(acts, -2), jnp.stack(errs, -1), jnp.stack(oks, -1), jnp.stack(rots)
 
 
 def layout_effort_maps(hand: Hand, fingers, hand_pose, radius, lat, lon, **ik_kwargs):
@@ -407,18 +409,22 @@ def layout_effort_maps(hand: Hand, fingers, hand_pose, radius, lat, lon, **ik_kw
       hand: the hand.
       fingers: k finger names, one per contact.
       hand_pose: ``(4, 4)`` pose of the hand frame in the fruit frame, ``T_OH``.
-      radius, lat, lon: the fruit radius and contact coordinates ``(k,)`` (rad).
+      radius, lat, lon: the fruit radius ``(*)`` and contact coordinates ``(*, k)`` (rad).
 
     The pad centre of finger i must sit at ``p_i + ρ_i n_i`` (the pad of radius ρ_i
-    touching the fruit at ``p_i``). Returns ``(effort_map (k, a, 3), effort_limit
-    (k, a), ik_error (k,), reachable (k,))`` with ``e = effort_map[i] @ f_i`` for a
+    touching the fruit at ``p_i``). Returns ``(effort_map (*, k, a, 3), effort_limit
+    (*, k, a), ik_error (*, k), reachable (*, k))`` with ``e = effort_map[i] @ f_i`` for a
     contact force in contact frame i.
     """
     from .contact import contact_frame as _frame
 
     idx = [hand.finger_index(f) for f in fingers]
-    frames = _frame(jnp.asarray(lat, dtype=float), jnp.asarray(lon, dtype=float))
+    frames = _frame(jnp.asarray(lat, dtype=float), jnp.asarray(lon, dtype=float))  # (*, k, 3, 3)
     act, errs, oks, rots = layout_postures(hand, fingers, hand_pose, radius, lat, lon, **ik_kwargs)
-    maps = [finger_effort_map(hand, fi, act[i], rots[i], frames[i]) for i, fi in enumerate(idx)]
-    limits = jnp.asarray(hand.effort_limit[idx])
-    return jnp.stack(maps), limits, errs, oks
+    batch = errs.shape[:-1]
+    flat_act, flat_frames = act.reshape((-1,) + act.shape[-2:]), frames.reshape((-1,) + frames.shape[-3:])
+    maps = [jax.vmap(lambda a, fr, fi=fi, i=i: finger_effort_map(hand, fi, a[i], rots[i], fr[i]))(flat_act, flat_frames)
+            for i, fi in enumerate(idx)]
+    maps = [m.reshape(batch + m.shape[1:]) for m in maps]
+    limits = jnp.broadcast_to(jnp.asarray(hand.effort_limit[idx]), errs.shape + hand.effort_limit.shape[1:])
+    return jnp.stack(maps, -3), limits, errs, oks

@@ -33,18 +33,18 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from ..numerics import HIGHEST, mm
 from . import objectives as obj
 from .contact import angular_separation, contact_frame, contact_normal, contact_pos
 from .grasp import (
     Equilibrium,
-    fixed_directions,
     continuous_equilibrium,
     equilibrium,
+    fixed_directions,
     generic_rank,
     sphere_grasp_matrix,
     sphere_layouts_batch_last,
 )
-from ..numerics import HIGHEST, mm
 
 GRAVITY = 9.81
 
@@ -60,6 +60,9 @@ class Spec:
       formulation: ``"nullspace"`` or ``"penalty"``.
       equilibrium_tol: per-component tolerance of the penalty formulation (N, N·m).
       range_tol: allowed ``‖G G⁺ w − w‖`` before a wrench counts as outside range(G).
+      robust: a :class:`jaxgrasp.solvers.robust.RobustSpec`, or None: the commanded normal forces
+        must also hold every realisation of its uncertainty
+        (:func:`jaxgrasp.solvers.robust.robust_constraints`, 3k + 1 more constraints).
     """
 
     num_contacts: int
@@ -68,6 +71,7 @@ class Spec:
     formulation: str = "nullspace"
     equilibrium_tol: float = 1e-3
     range_tol: float = 1e-4
+    robust: object = None
 
     def __post_init__(self):
         generic_rank(self.num_contacts)
@@ -95,6 +99,8 @@ class Spec:
             n += 6
         if self.search_layout:
             n += k * (k - 1) // 2
+        if self.robust is not None:
+            n += 3 * k + 1
         return n
 
 
@@ -271,6 +277,12 @@ def evaluate(x: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec, layout_e
         sep = angular_separation(contact_normal(lat, lon))
         iu = jnp.triu_indices(k, 1)
         parts.append(sc.min_separation - sep[iu])
+    if spec.robust is not None:
+        from ..solvers.robust import SEARCH_SAMPLES, robust_constraints
+
+        parts.append(robust_constraints(fc[:, 2], sc.radius, lat, lon, sc.wrench, sc.friction, sc.manipulation_limit,
+                                        sc.grasp_limit, spec.robust, spec.range_tol,
+                                        SEARCH_SAMPLES if spec.search_layout else None))
     g = jnp.concatenate(parts)
     psi = obj.grasping_force(fc, sc.weights)
     phi = obj.stability(fc, sc.friction)

@@ -257,9 +257,6 @@ def parse_robust(rb: dict, k: int, seed: int, search: bool):
     from ..solvers.robust import DEFAULT_CONFIDENCE, DEFAULT_EPSILON, RobustSpec, default_samples
 
     _check_keys("robust", rb, ROBUST_KEYS)
-    if search:
-        raise ConfigError("[robust] with [contacts] search = true: robust plans are solved exactly at a fixed layout; "
-                          "give lat_deg/lon_deg")
     delta = number("robust", "friction_rel_error", rb.get("friction_rel_error", 0.0), lo=0, hi=0.9)
     sigma = number("robust", "placement_error_mm", rb.get("placement_error_mm", 0.0), lo=0, hi=20, unit="mm")
     margin = _list("robust", "wrench_margin", rb.get("wrench_margin", [0.0] * 6), 6, lo=0)

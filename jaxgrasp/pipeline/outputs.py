@@ -20,6 +20,62 @@ from .. import __version__
 WRENCH_COLUMNS = ("wx", "wy", "wz", "tx", "ty", "tz")  # the stage wrench in the fruit frame (N, N·m)
 
 
+RUN_MARK = "run.json"
+# Everything a jaxgrasp command writes into an output directory (--force deletes only these).
+KNOWN_OUTPUTS = ("forces.csv", "forces.parquet", "fronts.npz", "fronts.png", "summary.json", "config.json",
+                 "manifest.json", "checkpoints", "validation.csv", "validation.json", "validation.md",
+                 "validation.png", "trials.csv", "trials.json", "trials.md", "trials.png", RUN_MARK)
+
+
+def _known(name: str) -> bool:
+    return name in KNOWN_OUTPUTS or (name.startswith("sweep_") and name.endswith(".png")) or name.endswith(".tmp")
+
+
+def claim_output_dir(out: Path, command: str, digest: str, *, force: bool = False, log=None) -> Path:
+    """Make ``out`` this run's output directory, or refuse one that holds another run's results.
+
+    A directory that is empty, missing, or marked (``run.json``) by the same command with the same
+    config is used as it is. Anything else is refused with a one-line error, unless ``force``:
+    then, if it holds nothing but jaxgrasp's own outputs, it is emptied first; files jaxgrasp did
+    not write are never deleted.
+    """
+    import shutil
+
+    from .config import ConfigError
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {str(out)!r}: exists and is not a directory")
+    entries = sorted(e.name for e in out.iterdir() if not e.name.startswith(".")) if out.exists() else []
+    if entries:
+        mark = {}
+        try:
+            mark = json.loads((out / RUN_MARK).read_text()) if (out / RUN_MARK).is_file() else {}
+        except (OSError, ValueError):
+            mark = {}
+        same = isinstance(mark, dict) and mark.get("command") == command and mark.get("config_sha256") == digest
+        if force or not same:
+            what = (f"the results of a `jaxgrasp {mark.get('command')}` of another config" if isinstance(mark, dict)
+                    and mark.get("command") else "a sweep" if "manifest.json" in entries else "other files")
+            unknown = [e for e in entries if not _known(e)]
+            if not force:
+                raise ConfigError(f"--out {str(out)!r} holds {what} ({', '.join(entries[:4])}"
+                                  f"{' …' if len(entries) > 4 else ''}); choose another directory, or pass --force to "
+                                  "replace it")
+            if unknown:
+                raise ConfigError(f"--force: {str(out)!r} holds files jaxgrasp did not write ({', '.join(unknown[:4])}); "
+                                  "refusing to delete them: choose another directory")
+            shutil.rmtree(out)
+            if log:
+                log(f"  --force: removed the previous results in {out}")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / RUN_MARK, {"command": command, "config_sha256": digest, "jaxgrasp": __version__})
+    except OSError as e:
+        raise ConfigError(f"--out {str(out)!r}: cannot write there ({e.strerror})") from None
+    return out
+
+
 def atomic_write(path: Path, write) -> None:
     """``write(tmp)`` to ``path.tmp``, then rename it to ``path``."""
     path = Path(path)

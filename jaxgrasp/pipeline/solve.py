@@ -19,6 +19,7 @@ infeasibility is not proven (searched layouts, or the certificate switched off).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import time
@@ -135,7 +136,8 @@ def build_scenarios(cfg: Config):
             lon_bounds=lonb, min_separation=np.deg2rad(ct.min_separation_deg) if ct.search else 0.0,
             effort_map=emap, effort_limit=elim))
     batch = jax.tree.map(lambda *a: jnp.stack(a), *scs)
-    spec = Spec(num_contacts=k, num_actuators=num_act, search_layout=ct.search, formulation=cfg.solver.formulation)
+    spec = Spec(num_contacts=k, num_actuators=num_act, search_layout=ct.search, formulation=cfg.solver.formulation,
+                robust=cfg.robust)
     return batch, spec
 
 
@@ -195,10 +197,60 @@ def batch_solver(spec: Spec, settings: Settings):
                    compiler_options=solver_compiler_options(spec.search_layout))
 
 
+def memory_estimate(settings: Settings, spec: Spec, rows: int) -> float:
+    """Bytes a compiled call over ``rows`` scenarios needs at least (the solver's largest arrays).
+
+    NSGA-II ranks parents and offspring together: about three ``(2N)²`` boolean matrices per
+    scenario (dominance and its two comparisons). Adaptive DE keeps ``N × (D + m)`` float32 per
+    scenario a few times over.
+    """
+    N = settings.population
+    if settings.algorithm == "nsga2":
+        per_row = 3.0 * (2 * N) ** 2
+    else:
+        per_row = 4.0 * 8 * N * (spec.num_vars + spec.num_constraints)
+    return rows * per_row
+
+
+def device_memory() -> float:
+    """Bytes the first device can hold: the accelerator's limit, or 80 % of the host's memory on CPU."""
+    import os
+
+    d = jax.devices()[0]
+    try:
+        stats = d.memory_stats() or {}
+    except Exception:  # not every backend reports
+        stats = {}
+    if stats.get("bytes_limit"):
+        return float(stats["bytes_limit"])
+    try:
+        return 0.8 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return float("inf")
+
+
+def rows_that_fit(settings: Settings, spec: Spec, rows: int) -> int:
+    """The most of ``rows`` one compiled call can take on this device; a config error if not even one fits."""
+    have = device_memory()
+    one = memory_estimate(settings, spec, 1)
+    if one > have:
+        N = settings.population
+        most = int(((have / 3.0) ** 0.5) / 2) if settings.algorithm == "nsga2" else int(have / (one / N))
+        raise ConfigError(f"[solver] population = {N}: {settings.algorithm} needs about {one / 2**30:.1f} GiB per "
+                          f"scenario, and the device ({jax.devices()[0].platform}) holds about {have / 2**30:.1f} GiB; "
+                          f"lower the population (about {most} fits)")
+    return max(1, min(rows, int(have // one)))
+
+
 def scenario_keys(seed: int, indices) -> jnp.ndarray:
     """Key of scenario i = fold_in(key(seed), i): independent of batch and chunking."""
     base = jax.random.key(seed)
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.asarray(indices, dtype=jnp.uint32))
+
+
+@jax.jit
+def _grasp_matrices(radius, lat, lon):
+    return jax.vmap(lambda r, a, b: layout_grasp(r, a, b)[2])(radius, lat, lon)
 
 
 def classify(result: BatchResult, scenarios: Scenario, spec: Spec, certificate: bool = True):
@@ -206,15 +258,16 @@ def classify(result: BatchResult, scenarios: Scenario, spec: Spec, certificate: 
     ev = result.evaluation
     S = ev.cv.shape[0]
     rows = []
+    if certificate:  # every row's grasp matrix in one compiled call
+        Gs = np.asarray(_grasp_matrices(jnp.asarray(scenarios.radius), jnp.asarray(ev.lat), jnp.asarray(ev.lon)),
+                        dtype=np.float64)
     for s in range(S):
         sc = jax.tree.map(lambda a: np.asarray(a[s], dtype=np.float64), scenarios)
-        lat, lon = np.asarray(ev.lat[s], np.float64), np.asarray(ev.lon[s], np.float64)
         g = np.asarray(ev.constraints[s])
         ok = bool(np.all(g <= FEASIBILITY_TOL))
         psi_star, cert_status, reason = float("nan"), "off", ""
         if certificate:
-            _, _, G = layout_grasp(sc.radius, jnp.asarray(lat), jnp.asarray(lon))
-            cert = certify(np.asarray(G, dtype=np.float64), sc.wrench, sc.friction, sc.grasp_limit,
+            cert = certify(Gs[s], sc.wrench, sc.friction, sc.grasp_limit,
                            sc.manipulation_limit, sc.min_normal, sc.weights, sc.effort_map, sc.effort_limit)
             cert_status, reason = cert.status, cert.reason
             psi_star = cert.psi_star
@@ -253,6 +306,10 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
     from ..model.objectives import stability
     from ..solvers.robust import realisations, solve_robust
 
+    if spec.search_layout:
+        # The layout was searched against the samples of ``robust.seed``; the exact plan at it is made
+        # for fresh ones, independent of the layout, so the scenario guarantee (d = k) holds at it.
+        robust = dataclasses.replace(robust, seed=robust.seed + 1)
     ev = res.evaluation
     fc, ff = np.array(ev.force_contact), np.array(ev.force_fruit)
     obj, cv, resid = np.array(ev.objectives), np.array(ev.cv), np.array(ev.residual)
@@ -264,14 +321,14 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
         sc = jax.tree.map(lambda a: np.asarray(a[s], dtype=np.float64), scenarios)
         plan = None
         if rows[s]["status"] != "infeasible":
-            real = realisations(sc.radius, sc.lat, sc.lon, sc.wrench, sc.friction, robust)
+            real = realisations(sc.radius, ev.lat[s], ev.lon[s], sc.wrench, sc.friction, robust)  # the found layout
             emap, elim = (sc.effort_map, sc.effort_limit) if np.isfinite(sc.effort_limit).any() else (None, None)
             plan = solve_robust(real, sc.grasp_limit, sc.manipulation_limit, sc.min_normal, sc.weights,
                                 robust.force_headroom, emap, elim, friction=sc.friction)
         if plan is not None and plan.status == "optimal":
             f = np.concatenate([plan.tangential[0], plan.fz[:, None]], -1)
             fc[s] = f
-            ff[s] = np.einsum("kij,kj->ki", np.asarray(contact_frame(jnp.asarray(sc.lat), jnp.asarray(sc.lon))), f)
+            ff[s] = np.einsum("kij,kj->ki", np.asarray(contact_frame(jnp.asarray(ev.lat[s]), jnp.asarray(ev.lon[s]))), f)
             obj[s] = (plan.psi, float(stability(jnp.asarray(f), sc.friction)))
             cv[s] = 0.0 if plan.cone_violation <= FEASIBILITY_TOL else plan.cone_violation
             resid[s] = plan.residual
@@ -308,13 +365,21 @@ def solve_batch(scenarios: Scenario, spec: Spec, settings: Settings, seed: int =
     return res, rows, t_solve
 
 
-def run_solve(cfg: Config, out_dir: str | Path, *, certificate: bool | None = None, log=print) -> dict:
-    """``jaxgrasp solve``: solve every stage of the config and write the outputs."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+def run_solve(cfg: Config, out_dir: str | Path, *, certificate: bool | None = None, force: bool = False,
+              log=print) -> dict:
+    """``jaxgrasp solve``: solve every stage of the config and write the outputs.
+
+    ``force``: replace an output directory that holds another run's results (else refused).
+    """
     t0 = time.perf_counter()
-    scenarios, spec = build_scenarios(cfg)
+    scenarios, spec = build_scenarios(cfg)  # every config error before anything is written
     settings = Settings.from_config(cfg)
+    S = len(cfg.stages)
+    if rows_that_fit(settings, spec, S) < S:
+        raise ConfigError(f"[solver] population = {settings.population}: {S} stages at once need about "
+                          f"{memory_estimate(settings, spec, S) / 2**30:.1f} GiB, more than the device holds; lower "
+                          "the population")
+    out = outputs.claim_output_dir(Path(out_dir), "solve", cfg.digest(), force=force, log=log)
     cert_on = cfg.solver.certificate if certificate is None else certificate
     names = [s.name for s in cfg.stages]
     log(f"jaxgrasp solve: {len(names)} stage(s), {cfg.contacts.count} contacts"

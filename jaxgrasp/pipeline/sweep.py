@@ -23,6 +23,8 @@ checkpoints in both cases, so it is bit-for-bit the table of an uninterrupted ru
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import json
 import math
 import shutil
@@ -40,7 +42,18 @@ from ..numerics import solver_compiler_options
 from . import distributed, outputs
 from .config import Config, ConfigError, expand_sweep
 from .outputs import atomic_write, device_info, force_table, write_csv
-from .solve import BatchResult, Settings, batch_solver, build_scenarios, classify, robust_plans, scenario_keys
+from .solve import (
+    FEASIBILITY_TOL,
+    BatchResult,
+    Settings,
+    batch_solver,
+    build_scenarios,
+    classify,
+    memory_estimate,
+    robust_plans,
+    rows_that_fit,
+    scenario_keys,
+)
 
 FRUIT_KEYS = ("radius", "mass", "friction", "grasp_limit", "manipulation_limit", "min_normal")
 
@@ -85,16 +98,13 @@ def _hand_maps(cfg, cols, combos, S):
     T = np.eye(4)
     T[:3, :3] = rpy_matrix(np.deg2rad(cfg.hand.rpy_deg))
     T[:3, 3] = cfg.hand.position
-    for j in range(len(combos)):
-        i = j * S
-        emap, elim, err, ok = layout_effort_maps(hand, cfg.hand.fingers, T, float(cols["radius"][i]), cols["lat"][i],
-                                                 cols["lon"][i])
-        emap, elim = np.asarray(emap), np.asarray(elim)
-        if not bool(np.all(ok)):
-            elim = np.zeros_like(elim)  # unreachable: no force can be applied (reported infeasible)
-        for s in range(S):
-            cols["effort_map"][i + s] = emap
-            cols["effort_limit"][i + s] = elim
+    first = np.arange(len(combos)) * S  # the layout is shared by the S scenarios of a combination
+    emap, elim, err, ok = layout_effort_maps(hand, cfg.hand.fingers, T, cols["radius"][first], cols["lat"][first],
+                                             cols["lon"][first])
+    emap, elim = np.asarray(emap), np.array(elim)
+    elim[~np.all(np.asarray(ok), axis=-1)] = 0.0  # unreachable: no force can be applied (reported infeasible)
+    cols["effort_map"][:] = np.repeat(emap, S, axis=0)
+    cols["effort_limit"][:] = np.repeat(elim, S, axis=0)
 
 
 def default_chunk() -> int:
@@ -105,43 +115,76 @@ def default_chunk() -> int:
 
 def _manifest(cfg: Config, n_rows: int, chunk: int, settings: Settings, spec: Spec) -> dict:
     return {"config_sha256": cfg.digest(), "rows": n_rows, "chunk": chunk, "jaxgrasp": __version__,
-            "jax": jax.__version__, "settings": settings.__dict__, "spec": spec.__dict__}
+            "jax": jax.__version__, "settings": settings.__dict__, "spec": dataclasses.asdict(spec)}
 
 
 _STATUS = ("feasible", "infeasible", "unsolved")
 
 
+def arrays_digest(arrays: dict) -> str:
+    """SHA-256 of a chunk's arrays (names, dtypes, shapes and bytes): written with them, checked on load."""
+    h = hashlib.sha256()
+    for k in sorted(arrays):
+        v = np.ascontiguousarray(arrays[k])
+        h.update(f"{k}:{v.dtype.str}:{v.shape};".encode())
+        h.update(v.tobytes())
+    return h.hexdigest()
+
+
 def _save_chunk(ck_dir: Path, c: int, res: BatchResult, rows):
     import orbax.checkpoint as ocp
 
-    info = ck_dir / f"chunk_{c:06d}.json"
-    atomic_write(info, lambda tmp: tmp.write_text(json.dumps(rows)))
     arrays = _arrays(res)
     path = (ck_dir / f"chunk_{c:06d}").resolve()
     ckpt = ocp.StandardCheckpointer()
     ckpt.save(path, arrays)
     ckpt.wait_until_finished()
+    # The sidecar is written last: it commits the chunk, with the digest of what was saved.
+    info = ck_dir / f"chunk_{c:06d}.json"
+    atomic_write(info, lambda tmp: tmp.write_text(json.dumps({"rows": rows, "arrays_sha256": arrays_digest(arrays)})))
+
+
+class ChunkDamaged(Exception):
+    """A checkpointed chunk does not match its digest, or its rows disagree with its arrays."""
 
 
 def _load_chunk(ck_dir: Path, c: int, rounds: dict | None = None):
+    """``(BatchResult, rows)`` of a saved chunk; :class:`ChunkDamaged` when it cannot be trusted."""
     import orbax.checkpoint as ocp
 
+    side = ck_dir / f"chunk_{c:06d}.json"
     path = (ck_dir / f"chunk_{c:06d}").resolve()
     try:
-        info = json.loads((ck_dir / f"chunk_{c:06d}.json").read_text())
-        if isinstance(info, dict):  # saved by a multi-process run: one slot of a round checkpoint
+        info = json.loads(side.read_text())
+    except (OSError, ValueError) as e:
+        raise ChunkDamaged(f"{side.name} cannot be read ({e})") from None
+    if not (isinstance(info, dict) and isinstance(info.get("rows"), list) and isinstance(info.get("arrays_sha256"), str)):
+        raise ChunkDamaged(f"{side.name} is not a chunk record (rows and arrays_sha256)")
+    try:
+        if "round" in info:  # saved by a multi-process run: one slot of a round checkpoint
             path = (ck_dir / info["round"]).resolve()
             rounds = {} if rounds is None else rounds
             if info["round"] not in rounds:
                 rounds[info["round"]] = distributed.load_round(path)
             arrays = {k: v[info["slot"]][: len(info["rows"])] for k, v in rounds[info["round"]].items()}
-            rows = info["rows"]
         else:
             arrays = ocp.StandardCheckpointer().restore(path)
-            rows = info
+        arrays = {k: np.asarray(v) for k, v in arrays.items()}
     except Exception as e:  # orbax raises many types for damaged files
-        raise ConfigError(f"checkpoint {path} is corrupt or incomplete ({type(e).__name__}: {str(e)[:200]}); "
-                          f"delete that directory and rerun with --resume to recompute it") from None
+        raise ChunkDamaged(f"{path.name} is corrupt or incomplete ({type(e).__name__}: {str(e)[:200]})") from None
+    if arrays_digest(arrays) != info["arrays_sha256"]:
+        raise ChunkDamaged(f"{path.name}: its arrays do not match the digest written with them")
+    rows = info["rows"]
+    cv = arrays.get("evaluation_cv")
+    if cv is None or len(cv) != len(rows):
+        raise ChunkDamaged(f"{side.name}: {len(rows)} rows for {None if cv is None else len(cv)} saved results")
+    m = arrays["evaluation_constraints"].shape[-1]
+    for i, r in enumerate(rows):
+        if not isinstance(r, dict) or r.get("status") not in _STATUS:
+            raise ChunkDamaged(f"{side.name}: row {i} has no valid status")
+        if r["status"] == "feasible" and not float(cv[i]) <= m * FEASIBILITY_TOL:
+            raise ChunkDamaged(f"{side.name}: row {i} is marked feasible with a constraint violation of "
+                               f"{float(cv[i]):.3g} N")
     ev = Evaluation(**{k: arrays[f"evaluation_{k}"] for k in Evaluation._fields})
     res = BatchResult(evaluation=ev, **{k: arrays[k] for k in BatchResult._fields if k != "evaluation"})
     return res, rows
@@ -155,7 +198,9 @@ def _done_chunks(ck_dir: Path):
             info = json.loads(p.read_text())
         except (OSError, ValueError):
             continue  # a sidecar cut short: the chunk is redone
-        target = ck_dir / (info["round"] if isinstance(info, dict) else name)
+        if not isinstance(info, dict):
+            continue  # not a chunk record: the chunk is redone
+        target = ck_dir / info.get("round", name)
         if target.is_dir():
             done.add(int(name.split("_")[1]))
     return done
@@ -168,7 +213,7 @@ def _arrays(res: BatchResult) -> dict:
 
 
 def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None = None, certificate=None,
-              devices=None, merge: bool = False, log=print) -> dict | None:
+              devices=None, merge: bool = False, force: bool = False, log=print) -> dict | None:
     """Solve every row of the sweep in checkpointed chunks and write the tables.
 
     ``devices``: None/1, N or "all" local devices per chunk. Under ``jax.distributed``
@@ -187,6 +232,11 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
     chunk = int(chunk or sw.get("chunk", 0) or default_chunk())
     if chunk < 1:
         raise ConfigError(f"[sweep] chunk = {chunk}: must be >= 1")
+    fits = rows_that_fit(settings, spec, chunk)
+    if fits < chunk and not (resume or merge):
+        log(f"  chunk {chunk} needs about {memory_estimate(settings, spec, chunk) / 2**30:.1f} GiB, more than the "
+            f"device holds: {fits} rows per call instead")
+        chunk = fits
     seed = int(sw.get("seed", cfg.solver.seed))
     cert_on = cfg.solver.certificate if certificate is None else certificate
     devs = distributed.local_devices(devices)
@@ -194,12 +244,22 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
     if merge and nproc > 1:
         raise ConfigError("--merge: run it as one process (without --coordinator/--distributed)")
     manifest = _manifest(cfg, n, chunk, settings, spec) | {"seed": seed, "certificate": cert_on}
+    if force and (resume or merge):
+        raise ConfigError("--force replaces the directory; it cannot be combined with --resume or --merge")
     ck_dir = out / "checkpoints"
     man_path = out / "manifest.json"
+    if pid == 0 and (force or not man_path.exists()):  # a sweep's own directory is checked by its manifest below
+        outputs.claim_output_dir(out, "sweep", cfg.digest(), force=force, log=log)
     existed = man_path.exists()
     _sync(nproc, "jaxgrasp_sweep_manifest_read")
     if existed:
-        old = json.loads(man_path.read_text())
+        try:
+            old = json.loads(man_path.read_text())
+            if not isinstance(old, dict) or "chunk" not in old:
+                raise ValueError("not a sweep manifest")
+        except (OSError, ValueError) as e:
+            raise ConfigError(f"{man_path} is damaged ({e}); the sweep in {out} cannot be resumed: rerun it into a "
+                              "new --out (or pass --force to replace this one)") from None
         if not (resume or merge):
             raise ConfigError(f"{out} already holds a sweep (manifest.json); pass --resume to continue it, "
                               f"or choose another --out")
@@ -235,7 +295,22 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
         # orbax's unfinished temporary directories from a killed run: remove, they are recomputed.
         for p in ck_dir.glob("*tmp*"):
             shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+    if done and pid == 0:
+        rounds_cache = {}
+        for c in sorted(done):
+            try:
+                _load_chunk(ck_dir, c, rounds_cache)
+            except ChunkDamaged as e:
+                if merge:
+                    raise ConfigError(f"--merge: checkpoint chunk {c} is damaged ({e}); rerun the sweep with --resume "
+                                      "to recompute it") from None
+                log(f"  chunk {c + 1}: damaged checkpoint ({e}); recomputing it")
+                (ck_dir / f"chunk_{c:06d}.json").unlink(missing_ok=True)
+                shutil.rmtree(ck_dir / f"chunk_{c:06d}", ignore_errors=True)  # a round's directory stays: it is shared
+                done.discard(c)
     _sync(nproc, "jaxgrasp_sweep_start")
+    if nproc > 1:
+        done = _done_chunks(ck_dir) if ck_dir.exists() else set()
     todo = [] if merge else [c for c in range(num_chunks) if c not in done]
     where = f"{len(devs)} {devs[0].platform} device(s)" + (f", process {pid} of {nproc}" if nproc > 1 else "")
     log(f"jaxgrasp sweep: {len(combos)} scenarios × {S} stages = {n} rows in {num_chunks} chunks of {chunk}; "
@@ -304,8 +379,9 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
             name = f"round_{mine[0]:06d}_{token:010d}"
             distributed.save_round((ck_dir / name).resolve(), arrays)
             if c is not None:  # the round is committed: now this chunk counts as done
-                atomic_write(ck_dir / f"chunk_{c:06d}.json",
-                              lambda tmp: tmp.write_text(json.dumps({"round": name, "slot": pid, "rows": rows})))
+                digest = arrays_digest({key: v[: len(rows)] for key, v in arrays.items()})
+                atomic_write(ck_dir / f"chunk_{c:06d}.json", lambda tmp: tmp.write_text(json.dumps(
+                    {"round": name, "slot": pid, "rows": rows, "arrays_sha256": digest})))
                 rows_new += k
             progress(f"round {r + 1}/{rounds}")
         _sync(nproc, "jaxgrasp_sweep_end")
@@ -341,7 +417,11 @@ def _fmt(s: float) -> str:
 
 def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks, chunk, n) -> dict:
     rounds: dict = {}
-    parts = [_load_chunk(ck_dir, c, rounds) for c in range(num_chunks)]
+    try:
+        parts = [_load_chunk(ck_dir, c, rounds) for c in range(num_chunks)]
+    except ChunkDamaged as e:
+        raise ConfigError(f"a checkpoint in {ck_dir} was damaged after it was checked ({e}); rerun with --resume "
+                          "to recompute it") from None
     res = jax.tree.map(lambda *a: np.concatenate(a), *[p[0] for p in parts])
     rows = [r for p in parts for r in p[1]]
     S = len(cfg.stages)

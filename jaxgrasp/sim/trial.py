@@ -79,6 +79,7 @@ class TrialOptions:
     seed: int = 0
     batch: int = 128
     modes: tuple = MODES
+    lat_offsets_deg: tuple = (0.0,)
 
 
 def trial_options(cfg: Config) -> TrialOptions:
@@ -117,6 +118,10 @@ def trial_options(cfg: Config) -> TrialOptions:
     if not (isinstance(modes, list) and modes and all(m in MODES for m in modes) and len(set(modes)) == len(modes)):
         raise ConfigError(f"[trial] modes = {modes!r}: a non-empty list of distinct modes from {list(MODES)}")
     kw["modes"] = tuple(m for m in MODES if m in modes)
+    offs = t.get("lat_offsets_deg", list(o.lat_offsets_deg))
+    if not (isinstance(offs, list) and offs and len(offs) <= 16):
+        raise ConfigError(f"[trial] lat_offsets_deg = {offs!r}: a list of 1 to 16 latitude offsets (degrees)")
+    kw["lat_offsets_deg"] = tuple(number("trial", f"lat_offsets_deg[{i}]", v, lo=-80, hi=80) for i, v in enumerate(offs))
     if cfg.contacts.search:
         raise ConfigError("[contacts] search = true: a trial needs a fixed layout (the fingers cannot move "
                           "between stages); set lat_deg/lon_deg")
@@ -134,18 +139,45 @@ def draw(cfg: Config, to: TrialOptions):
                 stiffness=rng.uniform(*to.stiffness_n_per_mm, n) * 1e3)
 
 
-def plan(cfg: Config, fruits, log=print):
+def plan(cfg: Config, fruits, log=print, to: TrialOptions | None = None):
     """jaxgrasp's plans for every trial × stage (radius and mass known, friction nominal).
 
+    With several candidate layouts (``[trial] lat_offsets_deg``: the config's layout shifted in
+    latitude), each trial gets the first candidate, in the order given, whose plan (the robust
+    one with ``[robust]``, else the min-Ψ one) is feasible in every stage; every mode of that
+    trial grasps at it. A trial with no such candidate keeps the first, and its plans are refused.
+
     Returns ``{"optimised": (fz, status), "robust": (fz, status)}`` (the robust entry with a
-    ``[robust]`` section), each ``fz (T, S, k)`` and ``status (T, S)``, and the stage wrenches
-    ``(T, S, 6)`` and the layout.
+    ``[robust]`` section), each ``fz (T, S, k)`` and ``status (T, S)``, the stage wrenches
+    ``(T, S, 6)``, the layout of every trial ``lat, lon (T, k)`` and its candidate index ``(T,)``.
     """
+    offsets = (0.0,) if to is None else to.lat_offsets_deg
+    cands = []
+    for off in offsets:
+        c = cfg if off == 0 else replace(cfg, contacts=replace(cfg.contacts, lat_deg=tuple(
+            float(v) + off for v in cfg.contacts.lat_deg)))
+        if len(offsets) > 1:
+            log(f"  layout: latitudes {', '.join(f'{v:g}' for v in c.contacts.lat_deg)}°")
+        cands.append(_plan_layout(c, fruits, log))
+    key = "robust" if cfg.robust is not None else "optimised"
+    ok = np.stack([np.all(p[key][1] == "feasible", axis=1) for p, *_ in cands])  # (C, T)
+    choice = np.where(ok.any(0), np.argmax(ok, 0), 0)
+    T = len(choice)
+    plans = {m: (np.stack([cands[c][0][m][0][t] for t, c in enumerate(choice)]),
+                 np.stack([cands[c][0][m][1][t] for t, c in enumerate(choice)])) for m in cands[0][0]}
+    wrench = cands[0][1]
+    lat = np.stack([cands[c][2] for c in choice]) if T else np.zeros((0, cfg.contacts.count))
+    lon = np.stack([cands[c][3] for c in choice]) if T else np.zeros((0, cfg.contacts.count))
+    return plans, wrench, lat, lon, choice
+
+
+def _plan_layout(cfg: Config, fruits, log):
     from ..pipeline.solve import Settings, batch_solver, classify, robust_plans, scenario_keys
     from ..pipeline.sweep import build_rows
 
     combos = [dict(radius=float(r), mass=float(m)) for r, m in zip(fruits["radius"], fruits["mass"])]
     scen, spec = build_rows(cfg, combos)
+    spec = replace(spec, robust=None)  # the optimised mode is the min-Ψ plan; the robust one is solved exactly below
     st = Settings.from_config(cfg)
     fn = batch_solver(spec, st)
     S = len(cfg.stages)
@@ -221,7 +253,10 @@ def _quat_rel(q, q0):
     return np.concatenate([rw[..., None], rv], axis=-1)
 
 
-def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print) -> dict:
+def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print, planned=None,
+              force: bool = False) -> dict:
+    """Run the trials; ``planned``: a previous :func:`plan` result for the same fruits (radius and
+    mass), which the trials' true friction and placement do not change (``benchmarks/robust_curves``)."""
     from ..model.contact import contact_normal
 
     to = trial_options(cfg)
@@ -229,11 +264,7 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print) -> 
         if trials < 1:
             raise ConfigError(f"--trials {trials}: must be >= 1")
         to = replace(to, trials=trials)
-    out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ConfigError(f"--out {str(out)!r}: cannot write there ({e.strerror})") from None
+    out = outputs.claim_output_dir(Path(out_dir), "trial", cfg.digest(), force=force, log=log)
     sim = SimOptions()
     k, S = cfg.contacts.count, len(cfg.stages)
     t0 = time.perf_counter()
@@ -241,9 +272,13 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print) -> 
     log(f"jaxgrasp trial: {to.trials} peaches (r {to.radius[0] * 100:g}–{to.radius[1] * 100:g} cm), {S} stages, "
         f"modes {', '.join(to.modes)}; placement error {to.placement_error_mm:g} mm, friction "
         f"±{to.friction_rel_error * 100:g} %; writing {out}/trials.csv, trials.md, trials.json, trials.png")
-    plans, wrench, lat, lon = plan(cfg, fruits, log=log)
+    if planned is None:
+        planned = plan(cfg, fruits, log=log, to=to)
+    plans, wrench, lat, lon, choice = planned
+    if lat.shape[0] != to.trials:
+        raise ValueError("planned: made for another number of trials")
     t_plan = time.perf_counter() - t0
-    axes = np.asarray(contact_normal(jnp.asarray(lat), jnp.asarray(lon)), float)
+    axes = np.asarray(contact_normal(jnp.asarray(lat), jnp.asarray(lon)), float)  # (T, k, 3)
     fn, steps, n_settle, n_stage = rollout_fn(sim, to, k, S)
     fg = cfg.fruit.grasp_limit
 
@@ -263,6 +298,7 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print) -> 
                     true_friction=float(fruits["friction"][t]),
                     centre_error_mm=float(np.linalg.norm(fruits["centre"][t]) * 1e3),
                     stiffness_n_per_mm=float(fruits["stiffness"][t] * 1e-3),
+                    lat_offset_deg=to.lat_offsets_deg[choice[t]],
                     plan_status=";".join(plans[m][1][t]) if m in plans else "", refused=True, success=False,
                     failed_stage="refused", non_destructive="", peak_normal_N=math.nan, peak_tangential_N=math.nan,
                     max_slip_mm=math.nan, max_rotation_deg=math.nan)
@@ -273,7 +309,7 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print) -> 
         part = jobs[b0:b0 + to.batch]
         pad = part + [part[-1]] * (to.batch - len(part)) if len(jobs) > to.batch else part
         mx, dx = batch_models([dict(radius=fruits["radius"][t], mass=fruits["mass"][t], friction=fruits["friction"][t],
-                                    normals=axes, centre=fruits["centre"][t]) for t, _ in pad], sim)
+                                    normals=axes[t], centre=fruits["centre"][t]) for t, _ in pad], sim)
         servo = jnp.asarray([m == "position" for _, m in pad])
         F = np.array([cmd[j] for j in pad])
         F = np.where(F < MIN_CONTROL_N, 0.0, F)  # see scene.validate_rows: sub-mN controls as 0
@@ -299,6 +335,7 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print) -> 
                                 true_friction=float(fruits["friction"][t]),
                                 centre_error_mm=float(np.linalg.norm(fruits["centre"][t]) * 1e3),
                                 stiffness_n_per_mm=float(fruits["stiffness"][t] * 1e-3),
+                                lat_offset_deg=to.lat_offsets_deg[choice[t]],
                                 plan_status=";".join(plans[m][1][t]) if m in plans else "", refused=False,
                                 success=held_through[-1], failed_stage="" if held_through[-1] else
                                 cfg.stages[held_through.index(False)].name,
@@ -323,6 +360,10 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print) -> 
                for a, b in BANDS})
     summary["plan_feasible_percent"] = {m: 100 * float(np.mean(np.all(st == "feasible", axis=1)))
                                         for m, (_, st) in plans.items()}
+    key = "robust" if "robust" in plans else "optimised"
+    held = np.all(plans[key][1] == "feasible", axis=1)
+    summary["layouts"] = {f"{off:g}": int(np.sum(held & (choice == i))) for i, off in enumerate(to.lat_offsets_deg)}
+    summary["no_layout_percent"] = 100 * float(np.mean(~held))
     if "robust" in plans and "optimised" in plans:
         fo, fr = plans["optimised"][0], plans["robust"][0]
         both = np.all(plans["robust"][1] == "feasible", axis=1)
@@ -379,7 +420,12 @@ def _report(cfg, to, s) -> str:
     feas = ", ".join(f"{m} {v:.1f} %" for m, v in s["plan_feasible_percent"].items())
     ratio = (f" The robust plans' Ψ is {s['robust_psi_ratio_median']:.2f} × the min-Ψ plans' (median over the "
              f"stages of trials with a robust plan)." if "robust_psi_ratio_median" in s else "")
-    L += ["", f"Plans feasible in every stage: {feas} of the trials.{ratio} "
+    lay = ""
+    if len(to.lat_offsets_deg) > 1:
+        lay = (" Candidate layouts, the config's shifted in latitude by " + ", ".join(
+            f"{k}° ({v} trials)" for k, v in s["layouts"].items()) + f"; no candidate holds {s['no_layout_percent']:.1f} % "
+               "of the fruit (their picks are refused).")
+    L += ["", f"Plans feasible in every stage: {feas} of the trials.{ratio}{lay} "
           f"Simulation: {s['env_steps_per_second']:.3g} environment steps/s on {jax.devices()[0].platform} "
           f"({s['seconds']['simulate']:.0f} s; planning {s['seconds']['plan']:.0f} s).", "",
           "Picking time is not simulated: the paper's times (9.8–10.7 s) are dominated by the arm and vision."]

@@ -39,8 +39,8 @@ class HandSetup:
     """The hand, its pose in the fruit frame and the contact fingers of a run's configuration."""
 
     def __init__(self, source: dict):
-        from ..pipeline.config import parse_config
         from ..model.hand import load_hand
+        from ..pipeline.config import parse_config
 
         cfg = parse_config(source)
         if cfg.hand is None:

@@ -57,7 +57,7 @@ class State(NamedTuple):
     generation: jnp.ndarray  # ()
 
 
-def _count(mask: jnp.ndarray, axis: int) -> jnp.ndarray:
+def count_true(mask: jnp.ndarray, axis: int) -> jnp.ndarray:
     """Number of True along ``axis``, as int32.
 
     Summed in the narrowest integer type that cannot overflow: XLA:CPU writes the 0/1
@@ -69,7 +69,7 @@ def _count(mask: jnp.ndarray, axis: int) -> jnp.ndarray:
     return jnp.sum(mask, axis=axis, dtype=small).astype(jnp.int32)
 
 
-def _dominance(F: jnp.ndarray, feasible: jnp.ndarray) -> jnp.ndarray:
+def dominance_matrix(F: jnp.ndarray, feasible: jnp.ndarray) -> jnp.ndarray:
     """``(N, N)`` bool, ``dom[i, j]``: ``i`` dominates ``j`` (both feasible, none worse, one better)."""
     le = jnp.all(F[:, None, :] <= F[None, :, :], axis=-1)
     lt = jnp.any(F[:, None, :] < F[None, :, :], axis=-1)
@@ -92,7 +92,7 @@ def rank_population(F: jnp.ndarray, CV: jnp.ndarray, needed: int | None = None) 
     n = F.shape[0]
     needed = n if needed is None else needed
     feasible = CV <= 0.0
-    dom = _dominance(F, feasible)
+    dom = dominance_matrix(F, feasible)
 
     def cond(c):
         _, remaining, _, ranked = c
@@ -107,22 +107,22 @@ def rank_population(F: jnp.ndarray, CV: jnp.ndarray, needed: int | None = None) 
     rank, remaining, num_fronts, _ = jax.lax.while_loop(cond, body, init)
     rank = jnp.where(remaining, num_fronts, rank)
     num_fronts = num_fronts + jnp.any(remaining)
-    worse_cv = _count(~feasible[None, :] & (CV[None, :] < CV[:, None]), axis=1)
+    worse_cv = count_true(~feasible[None, :] & (CV[None, :] < CV[:, None]), axis=1)
     return jnp.where(feasible, rank, num_fronts + worse_cv)
 
 
-def _ordinal(v: jnp.ndarray) -> jnp.ndarray:
+def ordinal_ranks(v: jnp.ndarray) -> jnp.ndarray:
     """Position of each value in a stable ascending sort of ``v``: #{k: v_k < v_i or (v_k = v_i, k < i)}."""
     idx = jnp.arange(v.shape[0])
     vi, vk = v[:, None], v[None, :]
-    return _count((vk < vi) | ((vk == vi) & (idx[None, :] < idx[:, None])), axis=1)
+    return count_true((vk < vi) | ((vk == vi) & (idx[None, :] < idx[:, None])), axis=1)
 
 
-def _fits_packed(n: int) -> bool:
+def fits_packed(n: int) -> bool:
     return (n + 1) * n * n < 2**31
 
 
-def _order_by_rank_then(rank: jnp.ndarray, v: jnp.ndarray) -> jnp.ndarray:
+def order_by_rank_then(rank: jnp.ndarray, v: jnp.ndarray) -> jnp.ndarray:
     """Indices in stable lexicographic order of (rank, v): ``jnp.lexsort((v, rank))``.
 
     For populations up to ~1,290 the order is one sort of a packed int32 key
@@ -130,9 +130,9 @@ def _order_by_rank_then(rank: jnp.ndarray, v: jnp.ndarray) -> jnp.ndarray:
     three-operand sort behind ``lexsort`` (CPU: 12 µs against 80 µs for 240 values).
     """
     n = rank.shape[0]
-    if not _fits_packed(n):
+    if not fits_packed(n):
         return jnp.lexsort((v, rank))
-    key = (rank.astype(jnp.int32) * n + _ordinal(v)) * n + jnp.arange(n, dtype=jnp.int32)
+    key = (rank.astype(jnp.int32) * n + ordinal_ranks(v)) * n + jnp.arange(n, dtype=jnp.int32)
     return jax.lax.sort(key) % n
 
 
@@ -145,7 +145,7 @@ def crowding_distance(F: jnp.ndarray, rank: jnp.ndarray, CV: jnp.ndarray) -> jnp
     n, m = F.shape
     crowd = jnp.zeros(n, dtype=F.dtype)
     for j in range(m):
-        order = _order_by_rank_then(rank, F[:, j])
+        order = order_by_rank_then(rank, F[:, j])
         r = rank[order]
         f = F[order, j]
         first = jnp.concatenate([jnp.array([True]), r[1:] != r[:-1]])
@@ -164,7 +164,7 @@ def crowding_distance(F: jnp.ndarray, rank: jnp.ndarray, CV: jnp.ndarray) -> jnp
 
 def survivors(rank: jnp.ndarray, crowd: jnp.ndarray, n: int) -> jnp.ndarray:
     """Indices of the best ``n`` by (rank, −crowding), ties by index: ``jnp.lexsort((-crowd, rank))[:n]``."""
-    return _order_by_rank_then(rank, -crowd)[:n]
+    return order_by_rank_then(rank, -crowd)[:n]
 
 
 def _state(X, F, CV, generation) -> State:
@@ -265,7 +265,7 @@ def ask(key, state: State, params: Params, lower, upper) -> jnp.ndarray:
     return jnp.where(dup[:, None], forced, off)
 
 
-def _xla_selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
+def xla_selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
     """``(rank, crowding, keep)`` of a merged population: its ranks and crowding, and the indices of its best ``n``."""
     rank = rank_population(F, CV, needed=n)
     crowd = crowding_distance(F, rank, CV)
@@ -280,7 +280,7 @@ DEFAULT_SELECTION = "auto"
 
 
 def _selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
-    """:func:`_xla_selection`, or on an NVIDIA GPU with two objectives (``JAXGRASP_SELECTION=auto``, the
+    """:func:`xla_selection`, or on an NVIDIA GPU with two objectives (``JAXGRASP_SELECTION=auto``, the
     default) the same outputs from one kernel a scenario.
 
     The kernel (:mod:`jaxgrasp.selection_kernel`) keeps the merged population on chip for the whole
@@ -290,7 +290,7 @@ def _selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
     for its platform: never the kernel on a CPU. The variable is read while tracing;
     :data:`DEFAULT_SELECTION` when it is unset. ``JAXGRASP_SELECTION=xla`` keeps the XLA form on a GPU.
     """
-    xla = lambda F, CV: _xla_selection(F, CV, n)  # noqa: E731
+    xla = lambda F, CV: xla_selection(F, CV, n)  # noqa: E731
     how = os.environ.get("JAXGRASP_SELECTION", DEFAULT_SELECTION)
     if how not in ("auto", "xla"):
         raise ValueError(f"JAXGRASP_SELECTION = {how!r}; allowed: 'auto' (the kernel on an NVIDIA GPU) or 'xla'")

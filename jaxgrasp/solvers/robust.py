@@ -132,52 +132,122 @@ def box_vertices(margin) -> np.ndarray:
     return out
 
 
-def displaced_normals(axes, centre, radius: float, pad_radius: float) -> np.ndarray:
+def _xp(*arrays):
+    """NumPy for NumPy inputs, jax.numpy for JAX arrays and tracers (one geometry for both paths)."""
+    import jax
+
+    if any(isinstance(a, jax.Array) for a in arrays):
+        import jax.numpy as jnp
+
+        return jnp
+    return np
+
+
+def displaced_normals(axes, centre, radius, pad_radius):
     """Outward normals where fingers moving along ``−axes (k, 3)`` touch a fruit centred at ``centre (*, 3)``.
 
     Finger i's pad centre travels the line ``s aᵢ`` (aimed at the origin) and stops at distance
     ``r + pad`` from the fruit's centre c, at ``s = b + √(b² − |c|² + (r + pad)²)``, ``b = aᵢ·c``;
-    the contact normal is ``(s aᵢ − c)/(r + pad)``. ``(*, 3) -> (*, k, 3)``.
+    the contact normal is ``(s aᵢ − c)/(r + pad)``. ``(*, 3) -> (*, k, 3)``. A finger whose axis
+    misses the fruit gets NaN (NumPy inputs: a ``ValueError``).
     """
-    a = np.asarray(axes, float)
-    c = np.asarray(centre, float)[..., None, :]
+    xp = _xp(axes, centre, radius)
+    a = xp.asarray(axes)
+    c = xp.asarray(centre)[..., None, :]
     rr = radius + pad_radius
-    b = np.sum(a * c, -1)
-    disc = b * b - np.sum(c * c, -1) + rr * rr
-    if np.any(disc <= 0):
+    b = xp.sum(a * c, -1)
+    disc = b * b - xp.sum(c * c, -1) + rr * rr
+    if xp is np and np.any(disc <= 0):
         raise ValueError(f"placement error too large for a {radius} m fruit: a finger's axis misses it")
-    s = b + np.sqrt(disc)
+    s = b + xp.sqrt(xp.where(disc > 0, disc, np.nan))
     return (s[..., None] * a - c) / rr
 
 
+def placement_samples(spec: RobustSpec):
+    """The sampled fruit-centre offsets ``(N, 3)`` (m) and the wrench-box vertex of each ``(N, 6)``."""
+    box = box_vertices(spec.wrench_margin)
+    if not (spec.placement_error > 0 and spec.samples > 0):
+        return np.zeros((0, 3)), np.zeros((0, 6))
+    rng = np.random.default_rng(spec.seed)
+    centre = rng.normal(0.0, spec.placement_error, (spec.samples, 3))
+    return centre, box[rng.integers(0, len(box), spec.samples)]
+
+
+def realisation_layouts(radius, lat, lon, spec: RobustSpec):
+    """Contact coordinates ``(R, k)`` and wrench offsets ``(R, 6)`` of every realisation, and ``sampled (R,)``.
+
+    Row 0 is the nominal stage, then the wrench box's vertices at the nominal layout, then the
+    placement samples. NumPy in, NumPy out; JAX arrays in (traced included), JAX out.
+    """
+    xp = _xp(radius, lat, lon)
+    lat, lon = xp.asarray(lat), xp.asarray(lon)
+    k = lat.shape[-1]
+    box = box_vertices(spec.wrench_margin)
+    nominal = np.zeros((1, 6)) if not np.any(box) else np.concatenate([np.zeros((1, 6)), box])
+    centre, vert = placement_samples(spec)
+    lats, lons = [xp.broadcast_to(lat, (len(nominal), k))], [xp.broadcast_to(lon, (len(nominal), k))]
+    if len(centre):
+        axes = xp.stack([xp.cos(lat) * xp.cos(lon), xp.cos(lat) * xp.sin(lon), xp.sin(lat)], -1)
+        n = displaced_normals(axes, xp.asarray(centre, dtype=axes.dtype), radius, spec.pad_radius)
+        lats.append(xp.arcsin(xp.clip(n[..., 2], -1.0, 1.0)))
+        lons.append(xp.arctan2(n[..., 1], n[..., 0]))
+    sampled = np.arange(len(nominal) + len(centre)) >= len(nominal)
+    return xp.concatenate(lats), xp.concatenate(lons), np.concatenate([nominal, vert]), sampled
+
+
 def realisations(radius, lat, lon, wrench, friction, spec: RobustSpec) -> Realisations:
-    """Every realisation of ``spec`` for one fixed-layout scenario (NumPy, radians, SI)."""
+    """Every realisation of ``spec`` for one fixed-layout scenario (NumPy float64, radians, SI)."""
     import jax.numpy as jnp
 
     from ..model.grasp import sphere_grasp_matrix
 
-    lat = np.asarray(lat, float)
-    lon = np.asarray(lon, float)
-    w = np.asarray(wrench, float)
-    box = box_vertices(spec.wrench_margin)
-    # Row 0 is the nominal stage (its tangential forces are the plan's reported ones), then the box's vertices.
-    nominal = np.zeros((1, 6)) if not np.any(box) else np.concatenate([np.zeros((1, 6)), box])
-    lats = [np.broadcast_to(lat, (len(nominal), len(lat)))]
-    lons = [np.broadcast_to(lon, (len(nominal), len(lon)))]
-    ws = [w + nominal]
-    if spec.placement_error > 0 and spec.samples > 0:
-        rng = np.random.default_rng(spec.seed)
-        centre = rng.normal(0.0, spec.placement_error, (spec.samples, 3))
-        vert = box[rng.integers(0, len(box), spec.samples)]
-        axes = np.stack([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)], -1)
-        n = displaced_normals(axes, centre, float(radius), spec.pad_radius)
-        lats.append(np.arcsin(np.clip(n[..., 2], -1.0, 1.0)))
-        lons.append(np.arctan2(n[..., 1], n[..., 0]))
-        ws.append(w + vert)
-    LAT, LON = np.concatenate(lats), np.concatenate(lons)
+    LAT, LON, offsets, sampled = realisation_layouts(float(radius), np.asarray(lat, float), np.asarray(lon, float), spec)
     G = np.asarray(sphere_grasp_matrix(jnp.asarray(float(radius)), jnp.asarray(LAT), jnp.asarray(LON)), np.float64)
-    sampled = np.arange(len(LAT)) >= len(nominal)
-    return Realisations(G, np.concatenate(ws), float(friction) * (1.0 - spec.friction_rel_error), LAT, LON, sampled)
+    w = np.asarray(wrench, float) + offsets
+    return Realisations(G, w, float(friction) * (1.0 - spec.friction_rel_error), LAT, LON, sampled)
+
+
+SEARCH_SAMPLES = 32  # placement samples the layout search tests each individual against
+
+
+def robust_constraints(fz, radius, lat, lon, wrench, friction, manipulation_limit, grasp_limit, spec: RobustSpec,
+                       range_tol: float = 1e-4, max_samples: int | None = None):
+    """The robust program's constraints on commanded normal forces, for the evolutionary solvers (JAX).
+
+    Per realisation j the tangential forces are the least-norm solution of
+    ``G_t,j t = w_j − G_n,j f_z``: with three contacts ``G_t`` is square and ``t`` is the only one,
+    so the test is exact; with more contacts it is a sufficient test (a plan that passes holds;
+    one that fails may still hold with other tangential forces, which the exact program finds).
+    Returns ``g (3k + 1,)``, ``g ≤ 0`` when the plan holds: per contact the worst
+    ``‖t‖ − μ_low f_z`` and ``‖t‖ − f_m`` over the realisations, the worst equilibrium residual
+    over its tolerance, and per contact ``f_z − f_g (1 − h)``. Differentiable, batched by vmap;
+    the realisations depend only on the layout, so for a fixed layout XLA computes them once.
+    ``max_samples``: test only the first placement samples (the layout search uses
+    :data:`SEARCH_SAMPLES`; its final plan is the exact program on every sample).
+    """
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from ..model.grasp import sphere_grasp_matrix
+    from ..numerics import HIGHEST
+
+    k = fz.shape[-1]
+    if max_samples is not None and spec.samples > max_samples:
+        spec = dataclasses.replace(spec, samples=max_samples)
+    LAT, LON, offsets, _ = realisation_layouts(jnp.asarray(radius), jnp.asarray(lat), jnp.asarray(lon), spec)
+    G = sphere_grasp_matrix(radius, LAT, LON).reshape(LAT.shape[0], 6, k, 3)
+    Gt, Gn = G[..., :2].reshape(LAT.shape[0], 6, 2 * k), G[..., 2]
+    W = wrench + jnp.asarray(offsets, dtype=fz.dtype)
+    rhs = W - jnp.einsum("rik,k->ri", Gn, fz, precision=HIGHEST)
+    GGt = jnp.einsum("rik,rjk->rij", Gt, Gt, precision=HIGHEST)  # (R, 6, 6), invertible for a generic layout
+    t = jnp.einsum("rji,rj->ri", Gt, jnp.linalg.solve(GGt, rhs[..., None])[..., 0], precision=HIGHEST)
+    res = jnp.linalg.norm(jnp.einsum("rij,rj->ri", Gt, t, precision=HIGHEST) - rhs, axis=-1)
+    tn = jnp.linalg.norm(t.reshape(-1, k, 2), axis=-1)
+    mu_low = friction * (1.0 - spec.friction_rel_error)
+    scale = 1.0 + jnp.linalg.norm(W, axis=-1)
+    return jnp.concatenate([jnp.max(tn - mu_low * fz, 0), jnp.max(tn - manipulation_limit, 0),
+                            jnp.max(res - range_tol * scale)[None], fz - grasp_limit * (1.0 - spec.force_headroom)])
 
 
 class RobustPlan(NamedTuple):

@@ -182,7 +182,7 @@ def _kernel(f0_ref, f1_ref, cv_ref, rank_ref, crowd_ref, keep_ref, perm_ref, sid
 
 
 @functools.lru_cache(maxsize=None)
-def _call(n: int, needed: int, p: int, dtype, on_gpu: bool, num_warps: int, chunk: int, ptx_div: bool,
+def pallas_call_for(n: int, needed: int, p: int, dtype, on_gpu: bool, num_warps: int, chunk: int, ptx_div: bool,
           looped: bool):
     kernel = functools.partial(_kernel, n=n, needed=needed, on_gpu=on_gpu, chunk=min(chunk, p), ptx_div=ptx_div,
                                looped=looped)
@@ -215,7 +215,7 @@ def select(F, CV, needed: int, *, num_warps: int = 8, chunk: int = 16, ptx_div: 
         on_gpu = jax.default_backend() == "gpu"
     p = _pad_size(n)
     pad = lambda x: jnp.pad(x, (0, p - n))  # noqa: E731
-    call = _call(n, needed, p, F.dtype, on_gpu, num_warps, chunk, ptx_div, looped)
+    call = pallas_call_for(n, needed, p, F.dtype, on_gpu, num_warps, chunk, ptx_div, looped)
     rank, crowd, keep, *_ = call(pad(F[:, 0]), pad(F[:, 1]), pad(CV))
     return rank[:n], crowd[:n], keep[:needed]
 
