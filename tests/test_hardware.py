@@ -77,6 +77,7 @@ def test_reads_and_status_255_until_commanded(emulated):
         assert hand.temperatures() == [32] * 6
         hand.clear_errors()
         assert hand.errors() == [0] * 6
+        hand.set_force_thresholds({"index": 2.0}, CAL, grasp_limit_n=7.5)  # a finger closes only once armed
         hand.set_speed([1000] * 6)
         hand.set_angles([-1, -1, -1, 900, -1, -1])
         import time
@@ -111,9 +112,11 @@ def test_interlocks_refuse_and_send_nothing(emulated, forces, why):
 
 
 def test_hard_ceiling_cannot_be_raised_by_input():
-    cal = Calibration.from_dict({"channels": {"index": {"newton_per_unit": 0.02, "offset_N": 0.0}}})
+    cal = Calibration.from_dict({"channels": {"index": {"newton_per_unit": 0.0148, "offset_N": 0.0}}})
     with pytest.raises(SafetyError, match="hard ceiling"):
         check_forces({"index": 12.0}, cal, grasp_limit_n=50.0, hard_ceiling_n=100.0)
+    with pytest.raises(SafetyError, match="hard ceiling"):
+        check_forces({"index": 12.0}, cal, grasp_limit_n=50.0)
     with pytest.raises(SafetyError, match="hard ceiling"):
         check_forces({"index": 5.0}, cal, grasp_limit_n=50.0, hard_ceiling_n=4.0)
 
@@ -150,14 +153,22 @@ def test_stuck_finger_times_out():
             hand.grasp(FORCES, CAL, grasp_limit_n=7.5, timeout_s=1.0)
 
 
-def test_dry_run_prints_exact_bytes(capsys):
+def test_dry_run_prints_exact_bytes_and_decodes_them(capsys):
     hand = RH56(dry_run=True)
     assert hand.grasp(FORCES, CAL, grasp_limit_n=7.5) is None
     out = capsys.readouterr().out.strip().splitlines()
     assert len(out) == 3 and all(line.startswith("[dry-run] would send: eb 90 01") for line in out)
-    assert bytes.fromhex(out[1].split(": ")[1]) == hand.sent[1]
-    units = P.unpack_int16(hand.sent[1][7:-1])
+    assert bytes.fromhex(out[0].split(": ")[1].split("  (")[0]) == hand.sent[0]
+    units = P.unpack_int16(hand.sent[0][7:-1])
     assert units[3] == round((2.0 + 0.41) / 0.00748)
+    # decoded: register, channel, value, and the newtons of the thresholds
+    assert f"write FORCE_SET: little 0, ring 0, middle {units[2]}, index {units[3]}" in out[0]
+    import re
+
+    newtons = dict(re.findall(r"(\w+) (\d+\.\d{3})", out[0].split("N: ")[1]))
+    assert {ch: float(v) for ch, v in newtons.items()} == pytest.approx(FORCES, abs=0.01)
+    assert "write SPEED_SET: little 0, ring 0, middle 25, index 25, thumb_bend 25, thumb_rotation 0" in out[1]
+    assert "write ANGLE_SET:" in out[2] and "index 0" in out[2] and "little -1" in out[2]
 
 
 def table_file(tmp_path):
@@ -210,12 +221,16 @@ finite_or_not = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.int
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(forces=st.dictionaries(st.sampled_from(P.CHANNELS), finite_or_not, min_size=1, max_size=6),
-       slope=st.floats(1e-4, 0.05), offset=st.floats(-2.0, 2.0), lo=st.integers(0, 999), span=st.integers(1, 1000),
+       slope=st.floats(1e-3, 0.03), offset=st.floats(-2.0, 2.0), lo=st.integers(0, 999), span=st.integers(1, 1000),
        grasp_limit=st.floats(0.01, 100.0), ceiling=st.floats(0.01, 100.0))
 def test_no_input_makes_the_driver_send_force_above_limits(forces, slope, offset, lo, span, grasp_limit, ceiling):
     hi = min(1000, lo + span)
-    cal = Calibration.from_dict({"channels": {c: {"newton_per_unit": slope, "offset_N": offset, "min_units": lo,
-                                                  "max_units": hi} for c in P.CHANNELS}})
+    try:
+        cal = Calibration.from_dict({"channels": {c: {"newton_per_unit": slope, "offset_N": offset, "min_units": lo,
+                                                      "max_units": hi} for c in P.CHANNELS}})
+    except ValueError as e:
+        assert "implausible" in str(e) or "units range" in str(e)
+        return  # refused at load: nothing can be sent with it
     hand = RH56(dry_run=True, out=open(os.devnull, "w"))
     try:
         hand.grasp(forces, cal, grasp_limit, hard_ceiling_n=ceiling)
@@ -250,3 +265,231 @@ def test_parser_never_crashes_with_foreign_exceptions(stream):
             break
         except P.ProtocolError:
             continue
+
+
+# ------------------------------------------------------------------ the attack table (issue: nothing unsafe reaches the hand)
+
+from jaxgrasp_hand.driver import OverForce  # noqa: E402
+from jaxgrasp_hand.safety import UNIT_CAP, gate, overshoot  # noqa: E402
+
+PUBLIC_CAL = Path(__file__).resolve().parents[1] / "hardware" / "jaxgrasp_hand" / "examples" / "calibration_public_fit.json"
+
+
+def hand_cli(*args):
+    return subprocess.run([sys.executable, "-m", "jaxgrasp_hand.cli", *map(str, args)], capture_output=True, text=True,
+                          timeout=60)
+
+
+def frames_to(hand, register):
+    """``(first channel, values)`` of every write the driver sent into ``register``'s six-channel array."""
+    out = []
+    for f in hand.sent:
+        if f[4] != P.CMD_WRITE:
+            continue
+        addr = int.from_bytes(f[5:7], "little")
+        if register <= addr < register + 12:
+            out.append(((addr - register) // 2, [int(v) for v in P.unpack_int16(f[7:-1])]))
+    return out
+
+
+def test_fast_closing_that_would_overshoot_the_limit_is_refused_before_a_byte_is_sent(emulated):
+    forces = {"index": 7.0}
+    with RH56(emulated.port, timeout=0.2) as hand:
+        with pytest.raises(SafetyError, match=r"overshoots to about 21\.\d+ N.*use --speed 3\d or lower"):
+            hand.grasp(forces, CAL, grasp_limit_n=7.5, speed=1000)
+        assert hand.sent == []
+        measured = hand.grasp(forces, CAL, grasp_limit_n=7.5, speed=25)  # ×1.048 at speed 25: 7.34 N
+    assert measured["index"] <= 7.5
+    assert overshoot(1000) == pytest.approx(1556 / 500) and overshoot(25) == pytest.approx(524 / 500)
+
+
+def test_a_finger_above_its_limit_after_closing_opens_the_hand_and_fails():
+    # The hand's FORCE_ACT replies say the index presses at 1200 units (8.6 N on the calibration).
+    faults = Faults(read_values={P.FORCE_ACT: P.pack_int16([0, 0, 0, 1200, 0, 0])})
+    with EmulatedHand(contact_angle=[600] * 6, faults=faults) as emu, RH56(emu.port, timeout=0.2) as hand:
+        with pytest.raises(OverForce, match=r"index 8\.5\d N.*the hand was opened"):
+            hand.grasp({"index": 2.0}, CAL, grasp_limit_n=7.5)
+        last = frames_to(hand, P.ANGLE_SET)[-1][1]
+        assert last[3] == 1000 and last[0] == -1  # the pressing finger opened, the others left alone
+
+
+def test_implausible_calibration_slopes_are_refused():
+    with pytest.raises(ValueError, match=r"index.newton_per_unit = 0.0025 N/unit is implausible"):
+        Calibration.from_dict({"channels": {"index": {"newton_per_unit": 0.0025, "offset_N": 0.0}}})
+    with pytest.raises(ValueError, match="implausible"):
+        Calibration.from_dict({"channels": {"thumb_bend": {"newton_per_unit": 0.05, "offset_N": 0.0}}})
+
+
+def test_set_force_thresholds_writes_only_the_named_channels_and_reads_nothing(emulated):
+    emulated.regs[P.FORCE_SET:P.FORCE_SET + 12] = P.pack_int16([1000] * 6)  # whatever the hand holds
+    with RH56(emulated.port, timeout=0.2) as hand:
+        units = hand.set_force_thresholds({"index": 2.0}, CAL, grasp_limit_n=7.5)
+        assert [f[4] for f in hand.sent] == [P.CMD_WRITE]  # one write, no read-back
+        assert frames_to(hand, P.FORCE_SET) == [(3, [units["index"]])]
+    assert P.unpack_int16(bytes(emulated.regs[P.FORCE_SET:P.FORCE_SET + 12])).tolist() == \
+        [1000, 1000, 1000, units["index"], 1000, 1000]  # the others untouched, never rewritten from a reply
+
+
+def test_set_angles_cannot_close_a_finger_the_gate_has_not_armed(emulated):
+    with RH56(emulated.port, timeout=0.2) as hand:
+        with pytest.raises(SafetyError, match="index would close with no force threshold"):
+            hand.set_angles([-1, -1, -1, 0, -1, -1])
+        hand.set_angles([1000] * 6)  # opening is always allowed
+        hand.set_force_thresholds({"index": 2.0}, CAL, grasp_limit_n=7.5)
+        with pytest.raises(SafetyError, match="speed not set"):
+            hand.set_angles([-1, -1, -1, 0, -1, -1])
+        hand.set_force_thresholds({"index": 7.0}, CAL, grasp_limit_n=7.5)
+        with pytest.raises(SafetyError, match="overshoot"):
+            hand.set_speed([0, 0, 0, 1000, 0, 0])  # × 3.1 of 7 N
+        hand.set_speed([0, 0, 0, 25, 0, 0])
+        hand.set_angles([-1, -1, -1, 0, -1, -1])
+        with pytest.raises(SafetyError, match="ANGLE_SET, FORCE_SET and SPEED_SET"):
+            hand.write(P.FORCE_SET + 6, P.pack_int16([1000]))
+
+
+def test_the_ceiling_can_only_be_lowered_and_zero_is_an_error(tmp_path):
+    with pytest.raises(SafetyError, match="--ceiling 0"):
+        gate({"index": 1.0}, CAL, 7.5, hard_ceiling_n=0)
+    with pytest.raises(SafetyError, match="can only be lowered"):
+        gate({"index": 1.0}, CAL, 7.5, hard_ceiling_n=12.0)
+    r = hand_cli("grasp", table_file(tmp_path), "--radius", 0.04, "--stage", "picking", "--calibration", PUBLIC_CAL,
+                 "--dry-run", "--ceiling", 0)
+    assert r.returncode == 2 and "--ceiling 0" in r.stderr and "Traceback" not in r.stderr
+
+
+def swept_table(tmp_path, **edit):
+    rows = [{"radius": r, "friction": mu, "mass": 0.1, "stage": "picking", "status": "feasible",
+             "normal_force_N": [f, f, f]} for r, f0 in ((0.03, 2.0), (0.05, 3.0)) for mu, f in ((0.41, f0 + 1), (0.61, f0))]
+    t = {"format": "jaxgrasp-force-table/1", "provenance": {}, "fingers": ["thumb", "index", "middle"],
+         "channels": ["thumb_bend", "index", "middle"], "limits": {"grasp_limit": 7.5, "manipulation_limit": 3.5},
+         "keys": ["radius", "friction"], "rows": rows}
+    t.update(edit)
+    p = tmp_path / "swept.json"
+    p.write_text(json.dumps(t))
+    return p
+
+
+def test_a_table_swept_over_friction_needs_the_measured_friction_and_never_blends_it(tmp_path):
+    t = ForceTable.load(swept_table(tmp_path))
+    with pytest.raises(ValueError, match=r"--friction: the table varies friction \(0.41, 0.61\)"):
+        t.forces_for(0.04, "picking")
+    assert t.forces_for(0.04, "picking", friction=0.41)["index"] == pytest.approx(3.5)
+    assert t.forces_for(0.04, "picking", friction=0.61)["index"] == pytest.approx(2.5)
+    with pytest.raises(ValueError, match="does not blend"):
+        t.forces_for(0.04, "picking", friction=0.51)
+    r = hand_cli("grasp", swept_table(tmp_path), "--radius", 0.04, "--stage", "picking", "--calibration", PUBLIC_CAL,
+                 "--dry-run", "--friction", 0.61)
+    assert r.returncode == 0, r.stderr
+    assert "index 2.500" in r.stdout
+
+
+@pytest.mark.parametrize("edit,message", [
+    (dict(channels=["index", "index", "middle"]), r"channels \['index'\] appear more than once"),
+    (dict(limits=None), "limits must be an object"),
+    (dict(limits={"grasp_limit": 7.5}), "limits needs 'manipulation_limit'"),
+    (dict(rows=[{"radius": 0.03, "stage": "picking", "status": "feasible", "normal_force_N": ["2", 1, 1]}]),
+     r"normal_force_N\[0\] = '2': must be a finite number"),
+    (dict(provenance={"rows_sha256": "0" * 64}), "do not match their digest"),
+])
+def test_damaged_tables_are_one_line_errors(tmp_path, edit, message):
+    d = json.loads(swept_table(tmp_path).read_text())
+    d.update(edit)
+    if d.get("limits") is None:
+        d["limits"] = "none"
+    p = tmp_path / "bad.json"
+    p.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match=message):
+        ForceTable.load(p)
+    r = hand_cli("grasp", p, "--radius", 0.04, "--stage", "picking", "--calibration", PUBLIC_CAL, "--dry-run",
+                 "--friction", 0.61)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_a_radius_just_above_the_top_row_and_a_missing_port_are_one_line_errors(tmp_path):
+    r = hand_cli("grasp", table_file(tmp_path), "--radius", 0.0700001, "--stage", "picking", "--calibration", PUBLIC_CAL,
+                 "--dry-run")
+    assert r.returncode == 2 and "outside the table's range" in r.stderr and "Traceback" not in r.stderr
+    r = hand_cli("grasp", table_file(tmp_path), "--radius", 0.04, "--stage", "picking", "--calibration", PUBLIC_CAL)
+    assert r.returncode == 2 and "--port" in r.stderr and "--dry-run" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_reply_with_a_wrong_command_byte_is_retried_then_a_one_line_error():
+    with EmulatedHand(faults=Faults(wrong_command={0})) as emu, RH56(emu.port, timeout=0.1, retries=2) as hand:
+        assert hand.angles() == [1000] * 6  # the bad reply is retried
+    with EmulatedHand(faults=Faults(wrong_command=set(range(50)))) as emu:
+        r = hand_cli("status", "--port", emu.port)
+    assert r.returncode == 2 and "command 0x51, expected 0x11" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_status_labels_every_channel_with_its_name_and_unit(emulated):
+    r = hand_cli("status", "--port", emulated.port)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert "angle (0 closed … 1000 open)" in lines[0] and "temperature (°C)" in lines[0] and "current (mA)" in lines[0]
+    assert [ln.split()[0] for ln in lines[1:]] == list(P.CHANNELS)
+    assert "not commanded" in lines[1]
+
+
+# Every public write path, in any order, with any inputs: the force a finger can reach never passes the limit.
+OPS = st.one_of(
+    st.tuples(st.just("thresholds"), st.dictionaries(st.sampled_from(P.CHANNELS), st.floats(-1, 12), max_size=6)),
+    st.tuples(st.just("speed"), st.lists(st.integers(0, 1000), min_size=6, max_size=6)),
+    st.tuples(st.just("angles"), st.lists(st.sampled_from([-1, 0, 300, 999, 1000]), min_size=6, max_size=6)),
+    st.tuples(st.just("grasp"), st.tuples(st.dictionaries(st.sampled_from(P.CHANNELS), st.floats(0, 12), min_size=1,
+                                                          max_size=6), st.integers(1, 1000))),
+)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(ops=st.lists(OPS, max_size=8), limit=st.floats(0.5, 9.0), ceiling=st.floats(0.5, 10.0))
+def test_no_sequence_of_calls_lets_a_finger_reach_past_its_limit(ops, limit, ceiling):
+    hand = RH56(dry_run=True, out=open(os.devnull, "w"))
+    for op, arg in ops:
+        try:
+            if op == "thresholds":
+                hand.set_force_thresholds(arg, CAL, limit, ceiling)
+            elif op == "speed":
+                hand.set_speed(arg)
+            elif op == "angles":
+                hand.set_angles(arg)
+            else:
+                hand.grasp(arg[0], CAL, limit, hard_ceiling_n=ceiling, speed=arg[1])
+        except (SafetyError, ValueError):
+            pass
+    # Replay what was sent: at every closing command, each closing finger's threshold (in newtons, by the
+    # calibration) times the overshoot at its speed stays within the limits.
+    units, speed = [None] * 6, [None] * 6
+    cap = min(limit, ceiling)
+    for f in hand.sent:
+        addr = int.from_bytes(f[5:7], "little")
+        vals = [int(v) for v in P.unpack_int16(f[7:-1])]
+        for reg, store in ((P.FORCE_SET, units), (P.SPEED_SET, speed)):
+            if reg <= addr < reg + 12:
+                for j, v in enumerate(vals):
+                    store[(addr - reg) // 2 + j] = v
+        if addr == P.ANGLE_SET:
+            for i, v in enumerate(vals):
+                if v in (-1, 1000):
+                    continue
+                ch = P.CHANNELS[i]
+                assert units[i] is not None and speed[i] is not None
+                assert units[i] <= UNIT_CAP[ch]
+                if units[i] and speed[i]:
+                    assert CAL.channels[ch].to_newton(units[i]) * overshoot(speed[i]) <= cap + 1e-6
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(status=st.binary(min_size=6, max_size=6), force=st.binary(min_size=12, max_size=12),
+       drops=st.sets(st.integers(0, 8), max_size=3), corrupt=st.sets(st.integers(0, 8), max_size=3))
+def test_arbitrary_replies_never_lead_to_a_second_closing_command(status, force, drops, corrupt):
+    faults = Faults(read_values={P.STATUS: status, P.FORCE_ACT: force}, drop_replies=drops, corrupt_replies=corrupt)
+    with EmulatedHand(contact_angle=[600] * 6, faults=faults) as emu, RH56(emu.port, timeout=0.05, retries=1) as hand:
+        try:
+            measured = hand.grasp(FORCES, CAL, grasp_limit_n=7.5, timeout_s=0.3, poll_s=0.01)
+            assert all(v <= 7.5 for v in measured.values())
+        except (GraspError, SafetyError):
+            pass
+        closing = [v for _, v in frames_to(hand, P.ANGLE_SET) if any(x not in (-1, 1000) for x in v)]
+        assert len(closing) <= 1
+        for _, v in frames_to(hand, P.FORCE_SET):
+            assert all(0 <= u <= UNIT_CAP[ch] for u, ch in zip(v, P.CHANNELS))

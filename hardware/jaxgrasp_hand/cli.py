@@ -21,11 +21,16 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("table")
     g.add_argument("--radius", type=float, required=True, help="measured fruit radius (m)")
     g.add_argument("--stage", required=True)
+    g.add_argument("--friction", type=float, default=None,
+                   help="measured friction coefficient (needed when the table varies friction at one radius)")
+    g.add_argument("--mass", type=float, default=None,
+                   help="measured fruit mass, kg (needed when the table varies mass at one radius)")
     g.add_argument("--calibration", required=True, help="per-finger calibration JSON")
     g.add_argument("--port", help="serial port (not needed with --dry-run)")
     g.add_argument("--hand-id", type=int, default=1)
     g.add_argument("--ceiling", type=float, default=None, help="hard force ceiling (N), at most the driver's 10 N")
-    g.add_argument("--speed", type=int, default=25)
+    g.add_argument("--speed", type=int, default=25,
+                   help="closing speed 1..1000; refused where its overshoot would pass a limit (default 25)")
     g.add_argument("--mode", choices=("interpolate", "nearest"), default="interpolate")
     g.add_argument("--dry-run", action="store_true", help="print the exact bytes instead of sending them")
     return p
@@ -35,6 +40,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
 
     from .driver import RH56, CommError, GraspError
+    from .protocol import ProtocolError
     from .safety import HARD_CEILING_N, Calibration, SafetyError
     from .table import ForceTable
 
@@ -52,21 +58,27 @@ def main(argv=None) -> int:
                 pass
             hand.stop()
         elif args.command == "status":
+            from .protocol import CHANNELS, STATUS_NAMES
+
             with RH56(args.port, hand_id=args.hand_id) as hand:
-                for name, fn in (("angle", hand.angles), ("force", hand.force_units), ("status", hand.status),
-                                 ("error", hand.errors), ("temperature", hand.temperatures)):
-                    print(f"{name:<12} {fn()}")
+                cols = [("angle (0 closed … 1000 open)", hand.angles()), ("force (sensor units)", hand.force_units()),
+                        ("current (mA)", hand.currents()), ("status", [STATUS_NAMES.get(v, f"code {v}")
+                                                                       for v in hand.status()]),
+                        ("error code", hand.errors()), ("temperature (°C)", hand.temperatures())]
+            print(f"{'channel':<15}" + "".join(f"{name:>30}" for name, _ in cols))
+            for i, ch in enumerate(CHANNELS):
+                print(f"{ch:<15}" + "".join(f"{str(v[i]):>30}" for _, v in cols))
         elif args.command == "grasp":
             table = ForceTable.load(args.table)
             cal = Calibration.load(args.calibration)
-            forces = table.forces_for(args.radius, args.stage, args.mode)
+            forces = table.forces_for(args.radius, args.stage, args.mode, friction=args.friction, mass=args.mass)
             print("planned normal forces (N): " + ", ".join(f"{k} {v:.3f}" for k, v in forces.items()))
+            ceiling = HARD_CEILING_N if args.ceiling is None else args.ceiling
             with RH56(args.port, hand_id=args.hand_id, dry_run=args.dry_run) as hand:
-                measured = hand.grasp(forces, cal, table.grasp_limit,
-                                      hard_ceiling_n=args.ceiling or HARD_CEILING_N, speed=args.speed)
+                measured = hand.grasp(forces, cal, table.grasp_limit, hard_ceiling_n=ceiling, speed=args.speed)
             if measured is not None:
                 print("measured forces (N): " + ", ".join(f"{k} {v:.3f}" for k, v in measured.items()))
-    except (SafetyError, ValueError, CommError, GraspError) as e:
+    except (SafetyError, ValueError, CommError, GraspError, ProtocolError, OSError) as e:
         print(f"jaxgrasp-hand: {type(e).__name__}: {e}", file=sys.stderr)
         return 2
     return 0

@@ -14,7 +14,7 @@ import sys
 import time
 
 from . import protocol as P
-from .safety import HARD_CEILING_N, Calibration, SafetyError, check_forces
+from .safety import HARD_CEILING_N, UNIT_CAP, Calibration, SafetyError, gate, overshoot
 
 try:  # pyserial on POSIX lets termios errors through (e.g. a pty whose other end closed)
     from termios import error as _TermiosError
@@ -31,6 +31,14 @@ class GraspError(Exception):
     """A grasp did not complete; no further closing command was sent."""
 
 
+class OverForce(GraspError):
+    """A finger's measured force exceeded its limit after closing; the hand was opened."""
+
+
+# Registers that move or load a finger: written only through the gated methods below.
+_GATED = ((P.ANGLE_SET, P.ANGLE_SET + 12), (P.FORCE_SET, P.FORCE_SET + 12), (P.SPEED_SET, P.SPEED_SET + 12))
+
+
 class RH56:
     """An Inspire RH56 hand on a serial port (or pyserial URL)."""
 
@@ -38,18 +46,22 @@ class RH56:
                  retries: int = 3, dry_run: bool = False, out=None):
         if baudrate not in P.BAUD_CODES.values():
             raise ValueError(f"baudrate = {baudrate}: allowed {sorted(P.BAUD_CODES.values())}")
-        P._check_id(hand_id)
+        P.check_id(hand_id)
         self.hand_id = hand_id
         self.retries = int(retries)
         self.dry_run = dry_run
         self.out = out or sys.stdout
         self.sent = []  # every frame written, in order (dry run: what would be sent)
         self._serial = None
+        # What this session has set through the gate; nothing read back from the hand counts.
+        self._armed = {}  # channel -> (units, newtons per threshold fn, limit N)
+        self._speed = [None] * 6
+        self._pending = {}  # newtons of the thresholds being written (for describe)
         if not dry_run:
             import serial
 
             if port is None:
-                raise ValueError("port: needed unless dry_run=True")
+                raise ValueError("--port: the hand's serial port is needed (or --dry-run to print the frames instead)")
             try:
                 self._serial = serial.serial_for_url(port, baudrate=baudrate, bytesize=8, parity="N", stopbits=1,
                                                      timeout=timeout)
@@ -80,7 +92,7 @@ class RH56:
     def _transact(self, request: bytes, check):
         self.sent.append(request)
         if self.dry_run:
-            print(f"[dry-run] would send: {request.hex(' ')}", file=self.out)
+            print(f"[dry-run] would send: {request.hex(' ')}  ({self.describe(request)})", file=self.out)
             return None
         import serial
 
@@ -94,10 +106,19 @@ class RH56:
                 raise CommError(f"serial port failed: {e}") from None
             try:
                 return check(self._reader.next_frame())
-            except (P.ReplyTimeout, P.BadChecksum, P.BadLength, P.BadHeader, P.WrongAddress, P.WrongId) as e:
+            except P.WriteRejected as e:
+                raise CommError(f"the hand refused a write: {e}") from None
+            except P.ProtocolError as e:  # timeout, checksum, length, header, address, id, command byte
                 last = e
                 self._reader.buffer.clear()
         raise CommError(f"no valid reply after {self.retries + 1} tries: {last}")
+
+    def describe(self, request: bytes) -> str:
+        """:func:`~jaxgrasp_hand.protocol.describe`, with newtons beside the FORCE_SET thresholds armed."""
+        text = P.describe(request)
+        if text.startswith("write FORCE_SET") and self._pending:
+            text += " (units; N: " + ", ".join(f"{ch} {f:.3f}" for ch, f in self._pending.items()) + ")"
+        return text
 
     def read_bytes(self, addr: int, nbytes: int):
         req = P.read_request(self.hand_id, addr, nbytes)
@@ -108,6 +129,14 @@ class RH56:
         return None if data is None else [int(v) for v in P.unpack_int16(data)]
 
     def write(self, addr: int, data: bytes) -> None:
+        """Write raw bytes to a register; the registers that move or load a finger are refused here
+        (use :meth:`set_speed`, :meth:`set_force_thresholds`, :meth:`set_angles` or :meth:`grasp`)."""
+        if any(addr < hi and addr + len(data) > lo for lo, hi in _GATED):
+            raise SafetyError(f"write to register {addr}: ANGLE_SET, FORCE_SET and SPEED_SET are written only through "
+                              "set_angles, set_force_thresholds, set_speed and grasp (the safety gate)")
+        self._write(addr, data)
+
+    def _write(self, addr: int, data: bytes) -> None:
         req = P.write_request(self.hand_id, addr, data)
         self._transact(req, lambda r: P.check_write_ack(r, self.hand_id, addr))
 
@@ -147,26 +176,71 @@ class RH56:
         return P.pack_int16(vals)
 
     def clear_errors(self):
-        self.write(P.CLEAR_ERROR, b"\x01")
+        self._write(P.CLEAR_ERROR, b"\x01")
+
+    def _check_closing(self, i: int, speed: int, what: str):
+        ch = P.CHANNELS[i]
+        if ch not in self._armed:
+            raise SafetyError(f"{what}: {ch} would close with no force threshold set through set_force_thresholds or "
+                              "grasp in this session (the hand may hold its power-on threshold 1000)")
+        units, newtons, limit = self._armed[ch]
+        reached = max(newtons, 0.0) * overshoot(speed)
+        if speed > 0 and reached > limit + 1e-9:
+            raise SafetyError(f"{what}: {ch} closing at speed {speed} would overshoot its {newtons:.3f} N threshold to "
+                              f"about {reached:.2f} N, above the limit {limit:g} N")
 
     def set_speed(self, values):
-        self.write(P.SPEED_SET, self._six(values, 0, 1000, "speed"))
+        """SPEED_SET; a channel armed with a force threshold is refused a speed whose overshoot breaks its limit."""
+        data = self._six(values, 0, 1000, "speed")
+        for i, v in enumerate(values):
+            if v > 0 and P.CHANNELS[i] in self._armed:
+                self._check_closing(i, v, "set_speed")
+        self._write(P.SPEED_SET, data)
+        self._speed = list(values)
 
     def set_angles(self, values):
-        self.write(P.ANGLE_SET, self._six(values, 0, 1000, "angle", allow_hold=True))
+        """ANGLE_SET. Opening (1000) and holding (−1) are always allowed; any other target may close the
+        finger, so it needs a threshold set through the gate this session and a known speed."""
+        data = self._six(values, 0, 1000, "angle", allow_hold=True)
+        for i, v in enumerate(values):
+            if v in (-1, 1000):
+                continue
+            if P.CHANNELS[i] in self._armed and self._speed[i] is None:
+                raise SafetyError(f"set_angles: {P.CHANNELS[i]} would close at a speed not set in this session; "
+                                  "call set_speed first")
+            self._check_closing(i, self._speed[i] or 0, "set_angles")
+        self._write(P.ANGLE_SET, data)
 
-    def _set_force_units(self, values):
-        # Private: public force commands go through grasp()'s interlocks.
-        self.write(P.FORCE_SET, self._six(values, 0, 1000, "force"))
+    def _write_thresholds(self, units: dict, newtons: dict, limit: float):
+        # The only writer of FORCE_SET: one frame per channel, only the channels given (no read-back).
+        for ch, u in units.items():
+            if not (isinstance(u, int) and 0 <= u <= UNIT_CAP[ch]):
+                raise SafetyError(f"{ch}: {u!r} units outside 0..{UNIT_CAP[ch]}")
+        for ch in units:
+            self._armed.pop(ch, None)  # unknown until the write is acknowledged
+        self._pending = {ch: newtons[ch] for ch in units if units[ch]}
+        if set(units) == set(P.CHANNELS):
+            self._write(P.FORCE_SET, P.pack_int16([units[ch] for ch in P.CHANNELS]))
+        else:
+            for ch, u in units.items():
+                self._write(P.FORCE_SET + 2 * P.CHANNELS.index(ch), P.pack_int16([u]))
+        self._pending = {}
+        for ch, u in units.items():
+            self._armed[ch] = (u, newtons[ch], limit)
 
     def set_force_thresholds(self, forces_n: dict, calibration: Calibration, grasp_limit_n: float,
                              hard_ceiling_n: float = HARD_CEILING_N):
-        """Set FORCE_SET from newtons per channel, through every interlock."""
-        units = check_forces(forces_n, calibration, grasp_limit_n, hard_ceiling_n)
-        current = [0] * 6 if self.dry_run else (self.read_int16(P.FORCE_SET) or [0] * 6)
-        for ch, u in units.items():
-            current[P.CHANNELS.index(ch)] = u
-        self._set_force_units(current)
+        """Set FORCE_SET from newtons per channel, through the gate; only the named channels are written."""
+        units = gate(forces_n, calibration, grasp_limit_n, hard_ceiling_n)
+        for i, ch in enumerate(P.CHANNELS):
+            if ch in units and self._speed[i]:
+                # the speed already set must not overshoot the new threshold past the limit
+                reached = max(calibration.channels[ch].to_newton(units[ch]), 0.0) * overshoot(self._speed[i])
+                if reached > min(grasp_limit_n, hard_ceiling_n) + 1e-9:
+                    raise SafetyError(f"set_force_thresholds: {ch} at its current speed {self._speed[i]} would "
+                                      f"overshoot to about {reached:.2f} N; lower the speed first")
+        self._write_thresholds(units, {ch: calibration.channels[ch].to_newton(u) for ch, u in units.items()},
+                               min(float(grasp_limit_n), float(hard_ceiling_n)))
         return units
 
     # ------------------------------------------------------------ grasp
@@ -175,29 +249,33 @@ class RH56:
               timeout_s: float = 10.0, poll_s: float = 0.02):
         """Close the named channels until each reaches its force threshold.
 
-        1. Every force passes the interlocks (:func:`~jaxgrasp_hand.safety.check_forces`)
-           before anything is sent; a violation raises :class:`SafetyError`.
-        2. SPEED_SET (slow: overshoot grows with speed), then FORCE_SET, then ANGLE_SET
+        1. Every force passes the gate (:func:`~jaxgrasp_hand.safety.gate`) at this closing
+           ``speed`` (the overshoot it causes included) before anything is sent; a violation
+           raises :class:`SafetyError`.
+        2. FORCE_SET (every channel: the others 0), then SPEED_SET (others 0), then ANGLE_SET
            toward ``close_to`` for the commanded channels (others hold, −1).
         3. STATUS is polled until every commanded channel reads "force reached", or
            ``timeout_s`` passes (:class:`GraspError`). On a communication fault after the
            closing command, nothing more is sent and :class:`GraspError` is raised.
 
+        4. The forces reached are read back; if any is above the limit, the commanded fingers are
+           opened and :class:`OverForce` is raised with the numbers.
+
         Returns the measured forces in newtons per channel (None in a dry run).
         """
-        if not 0 < speed <= 1000 or not isinstance(speed, int):
-            raise SafetyError(f"speed = {speed!r}: must be an integer in 1..1000")
         if not forces_n:
             raise SafetyError("grasp: no channel to command")
-        units = check_forces(forces_n, calibration, grasp_limit_n, hard_ceiling_n)
+        units = gate(forces_n, calibration, grasp_limit_n, hard_ceiling_n, speed=speed)
+        limit = min(float(grasp_limit_n), float(hard_ceiling_n))
         idx = [P.CHANNELS.index(ch) for ch in units]
         speeds = [speed if i in idx else 0 for i in range(6)]
         # Channels outside the grasp get threshold 0: whatever they do, they cannot squeeze.
-        thresholds = [units[P.CHANNELS[i]] if i in idx else 0 for i in range(6)]
+        thresholds = {ch: units.get(ch, 0) for ch in P.CHANNELS}
+        newtons = {ch: calibration.channels[ch].to_newton(u) if ch in units else 0.0 for ch, u in thresholds.items()}
         targets = [close_to if i in idx else -1 for i in range(6)]
         try:
+            self._write_thresholds(thresholds, newtons, limit)
             self.set_speed(speeds)
-            self._set_force_units(thresholds)
         except CommError as e:
             raise GraspError(f"communication fault before closing; nothing closed: {e}") from None
         try:
@@ -227,4 +305,14 @@ class RH56:
             raw = self.force_units()
         except CommError as e:
             raise GraspError(f"force reached, but reading the forces failed: {e}") from None
-        return {P.CHANNELS[i]: calibration.channels[P.CHANNELS[i]].to_newton(raw[i]) for i in idx}
+        measured = {P.CHANNELS[i]: calibration.channels[P.CHANNELS[i]].to_newton(raw[i]) for i in idx}
+        over = {ch: f for ch, f in measured.items() if f > limit}
+        if over:
+            try:  # open the fingers that pressed too hard: an opening target needs no threshold
+                self.set_angles([1000 if i in idx else -1 for i in range(6)])
+                opened = "the hand was opened"
+            except CommError as e:
+                opened = f"opening the hand failed ({e}): open it by hand"
+            raise OverForce("measured force above the limit " + f"{limit:g} N: "
+                            + ", ".join(f"{ch} {f:.2f} N" for ch, f in over.items()) + f"; {opened}")
+        return measured

@@ -11,9 +11,10 @@ an overshoot that grows with speed (SPEC §9: limit 500 peaked at 1556 at speed 
 and at 524 at speed 25). Without an object it stops at its target (status 2).
 STATUS reads 255 until a channel is first commanded.
 
-Faults (:class:`Faults`): dropped replies, corrupted checksums, delays, garbage bytes
-before replies, a disconnect after N frames, and stuck channels that stall before
-reaching their force.
+Faults (:class:`Faults`): dropped replies, corrupted checksums, replies with another
+command byte, arbitrary register values in read replies, delays, garbage bytes before
+replies, a disconnect after N frames, and stuck channels that stall before reaching
+their force.
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ class Faults:
     delay_s: float = 0.0  # added before every reply
     disconnect_after: int | None = None  # close the line after this many requests
     stuck_channels: set = field(default_factory=set)  # channel indices that stall before their force
+    wrong_command: set = field(default_factory=set)  # indices whose reply carries another command byte
+    read_values: dict = field(default_factory=dict)  # register address -> bytes replied to reads of it
 
 
 def _overshoot(speed: int) -> float:
@@ -47,7 +50,7 @@ def _overshoot(speed: int) -> float:
 class EmulatedHand:
     def __init__(self, hand_id: int = 1, contact_angle=(None,) * 6, stiffness: float = 4.0,
                  faults: Faults | None = None, tick_s: float = 0.005):
-        P._check_id(hand_id)
+        P.check_id(hand_id)
         self.hand_id = hand_id
         self.contact_angle = list(contact_angle)
         self.stiffness = stiffness
@@ -180,6 +183,9 @@ class EmulatedHand:
             if reply is None or n in f.drop_replies:
                 self.log.append((req, None))
                 continue
+            if n in f.wrong_command:
+                body = bytes([reply[2], reply[3], reply[4] ^ 0x40]) + reply[5:-1]
+                reply = reply[:2] + body + bytes([P.checksum(body)])
             if n in f.corrupt_replies:
                 reply = reply[:-1] + bytes([(reply[-1] + 1) & 0xFF])
             if n in f.garbage_before:
@@ -205,6 +211,8 @@ class EmulatedHand:
             if req.cmd == P.CMD_READ and len(req.payload) == 3:
                 addr, nbytes = struct.unpack("<HB", req.payload)
                 data = bytes(self.regs[addr:addr + nbytes])
+                if addr in self.faults.read_values:  # an arbitrary reply, of the length asked
+                    data = (bytes(self.faults.read_values[addr]) + bytes(nbytes))[:nbytes]
                 return P.frame(self.hand_id, P.CMD_READ, req.payload[:2] + data, header=P.REPLY_HEADER)
             if req.cmd == P.CMD_WRITE and len(req.payload) >= 3:
                 addr = struct.unpack("<H", req.payload[:2])[0]

@@ -77,12 +77,52 @@ class ReplyTimeout(ProtocolError):
     pass
 
 
+REGISTER_NAMES = {HAND_ID: "HAND_ID", BAUD: "BAUD", CLEAR_ERROR: "CLEAR_ERROR", SAVE: "SAVE",
+                  FORCE_CALIBRATE: "FORCE_CALIBRATE", ANGLE_SET: "ANGLE_SET", FORCE_SET: "FORCE_SET",
+                  SPEED_SET: "SPEED_SET", ANGLE_ACT: "ANGLE_ACT", FORCE_ACT: "FORCE_ACT", CURRENT: "CURRENT",
+                  ERROR: "ERROR", STATUS: "STATUS", TEMP: "TEMP"}
+_ARRAYS16 = (ANGLE_SET, FORCE_SET, SPEED_SET, ANGLE_ACT, FORCE_ACT, CURRENT)
+
+
+def register_at(addr: int):
+    """``(name, first channel index)`` of the register array holding ``addr`` (channel None for scalars)."""
+    for base in _ARRAYS16:
+        if base <= addr < base + 12 and (addr - base) % 2 == 0:
+            return REGISTER_NAMES[base], (addr - base) // 2
+    for base in (ERROR, STATUS, TEMP):
+        if base <= addr < base + 6:
+            return REGISTER_NAMES[base], addr - base
+    return REGISTER_NAMES.get(addr, f"register {addr}"), None
+
+
+def describe(request: bytes) -> str:
+    """A request frame in words: ``write FORCE_SET: index 327, middle 150`` or ``read STATUS (6 bytes)``."""
+    try:
+        r = parse_frame(request, REQUEST_HEADER)
+    except ProtocolError as e:
+        return f"not a valid request ({e})"
+    if len(r.payload) < 2:
+        return f"command 0x{r.cmd:02x}"
+    addr = struct.unpack("<H", r.payload[:2])[0]
+    name, first = register_at(addr)
+    if r.cmd == CMD_READ and len(r.payload) == 3:
+        return f"read {name} ({r.payload[2]} bytes)"
+    if r.cmd == CMD_WRITE:
+        data = r.payload[2:]
+        if first is not None and addr < ERROR and len(data) % 2 == 0:
+            vals = [int(v) for v in np.frombuffer(data, dtype="<i2")]
+            return f"write {name}: " + ", ".join(f"{CHANNELS[first + i]} {v}" for i, v in enumerate(vals)
+                                                  if first + i < 6)
+        return f"write {name}: {data.hex(' ')}"
+    return f"command 0x{r.cmd:02x} at {name}"
+
+
 def checksum(body: bytes) -> int:
     """Low 8 bits of the sum of ``body`` (every byte after the header)."""
     return sum(body) & 0xFF
 
 
-def _check_id(hand_id: int):
+def check_id(hand_id: int):
     if not (isinstance(hand_id, int) and 1 <= hand_id <= 254):
         raise ValueError(f"hand_id = {hand_id!r}: must be an integer in 1..254")
 
@@ -94,7 +134,7 @@ def _check_addr(addr: int):
 
 def frame(hand_id: int, cmd: int, payload: bytes, header: bytes = REQUEST_HEADER) -> bytes:
     """Encode one frame."""
-    _check_id(hand_id)
+    check_id(hand_id)
     if len(payload) + 1 > 255:
         raise ValueError(f"payload of {len(payload)} bytes: a frame carries at most 254")
     body = bytes([hand_id, len(payload) + 1, cmd]) + payload

@@ -1,18 +1,25 @@
-"""Calibration files and the safety interlocks every force command passes.
+"""Calibration files and the one gate every command that can make a finger press passes.
 
 A calibration maps FORCE_SET/FORCE_ACT units to newtons per finger:
 ``F = newton_per_unit · units + offset_N``, valid for ``units ∈ [min_units, max_units]``.
 It is per hand and per finger and lives in a JSON file, never in code
 (``examples/calibration_public_fit.json`` holds the one public fit of SPEC §9 as
-an example, not as truth: it comes from one, reportedly damaged, hand).
+an example, not as truth: it comes from one, reportedly damaged, hand). A slope outside
+[0.5, 2] × the public figure of its channel (:data:`NOMINAL_N_PER_UNIT`) is refused: a
+calibration that says 2.5 N is 1000 units would otherwise command full scale.
 
-Checks on every commanded force, *all before anything is sent*; a violation refuses
+:func:`gate` checks every commanded force, *all before anything is sent*; a violation refuses
 the whole command with :class:`SafetyError` saying why (never a silent clamp):
 
 1. finite and ≥ 0;
 2. ≤ the force table's non-destructive grasping limit f_g;
 3. ≤ the driver's hard ceiling (its own config, default :data:`HARD_CEILING_N`);
-4. inside the calibrated range of that finger, and the units an integer in 0..1000.
+4. inside the calibrated range of that finger, the units an integer in 0..1000 and at most
+   :data:`UNIT_CAP` (the hard ceiling at the public figure's slope: it does not come from
+   the calibration file);
+5. the force the finger will *reach*, not the threshold it is sent: force control overshoots
+   on closing (SPEC §9: a threshold of 500 peaked at 1556 at speed 1000 and at 524 at speed 25),
+   so the threshold times :func:`overshoot` at the closing speed must stay within 2 and 3.
 """
 
 from __future__ import annotations
@@ -27,6 +34,33 @@ from .protocol import CHANNELS
 # The vendor's rated fingertip force for the fingers is 10 N (15 N thumb); the driver
 # never commands more than this whatever a file says, unless its own config lowers it.
 HARD_CEILING_N = 10.0
+
+# Public per-finger slopes (SPEC §9: index 0.00748, middle 0.00645, thumb bend 0.01255 N/unit;
+# ring and little as the mean of index and middle, thumb rotation as the thumb bend).
+NOMINAL_N_PER_UNIT = {"little": 0.00697, "ring": 0.00697, "middle": 0.00645, "index": 0.00748,
+                      "thumb_bend": 0.01255, "thumb_rotation": 0.01255}
+SLOPE_BAND = (0.5, 2.0)  # allowed calibrated slope, relative to the public figure
+# Per-channel unit cap: the hard ceiling at the public slope, at most full scale.
+UNIT_CAP = {ch: min(1000, int(HARD_CEILING_N / s)) for ch, s in NOMINAL_N_PER_UNIT.items()}
+# Overshoot of force control on closing, linear through the two public points (SPEC §9).
+OVERSHOOT_POINTS = ((25, 524 / 500), (1000, 1556 / 500))
+
+
+def overshoot(speed: int) -> float:
+    """Peak force / threshold when closing at ``speed`` (1..1000): linear through the public points.
+
+    Below speed 25 (no public figure) the factor at 25 is kept, not extrapolated down.
+    """
+    (s0, k0), (s1, k1) = OVERSHOOT_POINTS
+    return k0 + (k1 - k0) * (max(int(speed), s0) - s0) / (s1 - s0)
+
+
+def max_speed_for(ratio: float) -> int:
+    """The largest speed whose :func:`overshoot` is at most ``ratio`` (0 if even speed 1 overshoots more)."""
+    (s0, k0), (s1, k1) = OVERSHOOT_POINTS
+    if ratio < k0:
+        return 0
+    return int(min(1000, s0 + (ratio - k0) * (s1 - s0) / (k1 - k0)))
 
 
 class SafetyError(ValueError):
@@ -81,6 +115,11 @@ class Calibration:
                 raise ValueError(f"{origin}: channel {name!r} needs numeric newton_per_unit and offset_N ({e})") from None
             if not (math.isfinite(cal.newton_per_unit) and cal.newton_per_unit > 0):
                 raise ValueError(f"{origin}: {name}.newton_per_unit = {cal.newton_per_unit}: must be > 0")
+            lo, hi = (b * NOMINAL_N_PER_UNIT[name] for b in SLOPE_BAND)
+            if not lo <= cal.newton_per_unit <= hi:
+                raise ValueError(f"{origin}: {name}.newton_per_unit = {cal.newton_per_unit:g} N/unit is implausible; "
+                                 f"allowed {lo:.4g}..{hi:.4g} ({SLOPE_BAND[0]:g}–{SLOPE_BAND[1]:g} × the public "
+                                 f"{NOMINAL_N_PER_UNIT[name]:g}); recalibrate the finger")
             if not math.isfinite(cal.offset_n):
                 raise ValueError(f"{origin}: {name}.offset_N must be finite")
             if not 0 <= cal.min_units < cal.max_units <= 1000:
@@ -89,17 +128,29 @@ class Calibration:
         return cls(out, str(data.get("source", "")))
 
 
-def check_forces(forces_n: dict, calibration: Calibration, grasp_limit_n: float,
-                 hard_ceiling_n: float = HARD_CEILING_N) -> dict:
-    """Validate every commanded force; return FORCE_SET units per channel.
+def gate(forces_n: dict, calibration: Calibration, grasp_limit_n: float, hard_ceiling_n: float = HARD_CEILING_N,
+         speed: int | None = None) -> dict:
+    """The one check of every force command; returns FORCE_SET units per channel.
 
-    Raises :class:`SafetyError` naming the channel, the value and the limit it breaks.
+    ``speed``: the closing speed the thresholds will be reached at; the overshoot it causes must
+    keep the reached force within the limits (None: the threshold alone is checked, for a
+    command that closes nothing). Raises :class:`SafetyError` naming the channel, the value and
+    the limit it breaks.
     """
-    if not (isinstance(hard_ceiling_n, (int, float)) and math.isfinite(hard_ceiling_n) and hard_ceiling_n > 0):
-        raise SafetyError(f"hard ceiling {hard_ceiling_n!r}: must be a positive number of newtons")
-    hard_ceiling_n = min(float(hard_ceiling_n), HARD_CEILING_N)
-    if not (isinstance(grasp_limit_n, (int, float)) and math.isfinite(grasp_limit_n) and grasp_limit_n > 0):
+    if isinstance(hard_ceiling_n, bool) or not (isinstance(hard_ceiling_n, (int, float)) and math.isfinite(hard_ceiling_n)
+                                                and hard_ceiling_n > 0):
+        raise SafetyError(f"--ceiling {hard_ceiling_n!r}: must be a positive number of newtons, at most "
+                          f"{HARD_CEILING_N:g}")
+    if hard_ceiling_n > HARD_CEILING_N:
+        raise SafetyError(f"--ceiling {hard_ceiling_n:g} N: above the driver's hard ceiling {HARD_CEILING_N:g} N; "
+                          "it can only be lowered")
+    if isinstance(grasp_limit_n, bool) or not (isinstance(grasp_limit_n, (int, float)) and math.isfinite(grasp_limit_n)
+                                               and grasp_limit_n > 0):
         raise SafetyError(f"table grasp_limit {grasp_limit_n!r}: must be a positive number of newtons")
+    if speed is not None and (isinstance(speed, bool) or not isinstance(speed, int) or not 1 <= speed <= 1000):
+        raise SafetyError(f"--speed {speed!r}: must be an integer in 1..1000")
+    limit = min(float(grasp_limit_n), float(hard_ceiling_n))
+    k = 1.0 if speed is None else overshoot(speed)
     units = {}
     for ch, f in forces_n.items():
         if ch not in CHANNELS:
@@ -121,5 +172,21 @@ def check_forces(forces_n: dict, calibration: Calibration, grasp_limit_n: float,
         u = round(cal.to_units(f))
         if not (cal.min_units <= u <= cal.max_units and 0 <= u <= 1000):
             raise SafetyError(f"{ch}: {f:.3f} N maps to {u} units, outside [{cal.min_units}, {cal.max_units}]")
+        if u > UNIT_CAP[ch]:
+            raise SafetyError(f"{ch}: {f:.3f} N maps to {u} units, above the channel's cap {UNIT_CAP[ch]} (the hard "
+                              f"ceiling at the public {NOMINAL_N_PER_UNIT[ch]:g} N/unit)")
+        reached = max(cal.to_newton(u), 0.0) * k
+        if speed is not None and reached > limit:
+            ok = max_speed_for(limit / max(cal.to_newton(u), 1e-9))
+            raise SafetyError(f"{ch}: a {f:.3f} N threshold closing at speed {speed} overshoots to about {reached:.2f} N "
+                              f"(× {k:.3f}, SPEC §9), above the limit {limit:g} N; "
+                              + (f"use --speed {ok} or lower" if ok else "lower the force: even the slowest closing "
+                                 "overshoots past the limit"))
         units[ch] = int(u)
     return units
+
+
+def check_forces(forces_n: dict, calibration: Calibration, grasp_limit_n: float,
+                 hard_ceiling_n: float = HARD_CEILING_N) -> dict:
+    """:func:`gate` without a closing speed (the threshold alone)."""
+    return gate(forces_n, calibration, grasp_limit_n, hard_ceiling_n)
