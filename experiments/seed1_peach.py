@@ -20,8 +20,13 @@ from jaxgrasp.pipeline.solve import run_solve
 HERE = Path(__file__).resolve().parent
 
 
+def literal(data):
+    """The seed's problem as printed: r = 0.062 m (the peach of the other configs is r = 0.031 m)."""
+    return data | {"fruit": data["fruit"] | {"radius": 0.062}}
+
+
 def solve(name, edit=lambda d: d):
-    data = edit(tomllib.loads((HERE / name).read_text()))
+    data = edit(literal(tomllib.loads((HERE / name).read_text())))
     out = HERE / "results" / (Path(name).stem + ("_" + data["solver"].get("formulation", "nullspace")))
     summary = run_solve(parse_config(data), out, log=lambda *a: None)
     return summary, out

@@ -1,4 +1,4 @@
-"""Plots of a sweep: maps over two swept values, a few fronts, convergence curves."""
+"""Plots of a sweep: maps over two swept values, per-finger forces, a few fronts, convergence curves."""
 
 from __future__ import annotations
 
@@ -17,97 +17,160 @@ def Figure(**kw):
     return _Figure(**kw)
 
 
+# How each swept input is shown: (axis label, factor from SI to the unit shown, short name for legends).
+INPUTS = {"radius": ("fruit radius [cm]", 100.0, "r {:.3g} cm"), "friction": ("friction μ", 1.0, "μ {:.3g}"),
+          "mass": ("fruit mass [g]", 1000.0, "m {:.3g} g"), "grasp_limit": ("bruise limit f_g [N]", 1.0, "f_g {:.3g} N"),
+          "manipulation_limit": ("tangential limit f_m [N]", 1.0, "f_m {:.3g} N"),
+          "min_normal": ("minimum normal force [N]", 1.0, "f_min {:.3g} N")}
+FORCE_RESOLUTION_N = 1e-3  # forces below this are drawn as 0 (the plan's solver tolerance is 1e-6 N)
+PHI_RESOLUTION = 1e-3  # Φ within this of the cone edge is drawn as 0
+
+
 def _peak_normal(row, k):
     return max(row[f"fz_{i}"] for i in range(1, k + 1))
 
 
-def sweep_plots(out: Path, table, res, cfg) -> list[Path]:
-    """Write ``sweep_maps.png``, ``sweep_fronts.png`` and ``sweep_convergence.png``."""
-    k = cfg.contacts.count
-    stages = [s.name for s in cfg.stages]
-    varying = [key for key in ("radius", "friction", "mass", "grasp_limit", "manipulation_limit", "min_normal")
-               if len({r[key] for r in table}) > 1]
-    written = []
+def _varying(table):
+    return [key for key in INPUTS if len({round(float(r[key]), 12) for r in table}) > 1]
 
-    # 1. Maps (two varying values) or curves (one) of the peak normal force and Φ, per stage.
-    fig = Figure(figsize=(4.3 * len(stages), 7.2))
+
+def _describe(row, keys):
+    return ", ".join(INPUTS[key][2].format(float(row[key]) * INPUTS[key][1]) for key in keys)
+
+
+def _grid_panel(fig, ax, rows, keys, value, vmin, vmax, cmap, unit, resolution):
+    """One stage's values over one or two swept inputs; infeasible rows marked, never dropped."""
+    ok = [r for r in rows if r["status"] == "feasible"]
+    bad = [r for r in rows if r["status"] != "feasible"]
+
+    def shown(r):
+        v = float(value(r))
+        return 0.0 if abs(v) < resolution else v  # nan stays nan: not drawn
+
+    if len(keys) >= 2:
+        xk, yk = keys[0], keys[1]
+        fx, fy = INPUTS[xk][1], INPUTS[yk][1]
+        xs = sorted({float(r[xk]) for r in rows})
+        ys = sorted({float(r[yk]) for r in rows})
+        if len(xs) * len(ys) == len(rows):  # a grid: a heat map
+            Z = np.full((len(ys), len(xs)), np.nan)
+            for r in ok:
+                Z[ys.index(float(r[yk])), xs.index(float(r[xk]))] = shown(r)
+            im = ax.pcolormesh(_edges(np.array(xs) * fx), _edges(np.array(ys) * fy), Z, shading="flat", cmap=cmap,
+                               vmin=vmin, vmax=vmax)
+        else:  # random samples: a scatter
+            im = ax.scatter([float(r[xk]) * fx for r in ok], [float(r[yk]) * fy for r in ok],
+                            c=[shown(r) for r in ok], s=12, cmap=cmap, vmin=vmin, vmax=vmax)
+        cb = fig.colorbar(im, ax=ax, shrink=0.85)
+        cb.set_label(unit, fontsize=7)
+        cb.formatter.set_useOffset(False)
+        cb.update_ticks()
+        if bad:
+            ax.scatter([float(r[xk]) * fx for r in bad], [float(r[yk]) * fy for r in bad], marker="x", c="red", s=22,
+                       label=f"no feasible plan ({len(bad)})")
+            ax.legend(fontsize=6, loc="upper right", framealpha=0.8)
+        ax.set_xlabel(INPUTS[xk][0])
+        ax.set_ylabel(INPUTS[yk][0])
+    elif keys:
+        xk = keys[0]
+        f = INPUTS[xk][1]
+        ax.plot([float(r[xk]) * f for r in ok], [shown(r) for r in ok], ".-")
+        ax.set_ylim(vmin, vmax)
+        for j, r in enumerate(bad):
+            ax.axvline(float(r[xk]) * f, color="red", alpha=0.4, label="no feasible plan" if j == 0 else None)
+        if bad:
+            ax.legend(fontsize=6)
+        ax.set_xlabel(INPUTS[xk][0])
+        ax.set_ylabel(unit)
+        ax.ticklabel_format(axis="y", useOffset=False)
+
+
+def maps_figure(table, stages, k, grasp_limit):
+    """``sweep_maps.png``: per stage, the largest commanded normal force and Φ over the swept inputs.
+
+    Forces are coloured on 0 … f_g (N) and Φ on its physical range −1 … 0, so colours compare across
+    panels and stages; values below the stated resolutions are drawn as 0.
+    """
+    keys = _varying(table)
+    fig = Figure(figsize=(4.4 * len(stages), 7.4))
     axes = fig.subplots(2, len(stages), squeeze=False)
     for s, name in enumerate(stages):
         rows = [r for r in table if r["stage"] == name]
-        for row_i, (label, value) in enumerate((("peak normal force of the min-Ψ solution [N]", lambda r: _peak_normal(r, k)),
-                                                 ("Φ (−1 along normals, 0 cone edge)", lambda r: r["phi"]))):
-            ax = axes[row_i, s]
-            ok = [r for r in rows if r["status"] == "feasible"]
-            bad = [r for r in rows if r["status"] != "feasible"]
-            if len(varying) >= 2:
-                xk, yk = varying[0], varying[1]
-                xs = sorted({r[xk] for r in rows})
-                ys = sorted({r[yk] for r in rows})
-                if len(xs) * len(ys) == len(rows):  # a grid: a heat map
-                    Z = np.full((len(ys), len(xs)), np.nan)
-                    for r in ok:
-                        Z[ys.index(r[yk]), xs.index(r[xk])] = value(r)
-                    im = ax.pcolormesh(_edges(xs), _edges(ys), Z, shading="flat", cmap="viridis")
-                    fig.colorbar(im, ax=ax, shrink=0.85)
-                else:  # random samples: a scatter
-                    im = ax.scatter([r[xk] for r in ok], [r[yk] for r in ok], c=[value(r) for r in ok], s=12)
-                    fig.colorbar(im, ax=ax, shrink=0.85)
-                ax.scatter([r[xk] for r in bad], [r[yk] for r in bad], marker="x", c="red", s=18,
-                           label="infeasible / unsolved")
-                ax.set_xlabel(xk)
-                ax.set_ylabel(yk)
-                if bad:
-                    ax.legend(fontsize=7, loc="upper right")
-            elif varying:
-                xk = varying[0]
-                ax.plot([r[xk] for r in ok], [value(r) for r in ok], ".-")
-                for r in bad:
-                    ax.axvline(r[xk], color="red", alpha=0.3)
-                ax.set_xlabel(xk)
-                ax.set_ylabel(label.split(" [")[0])
-            ax.set_title(f"{name}: {label}", fontsize=8)
+        _grid_panel(fig, axes[0, s], rows, keys, lambda r: _peak_normal(r, k), 0.0, grasp_limit, "viridis",
+                    "largest normal force [N]", FORCE_RESOLUTION_N)
+        axes[0, s].set_title(f"{name}: largest normal force [N] (0 … f_g)", fontsize=8)
+        # Φ of forces below the force resolution is the direction of noise: not drawn.
+        _grid_panel(fig, axes[1, s], rows, keys,
+                    lambda r: r["phi"] if _peak_normal(r, k) >= FORCE_RESOLUTION_N else float("nan"), -1.0, 0.0,
+                    "magma", "Φ (−1 along the normals, 0 on the cone edge)", PHI_RESOLUTION)
+        if rows and all(_peak_normal(r, k) < FORCE_RESOLUTION_N for r in rows if r["status"] == "feasible"):
+            axes[1, s].text(0.5, 0.5, f"no force above {FORCE_RESOLUTION_N:g} N:\nΦ undefined", ha="center",
+                            va="center", transform=axes[1, s].transAxes, fontsize=8)
+        axes[1, s].set_title(f"{name}: Φ; |Φ| < {PHI_RESOLUTION:g} shown as 0 (on the cone edge)", fontsize=8)
     fig.tight_layout()
-    p = out / "sweep_maps.png"
-    fig.savefig(p, dpi=100)
-    written.append(p)
+    return fig
 
-    # 2. Fronts of a few scenarios (smallest, median and largest of the first varying value), per stage.
+
+def fingers_figure(table, stages, k, grasp_limit, fingers=None):
+    """``sweep_fingers.png``: what the hand is told, each finger's normal force per stage over the swept inputs."""
+    keys = _varying(table)
+    names = list(fingers) if fingers else [f"contact {i}" for i in range(1, k + 1)]
+    fig = Figure(figsize=(3.6 * k, 3.2 * len(stages)))
+    axes = fig.subplots(len(stages), k, squeeze=False)
+    for s, name in enumerate(stages):
+        rows = [r for r in table if r["stage"] == name]
+        for i in range(k):
+            _grid_panel(fig, axes[s, i], rows, keys, lambda r, i=i: r[f"fz_{i + 1}"], 0.0, grasp_limit, "viridis",
+                        "normal force [N]", FORCE_RESOLUTION_N)
+            axes[s, i].set_title(f"{name}: {names[i]} normal force [N]", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def fronts_figure(table, fronts, stages, picks=None):
+    """``sweep_fronts.png``: the first fronts of a few scenarios; a scenario without a front is listed, not dropped."""
+    keys = _varying(table)
     S = len(stages)
     n_sc = len(table) // S
-    picks = sorted({0, n_sc // 2, n_sc - 1})
-    fig = Figure(figsize=(4.3 * S, 3.6))
+    picks = sorted({0, n_sc // 2, n_sc - 1}) if picks is None else picks
+    fig = Figure(figsize=(4.4 * S, 3.8))
     axes = fig.subplots(1, S, squeeze=False)
     for s, name in enumerate(stages):
         ax = axes[0, s]
         for j in picks:
             i = j * S + s
-            m = res.front_mask[i]
-            F = res.front_objectives[i][m]
-            if len(F):
+            lab = _describe(table[i], keys[:2]) or f"scenario {j}"
+            F = np.asarray(fronts["objectives"][i])[np.asarray(fronts["mask"][i], bool)]
+            if table[i]["status"] == "feasible" and len(F):
                 o = np.argsort(F[:, 0])
-                lab = ", ".join(f"{key} {table[i][key]:.3g}" for key in varying[:2]) or f"scenario {j}"
                 ax.plot(F[o, 0], F[o, 1], ".-", ms=3, lw=0.8, label=lab)
+            else:
+                ax.plot([], [], "x", color="red", label=f"{lab}: {table[i]['status']}, no front")
         ax.set_title(name, fontsize=9)
-        ax.set_xlabel("Ψ [N²]")
-        ax.set_ylabel("Φ")
+        ax.set_xlabel("Ψ = Σ Q f_z² [N²]")
+        ax.set_ylabel("Φ (−1 along the normals, 0 on the cone edge)", fontsize=8)
         ax.grid(alpha=0.3)
-        if ax.get_lines():
-            ax.legend(fontsize=6)
+        ax.legend(fontsize=6)
     fig.tight_layout()
-    p = out / "sweep_fronts.png"
-    fig.savefig(p, dpi=100)
-    written.append(p)
+    return fig
 
-    # 3. Convergence: best feasible Ψ per generation, relative to the row's Ψ*.
-    fig = Figure(figsize=(5.5, 3.6))
+
+def convergence_figure(table, fronts, stages, picks=None):
+    """``sweep_convergence.png``: best feasible Ψ per generation relative to the row's Ψ*, labelled by its inputs."""
+    keys = _varying(table)
+    S = len(stages)
+    n_sc = len(table) // S
+    picks = sorted({0, n_sc // 2, n_sc - 1}) if picks is None else picks
+    fig = Figure(figsize=(6.0, 3.8))
     ax = fig.subplots()
     for j in picks:
         for s in range(S):
             i = j * S + s
-            star = table[i]["psi_star"]
-            h = res.best_psi[i]
+            star = float(table[i]["psi_star"])
+            h = np.asarray(fronts["best_psi"][i], float)
             if np.isfinite(star) and star > 1e-3 and np.any(np.isfinite(h)):
-                ax.semilogy(np.maximum((h - star) / star, 1e-7), lw=0.8, label=f"scenario {j}, {stages[s]}")
+                lab = ", ".join(x for x in (_describe(table[i], keys[:2]), stages[s]) if x)
+                ax.semilogy(np.maximum((h - star) / star, 1e-7), lw=0.8, label=lab)
     ax.set_xlabel("generation")
     ax.set_ylabel("(best Ψ − Ψ*) / Ψ*  before polish")
     ax.grid(alpha=0.3, which="both")
@@ -117,9 +180,25 @@ def sweep_plots(out: Path, table, res, cfg) -> list[Path]:
         ax.text(0.5, 0.5, "no row has a certified Ψ* > 0\n(run without --no-certificate)", ha="center",
                 va="center", transform=ax.transAxes, fontsize=8)
     fig.tight_layout()
-    p = out / "sweep_convergence.png"
-    fig.savefig(p, dpi=100)
-    written.append(p)
+    return fig
+
+
+def sweep_plots(out: Path, table, res, cfg) -> list[Path]:
+    """Write ``sweep_maps.png``, ``sweep_fingers.png``, ``sweep_fronts.png`` and ``sweep_convergence.png``."""
+    k = cfg.contacts.count
+    stages = [s.name for s in cfg.stages]
+    fg = max(float(r["grasp_limit"]) for r in table)  # the colour scale's top: the largest bruise limit swept
+    fronts = {"objectives": res.front_objectives, "mask": res.front_mask, "best_psi": res.best_psi}
+    hand = getattr(cfg, "hand", None)
+    fingers = hand.fingers if hand is not None else None
+    figs = {"sweep_maps.png": maps_figure(table, stages, k, fg),
+            "sweep_fingers.png": fingers_figure(table, stages, k, fg, fingers),
+            "sweep_fronts.png": fronts_figure(table, fronts, stages),
+            "sweep_convergence.png": convergence_figure(table, fronts, stages)}
+    written = []
+    for name, fig in figs.items():
+        save_figure(out / name, fig, dpi=100)
+        written.append(out / name)
     return written
 
 

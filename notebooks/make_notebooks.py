@@ -25,7 +25,7 @@ ROOT = Path.cwd() if (Path.cwd() / "experiments").exists() else Path.cwd().paren
 NB1 = [
     ("md", """# Seed 1's peach, step by step
 
-Seed 1 picks a peach (r = 0.062 m as printed, m = 0.112 kg, μ = 0.51, bruise limits f_g = 7.5 N normal and
+Seed 1 picks a peach (r = 0.031 m: the seed prints 0.062 m, its diameter; m = 0.112 kg, μ = 0.51, bruise limits f_g = 7.5 N normal and
 f_m = 3.5 N tangential) with three fingers, in three stages: hold (w = 0), twist-and-pull
 (w = (0, −3, −5.2, 0, −0.1, −0.17)) and carry (w = (0, 0, 1.12, 0, 0, 0)). For each stage jaxgrasp finds
 the contact forces f (three per finger, in each contact's frame: two tangential, then the normal f_z) that
@@ -86,12 +86,14 @@ ax.plot_wireframe(R * np.cos(u) * np.sin(v), R * np.sin(u) * np.sin(v), R * np.c
 scale = R / 8
 mu = float(scen.friction[s])
 for i in range(len(p)):
-    ax.quiver(*p[i], *(scale * f[i]), color="tab:red")
-    Rf = np.asarray(contact_frame(lat[i], lon[i]))  # columns: t1, t2, n (inward normal)
+    # The force finger i applies, drawn arriving at its contact from outside (as the finger pushes), and
+    # the friction cone of the directions it may take, drawn the same way: apex at the contact, opening outward.
+    ax.quiver(*(p[i] - scale * f[i]), *(scale * f[i]), color="tab:red")
+    Rf = np.asarray(contact_frame(lat[i], lon[i]))  # columns: t1, t2, z = −n (into the fruit)
     for a in np.linspace(0, 2 * np.pi, 16, endpoint=False):
-        d = Rf @ np.array([mu * np.cos(a), mu * np.sin(a), 1.0])
-        ax.plot(*np.stack([p[i], p[i] + 1.5 * scale * d / np.linalg.norm(d)]).T, color="tab:blue", lw=0.5)
-ax.set_title("picking: forces (red) and friction cones (blue)")
+        d = Rf @ np.array([mu * np.cos(a), mu * np.sin(a), 1.0])  # an allowed force direction (pointing in)
+        ax.plot(*np.stack([p[i], p[i] - 1.5 * scale * d / np.linalg.norm(d)]).T, color="tab:blue", lw=0.5)
+ax.set_title("picking: the fingers' forces (red) inside their friction cones (blue)")
 ax.set_box_aspect((1, 1, 1))'''),
     ("md", """## The certificate
 
@@ -100,10 +102,29 @@ the cones and the limits). It returns Ψ*, or a diagnosis when the stage is infe
     ("code", '''from jaxgrasp.solvers.certificate import certify
 from jaxgrasp.model.problem import layout_grasp
 _, _, G = layout_grasp(scen.radius[s], lat, lon)
-c = certify(np.asarray(G, float), np.asarray(scen.wrench[s], float), mu, 7.5, 3.5)
+fg, fm = float(scen.grasp_limit[s]), float(scen.manipulation_limit[s])  # the config's bruise limits
+c = certify(np.asarray(G, float), np.asarray(scen.wrench[s], float), mu, fg, fm)
 print(c.status, "Ψ* =", c.psi_star, "N²")
 print("normal forces of the convex optimum:", np.round(c.force_contact[:, 2], 4), "N")
 print("normal forces NSGA-II chose:        ", np.round(np.asarray(res.evaluation.force_contact[s][:, 2]), 4), "N")'''),
+    ("md", """## Now your fruit
+
+The cell below solves the same three stages for another fruit. Put in your own measurements (and, in a
+config file, your own stage wrenches: docs/your_fruit.md derives them from the motion)."""),
+    ("code", '''# Your fruit: its radius (m), mass (kg), friction against the fingertip rubber, and bruise limits (N).
+# Measured values for an apple (docs/your_fruit.md says how to measure each); replace them with yours.
+MY_FRUIT = dict(radius=0.04, mass=0.18, friction=0.6, grasp_limit=10.0, manipulation_limit=4.0)
+import tomllib
+from jaxgrasp.pipeline.config import parse_config
+mine = tomllib.loads((ROOT / "experiments" / "peach_fixed.toml").read_text())
+mine["fruit"].update(MY_FRUIT)
+mine["stages"][2]["wrench"] = [0, 0, 0, 0, 0, 0]; mine["stages"][2]["include_gravity"] = True  # carry: its own weight
+mine["solver"].update(population=POPULATION, generations=GENERATIONS)
+cfg_mine = parse_config(mine)
+scen_m, spec_m = build_scenarios(cfg_mine)
+res_m, rows_m, _ = solve_batch(scen_m, spec_m, Settings.from_config(cfg_mine), seed=0)
+for n, r, f in zip([st.name for st in cfg_mine.stages], rows_m, res_m.evaluation.force_contact):
+    print(f"{n:13s} {r['status']:9s} normal forces {np.round(np.asarray(f)[:, 2], 3)} N  {r['reason']}")'''),
 ]
 
 NB2 = [
@@ -159,7 +180,8 @@ w0 = np.array([0, -3, -5.2, 0, -0.1, -0.17])
 scales = np.linspace(0.1, 1.6, 6 if SMALL else 16)
 fig, ax = plt.subplots(figsize=(5, 3.5))
 for mu in FRICTIONS:
-    psi = [certify(G, k * w0, mu, 7.5, 3.5).psi_star for k in scales]
+    psi = [certify(G, k * w0, mu, src["fruit"]["grasp_limit"], src["fruit"]["manipulation_limit"]).psi_star
+           for k in scales]
     ax.plot(scales, psi, "o-", label=f"μ = {mu}")
 ax.set(xlabel="wrench scale (1 = seed 1's picking wrench)", ylabel="Ψ* [N²] (nan: infeasible)")
 ax.legend(fontsize=8)'''),
@@ -184,6 +206,23 @@ ax.set(xlabel="friction lower than planned by [%]", ylabel="plans still in every
     ("md", """Min-Ψ plans sit on the cone edge, so any loss of friction breaks them. A `[robust]` section
 (docs/config.md) makes the plan hold for every μ down to μ(1 − δ), for a box of disturbance wrenches
 and for sampled placement errors; notebook 4 validates such plans in MJX."""),
+    ("md", """## Now your fruit
+
+Sweep around your own fruit: the sizes you meet in the field, at the frictions you measured."""),
+    ("code", '''# Your fruit: its radius (m), mass (kg), friction against the fingertip rubber, and bruise limits (N).
+# Measured values for an apple (docs/your_fruit.md says how to measure each); replace them with yours.
+MY_FRUIT = dict(radius=0.04, mass=0.18, friction=0.6, grasp_limit=10.0, manipulation_limit=4.0)
+mine = tomllib.loads((ROOT / "experiments" / "peach_sweep.toml").read_text())
+mine["fruit"].update(MY_FRUIT)
+r0 = MY_FRUIT["radius"]
+mine["sweep"] = {"radius": {"start": 0.85 * r0, "stop": 1.15 * r0, "num": 3 if SMALL else 7},
+                 "friction": [MY_FRUIT["friction"]], "chunk": 32,
+                 "density": MY_FRUIT["mass"] / (4 / 3 * np.pi * r0**3)}
+mine["solver"].update(population=POPULATION, generations=GENERATIONS)
+out_m = Path(tempfile.mkdtemp()) / "mine"
+print(run_sweep(parse_config(mine), out_m, log=lambda *a: None)["counts"])
+for r in csv.DictReader(open(out_m / "forces.csv")):
+    print(f"r {float(r['radius']) * 100:.2f} cm  {r['stage']:13s} {r['status']:9s} {r['reason'][:70]}")'''),
 ]
 
 NB3 = [
@@ -241,6 +280,25 @@ for ax, M, t in zip(axes, (S, E), ("σ_min(G)", "Ferrari–Canny ε")):
     ax.set(title=t + " over contact 3's position", xlabel="longitude [°]", ylabel="latitude [°]")
     fig.colorbar(im, ax=ax)
 fig.tight_layout()'''),
+    ("md", """## Now your fruit
+
+The same search for your fruit under gravity alone: where should three fingers touch it?"""),
+    ("code", '''# Your fruit: its radius (m), mass (kg), friction against the fingertip rubber, and bruise limits (N).
+# Measured values for an apple (docs/your_fruit.md says how to measure each); replace them with yours.
+MY_FRUIT = dict(radius=0.04, mass=0.18, friction=0.6, grasp_limit=10.0, manipulation_limit=4.0)
+sc_m = P.make_scenario(radius=MY_FRUIT["radius"], mass=MY_FRUIT["mass"], friction=MY_FRUIT["friction"],
+                       grasp_limit=MY_FRUIT["grasp_limit"], manipulation_limit=MY_FRUIT["manipulation_limit"],
+                       wrench=np.zeros(6), include_gravity=True, lat=np.zeros(3), lon=np.zeros(3),
+                       lat_bounds=(np.full(3, -1.4), np.full(3, 1.4)), lon_bounds=(np.full(3, -np.pi), np.full(3, np.pi)),
+                       min_separation=np.deg2rad(30.0))
+eq_m = P.prepare(sc_m)
+lo_m, hi_m = P.bounds(sc_m, spec)
+fit_m = lambda X: P.scalar_fitness(P.evaluate_population(X, sc_m, eq_m, spec), sc_m)
+bx_m, bf_m, _ = jax.jit(lambda k: ade.run_scalar(jade, k, fit_m, lo_m, hi_m, jade.default_params(lo_m, hi_m),
+                                                  generations=GENERATIONS))(jax.random.key(1))
+ev_m = P.evaluate(bx_m, sc_m, eq_m, spec)
+print("best Ψ:", float(bf_m), "N²; contacts (lat, lon) in degrees:",
+      np.round(np.degrees(np.stack([ev_m.lat, ev_m.lon], 1)), 1).tolist())'''),
 ]
 
 NB4 = [
@@ -256,7 +314,7 @@ Table 3 on peaches with placement error and friction uncertainty."""),
     ("code", PARAMS + '''TRIALS = 4 if SMALL else 60
 POPULATION, GENERATIONS = (24, 60) if SMALL else (60, 400)
 '''),
-    ("code", SETUP + '''import csv, shutil, tempfile, tomllib
+    ("code", SETUP + '''import csv, json, shutil, tempfile, tomllib
 from jaxgrasp.pipeline.config import parse_config
 from jaxgrasp.pipeline.solve import run_solve
 from jaxgrasp.sim.validate import run_validate
@@ -303,6 +361,22 @@ if SMALL:
 s = run_trial(parse_config(src), work / "trial", log=lambda *a: None)
 print((work / "trial" / "trials.md").read_text())'''),
     ("code", '''display(Image(filename=str(work / "trial" / "trials.png")))'''),
+    ("md", """## Now your fruit
+
+A robust plan for your fruit, checked in MJX against each stage (the trial's five fingertips and
+uncertainty; docs/your_fruit.md goes on from here to a force table and the hand)."""),
+    ("code", '''# Your fruit: its radius (m), mass (kg), friction against the fingertip rubber, and bruise limits (N).
+# Measured values for an apple (docs/your_fruit.md says how to measure each); replace them with yours.
+MY_FRUIT = dict(radius=0.04, mass=0.18, friction=0.6, grasp_limit=10.0, manipulation_limit=4.0)
+mine = json.loads(json.dumps(src))
+mine["fruit"].update(MY_FRUIT)
+mine.pop("trial")
+run_solve(parse_config(mine), work / "mine", log=lambda *a: None)
+v_m = run_validate(work / "mine", log=lambda *a: None)
+print(f"held {v_m['held']} of {v_m['simulated']} stages")
+for r in csv.DictReader(open(work / "mine" / "forces.csv")):
+    print(f"{r['stage']:13s} {r['status']:9s} normal forces", [round(float(r[f"fz_{i}"]), 3) for i in range(1, K + 1)],
+          "N; robustness costs", r["robust_cost"], "× Ψ*")'''),
 ]
 
 

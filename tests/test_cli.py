@@ -49,9 +49,9 @@ def test_solve_writes_documented_outputs(tmp_path):
 
 
 BAD = [
-    ("unknown key", lambda t: t.replace("radius = 0.062", "radius = 0.062\ncolour = 'red'"), "[fruit] colour: unknown key"),
-    ("wrong type", lambda t: t.replace("radius = 0.062", "radius = 'big'"), "[fruit] radius = 'big': must be a number"),
-    ("negative radius", lambda t: t.replace("radius = 0.062", "radius = -0.062"), "[fruit] radius = -0.062: must be > 0"),
+    ("unknown key", lambda t: t.replace("radius = 0.031", "radius = 0.031\ncolour = 'red'"), "[fruit] colour: unknown key"),
+    ("wrong type", lambda t: t.replace("radius = 0.031", "radius = 'big'"), "[fruit] radius = 'big': must be a number"),
+    ("negative radius", lambda t: t.replace("radius = 0.031", "radius = -0.031"), "[fruit] radius = -0.031: must be > 0"),
     ("mu <= 0", lambda t: t.replace("friction = 0.51", "friction = 0.0"), "[fruit] friction = 0.0: must be > 0"),
     ("negative limit", lambda t: t.replace("grasp_limit = 7.5", "grasp_limit = -7.5"), "grasp_limit = -7.5: must be > 0"),
     ("nan", lambda t: t.replace("mass = 0.112", "mass = nan"), "[fruit] mass = nan: must be finite"),
@@ -97,7 +97,7 @@ def test_export_table_feeds_the_driver_dry_run(tmp_path):
     table = ForceTable.load(tmp_path / "t.json")
     assert table.channels == ("thumb_bend", "index", "middle") and table.grasp_limit == 7.5
     assert len(table.provenance["config_sha256"]) == 64
-    forces = table.forces_for(0.062, "post_picking")
+    forces = table.forces_for(0.031, "post_picking")
     cal = Calibration.load(ROOT / "hardware" / "jaxgrasp_hand" / "examples" / "calibration_public_fit.json")
     # Post-picking forces are small (≈0.7 N): the index channel's calibrated range starts at 0.04 N.
     hand = RH56(dry_run=True)

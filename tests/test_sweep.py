@@ -192,7 +192,8 @@ def _largest_data_file(chunk_dir):
 
 
 def test_damaged_checkpoints_are_recomputed_and_say_so(reference, tmp_path):
-    """Garbage, one flipped bit in an array file, or a sidecar edited to 'feasible': the chunk is redone."""
+    """Garbage, a flipped bit, a file cut short, a well-formed checkpoint of other values, or a sidecar
+    edited to 'feasible': the chunk is redone, and the table is the uninterrupted run's."""
     import json
 
     cfg, d, out = _copy(reference, tmp_path, "garbage")
@@ -204,6 +205,9 @@ def test_damaged_checkpoints_are_recomputed_and_say_so(reference, tmp_path):
     data = bytearray(victim.read_bytes())
     data[len(data) // 2] ^= 0x04
     victim.write_bytes(bytes(data))
+    _, _, cut = _copy(reference, tmp_path, "cut")  # a data file cut short
+    victim = _largest_data_file(cut / "checkpoints" / "chunk_000001")
+    victim.write_bytes(victim.read_bytes()[: victim.stat().st_size // 2])
     _, _, silent = _copy(reference, tmp_path, "silent")  # a well-formed checkpoint holding another force
     import orbax.checkpoint as ocp
 
@@ -228,7 +232,7 @@ def test_damaged_checkpoints_are_recomputed_and_say_so(reference, tmp_path):
     info["rows"][bad[0]]["status"] = "feasible"
     side.write_text(json.dumps(info))
     for out, chunk, why in ((out, 2, ("corrupt",)), (flip, 3, ("digest", "corrupt")), (silent, 1, ("digest",)),
-                            (edit, 4, ("marked feasible",))):
+                            (cut, 2, ("corrupt", "digest")), (edit, 4, ("marked feasible",))):
         r = run([str(cfg), "--out", str(out), "--resume"])
         assert r.returncode == 0, r.stderr
         lines = [ln for ln in r.stdout.splitlines() if f"chunk {chunk}: damaged checkpoint" in ln]
@@ -339,5 +343,62 @@ def test_plots_without_certificate_draw_no_empty_legend(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         written = sweep_plots(tmp_path, table, res, cfg)
-    assert [p.name for p in written] == ["sweep_maps.png", "sweep_fronts.png", "sweep_convergence.png"]
+    assert [p.name for p in written] == ["sweep_maps.png", "sweep_fingers.png", "sweep_fronts.png",
+                                         "sweep_convergence.png"]
     assert all(p.stat().st_size > 1000 for p in written)
+
+
+def test_sweep_plots_read_right(reference):
+    """Labels in physical units, fixed colour scales without offset multipliers, infeasible rows marked."""
+    import numpy as np
+    import pyarrow.parquet as pq
+
+    from jaxgrasp.plots import convergence_figure, fingers_figure, fronts_figure, maps_figure
+
+    cfg, d = reference
+    table = pq.read_table(d / "ref" / "forces.parquet").to_pylist()
+    z = np.load(d / "ref" / "fronts.npz")
+    fronts = {"objectives": z["objectives"], "mask": z["mask"], "best_psi": z["best_psi"]}
+    stages = ["picking", "post_picking"]
+    bad = [r for r in table if r["status"] != "feasible"]
+    assert bad
+
+    def colorbars(fig):
+        return [a for a in fig.axes if a.get_label() == "<colorbar>"]
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig = maps_figure(table, stages, 3, 7.5)
+    FigureCanvasAgg(fig).draw()
+    panels = [a for a in fig.axes if a.get_label() != "<colorbar>"]
+    assert {a.get_xlabel() for a in panels} == {"fruit radius [cm]"} and {a.get_ylabel() for a in panels} == {"friction μ"}
+    lims = {tuple(round(v, 9) for v in a.collections[0].get_clim()) for a in panels}
+    assert lims == {(-1.0, 0.0), (0.0, 7.5)}  # forces 0 … f_g, Φ on its physical range
+    for cb in colorbars(fig):
+        assert cb.yaxis.get_offset_text().get_text() == ""  # no hidden multiplier
+        assert cb.get_ylabel() in ("largest normal force [N]", "Φ (−1 along the normals, 0 on the cone edge)")
+    lo, hi = panels[0].get_xlim()
+    assert 1.5 < lo < 2.6 and 8 < hi < 9.5  # centimetres (2.6 … 8 cm), not metres
+    legends = [t.get_text() for a in panels if a.get_legend() for t in a.get_legend().get_texts()]
+    assert any(t.startswith("no feasible plan") for t in legends)
+
+    fig = fingers_figure(table, stages, 3, 7.5, ["thumb", "index", "middle"])
+    FigureCanvasAgg(fig).draw()
+    titles = [a.get_title() for a in fig.axes if a.get_label() != "<colorbar>"]
+    assert "picking: index normal force [N]" in titles and len(titles) == 6
+    for cb in colorbars(fig):
+        assert cb.yaxis.get_offset_text().get_text() == "" and cb.get_ylabel() == "normal force [N]"
+
+    n_sc = len(table) // 2
+    picks = list(range(n_sc))
+    fig = fronts_figure(table, fronts, stages, picks)
+    for s, ax in enumerate(fig.axes):
+        texts = [t.get_text() for t in ax.get_legend().get_texts()]
+        assert len(texts) == n_sc  # every scenario accounted for, an infeasible one included
+        assert all(t.startswith("r ") and " cm, μ " in t for t in texts)
+        rows = table[s::2]
+        assert sum("no front" in t for t in texts) == sum(r["status"] != "feasible" for r in rows)
+
+    fig = convergence_figure(table, fronts, stages)
+    labels = [ln.get_label() for ln in fig.axes[0].get_lines()]
+    assert labels and all(lab.startswith("r ") and " cm, μ " in lab for lab in labels)

@@ -350,6 +350,8 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
         log(f"  {label}: {rows_before + rows_new * nproc}/{n} rows, {rate:.2f} rows/s"
             + (" in this process" if nproc > 1 else "") + f", ETA {_fmt(eta)}")
 
+    if todo:
+        log(f"  compiling the solver for chunks of {chunk} rows (included in the first chunk's time)")
     if nproc == 1:
         for c in todo:
             res, rows, k = solve_chunk(c)

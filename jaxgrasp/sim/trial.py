@@ -371,6 +371,10 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print, pla
         psi = lambda f: np.sum(w * f**2, -1)  # noqa: E731
         summary["robust_psi_ratio_median"] = float(np.median(psi(fr[both]) / np.maximum(psi(fo[both]), 1e-9))) \
             if both.any() else math.nan
+    summary["failures"] = [
+        {c: r[c] for c in ("mode", "trial", "radius", "true_friction", "centre_error_mm", "failed_stage", "max_slip_mm",
+                           "max_rotation_deg", "peak_normal_N", "non_destructive")}
+        for r in records if r["mode"] in ("robust", "optimised") and (not r["success"] or r["non_destructive"] is False)]
     outputs.write_json(out / "trials.json", summary)
     md = _report(cfg, to, summary)
     outputs.write_text(out / "trials.md", md)
@@ -429,6 +433,16 @@ def _report(cfg, to, s) -> str:
           f"Simulation: {s['env_steps_per_second']:.3g} environment steps/s on {jax.devices()[0].platform} "
           f"({s['seconds']['simulate']:.0f} s; planning {s['seconds']['plan']:.0f} s).", "",
           "Picking time is not simulated: the paper's times (9.8–10.7 s) are dominated by the arm and vision."]
+    fails = s.get("failures", [])
+    if fails:
+        L += ["", f"Planned picks that failed or bruised ({len(fails)}; the first 20):", "",
+              "| mode | trial | radius (cm) | true μ | centre off by (mm) | lost in | max slip (mm) | max rotation (°) | "
+              "peak normal (N) | bruised |", "|---|---|---|---|---|---|---|---|---|---|"]
+        for f in fails[:20]:
+            L.append(f"| {f['mode']} | {f['trial']} | {f['radius'] * 100:.2f} | {f['true_friction']:.3f} | "
+                     f"{f['centre_error_mm']:.2f} | {f['failed_stage'] or '–'} | {f['max_slip_mm']:.2f} | "
+                     f"{f['max_rotation_deg']:.1f} | {f['peak_normal_N']:.2f} | "
+                     f"{'yes' if f['non_destructive'] is False else 'no'} |")
     return "\n".join(L) + "\n"
 
 

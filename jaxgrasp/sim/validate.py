@@ -162,7 +162,7 @@ def run_validate(run_dir, *, batch: int = 256, opt: SimOptions | None = None, fi
         lines.append("")
     outputs.write_text(run / "validation.md", "\n".join(lines))
     outputs.write_json(run / "validation.json", summary)
-    _plot(run / "validation.png", out, k)
+    _plot(run / "validation.png", out, k, opt.slip_tol_mm)
     log("\n".join(lines[3:6]))
     for r in failed[:10]:
         log(f"  failed: scenario {r['scenario']} {r['stage']} (r {float(r['radius']):.4g} m, μ {float(r['friction']):.3g}): "
@@ -195,25 +195,39 @@ def row_error(r, k, opt: SimOptions) -> str:
     return ""
 
 
-def _plot(path, out, k):
+def _plot(path, out, k, slip_tol_mm: float = 2.0):
+    """``validation.png``: simulated against planned normal force, and fruit displacement against radius,
+    each stage in its own colour; dropped rows as red crosses, the slip tolerance as a line."""
     from ..plots import Figure
 
     sim = [r for r in out if r["held"] != ""]
-    fig = Figure(figsize=(9, 3.8))
+    fig = Figure(figsize=(10, 3.9))
     axes = fig.subplots(1, 2)
-    P = np.array([[r[f"planned_fz_{j + 1}"] for j in range(k)] for r in sim]).ravel()
-    S = np.array([[r[f"sim_fz_{j + 1}"] for j in range(k)] for r in sim]).ravel()
-    if len(P):
-        axes[0].plot(P, S, ".", ms=4)
-        lim = max(P.max(), S.max()) * 1.05
-        axes[0].plot([0, lim], [0, lim], "k--", lw=0.8)
+    stages = list(dict.fromkeys(r["stage"] for r in sim))
+    colours = {st: f"C{i}" for i, st in enumerate(stages)}
+    lim = 0.0
+    for st in stages:
+        rs = [r for r in sim if r["stage"] == st]
+        P = np.array([[r[f"planned_fz_{j + 1}"] for j in range(k)] for r in rs], float).ravel()
+        S = np.array([[r[f"sim_fz_{j + 1}"] for j in range(k)] for r in rs], float).ravel()
+        axes[0].plot(P, S, ".", ms=5, color=colours[st], label=st)
+        lim = max(lim, np.nanmax(P, initial=0), np.nanmax(S, initial=0))
+        held = [r for r in rs if r["held"]]
+        axes[1].scatter([float(r["radius"]) * 100 for r in held], [r["slip_mm"] for r in held], s=14,
+                        color=colours[st], label=f"{st}: held {len(held)} of {len(rs)}")
+        dropped = [r for r in rs if not r["held"]]
+        if dropped:
+            axes[1].scatter([float(r["radius"]) * 100 for r in dropped], [r["slip_mm"] for r in dropped], s=30,
+                            marker="x", color="red", label=f"{st}: dropped {len(dropped)}")
+    axes[0].plot([0, lim * 1.05], [0, lim * 1.05], "k--", lw=0.8, label="simulated = planned")
     axes[0].set_xlabel("planned normal force [N]")
     axes[0].set_ylabel("simulated normal force [N]")
-    slips = [r["slip_mm"] for r in sim]
-    colors = ["tab:green" if r["held"] else "tab:red" for r in sim]
-    axes[1].scatter([float(r["radius"]) for r in sim], slips, c=colors, s=10)
+    axes[0].legend(fontsize=7)
+    axes[1].axhline(slip_tol_mm, color="k", ls=":", lw=0.8, label=f"slip tolerance {slip_tol_mm:g} mm")
     axes[1].set_yscale("symlog", linthresh=0.1)
-    axes[1].set_xlabel("radius [m]")
-    axes[1].set_ylabel("fruit displacement [mm] (green: held)")
+    axes[1].set_ylim(bottom=0)
+    axes[1].set_xlabel("fruit radius [cm]")
+    axes[1].set_ylabel("fruit displacement over the hold [mm]")
+    axes[1].legend(fontsize=7)
     fig.tight_layout()
     outputs.save_figure(path, fig, dpi=100)

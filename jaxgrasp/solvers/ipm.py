@@ -1,0 +1,392 @@
+"""The fixed-layout force problem solved and certified in JAX, batched: a primal-dual interior point.
+
+For a fixed layout, minimising ``Ψ = Σ Q_i f_zi²`` subject to ``G f = w``, the friction cones
+``‖f_t‖ ≤ μ f_z``, the caps ``‖f_t‖ ≤ f_m``, ``f_min ≤ f_z ≤ f_g`` and the actuator limits
+``|E_i f_i| ≤ e_max`` is a small second-order-cone program (SPEC §6). Written as
+
+    minimise ½ xᵀ P x   subject to   G x = w,   s = h − A x ∈ K,
+
+with ``K`` = R₊^l (the bounds and actuator rows) × Q³ × … (a friction cone and a cap per contact),
+it is solved by a primal-dual path-following method with Nesterov–Todd scaling and Mehrotra's
+predictor-corrector (as in CVXOPT's ``coneqp``, Vandenberghe 2010), one dense ``(n + 6)`` KKT system
+per iteration: jit-compiled, vmapped over scenarios, a fixed number of iterations with converged
+scenarios frozen, no host round trip. The dtype follows the inputs (float64 needs ``jax_enable_x64``).
+
+Every answer carries its own proof, not a comparison with another program:
+
+* a primal point and its residuals (equilibrium, cones, bounds);
+* a **lower bound** from its dual point: for any ``z ∈ K*`` and any ``y``, the minimum of the
+  Lagrangian over the box ``B = {|f_x|, |f_y| ≤ f_m, f_min ≤ f_z ≤ f_g}`` (which holds every
+  feasible force) is at most Ψ*; the minimum over a box of a separable quadratic is closed form, so
+  the bound is exact whatever the dual residual. ``gap = Ψ − bound``;
+* for an infeasible scenario, a **Farkas certificate** ``(y, z)``, ``z ∈ K*``, with
+  ``min_{x ∈ B} yᵀ(G x − w) + zᵀ(A x − h) > 0``: no feasible force can exist (for one,
+  the bracket would be ≤ 0). It comes from the phase-I program (minimise t with every cone and
+  bound relaxed by t), solved by the same method; a wrench outside range(G) gets
+  ``y = w − G G⁺ w``. The reason names the constraint groups the certificate's multipliers load.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..numerics import HIGHEST
+
+ITERATIONS = 40
+GROUPS = ("bruise limits", "min_normal", "actuator limits", "friction", "bruise limits")  # nonneg rows, then cones
+
+
+class Problem(NamedTuple):
+    """One fixed-layout scenario as cone-program data (add a leading axis for a batch)."""
+
+    P: jnp.ndarray  # (n,) diagonal of P
+    G: jnp.ndarray  # (6, n) equilibrium, torque rows divided by the radius
+    w: jnp.ndarray  # (6,)
+    A_l: jnp.ndarray  # (l, n) nonnegative rows: s_l = h_l − A_l x ≥ 0
+    h_l: jnp.ndarray  # (l,)
+    A_q: jnp.ndarray  # (c, 3, n) second-order cones: s_q = h_q − A_q x ∈ Q³
+    h_q: jnp.ndarray  # (c, 3)
+    lo: jnp.ndarray  # (n,) the box B holding every feasible force
+    hi: jnp.ndarray  # (n,)
+    group_l: jnp.ndarray  # (l,) int: which constraint group each row belongs to (index into GROUPS)
+
+
+class Solution(NamedTuple):
+    """A batch of answers (leading axis = scenarios); every field is a JAX array."""
+
+    status: jnp.ndarray  # int: 0 optimal, 1 infeasible, 2 not converged
+    psi: jnp.ndarray  # primal objective Σ Q f_z² (nan unless optimal)
+    bound: jnp.ndarray  # the dual lower bound on Ψ* (optimal) or the Farkas margin (> 0: infeasible)
+    force: jnp.ndarray  # (k, 3) the primal forces in contact frames
+    residual: jnp.ndarray  # ‖G f − w‖∞ of the primal point (N, and N·m / r)
+    cone_violation: jnp.ndarray  # largest violation of a cone or bound by the primal point (N)
+    groups: jnp.ndarray  # (len(GROUPS),) share of an infeasibility certificate's multipliers per group
+    range_residual: jnp.ndarray  # ‖G G⁺ w − w‖ (> tolerance: the wrench is outside range(G))
+    iterations: jnp.ndarray
+
+
+def build(G, wrench, radius, friction, grasp_limit, manipulation_limit, min_normal=0.0, weights=None,
+          effort_map=None, effort_limit=None) -> Problem:
+    """The cone-program data of one scenario (JAX, batched by vmap); ``G (6, 3k)`` in contact frames."""
+    G = jnp.asarray(G)
+    dt = G.dtype
+    n = G.shape[-1]
+    k = n // 3
+    scale = jnp.concatenate([jnp.ones(3, dt), jnp.full(3, 1.0 / radius, dt)])
+    Gs, ws = G * scale[:, None], jnp.asarray(wrench, dt) * scale
+    w_q = jnp.ones(k, dt) if weights is None else jnp.asarray(weights, dt)
+    P = jnp.zeros(n, dt).at[2::3].set(2.0 * w_q)
+    ez = jnp.eye(n, dtype=dt)[2::3]  # (k, n)
+    ex, ey = jnp.eye(n, dtype=dt)[0::3], jnp.eye(n, dtype=dt)[1::3]
+    rows = [ez, -ez]
+    h = [jnp.full(k, grasp_limit, dt), jnp.full(k, -min_normal, dt)]
+    grp = [np.zeros(k, int), np.ones(k, int)]
+    if effort_map is not None:
+        E = jnp.asarray(effort_map, dt)  # (k, a, 3)
+        a = E.shape[1]
+        lim = jnp.asarray(effort_limit, dt)
+        live = jnp.isfinite(lim)
+        blk = jnp.zeros((k, a, n), dt)
+        for i in range(k):
+            blk = blk.at[i, :, 3 * i:3 * i + 3].set(E[i])
+        blk = jnp.where(live[..., None], blk, 0.0).reshape(k * a, n)
+        lim = jnp.where(live, lim, 1.0).reshape(k * a)  # a padding row: 0 ≤ 1, always slack
+        rows += [blk, -blk]
+        h += [lim, lim]
+        grp += [np.full(2 * k * a, 2)]
+    A_l = jnp.concatenate(rows)
+    h_l = jnp.concatenate(h)
+    mu = jnp.asarray(friction, dt)
+    fric = -jnp.stack([mu * ez, ex, ey], axis=1)  # (k, 3, n): s = (μ f_z, f_x, f_y)
+    cap = -jnp.stack([jnp.zeros_like(ez), ex, ey], axis=1)  # s = (f_m, f_x, f_y)
+    A_q = jnp.concatenate([fric, cap])
+    h_q = jnp.concatenate([jnp.zeros((k, 3), dt), jnp.zeros((k, 3), dt).at[:, 0].set(manipulation_limit)])
+    fm, fg = jnp.asarray(manipulation_limit, dt), jnp.asarray(grasp_limit, dt)
+    lo = jnp.stack([-fm * jnp.ones(k, dt), -fm * jnp.ones(k, dt), jnp.full(k, min_normal, dt)], 1).reshape(n)
+    hi = jnp.stack([fm * jnp.ones(k, dt), fm * jnp.ones(k, dt), fg * jnp.ones(k, dt)], 1).reshape(n)
+    return Problem(P, Gs, ws, A_l, h_l, A_q, h_q, lo, hi, jnp.asarray(np.concatenate(grp)))
+
+
+# ---------------------------------------------------------------- cone algebra (l nonneg, c cones of Q³)
+
+def _jdot(u, v):
+    """Jordan product u ∘ v per cone: (u₀v₀ + u₁ᵀv₁, u₀v₁ + v₀u₁)."""
+    return jnp.concatenate([jnp.sum(u * v, -1, keepdims=True), u[..., :1] * v[..., 1:] + v[..., :1] * u[..., 1:]], -1)
+
+
+def _jdiv(lam, r):
+    """x with lam ∘ x = r per cone."""
+    l0, l1 = lam[..., 0], lam[..., 1:]
+    det = l0**2 - jnp.sum(l1**2, -1)
+    x0 = (l0 * r[..., 0] - jnp.sum(l1 * r[..., 1:], -1)) / det
+    x1 = (r[..., 1:] - x0[..., None] * l1) / l0[..., None]
+    return jnp.concatenate([x0[..., None], x1], -1)
+
+
+def _det(u):
+    return u[..., 0] ** 2 - jnp.sum(u[..., 1:] ** 2, -1)
+
+
+def _nt(s, z):
+    """Nesterov–Todd scaling per cone: ``W`` (c, 3, 3) symmetric with ``W z = W⁻¹ s = λ``."""
+    ds, dz = jnp.sqrt(_det(s)), jnp.sqrt(_det(z))
+    sb, zb = s / ds[..., None], z / dz[..., None]
+    gamma = jnp.sqrt((1.0 + jnp.sum(sb * zb, -1)) / 2.0)
+    J = jnp.diag(jnp.array([1.0, -1.0, -1.0], s.dtype))
+    wb = (sb + zb @ J) / (2.0 * gamma[..., None])  # the NT point w, normalised to det w̄ = 1
+    v = wb.at[..., 0].add(1.0) / jnp.sqrt(2.0 * (wb[..., 0] + 1.0))[..., None]  # v = w̄^{1/2}
+    eta = jnp.sqrt(ds / dz)
+    W = eta[..., None, None] * (2.0 * v[..., :, None] * v[..., None, :] - J)
+    Winv = (2.0 * (v @ J)[..., :, None] * (v @ J)[..., None, :] - J) / eta[..., None, None]
+    return W, Winv
+
+
+def _max_step(u, du):
+    """Largest α ≤ 1 keeping u + α du inside (nonneg: (l,), cones: (c, 3)), u strictly inside."""
+    big = jnp.asarray(1e30, u.dtype)
+    if u.ndim == 1:
+        return jnp.min(jnp.where(du < 0, -u / jnp.where(du < 0, du, -1.0), big), initial=big)
+    a = _det(du)
+    b = 2.0 * (u[..., 0] * du[..., 0] - jnp.sum(u[..., 1:] * du[..., 1:], -1))
+    c = _det(u)
+    disc = b * b - 4.0 * a * c
+    sq = jnp.sqrt(jnp.maximum(disc, 0.0))
+    # The first positive root of a α² + b α + c (c > 0): it exists when a < 0, or a ≥ 0 with b < 0 and disc ≥ 0.
+    q = -0.5 * (b + jnp.sign(b + (b == 0)) * sq)  # stable roots q / a and c / q
+    r1 = jnp.where(a != 0, q / jnp.where(a != 0, a, 1.0), big)
+    r2 = jnp.where(q != 0, c / jnp.where(q != 0, q, 1.0), big)
+    roots = jnp.stack([r1, r2], -1)
+    pos = jnp.where(roots > 0, roots, big)
+    first = jnp.min(pos, -1)
+    has = (a < 0) | ((b < 0) & (disc >= 0))
+    lin = jnp.where(du[..., 0] < 0, -u[..., 0] / jnp.where(du[..., 0] < 0, du[..., 0], -1.0), big)
+    return jnp.min(jnp.minimum(jnp.where(has, first, big), lin), initial=big)
+
+
+def _shift_into(u_l, u_q):
+    """Move (u_l, u_q) into the cone interior by a multiple of the identity e (as CVXOPT's initial point)."""
+    worst = jnp.minimum(jnp.min(u_l, initial=jnp.inf), jnp.min(u_q[..., 0] - jnp.linalg.norm(u_q[..., 1:], axis=-1),
+                                                               initial=jnp.inf))
+    t = jnp.where(worst < 1e-3, 1.0 - worst, 0.0)
+    return u_l + t, u_q.at[..., 0].add(t)
+
+
+# ---------------------------------------------------------------- the interior point
+
+class _State(NamedTuple):
+    x: jnp.ndarray
+    y: jnp.ndarray
+    s_l: jnp.ndarray
+    s_q: jnp.ndarray
+    z_l: jnp.ndarray
+    z_q: jnp.ndarray
+    done: jnp.ndarray
+    it: jnp.ndarray
+
+
+def _kkt_solve(Pd, G, A_l, A_q, wl, Wq, rx, ry, rs_l, rs_q):
+    """The Newton system in its scaled, symmetric quasi-definite form, solved densely with refinement.
+
+    Unknowns ``dx, dy`` and ``dz̃ = W dz``:  P dx + Gᵀ dy + (W⁻¹A)ᵀ dz̃ = rx,  G dx = ry,
+    W⁻¹A dx − dz̃ = −W⁻¹ rs  (i.e. W² dz = A dx + rs). Scaling by W keeps the system's entries
+    moderate where forming ``P + Aᵀ W⁻² A`` would span many orders of magnitude near the optimum.
+    """
+    n, p = Pd.shape[0], G.shape[0]
+    Wq_inv = jnp.linalg.inv(Wq)
+    At_l = A_l / wl[:, None]
+    At_q = jnp.einsum("cab,cbi->cai", Wq_inv, A_q, precision=HIGHEST).reshape(-1, n)
+    At = jnp.concatenate([At_l, At_q])
+    Kred = jnp.block([[jnp.diag(Pd) + At.T @ At, G.T], [G, jnp.zeros((p, p), Pd.dtype)]])
+    Kred = Kred + jnp.diag(jnp.concatenate([jnp.full(n, 1e-13, Pd.dtype), jnp.full(p, -1e-13, Pd.dtype)]))
+    b3 = -jnp.concatenate([rs_l / wl, jnp.einsum("cab,cb->ca", Wq_inv, rs_q).reshape(-1)])
+
+    def reduced(r1, r2, r3):  # dz̃ = Ã dx − r3 eliminated: (P + ÃᵀÃ) dx + Gᵀ dy = r1 + Ãᵀ r3, G dx = r2
+        sol = jnp.linalg.solve(Kred, jnp.concatenate([r1 + At.T @ r3, r2]))
+        return sol[:n], sol[n:], At @ sol[:n] - r3
+
+    dx, dy, dzt = reduced(rx, ry, b3)
+    for _ in range(3):  # iterative refinement against the full, unreduced system
+        e1 = rx - (Pd * dx + G.T @ dy + At.T @ dzt)
+        e2 = ry - G @ dx
+        e3 = b3 - (At @ dx - dzt)
+        cx, cy, cz = reduced(e1, e2, e3)
+        dx, dy, dzt = dx + cx, dy + cy, dzt + cz
+    nl = A_l.shape[0]
+    dz_l = dzt[:nl] / wl
+    dz_q = jnp.einsum("cab,cb->ca", Wq_inv, dzt[nl:].reshape(-1, 3))
+    return dx, dy, dz_l, dz_q
+
+
+def _solve_one(pr: Problem, c: jnp.ndarray, iterations: int, tol: float):
+    """min ½ xᵀPx + cᵀx s.t. Gx = w, h − Ax ∈ K (one scenario); returns the final state."""
+    dt = pr.G.dtype
+    x0 = jnp.linalg.lstsq(pr.G, pr.w)[0]
+    s_l, s_q = _shift_into(pr.h_l - pr.A_l @ x0, pr.h_q - jnp.einsum("cai,i->ca", pr.A_q, x0))
+    z_l, z_q = jnp.ones_like(s_l), jnp.zeros_like(s_q).at[..., 0].set(1.0)
+    st = _State(x0, jnp.zeros(pr.G.shape[0], dt), s_l, s_q, z_l, z_q, jnp.array(False), jnp.array(0))
+    m_deg = s_l.shape[0] + s_q.shape[0]
+    scale_p = 1.0 + jnp.max(jnp.abs(pr.w)) + jnp.max(jnp.abs(pr.h_l), initial=0.0)
+    scale_d = 1.0 + jnp.max(jnp.abs(c)) + jnp.max(pr.P)
+
+    def residuals(st):
+        rd = pr.P * st.x + c + pr.G.T @ st.y + pr.A_l.T @ st.z_l + jnp.einsum("cai,ca->i", pr.A_q, st.z_q)
+        rp = pr.G @ st.x - pr.w
+        rl = st.s_l + pr.A_l @ st.x - pr.h_l
+        rq = st.s_q + jnp.einsum("cai,i->ca", pr.A_q, st.x) - pr.h_q
+        return rd, rp, rl, rq
+
+    def step(st):
+        rd, rp, rl, rq = residuals(st)
+        gap = (st.s_l @ st.z_l + jnp.sum(st.s_q * st.z_q)) / m_deg
+        Wq, Wq_inv = _nt(st.s_q, st.z_q)
+        lam_l = jnp.sqrt(st.s_l * st.z_l)
+        lam_q = jnp.einsum("cab,cb->ca", Wq, st.z_q)
+
+        wl = jnp.sqrt(st.s_l / st.z_l)
+
+        def direction(cl, cq):
+            # λ ∘ (W⁻¹ ds + W dz) = c, so with u = λ \ c: ds = W (u − W dz), and A dx + ds = −r_s gives
+            # dz = W⁻² (A dx + r_s + W u); the KKT system then reads (P + Aᵀ W⁻² A) dx + Gᵀ dy = −r_d − Aᵀ W⁻² (r_s + W u).
+            ul = cl / lam_l
+            uq = _jdiv(lam_q, cq)
+            rs_l = rl + wl * ul
+            rs_q = rq + jnp.einsum("cab,cb->ca", Wq, uq)
+            dx, dy, dz_l, dz_q = _kkt_solve(pr.P, pr.G, pr.A_l, pr.A_q, wl, Wq, -rd, -rp, rs_l, rs_q)
+            ds_l = wl * (ul - wl * dz_l)
+            ds_q = jnp.einsum("cab,cb->ca", Wq, uq - jnp.einsum("cab,cb->ca", Wq, dz_q))
+            return dx, dy, ds_l, ds_q, dz_l, dz_q
+
+        # Predictor (affine scaling), then the combined step with Mehrotra's correction.
+        a_dir = direction(-lam_l * lam_l, -_jdot(lam_q, lam_q))
+        alpha_a = jnp.minimum(1.0, jnp.minimum(
+            jnp.minimum(_max_step(st.s_l, a_dir[2]), _max_step(st.s_q, a_dir[3])),
+            jnp.minimum(_max_step(st.z_l, a_dir[4]), _max_step(st.z_q, a_dir[5]))))
+        sigma = (1.0 - alpha_a) ** 3
+        corr_l = a_dir[2] * a_dir[4]  # (W⁻¹ ds) ∘ (W dz) for the nonnegative rows
+        corr_q = _jdot(jnp.einsum("cab,cb->ca", Wq_inv, a_dir[3]), jnp.einsum("cab,cb->ca", Wq, a_dir[5]))
+        e_q = jnp.zeros_like(lam_q).at[..., 0].set(1.0)
+        d = direction(-lam_l * lam_l - corr_l + sigma * gap, -_jdot(lam_q, lam_q) - corr_q + sigma * gap * e_q)
+        alpha = jnp.minimum(1.0, 0.99 * jnp.minimum(
+            jnp.minimum(_max_step(st.s_l, d[2]), _max_step(st.s_q, d[3])),
+            jnp.minimum(_max_step(st.z_l, d[4]), _max_step(st.z_q, d[5]))))
+        new = _State(st.x + alpha * d[0], st.y + alpha * d[1], st.s_l + alpha * d[2], st.s_q + alpha * d[3],
+                     st.z_l + alpha * d[4], st.z_q + alpha * d[5], st.done, st.it + 1)
+        rd, rp, rl, rq = residuals(new)
+        gap_n = (new.s_l @ new.z_l + jnp.sum(new.s_q * new.z_q))
+        pres = jnp.maximum(jnp.max(jnp.abs(rp)), jnp.maximum(jnp.max(jnp.abs(rl), initial=0.0), jnp.max(jnp.abs(rq))))
+        conv = (pres <= tol * scale_p) & (jnp.max(jnp.abs(rd)) <= tol * scale_d) & (gap_n <= tol * scale_p * scale_d)
+        ok = jnp.all(jnp.isfinite(new.x)) & jnp.all(jnp.isfinite(new.z_q)) & jnp.all(jnp.isfinite(new.z_l))
+        keep = st.done | ~ok
+        out = jax.tree.map(lambda a, b: jnp.where(keep, a, b), st, new)
+        return out._replace(done=st.done | conv | ~ok, it=jnp.where(keep, st.it, new.it))
+
+    return jax.lax.fori_loop(0, iterations, lambda i, s: step(s), st)
+
+
+def _box_min(Pd, cvec, lo, hi):
+    """min over lo ≤ x ≤ hi of Σ ½ P_j x_j² + c_j x_j (separable, closed form)."""
+    safe = jnp.where(Pd > 0, Pd, 1.0)
+    xq = jnp.clip(-cvec / safe, lo, hi)
+    xl = jnp.where(cvec >= 0, lo, hi)
+    xs = jnp.where(Pd > 0, xq, xl)
+    return jnp.sum(0.5 * Pd * xs**2 + cvec * xs)
+
+
+def _project_dual(z_l, z_q):
+    """The nearest point of K* (= K): nonneg rows clipped, cones shrunk onto their boundary when outside."""
+    z_l = jnp.maximum(z_l, 0.0)
+    nrm = jnp.linalg.norm(z_q[..., 1:], axis=-1)
+    t = z_q[..., 0]
+    inside = nrm <= t
+    below = nrm <= -t
+    a = (t + nrm) / 2.0
+    proj = jnp.concatenate([a[..., None], a[..., None] * z_q[..., 1:] / jnp.where(nrm > 0, nrm, 1.0)[..., None]], -1)
+    z_q = jnp.where(inside[..., None], z_q, jnp.where(below[..., None], 0.0, proj))
+    return z_l, z_q
+
+
+def _lagrangian_bound(pr: Problem, y, z_l, z_q, quadratic: bool):
+    """min over the box B of  [½xᵀPx] + yᵀ(Gx − w) + zᵀ(Ax − h), with z projected into K*."""
+    z_l, z_q = _project_dual(z_l, z_q)
+    cvec = pr.G.T @ y + pr.A_l.T @ z_l + jnp.einsum("cai,ca->i", pr.A_q, z_q)
+    const = -pr.w @ y - pr.h_l @ z_l - jnp.sum(pr.h_q * z_q)
+    Pd = pr.P if quadratic else jnp.zeros_like(pr.P)
+    return _box_min(Pd, cvec, pr.lo, pr.hi) + const, (z_l, z_q)
+
+
+def _phase_one(pr: Problem) -> Problem:
+    """Every cone and bound relaxed by t ≥ …, objective t: always strictly feasible when w ∈ range(G)."""
+    n = pr.G.shape[1]
+    dt = pr.G.dtype
+    pad = lambda A: jnp.concatenate([A, jnp.zeros(A.shape[:-1] + (1,), dt)], -1)  # noqa: E731
+    A_l = jnp.concatenate([pad(pr.A_l).at[:, n].set(-1.0), jnp.zeros((1, n + 1), dt).at[0, n].set(-1.0)])
+    h_l = jnp.concatenate([pr.h_l, jnp.array([1e3], dt)])  # t ≥ −1000: keeps t bounded below
+    A_q = pad(pr.A_q).at[:, 0, n].set(-1.0)  # s₀ = h₀ − a₀x + t
+    big = 1e3 + jnp.max(jnp.abs(pr.hi))
+    return Problem(jnp.zeros(n + 1, dt), pad(pr.G), pr.w, A_l, h_l, A_q, pr.h_q,
+                   jnp.concatenate([pr.lo - big, jnp.array([-1e3], dt)]),
+                   jnp.concatenate([pr.hi + big, jnp.array([1e3], dt)]),
+                   jnp.concatenate([pr.group_l, jnp.array([0])]))
+
+
+def solve(pr: Problem, iterations: int = ITERATIONS, tol: float | None = None) -> Solution:
+    """Solve and certify one scenario's problem (vmap it over a batch; see :func:`solve_batch`)."""
+    dt = pr.G.dtype
+    tol = (1e-9 if dt == jnp.float64 else 2e-6) if tol is None else tol
+    n = pr.G.shape[1]
+    k = n // 3
+    # Range test: a wrench outside range(G) has the Farkas ray y = w − G G⁺ w.
+    x_ls = jnp.linalg.lstsq(pr.G, pr.w)[0]
+    y_ray = pr.w - pr.G @ x_ls
+    range_res = jnp.linalg.norm(y_ray)
+    outside = range_res > 1e-6 * (1.0 + jnp.linalg.norm(pr.w)) if dt == jnp.float64 else \
+        range_res > 1e-4 * (1.0 + jnp.linalg.norm(pr.w))
+    # Phase I: min t, with the relaxed cones; t* > 0 proves infeasibility.
+    p1 = _phase_one(pr)
+    c1 = jnp.zeros(n + 1, dt).at[n].set(1.0)
+    s1 = _solve_one(p1, c1, iterations, tol)
+    t_star = s1.x[n]
+    # Farkas margin on the original problem: min over B of yᵀ(Gx − w) + zᵀ(Ax − h) with the phase-I multipliers.
+    orig_zl = s1.z_l[:-1]
+    farkas, (fz_l, fz_q) = _lagrangian_bound(pr, s1.y, orig_zl, s1.z_q, quadratic=False)
+    ray_margin = range_res**2 - jnp.max(jnp.abs(pr.G.T @ y_ray)) * jnp.sum(jnp.maximum(jnp.abs(pr.lo), jnp.abs(pr.hi)))
+    # Phase II: the min-Ψ program itself.
+    s2 = _solve_one(pr, jnp.zeros(n, dt), iterations, tol)
+    bound, _ = _lagrangian_bound(pr, s2.y, s2.z_l, s2.z_q, quadratic=True)
+    x = s2.x
+    psi = 0.5 * jnp.sum(pr.P * x * x)
+    res = jnp.max(jnp.abs(pr.G @ x - pr.w))
+    sl = pr.h_l - pr.A_l @ x
+    sq = pr.h_q - jnp.einsum("cai,i->ca", pr.A_q, x)
+    viol = jnp.maximum(jnp.max(-sl, initial=0.0), jnp.max(jnp.linalg.norm(sq[..., 1:], axis=-1) - sq[..., 0]))
+    infeasible = outside | ((t_star > 0) & (farkas > 0))
+    optimal = ~infeasible & s2.done & (res <= 1e-5 * (1 + jnp.max(jnp.abs(pr.w)))) & (viol <= 1e-5)
+    status = jnp.where(infeasible, 1, jnp.where(optimal, 0, 2))
+    # Which groups the certificate's multipliers load (nonneg rows by group; cones: friction, then caps).
+    share_l = jnp.zeros(len(GROUPS), dt).at[pr.group_l].add(fz_l)
+    share_q = jnp.stack([jnp.sum(fz_q[:k, 0]), jnp.sum(fz_q[k:, 0])])
+    shares = share_l.at[3].add(share_q[0]).at[4].add(share_q[1])
+    shares = shares / jnp.maximum(jnp.sum(shares), 1e-30)
+    return Solution(status, jnp.where(optimal, psi, jnp.nan),
+                    jnp.where(infeasible, jnp.where(outside, ray_margin, farkas), jnp.where(optimal, bound, jnp.nan)),
+                    x.reshape(k, 3), res, viol, shares, range_res, s2.it)
+
+
+@functools.partial(jax.jit, static_argnames=("iterations",))
+def solve_batch(problems: Problem, iterations: int = ITERATIONS) -> Solution:
+    """:func:`solve` over a batch of problems (leading axis), compiled once per shape and dtype."""
+    return jax.vmap(lambda p: solve(p, iterations))(problems)
+
+
+def reason(sol_groups, outside: bool) -> str:
+    """The reason of an infeasible scenario, from its certificate's multipliers."""
+    if outside:
+        return "wrench outside range(G): no contact forces at this layout can produce it"
+    names = [GROUPS[i] for i in np.argsort(-np.asarray(sol_groups)) if sol_groups[i] > 0.02]
+    names = list(dict.fromkeys(names))
+    return "infeasible (certificate loads: " + ", ".join(names or ["friction"]) + ")"

@@ -1,0 +1,48 @@
+"""docs/your_fruit.md's worked example (the apple), executed command by command as the guide shows it."""
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+GUIDE = ROOT / "docs" / "your_fruit.md"
+
+
+def guide_commands():
+    blocks = re.findall(r"```bash\n(.*?)```", GUIDE.read_text(), flags=re.S)
+    return [line.strip() for b in blocks for line in b.splitlines() if line.strip()]
+
+
+def test_the_apple_goes_from_the_guide_to_a_validated_robust_table_and_the_emulated_hand(tmp_path):
+    from jaxgrasp_hand.emulator import EmulatedHand
+
+    cmds = guide_commands()
+    assert [c.split()[:2] for c in cmds] == [["jaxgrasp", "sweep"], ["jaxgrasp", "validate"], ["jaxgrasp", "export"],
+                                             ["jaxgrasp-hand", "grasp"], ["jaxgrasp-hand", "emulate"],
+                                             ["jaxgrasp-hand", "grasp"]]
+    runs = tmp_path / "runs"
+    with EmulatedHand(contact_angle=[600] * 6) as hand:
+        outputs = []
+        for c in cmds:
+            if c.startswith("jaxgrasp-hand emulate"):
+                continue  # served in-process above: the same emulator, on its own pty
+            args = c.replace("runs/", f"{runs}/").replace("/dev/pts/5", hand.port).split()
+            module = "jaxgrasp_hand.cli" if args[0] == "jaxgrasp-hand" else "jaxgrasp.cli"
+            r = subprocess.run([sys.executable, "-m", module, *args[1:]], capture_output=True, text=True, cwd=ROOT,
+                               timeout=900)
+            assert r.returncode == 0, (c, r.stderr)
+            outputs.append(r.stdout)
+    table = [line.split(",") for line in (runs / "apple" / "forces.csv").read_text().splitlines()]
+    head = table[0]
+    rows = [dict(zip(head, r)) for r in table[1:]]
+    assert len(rows) == 12 and all(r["status"] == "feasible" for r in rows)
+    assert all(float(r["robust_cost"]) > 1 for r in rows)
+    v = json.loads((runs / "apple" / "validation.json").read_text())
+    assert v["held"] == v["simulated"] == 12
+    t = json.loads((runs / "apple_table.json").read_text())
+    assert t["channels"] == ["thumb_bend", "index", "middle"] and t["limits"]["grasp_limit"] == 10.0
+    assert "write FORCE_SET" in outputs[3] and "would send" in outputs[3]
+    measured = re.search(r"measured forces \(N\): (.*)", outputs[4]).group(1)
+    assert all(float(x.split()[1]) <= 10.0 for x in measured.split(", "))

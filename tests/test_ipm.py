@@ -1,0 +1,72 @@
+"""The batched JAX interior point (jaxgrasp.solvers.ipm) against cvxpy + Clarabel, and its own proofs."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxgrasp.model.problem import layout_grasp
+from jaxgrasp.solvers import ipm
+from jaxgrasp.solvers.certificate import certify
+
+pytestmark = pytest.mark.usefixtures("x64")
+
+
+def cases(k, n, seed):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        lat = rng.uniform(-0.5, 0.5, k)
+        lon = np.sort(rng.uniform(0, 2 * np.pi, k)) + np.arange(k) * 0.3
+        r = rng.uniform(0.02, 0.06)
+        w = np.concatenate([rng.normal(0, 2, 3), rng.normal(0, 0.05, 3)])
+        G = np.asarray(layout_grasp(jnp.asarray(r), jnp.asarray(lat), jnp.asarray(lon))[2], float)
+        out.append(dict(G=G, w=w, r=r, mu=rng.uniform(0.3, 0.9), fg=rng.uniform(3, 10), fm=rng.uniform(1, 5),
+                        fmin=rng.uniform(0, 0.5)))
+    return out
+
+
+def batch(cs):
+    probs = [ipm.build(c["G"], c["w"], c["r"], c["mu"], c["fg"], c["fm"], c["fmin"]) for c in cs]
+    return jax.tree.map(lambda *a: jnp.stack(a), *probs)
+
+
+@pytest.mark.parametrize("k", [3, 5])
+def test_same_verdict_and_optimum_as_clarabel_with_its_own_bound_and_farkas_proof(k):
+    cs = cases(k, 12, 40 + k)
+    sol = ipm.solve_batch(batch(cs))
+    statuses = {0: 0, 1: 0}
+    for j, c in enumerate(cs):
+        ref = certify(c["G"], c["w"], c["mu"], c["fg"], c["fm"], c["fmin"], diagnose=False)
+        st = int(sol.status[j])
+        assert st == (0 if ref.status == "optimal" else 1), (j, st, ref.status)
+        statuses[st] += 1
+        if st == 0:
+            psi, bound = float(sol.psi[j]), float(sol.bound[j])
+            assert psi == pytest.approx(ref.psi_star, rel=1e-6, abs=1e-8)
+            assert bound <= psi + 1e-9 and psi - bound <= 1e-6 * max(1.0, psi)  # the dual bound proves the optimum
+            assert float(sol.residual[j]) < 1e-7 and float(sol.cone_violation[j]) < 1e-7
+        else:
+            assert float(sol.bound[j]) > 0  # the Farkas margin: no feasible force exists
+    assert statuses[0] and statuses[1]  # both verdicts exercised
+
+
+def test_a_scenario_solves_the_same_alone_and_in_a_batch():
+    cs = cases(3, 6, 7)
+    full = ipm.solve_batch(batch(cs))
+    j = int(np.flatnonzero(np.asarray(full.status) == 0)[0])
+    one = ipm.solve_batch(batch(cs[j:j + 1]))
+    assert int(one.status[0]) == 0
+    assert float(one.psi[0]) == pytest.approx(float(full.psi[j]), rel=1e-9)
+    np.testing.assert_allclose(np.asarray(one.force[0, :, 2]), np.asarray(full.force[j, :, 2]), rtol=1e-7, atol=1e-9)
+
+
+def test_a_wrench_outside_range_g_gets_a_ray():
+    k = 2
+    lat, lon = np.zeros(k), np.array([0.0, np.pi])
+    G = np.asarray(layout_grasp(jnp.asarray(0.03), jnp.asarray(lat), jnp.asarray(lon))[2], float)
+    # Two antipodal contacts on the x axis cannot exert a torque about x.
+    sol = ipm.solve_batch(batch([dict(G=G, w=np.array([0, 0, 0, 0.05, 0, 0]), r=0.03, mu=0.5, fg=7.5, fm=3.5,
+                                      fmin=0.0)]))
+    assert int(sol.status[0]) == 1 and float(sol.bound[0]) > 0 and float(sol.range_residual[0]) > 1e-3
+    assert "range(G)" in ipm.reason(np.asarray(sol.groups[0]), True)
