@@ -236,8 +236,9 @@ def test_damaged_checkpoints_are_recomputed_and_say_so(reference, tmp_path):
         r = run([str(cfg), "--out", str(out), "--resume"])
         assert r.returncode == 0, r.stderr
         lines = [ln for ln in r.stdout.splitlines() if f"chunk {chunk}: damaged checkpoint" in ln]
-        # A flipped bit in a region the decoder never reads changes nothing; every other damage is reported.
-        if out != flip or lines:
+        # A flipped bit or a cut in a region the reader never uses changes nothing (the table below is still
+        # the reference's); every other damage is reported.
+        if out not in (flip, cut) or lines:
             assert lines and any(w in lines[0] for w in why) and "recomputing" in lines[0], r.stdout
         assert read(out) == read(d / "ref")  # byte-identical to the uninterrupted run
 
