@@ -127,12 +127,16 @@ def fingers_figure(table, stages, k, grasp_limit, fingers=None):
     return fig
 
 
+def _default_picks(n_sc):
+    """The first, median and last scenario."""
+    return sorted({0, n_sc // 2, n_sc - 1})
+
+
 def fronts_figure(table, fronts, stages, picks=None):
     """``sweep_fronts.png``: the first fronts of a few scenarios; a scenario without a front is listed, not dropped."""
     keys = _varying(table)
     S = len(stages)
-    n_sc = len(table) // S
-    picks = sorted({0, n_sc // 2, n_sc - 1}) if picks is None else picks
+    picks = _default_picks(len(table) // S) if picks is None else picks
     fig = Figure(figsize=(4.4 * S, 3.8))
     axes = fig.subplots(1, S, squeeze=False)
     for s, name in enumerate(stages):
@@ -159,8 +163,7 @@ def convergence_figure(table, fronts, stages, picks=None):
     """``sweep_convergence.png``: best feasible Ψ per generation relative to the row's Ψ*, labelled by its inputs."""
     keys = _varying(table)
     S = len(stages)
-    n_sc = len(table) // S
-    picks = sorted({0, n_sc // 2, n_sc - 1}) if picks is None else picks
+    picks = _default_picks(len(table) // S) if picks is None else picks
     fig = Figure(figsize=(6.0, 3.8))
     ax = fig.subplots()
     for j in picks:

@@ -53,7 +53,7 @@ class RH56:
         self.out = out or sys.stdout
         self.sent = []  # every frame written, in order (dry run: what would be sent)
         self._serial = None
-        # What this session has set through the gate; nothing read back from the hand counts.
+        # What this RH56 object has set through the gate; nothing read back from the hand counts.
         self._armed = {}  # channel -> (units, newtons per threshold fn, limit N)
         self._speed = [None] * 6
         self._pending = {}  # newtons of the thresholds being written (for describe)
@@ -182,7 +182,7 @@ class RH56:
         ch = P.CHANNELS[i]
         if ch not in self._armed:
             raise SafetyError(f"{what}: {ch} would close with no force threshold set through set_force_thresholds or "
-                              "grasp in this session (the hand may hold its power-on threshold 1000)")
+                              "grasp on this connection (the hand may hold its power-on threshold 1000)")
         units, newtons, limit = self._armed[ch]
         reached = max(newtons, 0.0) * overshoot(speed)
         if speed > 0 and reached > limit + 1e-9:
@@ -200,13 +200,13 @@ class RH56:
 
     def set_angles(self, values):
         """ANGLE_SET. Opening (1000) and holding (−1) are always allowed; any other target may close the
-        finger, so it needs a threshold set through the gate this session and a known speed."""
+        finger, so it needs a threshold set through the gate on this connection and a known speed."""
         data = self._six(values, 0, 1000, "angle", allow_hold=True)
         for i, v in enumerate(values):
             if v in (-1, 1000):
                 continue
             if P.CHANNELS[i] in self._armed and self._speed[i] is None:
-                raise SafetyError(f"set_angles: {P.CHANNELS[i]} would close at a speed not set in this session; "
+                raise SafetyError(f"set_angles: {P.CHANNELS[i]} would close at a speed not set on this connection; "
                                   "call set_speed first")
             self._check_closing(i, self._speed[i] or 0, "set_angles")
         self._write(P.ANGLE_SET, data)
