@@ -177,3 +177,92 @@ def uniform_index(u, m):
 
     Each value's probability is off from 1/m by less than 2⁻²³ (23-bit uniforms)."""
     return jnp.minimum((u * m).astype(jnp.int32), m - 1)
+
+
+# ---------------------------------------------------------------- small dense systems without LAPACK
+#
+# jnp.linalg.solve/lstsq/inv lower to LAPACK custom calls that split a batch over XLA:CPU's
+# intra-op thread pool (jaxlib's ParallelBatchMap) and block a pool thread until the parts are
+# done. When two such calls run at once on a 2-thread pool, each waits for the other's thread and
+# the program never finishes (seen with jax 0.10.2 on this project's 2-core CPU, batched inside
+# the NSGA-II evaluation). The solvers' systems are small (3×3 to about 30×30) and batched, so
+# they are factorised here with plain array operations, unrolled over the (static) size: no
+# custom call, vectorised over the batch, and fused by XLA like the rest of the evaluation.
+
+def lu_small(A: jnp.ndarray):
+    """LU with partial pivoting of ``A (..., n, n)``: ``(LU, perm)``, ``A[perm] = L U``.
+
+    ``L`` (unit diagonal) and ``U`` share ``LU``; ``perm (..., n)`` int. A singular matrix gives
+    a zero pivot, and :func:`lu_solve_small` then returns inf or NaN, as LAPACK's solve would.
+    """
+    n = A.shape[-1]
+    M = A
+    perm = jnp.broadcast_to(jnp.arange(n), A.shape[:-1])
+    rows = jnp.arange(n)
+    for j in range(n - 1):
+        p = j + jnp.argmax(jnp.abs(M[..., j:, j]), axis=-1)  # (...)
+        swap_j = rows == j
+        swap_p = rows == p[..., None]
+        row_j = M[..., j, :]
+        row_p = jnp.take_along_axis(M, p[..., None, None], axis=-2)[..., 0, :]
+        M = jnp.where(swap_j[..., None], row_p[..., None, :], jnp.where(swap_p[..., None], row_j[..., None, :], M))
+        pj = perm[..., j]
+        pp = jnp.take_along_axis(perm, p[..., None], axis=-1)[..., 0]
+        perm = jnp.where(swap_j, pp[..., None], jnp.where(swap_p, pj[..., None], perm))
+        f = M[..., j + 1:, j] / M[..., j:j + 1, j]  # (..., n − j − 1)
+        right = rows > j  # U's part of the pivot row; columns < j hold L's multipliers
+        below = M[..., j + 1:, :] - jnp.where(right, f[..., None] * M[..., j:j + 1, :], 0.0)
+        below = below.at[..., j].set(f)  # L's column j, stored under the diagonal
+        M = jnp.concatenate([M[..., : j + 1, :], below], axis=-2)
+    return M, perm
+
+
+def lu_solve_small(LU: jnp.ndarray, perm: jnp.ndarray, b: jnp.ndarray) -> jnp.ndarray:
+    """``x`` with ``A x = b`` from :func:`lu_small`'s factors; ``b (..., n)`` or ``(..., n, m)``."""
+    n = LU.shape[-1]
+    vec = b.ndim == LU.ndim - 1
+    B = b[..., None] if vec else b
+    B = jnp.take_along_axis(B, perm[..., None], axis=-2)
+    y = []
+    for i in range(n):  # L y = P b (unit diagonal)
+        acc = B[..., i, :]
+        for j in range(i):
+            acc = acc - LU[..., i, j, None] * y[j]
+        y.append(acc)
+    x = [None] * n
+    for i in reversed(range(n)):  # U x = y
+        acc = y[i]
+        for j in range(i + 1, n):
+            acc = acc - LU[..., i, j, None] * x[j]
+        x[i] = acc / LU[..., i, i, None]
+    X = jnp.stack(x, axis=-2)
+    return X[..., 0] if vec else X
+
+
+def solve_small(A: jnp.ndarray, b: jnp.ndarray) -> jnp.ndarray:
+    """``jnp.linalg.solve(A, b)`` for small batched systems, in array operations (see above)."""
+    return lu_solve_small(*lu_small(A), b)
+
+
+def inv_small(A: jnp.ndarray) -> jnp.ndarray:
+    """``A⁻¹`` of ``A (..., n, n)`` by Gauss–Jordan elimination with partial pivoting, in array
+    operations (see above) inside one ``fori_loop`` over the columns, so the program stays
+    small for any n. A singular ``A`` gives inf or NaN entries."""
+    n = A.shape[-1]
+    rows = jnp.arange(n)
+    M = jnp.concatenate([A, jnp.broadcast_to(jnp.eye(n, dtype=A.dtype), A.shape)], axis=-1)
+
+    def column(j, M):
+        col = jnp.take(M, j, axis=-1)  # (..., n)
+        p = jnp.argmax(jnp.where(rows >= j, jnp.abs(col), -1.0), axis=-1)
+        row_j = jnp.take(M, j, axis=-2)
+        row_p = jnp.take_along_axis(M, p[..., None, None], axis=-2)[..., 0, :]
+        is_j, is_p = rows == j, rows == p[..., None]
+        M = jnp.where(is_j[..., None], row_p[..., None, :], jnp.where(is_p[..., None], row_j[..., None, :], M))
+        pivot_row = row_p / jnp.take(row_p, j, axis=-1)[..., None]
+        factor = jnp.where(is_j, 0.0, jnp.take(M, j, axis=-1))  # (..., n)
+        M = M - factor[..., None] * pivot_row[..., None, :]
+        return jnp.where(is_j[..., None], pivot_row[..., None, :], M)
+
+    M = jax.lax.fori_loop(0, n, column, M)
+    return M[..., n:]

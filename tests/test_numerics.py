@@ -1,12 +1,17 @@
-"""The numerics helpers that the hot paths rely on: sincos and materialise (float32, as the solvers run)."""
+"""The numerics helpers that the hot paths rely on: sincos and materialise (float32, as the solvers run),
+and the small dense solvers that keep LAPACK calls out of the compiled solvers."""
+
+import re
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxgrasp.model.contact import contact_frame, contact_normal
 from jaxgrasp.model.grasp import sphere_grasp_matrix
-from jaxgrasp.numerics import materialise, sincos
+from jaxgrasp.numerics import inv_small, materialise, sincos, solve_small
 
 
 def test_sincos_float32_within_one_ulp_of_float64_and_exact_derivative():
@@ -57,3 +62,41 @@ def test_materialise_keeps_values_and_its_product_survives_compilation():
     hlo = jax.jit(lambda t: materialise(jnp.cos(t) * 3)[0] + 1).lower(x).compile().as_text()
     if jax.default_backend() == "cpu":
         assert " dot(" in hlo or "dot_general" in hlo or "custom-call" in hlo
+
+
+@pytest.mark.usefixtures("x64")
+@pytest.mark.parametrize("n", [1, 2, 3, 6, 15])
+def test_small_solvers_agree_with_lapack_and_pivot(n):
+    rng = np.random.default_rng(n)
+    A = rng.normal(size=(7, n, n))
+    if n > 1:
+        A[0, 0, 0] = 0.0  # unsolvable without a row exchange
+        A[1, :, 0] *= 1e-9  # a tiny first column: the pivot must be the largest entry
+    b, B = rng.normal(size=(7, n)), rng.normal(size=(7, n, 2))
+    ref_b = np.linalg.solve(A, b[..., None])[..., 0]
+    np.testing.assert_allclose(solve_small(jnp.asarray(A), jnp.asarray(b)), ref_b, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(jax.vmap(solve_small)(jnp.asarray(A), jnp.asarray(B)), np.linalg.solve(A, B),
+                               rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(jax.jit(jax.vmap(inv_small))(jnp.asarray(A)), np.linalg.inv(A), rtol=1e-8, atol=1e-8)
+
+
+def _lapack_calls(lowered) -> list:
+    return re.findall(r"custom_call @(lapack_[A-Za-z0-9_]+)", lowered.as_text())
+
+
+@pytest.mark.parametrize("config", ["apple.toml", "peach_search.toml", "peach_hand.toml"])
+def test_compiled_solvers_hold_no_two_lapack_calls(config):
+    """Two batched LAPACK calls running at once deadlock XLA:CPU's 2-thread pool (jax 0.10): a
+    solver program may hold one (the equilibrium SVD, before the search), never more."""
+    from jaxgrasp.pipeline.config import load_config
+    from jaxgrasp.pipeline.solve import Settings, batch_solver, build_scenarios, scenario_keys
+    from jaxgrasp.solvers import ipm
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "experiments" / config)
+    scenarios, spec = build_scenarios(cfg)
+    S = scenarios.radius.shape[0]
+    lowered = batch_solver(spec, Settings.from_config(cfg)).lower(scenario_keys(0, np.arange(S)), scenarios)
+    assert len(_lapack_calls(lowered)) <= 1, _lapack_calls(lowered)
+    G = jnp.asarray(np.random.default_rng(0).normal(size=(6, 9)), jnp.float32)
+    pr = jax.tree.map(lambda a: a[None], ipm.build(G, jnp.zeros(6), 0.03, 0.5, 7.5, 3.5, 0.1))
+    assert _lapack_calls(ipm.solve_batch.lower(pr)) == []

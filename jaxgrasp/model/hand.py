@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..numerics import HIGHEST, mm
+from ..numerics import HIGHEST, mm, solve_small
 from .kinematics import (
     actuator_efforts,
     fk_space,
@@ -293,7 +293,7 @@ def _ik_one(screws, C, offset, lo, hi, M, target, starts, iters: int, damping: f
     def step(x, _):
         e, theta, p = residual(x)
         J = mm(point_jacobian(space_jacobian(screws, theta), p), C.T)  # (3, a)
-        dx = mm(J.T, jnp.linalg.solve(mm(J, J.T) + damping**2 * jnp.eye(3), e))
+        dx = mm(J.T, solve_small(mm(J, J.T) + damping**2 * jnp.eye(3), e))
         return jnp.clip(x + dx, lo, hi), None
 
     def solve(x0):

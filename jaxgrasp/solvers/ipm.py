@@ -9,8 +9,8 @@ For a fixed layout, minimising ``Ψ = Σ Q_i f_zi²`` subject to ``G f = w``, th
 with ``K`` = R₊^l (the bounds and actuator rows) × Q³ × … (a friction cone and a cap per contact),
 it is solved by a primal-dual path-following method with Nesterov–Todd scaling and Mehrotra's
 predictor-corrector (as in CVXOPT's ``coneqp``, Vandenberghe 2010), one dense ``(n + 6)`` KKT system
-per iteration: jit-compiled, vmapped over scenarios, a fixed number of iterations with converged
-scenarios frozen, no host round trip. The dtype follows the inputs (float64 needs ``jax_enable_x64``).
+per iteration: jit-compiled, vmapped over scenarios, at most :data:`ITERATIONS` iterations, stopped
+when every scenario of the batch has converged (converged ones are frozen), no host round trip. The dtype follows the inputs (float64 needs ``jax_enable_x64``).
 
 Every answer carries its own proof, not a comparison with another program:
 
@@ -35,9 +35,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..numerics import HIGHEST
+from ..numerics import HIGHEST, inv_small
 
 ITERATIONS = 40
+REFINEMENT = 2  # iterative-refinement passes per Newton direction
 GROUPS = ("bruise limits", "min_normal", "actuator limits", "friction", "bruise limits")  # nonneg rows, then cones
 
 
@@ -189,28 +190,38 @@ class _State(NamedTuple):
     it: jnp.ndarray
 
 
-def _kkt_solve(Pd, G, A_l, A_q, wl, Wq, rx, ry, rs_l, rs_q):
-    """The Newton system in its scaled, symmetric quasi-definite form, solved densely with refinement.
+def _kkt_factor(Pd, G, A_l, A_q, wl, Wq_inv):
+    """The scaled reduced KKT matrix of one iteration, factorised once for all its solves.
 
     Unknowns ``dx, dy`` and ``dz̃ = W dz``:  P dx + Gᵀ dy + (W⁻¹A)ᵀ dz̃ = rx,  G dx = ry,
     W⁻¹A dx − dz̃ = −W⁻¹ rs  (i.e. W² dz = A dx + rs). Scaling by W keeps the system's entries
     moderate where forming ``P + Aᵀ W⁻² A`` would span many orders of magnitude near the optimum.
+    Eliminating dz̃ leaves ``[[P + ÃᵀÃ, Gᵀ], [G, 0]]``, inverted once per iteration by
+    :func:`inv_small` (no LAPACK call: see :mod:`jaxgrasp.numerics`); every solve of the
+    iteration is then a product, and refinement against the unreduced system recovers the
+    accuracy an explicit inverse loses.
     """
     n, p = Pd.shape[0], G.shape[0]
-    Wq_inv = jnp.linalg.inv(Wq)
     At_l = A_l / wl[:, None]
     At_q = jnp.einsum("cab,cbi->cai", Wq_inv, A_q, precision=HIGHEST).reshape(-1, n)
     At = jnp.concatenate([At_l, At_q])
     Kred = jnp.block([[jnp.diag(Pd) + At.T @ At, G.T], [G, jnp.zeros((p, p), Pd.dtype)]])
     Kred = Kred + jnp.diag(jnp.concatenate([jnp.full(n, 1e-13, Pd.dtype), jnp.full(p, -1e-13, Pd.dtype)]))
+    return At, inv_small(Kred)
+
+
+def _kkt_solve(fact, Pd, G, A_l, wl, Wq_inv, rx, ry, rs_l, rs_q):
+    """One Newton direction from :func:`_kkt_factor`'s factors, with iterative refinement."""
+    At, Kinv = fact
+    n = Pd.shape[0]
     b3 = -jnp.concatenate([rs_l / wl, jnp.einsum("cab,cb->ca", Wq_inv, rs_q).reshape(-1)])
 
     def reduced(r1, r2, r3):  # dz̃ = Ã dx − r3 eliminated: (P + ÃᵀÃ) dx + Gᵀ dy = r1 + Ãᵀ r3, G dx = r2
-        sol = jnp.linalg.solve(Kred, jnp.concatenate([r1 + At.T @ r3, r2]))
+        sol = Kinv @ jnp.concatenate([r1 + At.T @ r3, r2])
         return sol[:n], sol[n:], At @ sol[:n] - r3
 
     dx, dy, dzt = reduced(rx, ry, b3)
-    for _ in range(3):  # iterative refinement against the full, unreduced system
+    for _ in range(REFINEMENT):  # iterative refinement against the full, unreduced system
         e1 = rx - (Pd * dx + G.T @ dy + At.T @ dzt)
         e2 = ry - G @ dx
         e3 = b3 - (At @ dx - dzt)
@@ -222,13 +233,32 @@ def _kkt_solve(Pd, G, A_l, A_q, wl, Wq, rx, ry, rs_l, rs_q):
     return dx, dy, dz_l, dz_q
 
 
-def _solve_one(pr: Problem, c: jnp.ndarray, iterations: int, tol: float):
-    """min ½ xᵀPx + cᵀx s.t. Gx = w, h − Ax ∈ K (one scenario); returns the final state."""
+def _least_norm(G, w):
+    """``x = G⁺ w`` for ``G (p, n)``, p ≤ n, by iterated Tikhonov on ``G Gᵀ`` (no LAPACK call).
+
+    Each pass shrinks the error of the part of ``w`` in range(G) by ``ε / (σ² + ε)``; the part
+    outside range(G) stays in the residual ``w − G x``, which is what the range test reads.
+    """
+    GGt = G @ G.T
+    eps = (1e-12 if G.dtype == jnp.float64 else 1e-7) * jnp.trace(GGt) / G.shape[0]
+    inv = inv_small(GGt + eps * jnp.eye(G.shape[0], dtype=G.dtype))
+    x = jnp.zeros(G.shape[1], G.dtype)
+    for _ in range(3):
+        x = x + G.T @ (inv @ (w - G @ x))
+    return x
+
+
+def _solve_one(pr: Problem, c: jnp.ndarray, iterations: int, tol: float, skip=False, early=None):
+    """min ½ xᵀPx + cᵀx s.t. Gx = w, h − Ax ∈ K (one scenario); returns the final state.
+
+    ``skip``: start frozen (no iteration). ``early(x)``: stop as soon as a primal-feasible
+    iterate (residuals within tolerance) satisfies it.
+    """
     dt = pr.G.dtype
-    x0 = jnp.linalg.lstsq(pr.G, pr.w)[0]
+    x0 = _least_norm(pr.G, pr.w)
     s_l, s_q = _shift_into(pr.h_l - pr.A_l @ x0, pr.h_q - jnp.einsum("cai,i->ca", pr.A_q, x0))
     z_l, z_q = jnp.ones_like(s_l), jnp.zeros_like(s_q).at[..., 0].set(1.0)
-    st = _State(x0, jnp.zeros(pr.G.shape[0], dt), s_l, s_q, z_l, z_q, jnp.array(False), jnp.array(0))
+    st = _State(x0, jnp.zeros(pr.G.shape[0], dt), s_l, s_q, z_l, z_q, jnp.asarray(skip), jnp.array(0))
     m_deg = s_l.shape[0] + s_q.shape[0]
     scale_p = 1.0 + jnp.max(jnp.abs(pr.w)) + jnp.max(jnp.abs(pr.h_l), initial=0.0)
     scale_d = 1.0 + jnp.max(jnp.abs(c)) + jnp.max(pr.P)
@@ -248,6 +278,7 @@ def _solve_one(pr: Problem, c: jnp.ndarray, iterations: int, tol: float):
         lam_q = jnp.einsum("cab,cb->ca", Wq, st.z_q)
 
         wl = jnp.sqrt(st.s_l / st.z_l)
+        fact = _kkt_factor(pr.P, pr.G, pr.A_l, pr.A_q, wl, Wq_inv)
 
         def direction(cl, cq):
             # λ ∘ (W⁻¹ ds + W dz) = c, so with u = λ \ c: ds = W (u − W dz), and A dx + ds = −r_s gives
@@ -256,7 +287,7 @@ def _solve_one(pr: Problem, c: jnp.ndarray, iterations: int, tol: float):
             uq = _jdiv(lam_q, cq)
             rs_l = rl + wl * ul
             rs_q = rq + jnp.einsum("cab,cb->ca", Wq, uq)
-            dx, dy, dz_l, dz_q = _kkt_solve(pr.P, pr.G, pr.A_l, pr.A_q, wl, Wq, -rd, -rp, rs_l, rs_q)
+            dx, dy, dz_l, dz_q = _kkt_solve(fact, pr.P, pr.G, pr.A_l, wl, Wq_inv, -rd, -rp, rs_l, rs_q)
             ds_l = wl * (ul - wl * dz_l)
             ds_q = jnp.einsum("cab,cb->ca", Wq, uq - jnp.einsum("cab,cb->ca", Wq, dz_q))
             return dx, dy, ds_l, ds_q, dz_l, dz_q
@@ -280,12 +311,15 @@ def _solve_one(pr: Problem, c: jnp.ndarray, iterations: int, tol: float):
         gap_n = (new.s_l @ new.z_l + jnp.sum(new.s_q * new.z_q))
         pres = jnp.maximum(jnp.max(jnp.abs(rp)), jnp.maximum(jnp.max(jnp.abs(rl), initial=0.0), jnp.max(jnp.abs(rq))))
         conv = (pres <= tol * scale_p) & (jnp.max(jnp.abs(rd)) <= tol * scale_d) & (gap_n <= tol * scale_p * scale_d)
+        if early is not None:
+            conv = conv | ((pres <= tol * scale_p) & early(new.x))
         ok = jnp.all(jnp.isfinite(new.x)) & jnp.all(jnp.isfinite(new.z_q)) & jnp.all(jnp.isfinite(new.z_l))
         keep = st.done | ~ok
         out = jax.tree.map(lambda a, b: jnp.where(keep, a, b), st, new)
         return out._replace(done=st.done | conv | ~ok, it=jnp.where(keep, st.it, new.it))
 
-    return jax.lax.fori_loop(0, iterations, lambda i, s: step(s), st)
+    # Until every scenario has converged (under vmap the stop is batch-wide; finished ones are frozen).
+    return jax.lax.while_loop(lambda s: ~s.done & (s.it < iterations), step, st)
 
 
 def _box_min(Pd, cvec, lo, hi):
@@ -337,26 +371,28 @@ def _phase_one(pr: Problem) -> Problem:
 def solve(pr: Problem, iterations: int = ITERATIONS, tol: float | None = None) -> Solution:
     """Solve and certify one scenario's problem (vmap it over a batch; see :func:`solve_batch`)."""
     dt = pr.G.dtype
-    tol = (1e-9 if dt == jnp.float64 else 2e-6) if tol is None else tol
+    tol = (1e-9 if dt == jnp.float64 else 1e-5) if tol is None else tol
     n = pr.G.shape[1]
     k = n // 3
     # Range test: a wrench outside range(G) has the Farkas ray y = w − G G⁺ w.
-    x_ls = jnp.linalg.lstsq(pr.G, pr.w)[0]
+    x_ls = _least_norm(pr.G, pr.w)
     y_ray = pr.w - pr.G @ x_ls
     range_res = jnp.linalg.norm(y_ray)
     outside = range_res > 1e-6 * (1.0 + jnp.linalg.norm(pr.w)) if dt == jnp.float64 else \
         range_res > 1e-4 * (1.0 + jnp.linalg.norm(pr.w))
-    # Phase I: min t, with the relaxed cones; t* > 0 proves infeasibility.
+    # Phase I: min t, with the relaxed cones; t* > 0 proves infeasibility. It stops at the first
+    # equilibrium-feasible iterate with t < 0: a strictly feasible force exists, the scenario is feasible.
     p1 = _phase_one(pr)
     c1 = jnp.zeros(n + 1, dt).at[n].set(1.0)
-    s1 = _solve_one(p1, c1, iterations, tol)
+    s1 = _solve_one(p1, c1, iterations, tol, skip=outside, early=lambda x: x[n] < 0)
     t_star = s1.x[n]
     # Farkas margin on the original problem: min over B of yᵀ(Gx − w) + zᵀ(Ax − h) with the phase-I multipliers.
     orig_zl = s1.z_l[:-1]
     farkas, (fz_l, fz_q) = _lagrangian_bound(pr, s1.y, orig_zl, s1.z_q, quadratic=False)
     ray_margin = range_res**2 - jnp.max(jnp.abs(pr.G.T @ y_ray)) * jnp.sum(jnp.maximum(jnp.abs(pr.lo), jnp.abs(pr.hi)))
-    # Phase II: the min-Ψ program itself.
-    s2 = _solve_one(pr, jnp.zeros(n, dt), iterations, tol)
+    infeasible = outside | ((t_star > 0) & (farkas > 0))
+    # Phase II: the min-Ψ program itself, for the scenarios not proven infeasible.
+    s2 = _solve_one(pr, jnp.zeros(n, dt), iterations, tol, skip=infeasible)
     bound, _ = _lagrangian_bound(pr, s2.y, s2.z_l, s2.z_q, quadratic=True)
     x = s2.x
     psi = 0.5 * jnp.sum(pr.P * x * x)
@@ -364,8 +400,9 @@ def solve(pr: Problem, iterations: int = ITERATIONS, tol: float | None = None) -
     sl = pr.h_l - pr.A_l @ x
     sq = pr.h_q - jnp.einsum("cai,i->ca", pr.A_q, x)
     viol = jnp.maximum(jnp.max(-sl, initial=0.0), jnp.max(jnp.linalg.norm(sq[..., 1:], axis=-1) - sq[..., 0]))
-    infeasible = outside | ((t_star > 0) & (farkas > 0))
-    optimal = ~infeasible & s2.done & (res <= 1e-5 * (1 + jnp.max(jnp.abs(pr.w)))) & (viol <= 1e-5)
+    acc = 1e-5 if dt == jnp.float64 else 1e-4  # float32 resolves forces of ~10 N to about 1e-6 N
+    optimal = ~infeasible & s2.done & (res <= acc * (1 + jnp.max(jnp.abs(pr.w)))) & \
+        (viol <= acc * (1 + jnp.max(jnp.abs(pr.hi))))
     status = jnp.where(infeasible, 1, jnp.where(optimal, 0, 2))
     # Which groups the certificate's multipliers load (nonneg rows by group; cones: friction, then caps).
     share_l = jnp.zeros(len(GROUPS), dt).at[pr.group_l].add(fz_l)

@@ -30,6 +30,7 @@ import jax.numpy as jnp
 
 from ..model.grasp import Equilibrium
 from ..model.problem import Evaluation, Scenario, Spec, evaluate, force_scale
+from ..numerics import solve_small
 
 
 def refine(x0: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec, *, stages: int = 6, iters: int = 12,
@@ -57,7 +58,7 @@ def refine(x0: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec, *, stages
         grad = jax.grad(barrier)(z, t)
         hess = jax.hessian(barrier)(z, t)
         d = z.shape[0]
-        dz = -jnp.linalg.solve(hess + 1e-9 * jnp.trace(jnp.abs(hess)) / d * jnp.eye(d, dtype=z.dtype), grad)
+        dz = -solve_small(hess + 1e-9 * jnp.trace(jnp.abs(hess)) / d * jnp.eye(d, dtype=z.dtype), grad)
         dz = jnp.where(jnp.all(jnp.isfinite(dz)) & (grad @ dz < 0), dz, -grad)  # fall back to steepest descent
         trial = jax.vmap(lambda a: barrier(z + a * dz, t))(steps_alpha)
         ok = jnp.isfinite(trial) & (trial <= b + 0.25 * steps_alpha * (grad @ dz))

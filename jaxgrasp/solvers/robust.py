@@ -230,7 +230,7 @@ def robust_constraints(fz, radius, lat, lon, wrench, friction, manipulation_limi
     import jax.numpy as jnp
 
     from ..model.grasp import sphere_grasp_matrix
-    from ..numerics import HIGHEST
+    from ..numerics import HIGHEST, solve_small
 
     k = fz.shape[-1]
     if max_samples is not None and spec.samples > max_samples:
@@ -241,7 +241,7 @@ def robust_constraints(fz, radius, lat, lon, wrench, friction, manipulation_limi
     W = wrench + jnp.asarray(offsets, dtype=fz.dtype)
     rhs = W - jnp.einsum("rik,k->ri", Gn, fz, precision=HIGHEST)
     GGt = jnp.einsum("rik,rjk->rij", Gt, Gt, precision=HIGHEST)  # (R, 6, 6), invertible for a generic layout
-    t = jnp.einsum("rji,rj->ri", Gt, jnp.linalg.solve(GGt, rhs[..., None])[..., 0], precision=HIGHEST)
+    t = jnp.einsum("rji,rj->ri", Gt, solve_small(GGt, rhs), precision=HIGHEST)
     res = jnp.linalg.norm(jnp.einsum("rij,rj->ri", Gt, t, precision=HIGHEST) - rhs, axis=-1)
     tn = jnp.linalg.norm(t.reshape(-1, k, 2), axis=-1)
     mu_low = friction * (1.0 - spec.friction_rel_error)
