@@ -70,3 +70,33 @@ def test_a_wrench_outside_range_g_gets_a_ray():
                                       fmin=0.0)]))
     assert int(sol.status[0]) == 1 and float(sol.bound[0]) > 0 and float(sol.range_residual[0]) > 1e-3
     assert "range(G)" in ipm.reason(np.asarray(sol.groups[0]), True)
+
+
+def test_rows_certified_in_batch_give_clarabels_verdicts_optima_and_reasons():
+    """Every reason of the relaxation chain, and optimal rows, with and without actuator limits."""
+    from pathlib import Path
+
+    from jaxgrasp.pipeline.config import load_config
+    from jaxgrasp.pipeline.solve import build_scenarios, certificates
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "experiments" / "peach_hand.toml")
+    sc, _ = build_scenarios(cfg)  # 3 stages, the RH56's effort maps and limits
+    sc = jax.tree.map(np.asarray, sc)
+    pick = lambda i, **kw: jax.tree.map(lambda a: a[i].copy(), sc)._replace(**kw)  # noqa: E731
+    rows = [pick(0), pick(1), pick(2),
+            pick(1, friction=np.float64(0.0)),  # torque about z without friction: cones
+            pick(1, grasp_limit=np.float64(1.0)),  # bruise limits
+            pick(0, min_normal=np.float64(8.0), grasp_limit=np.float64(7.5),
+                 effort_limit=np.full_like(sc.effort_limit[0], np.inf)),  # f_min above f_g
+            pick(1, effort_limit=sc.effort_limit[1] * 0.02)]  # actuators
+    batch_sc = jax.tree.map(lambda *a: np.stack(a), *rows)
+    G = np.asarray(jax.vmap(lambda r, a, b: layout_grasp(r, a, b)[2])(batch_sc.radius, batch_sc.lat, batch_sc.lon))
+    got = certificates(G, batch_sc, "jax")
+    ref = certificates(G, batch_sc, "clarabel")
+    assert got[0] == ref[0], (got[0], ref[0])
+    assert got[2] == ref[2]
+    for a, b, st in zip(got[1], ref[1], got[0]):
+        if st == "optimal":
+            assert a == pytest.approx(b, rel=1e-6, abs=1e-8)
+    assert got[0][:3] == ["optimal"] * 3 and set(got[0][3:]) == {"infeasible"}
+    assert [r.split()[0] for r in got[2][3:]] == ["no", "bruise", "min_normal", "actuator"]

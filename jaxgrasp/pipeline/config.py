@@ -92,7 +92,7 @@ class Solver:
     seed: int = 0
     select: str = "min_psi"
     formulation: str = "nullspace"
-    certificate: bool = True
+    certificate: str = "jax"  # "jax" (batched interior point), "clarabel" (cvxpy, row by row) or "off"
     refine: bool = True
 
 
@@ -208,9 +208,13 @@ def parse_config(data: dict) -> Config:
     formulation = sv.get("formulation", d.formulation)
     if formulation not in ("nullspace", "penalty"):
         raise ConfigError(f"[solver] formulation = {formulation!r}: allowed 'nullspace', 'penalty'")
-    for key in ("certificate", "refine"):
-        if not isinstance(sv.get(key, True), bool):
-            raise ConfigError(f"[solver] {key} = {sv[key]!r}: must be true or false")
+    if not isinstance(sv.get("refine", True), bool):
+        raise ConfigError(f"[solver] refine = {sv['refine']!r}: must be true or false")
+    certificate = sv.get("certificate", "jax")
+    certificate = {True: "jax", False: "off"}.get(certificate, certificate) if isinstance(certificate, bool) else certificate
+    if certificate not in ("jax", "clarabel", "off"):
+        raise ConfigError(f"[solver] certificate = {sv['certificate']!r}: allowed 'jax' (the default), 'clarabel', "
+                          "'off', true (= 'jax') or false (= 'off')")
     solver = Solver(
         algorithm=algorithm,
         population=number("solver", "population", sv.get("population", d.population), lo=8, hi=100000, integer=True),
@@ -219,7 +223,7 @@ def parse_config(data: dict) -> Config:
         mutation_prob=number("solver", "mutation_prob", sv.get("mutation_prob", d.mutation_prob), lo=0, hi=1),
         seed=number("solver", "seed", sv.get("seed", d.seed), lo=0, hi=2**31 - 1, integer=True),
         select=select, formulation=formulation,
-        certificate=sv.get("certificate", True), refine=sv.get("refine", True),
+        certificate=certificate, refine=sv.get("refine", True),
     )
 
     hand = None

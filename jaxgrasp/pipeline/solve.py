@@ -46,7 +46,7 @@ from ..model.problem import (
 )
 from ..numerics import solver_compiler_options
 from ..plots import plot_fronts
-from ..solvers import ade, base, nsga2
+from ..solvers import ade, base, ipm, nsga2
 from ..solvers.certificate import certify, relative_gap
 from ..solvers.refine import refine as refine_one
 from . import outputs
@@ -253,24 +253,59 @@ def _grasp_matrices(radius, lat, lon):
     return jax.vmap(lambda r, a, b: layout_grasp(r, a, b)[2])(radius, lat, lon)
 
 
-def classify(result: BatchResult, scenarios: Scenario, spec: Spec, certificate: bool = True):
-    """Certificates, gaps and statuses per scenario, as NumPy records."""
+CERTIFICATES = ("jax", "clarabel", "off")
+
+
+def certificate_mode(certificate) -> str:
+    """``True``/``None`` → ``"jax"`` (the default), ``False`` → ``"off"``, else one of :data:`CERTIFICATES`."""
+    if certificate is None or certificate is True:
+        return "jax"
+    if certificate is False:
+        return "off"
+    if certificate not in CERTIFICATES:
+        raise ConfigError(f"[solver] certificate = {certificate!r}: allowed {', '.join(map(repr, CERTIFICATES))}, "
+                          "true or false")
+    return certificate
+
+
+def certificates(Gs, scenarios: Scenario, mode: str):
+    """``(status, psi_star, reason)`` per row: the batched JAX interior point (:mod:`..solvers.ipm`) or
+    cvxpy + Clarabel row by row. Rows the interior point leaves unconverged go to Clarabel."""
+    S = Gs.shape[0]
+    sc = jax.tree.map(lambda a: np.asarray(a, dtype=np.float64), scenarios)
+    if mode == "jax":
+        status, psi, reason = ipm.certify_rows(Gs, sc.wrench, sc.radius, sc.friction, sc.grasp_limit,
+                                               sc.manipulation_limit, sc.min_normal, sc.weights, sc.effort_map,
+                                               sc.effort_limit)
+    else:
+        status, psi, reason = ["error"] * S, [float("nan")] * S, [""] * S
+    for s in range(S):
+        if status[s] == "error":
+            cert = certify(Gs[s], sc.wrench[s], sc.friction[s], sc.grasp_limit[s], sc.manipulation_limit[s],
+                           sc.min_normal[s], sc.weights[s], sc.effort_map[s], sc.effort_limit[s])
+            status[s], psi[s], reason[s] = cert.status, cert.psi_star, cert.reason
+    return status, psi, reason
+
+
+def classify(result: BatchResult, scenarios: Scenario, spec: Spec, certificate="jax"):
+    """Certificates, gaps and statuses per scenario, as NumPy records.
+
+    ``certificate``: ``"jax"`` (default; ``True`` means it too), ``"clarabel"`` or ``"off"`` (``False``).
+    """
+    mode = certificate_mode(certificate)
     ev = result.evaluation
     S = ev.cv.shape[0]
     rows = []
-    if certificate:  # every row's grasp matrix in one compiled call
+    if mode != "off":  # every row's grasp matrix in one compiled call, then every certificate
         Gs = np.asarray(_grasp_matrices(jnp.asarray(scenarios.radius), jnp.asarray(ev.lat), jnp.asarray(ev.lon)),
                         dtype=np.float64)
+        cert_status_all, cert_psi, cert_reason = certificates(Gs, scenarios, mode)
     for s in range(S):
-        sc = jax.tree.map(lambda a: np.asarray(a[s], dtype=np.float64), scenarios)
         g = np.asarray(ev.constraints[s])
         ok = bool(np.all(g <= FEASIBILITY_TOL))
         psi_star, cert_status, reason = float("nan"), "off", ""
-        if certificate:
-            cert = certify(Gs[s], sc.wrench, sc.friction, sc.grasp_limit,
-                           sc.manipulation_limit, sc.min_normal, sc.weights, sc.effort_map, sc.effort_limit)
-            cert_status, reason = cert.status, cert.reason
-            psi_star = cert.psi_star
+        if mode != "off":
+            cert_status, psi_star, reason = cert_status_all[s], cert_psi[s], cert_reason[s]
         if ok:
             status, reason = "feasible", ""
         elif cert_status == "infeasible" and not spec.search_layout:
@@ -352,7 +387,7 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
 
 
 def solve_batch(scenarios: Scenario, spec: Spec, settings: Settings, seed: int = 0, indices=None,
-                certificate: bool = True):
+                certificate="jax"):
     """Solve a batch; returns ``(BatchResult as NumPy, rows, seconds)``."""
     S = scenarios.radius.shape[0]
     idx = np.arange(S) if indices is None else np.asarray(indices)
@@ -365,7 +400,7 @@ def solve_batch(scenarios: Scenario, spec: Spec, settings: Settings, seed: int =
     return res, rows, t_solve
 
 
-def run_solve(cfg: Config, out_dir: str | Path, *, certificate: bool | None = None, force: bool = False,
+def run_solve(cfg: Config, out_dir: str | Path, *, certificate=None, force: bool = False,
               log=print) -> dict:
     """``jaxgrasp solve``: solve every stage of the config and write the outputs.
 
@@ -380,7 +415,7 @@ def run_solve(cfg: Config, out_dir: str | Path, *, certificate: bool | None = No
                           f"{memory_estimate(settings, spec, S) / 2**30:.1f} GiB, more than the device holds; lower "
                           "the population")
     out = outputs.claim_output_dir(Path(out_dir), "solve", cfg.digest(), force=force, log=log)
-    cert_on = cfg.solver.certificate if certificate is None else certificate
+    cert_on = certificate_mode(cfg.solver.certificate if certificate is None else certificate)
     names = [s.name for s in cfg.stages]
     log(f"jaxgrasp solve: {len(names)} stage(s), {cfg.contacts.count} contacts"
         f"{' (layout searched)' if spec.search_layout else ''}, {settings.algorithm} population {settings.population} "

@@ -48,6 +48,7 @@ from .solve import (
     Settings,
     batch_solver,
     build_scenarios,
+    certificate_mode,
     classify,
     memory_estimate,
     robust_plans,
@@ -238,7 +239,7 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
             f"device holds: {fits} rows per call instead")
         chunk = fits
     seed = int(sw.get("seed", cfg.solver.seed))
-    cert_on = cfg.solver.certificate if certificate is None else certificate
+    cert_on = certificate_mode(cfg.solver.certificate if certificate is None else certificate)
     devs = distributed.local_devices(devices)
     nproc, pid = jax.process_count(), jax.process_index()
     if merge and nproc > 1:

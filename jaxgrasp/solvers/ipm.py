@@ -427,3 +427,93 @@ def reason(sol_groups, outside: bool) -> str:
     names = [GROUPS[i] for i in np.argsort(-np.asarray(sol_groups)) if sol_groups[i] > 0.02]
     names = list(dict.fromkeys(names))
     return "infeasible (certificate loads: " + ", ".join(names or ["friction"]) + ")"
+
+
+# ---------------------------------------------------------------- a batch of scenario rows, certified
+
+LOOSE = 1e3  # N: stands for "no limit" in the relaxations that name an infeasibility's reason
+
+
+@functools.partial(jax.jit, static_argnames=("actuators",))
+def _build_rows(G, wrench, radius, friction, fg, fm, fmin, weights, effort_map, effort_limit, actuators: bool):
+    one = lambda *a: build(*a[:8], *((a[8], a[9]) if actuators else (None, None)))  # noqa: E731
+    return jax.vmap(one)(G, wrench, radius, friction, fg, fm, fmin, weights, effort_map, effort_limit)
+
+
+def _bucket(n: int) -> int:
+    """Batch sizes are padded to powers of two (at least 8): few shapes, few compilations."""
+    return max(8, 1 << (max(n, 1) - 1).bit_length())
+
+
+def certify_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, min_normal, weights,
+                 effort_map, effort_limit, precision: str | None = None):
+    """Certify a batch of fixed-layout rows (NumPy inputs, leading axis S) with the interior point.
+
+    Returns ``(status, psi_star, reason)`` lists: ``"optimal"`` with Ψ* proven by the dual bound,
+    ``"infeasible"`` with a Farkas certificate and the reason (the relaxation chain of
+    :func:`jaxgrasp.solvers.certificate.certify`: range(G), friction, bruise limits, f_min,
+    actuator limits), or ``"error"`` when the method did not converge within :data:`ITERATIONS`.
+    ``precision``: ``"float64"`` (default on CPU) or ``"float32"`` (default on accelerators).
+    """
+    precision = precision or ("float64" if jax.default_backend() == "cpu" else "float32")
+    if precision not in ("float32", "float64"):
+        raise ValueError(f"precision = {precision!r}: allowed 'float32', 'float64'")
+    S = G.shape[0]
+    if S == 0:
+        return [], [], []
+    B = _bucket(S)
+    idx = np.minimum(np.arange(B), S - 1)
+    elim = np.asarray(effort_limit, float)
+    actuators = bool(np.isfinite(elim).any())
+    args = [np.asarray(a, float)[idx] for a in (G, wrench, radius, friction, grasp_limit, manipulation_limit,
+                                                min_normal, weights, effort_map, elim)]
+    with jax.enable_x64(precision == "float64"):
+        dt = jnp.float64 if precision == "float64" else jnp.float32
+        cast = [jnp.asarray(a, dt) for a in args]
+        sol = jax.tree.map(np.asarray, solve_batch(_build_rows(*cast, actuators=actuators)))
+        status = ["optimal" if s == 0 else "infeasible" if s == 1 else "error" for s in sol.status[:S]]
+        psi = [float(p) if st == "optimal" else float("nan") for p, st in zip(sol.psi[:S], status)]
+        bad = [i for i in range(S) if status[i] == "infeasible"]
+        reasons = [""] * S
+        if bad:
+            reasons_bad = _reasons(args, cast, bad, sol, actuators, dt)
+            for i, r in zip(bad, reasons_bad):
+                reasons[i] = r
+    for i in range(S):
+        if status[i] == "error":
+            reasons[i] = f"the interior point did not converge in {ITERATIONS} iterations"
+    return status, psi, reasons
+
+
+def _reasons(args, cast, bad, sol, actuators, dt):
+    """The first relaxation that is still infeasible names the reason (as the Clarabel certificate)."""
+    G, w, r, mu, fg, fm, fmin, q, E, lim = args
+    n_bad = len(bad)
+    B = _bucket(n_bad)
+    sel = np.asarray(bad)[np.minimum(np.arange(B), n_bad - 1)]
+    part = [jnp.asarray(a[sel], dt) for a in args]
+    loose = np.full(B, LOOSE)
+
+    def infeasible(fg_, fm_, fmin_, act):
+        pr = _build_rows(*part[:4], jnp.asarray(fg_, dt), jnp.asarray(fm_, dt), jnp.asarray(fmin_, dt), part[7],
+                         part[8], part[9], actuators=act)
+        return np.asarray(solve_batch(pr).status)[:n_bad] == 1
+
+    no_friction_only = infeasible(loose, loose, -loose, False)
+    bruise = infeasible(fg[sel], fm[sel], -loose, False)
+    fmin_ = infeasible(fg[sel], fm[sel], fmin[sel], False)
+    out = []
+    for j, i in enumerate(bad):
+        if sol.range_residual[i] > (1e-6 if dt == jnp.float64 else 1e-4) * (1.0 + np.linalg.norm(w[i])):
+            out.append("stage wrench outside range(G): no contact forces at this layout produce it "
+                       f"(residual {sol.range_residual[i]:.3g})")
+        elif no_friction_only[j]:
+            out.append(f"no forces inside the friction cones (mu = {mu[i]:g}) balance the stage wrench at this layout")
+        elif bruise[j]:
+            out.append(f"bruise limits too low: grasp_limit = {fg[i]:g} N / manipulation_limit = {fm[i]:g} N cannot "
+                       "hold the stage wrench")
+        elif fmin_[j]:
+            out.append(f"min_normal = {fmin[i]:g} N cannot be met within the other limits")
+        else:
+            out.append("actuator effort limits too low for the required contact forces")
+    return out
