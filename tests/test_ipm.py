@@ -100,3 +100,29 @@ def test_rows_certified_in_batch_give_clarabels_verdicts_optima_and_reasons():
             assert a == pytest.approx(b, rel=1e-6, abs=1e-8)
     assert got[0][:3] == ["optimal"] * 3 and set(got[0][3:]) == {"infeasible"}
     assert [r.split()[0] for r in got[2][3:]] == ["no", "bruise", "min_normal", "actuator"]
+
+
+def test_min_max_normal_force_reproduces_grasp_mod():
+    """Vanderbei's grasp.mod (SPEC §6): five contacts on a paraboloid, μ = 0.3, published optimum 0.49109288
+    (Clarabel: 0.49108895). Limits of 10 N are far above the optimum's forces, so they do not change it."""
+    from jaxgrasp.solvers.certificate import grasp_mod
+
+    ref, _ = grasp_mod()
+    j = np.arange(1, 6)
+    px, py = 0.3 + np.cos(2 * np.pi * j / 5), np.sin(2 * np.pi * j / 5)
+    V = np.stack([-2 * px, -2 * py, np.ones(5)], 1)
+    V /= np.linalg.norm(V, axis=1, keepdims=True)
+    X = np.cross([0.0, 0.0, 1.0], V)
+    X /= np.linalg.norm(X, axis=1, keepdims=True)
+    from jaxgrasp.model.grasp import grasp_matrix
+
+    R = np.stack([X, np.cross(V, X), V], axis=-1)
+    G = np.asarray(grasp_matrix(jnp.asarray(np.stack([px, py, px**2 + py**2], 1)), jnp.asarray(R)))
+    pr = ipm.build(G, np.array([0, 0, 1.0, 0, 0, 0]), 1.0, 0.3, 10.0, 10.0, 0.0, objective="max_normal")
+    sol = ipm.solve_batch(jax.tree.map(lambda a: a[None], pr))
+    assert int(sol.status[0]) == 0
+    assert float(sol.psi[0]) == pytest.approx(ref, rel=1e-7)
+    assert float(sol.psi[0]) == pytest.approx(0.49109288, rel=1e-4)
+    # The dual bound is valid, and for this linear objective looser than for Ψ (measured 1.2e-4 relative).
+    assert float(sol.bound[0]) <= float(sol.psi[0]) + 1e-9 and float(sol.psi[0]) - float(sol.bound[0]) < 1e-3 * ref
+    assert float(np.max(np.asarray(sol.force[0, :, 2]))) == pytest.approx(ref, rel=1e-7)

@@ -35,10 +35,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..numerics import HIGHEST, inv_small
+from ..numerics import HIGHEST, inv_small, lu_small, lu_solve_small
 
 ITERATIONS = 40
-REFINEMENT = 2  # iterative-refinement passes per Newton direction
+REFINEMENT = 3  # iterative-refinement passes per Newton direction
 GROUPS = ("bruise limits", "min_normal", "actuator limits", "friction", "bruise limits")  # nonneg rows, then cones
 
 
@@ -55,13 +55,14 @@ class Problem(NamedTuple):
     lo: jnp.ndarray  # (n,) the box B holding every feasible force
     hi: jnp.ndarray  # (n,)
     group_l: jnp.ndarray  # (l,) int: which constraint group each row belongs to (index into GROUPS)
+    c: jnp.ndarray  # (n,) linear objective (the objective is ½ xᵀPx + cᵀx)
 
 
 class Solution(NamedTuple):
     """A batch of answers (leading axis = scenarios); every field is a JAX array."""
 
     status: jnp.ndarray  # int: 0 optimal, 1 infeasible, 2 not converged
-    psi: jnp.ndarray  # primal objective Σ Q f_z² (nan unless optimal)
+    psi: jnp.ndarray  # primal objective: Σ Q f_z², or max f_z (nan unless optimal)
     bound: jnp.ndarray  # the dual lower bound on Ψ* (optimal) or the Farkas margin (> 0: infeasible)
     force: jnp.ndarray  # (k, 3) the primal forces in contact frames
     residual: jnp.ndarray  # ‖G f − w‖∞ of the primal point (N, and N·m / r)
@@ -72,8 +73,14 @@ class Solution(NamedTuple):
 
 
 def build(G, wrench, radius, friction, grasp_limit, manipulation_limit, min_normal=0.0, weights=None,
-          effort_map=None, effort_limit=None) -> Problem:
-    """The cone-program data of one scenario (JAX, batched by vmap); ``G (6, 3k)`` in contact frames."""
+          effort_map=None, effort_limit=None, objective: str = "psi") -> Problem:
+    """The cone-program data of one scenario (JAX, batched by vmap); ``G (6, 3k)`` in contact frames.
+
+    ``objective``: ``"psi"`` (Σ Q_i f_zi², the default) or ``"max_normal"`` (the largest normal force,
+    seed 2's objective and ``grasp.mod``'s: one more variable t ≥ f_zi, minimised).
+    """
+    if objective not in ("psi", "max_normal"):
+        raise ValueError(f"objective = {objective!r}: allowed 'psi', 'max_normal'")
     G = jnp.asarray(G)
     dt = G.dtype
     n = G.shape[-1]
@@ -110,7 +117,16 @@ def build(G, wrench, radius, friction, grasp_limit, manipulation_limit, min_norm
     fm, fg = jnp.asarray(manipulation_limit, dt), jnp.asarray(grasp_limit, dt)
     lo = jnp.stack([-fm * jnp.ones(k, dt), -fm * jnp.ones(k, dt), jnp.full(k, min_normal, dt)], 1).reshape(n)
     hi = jnp.stack([fm * jnp.ones(k, dt), fm * jnp.ones(k, dt), fg * jnp.ones(k, dt)], 1).reshape(n)
-    return Problem(P, Gs, ws, A_l, h_l, A_q, h_q, lo, hi, jnp.asarray(np.concatenate(grp)))
+    group = jnp.asarray(np.concatenate(grp))
+    if objective == "psi":
+        return Problem(P, Gs, ws, A_l, h_l, A_q, h_q, lo, hi, group, jnp.zeros(n, dt))
+    # max_normal: x = (f, t), rows f_zi − t ≤ 0, minimise t over min_normal ≤ t ≤ f_g.
+    pad = lambda A: jnp.concatenate([A, jnp.zeros(A.shape[:-1] + (1,), dt)], -1)  # noqa: E731
+    top = jnp.concatenate([ez, -jnp.ones((k, 1), dt)], -1)
+    return Problem(jnp.zeros(n + 1, dt), pad(Gs), ws, jnp.concatenate([pad(A_l), top]),
+                   jnp.concatenate([h_l, jnp.zeros(k, dt)]), pad(A_q), h_q,
+                   jnp.concatenate([lo, jnp.asarray(min_normal, dt)[None]]), jnp.concatenate([hi, fg[None]]),
+                   jnp.concatenate([group, jnp.zeros(k, group.dtype)]), jnp.zeros(n + 1, dt).at[n].set(1.0))
 
 
 # ---------------------------------------------------------------- cone algebra (l nonneg, c cones of Q³)
@@ -196,10 +212,10 @@ def _kkt_factor(Pd, G, A_l, A_q, wl, Wq_inv):
     Unknowns ``dx, dy`` and ``dz̃ = W dz``:  P dx + Gᵀ dy + (W⁻¹A)ᵀ dz̃ = rx,  G dx = ry,
     W⁻¹A dx − dz̃ = −W⁻¹ rs  (i.e. W² dz = A dx + rs). Scaling by W keeps the system's entries
     moderate where forming ``P + Aᵀ W⁻² A`` would span many orders of magnitude near the optimum.
-    Eliminating dz̃ leaves ``[[P + ÃᵀÃ, Gᵀ], [G, 0]]``, inverted once per iteration by
-    :func:`inv_small` (no LAPACK call: see :mod:`jaxgrasp.numerics`); every solve of the
-    iteration is then a product, and refinement against the unreduced system recovers the
-    accuracy an explicit inverse loses.
+    Eliminating dz̃ leaves ``[[P + ÃᵀÃ, Gᵀ], [G, 0]]``, factorised once per iteration by
+    :func:`lu_small` (partial pivoting, no LAPACK call: see :mod:`jaxgrasp.numerics`) for every
+    solve of the iteration. An explicit inverse is not accurate enough near the optimum, where
+    ÃᵀÃ spans many orders of magnitude: refinement then fails to converge.
     """
     n, p = Pd.shape[0], G.shape[0]
     At_l = A_l / wl[:, None]
@@ -207,17 +223,17 @@ def _kkt_factor(Pd, G, A_l, A_q, wl, Wq_inv):
     At = jnp.concatenate([At_l, At_q])
     Kred = jnp.block([[jnp.diag(Pd) + At.T @ At, G.T], [G, jnp.zeros((p, p), Pd.dtype)]])
     Kred = Kred + jnp.diag(jnp.concatenate([jnp.full(n, 1e-13, Pd.dtype), jnp.full(p, -1e-13, Pd.dtype)]))
-    return At, inv_small(Kred)
+    return At, lu_small(Kred)
 
 
 def _kkt_solve(fact, Pd, G, A_l, wl, Wq_inv, rx, ry, rs_l, rs_q):
     """One Newton direction from :func:`_kkt_factor`'s factors, with iterative refinement."""
-    At, Kinv = fact
+    At, (LU, perm) = fact
     n = Pd.shape[0]
     b3 = -jnp.concatenate([rs_l / wl, jnp.einsum("cab,cb->ca", Wq_inv, rs_q).reshape(-1)])
 
     def reduced(r1, r2, r3):  # dz̃ = Ã dx − r3 eliminated: (P + ÃᵀÃ) dx + Gᵀ dy = r1 + Ãᵀ r3, G dx = r2
-        sol = Kinv @ jnp.concatenate([r1 + At.T @ r3, r2])
+        sol = lu_solve_small(LU, perm, jnp.concatenate([r1 + At.T @ r3, r2]))
         return sol[:n], sol[n:], At @ sol[:n] - r3
 
     dx, dy, dzt = reduced(rx, ry, b3)
@@ -345,9 +361,9 @@ def _project_dual(z_l, z_q):
 
 
 def _lagrangian_bound(pr: Problem, y, z_l, z_q, quadratic: bool):
-    """min over the box B of  [½xᵀPx] + yᵀ(Gx − w) + zᵀ(Ax − h), with z projected into K*."""
+    """min over the box B of  [½xᵀPx + cᵀx] + yᵀ(Gx − w) + zᵀ(Ax − h), with z projected into K*."""
     z_l, z_q = _project_dual(z_l, z_q)
-    cvec = pr.G.T @ y + pr.A_l.T @ z_l + jnp.einsum("cai,ca->i", pr.A_q, z_q)
+    cvec = pr.G.T @ y + pr.A_l.T @ z_l + jnp.einsum("cai,ca->i", pr.A_q, z_q) + (pr.c if quadratic else 0.0)
     const = -pr.w @ y - pr.h_l @ z_l - jnp.sum(pr.h_q * z_q)
     Pd = pr.P if quadratic else jnp.zeros_like(pr.P)
     return _box_min(Pd, cvec, pr.lo, pr.hi) + const, (z_l, z_q)
@@ -365,7 +381,7 @@ def _phase_one(pr: Problem) -> Problem:
     return Problem(jnp.zeros(n + 1, dt), pad(pr.G), pr.w, A_l, h_l, A_q, pr.h_q,
                    jnp.concatenate([pr.lo - big, jnp.array([-1e3], dt)]),
                    jnp.concatenate([pr.hi + big, jnp.array([1e3], dt)]),
-                   jnp.concatenate([pr.group_l, jnp.array([0])]))
+                   jnp.concatenate([pr.group_l, jnp.array([0])]), jnp.zeros(n + 1, dt))
 
 
 def solve(pr: Problem, iterations: int = ITERATIONS, tol: float | None = None) -> Solution:
@@ -392,10 +408,10 @@ def solve(pr: Problem, iterations: int = ITERATIONS, tol: float | None = None) -
     ray_margin = range_res**2 - jnp.max(jnp.abs(pr.G.T @ y_ray)) * jnp.sum(jnp.maximum(jnp.abs(pr.lo), jnp.abs(pr.hi)))
     infeasible = outside | ((t_star > 0) & (farkas > 0))
     # Phase II: the min-Ψ program itself, for the scenarios not proven infeasible.
-    s2 = _solve_one(pr, jnp.zeros(n, dt), iterations, tol, skip=infeasible)
+    s2 = _solve_one(pr, pr.c, iterations, tol, skip=infeasible)
     bound, _ = _lagrangian_bound(pr, s2.y, s2.z_l, s2.z_q, quadratic=True)
     x = s2.x
-    psi = 0.5 * jnp.sum(pr.P * x * x)
+    psi = 0.5 * jnp.sum(pr.P * x * x) + pr.c @ x
     res = jnp.max(jnp.abs(pr.G @ x - pr.w))
     sl = pr.h_l - pr.A_l @ x
     sq = pr.h_q - jnp.einsum("cai,i->ca", pr.A_q, x)
@@ -411,7 +427,7 @@ def solve(pr: Problem, iterations: int = ITERATIONS, tol: float | None = None) -
     shares = shares / jnp.maximum(jnp.sum(shares), 1e-30)
     return Solution(status, jnp.where(optimal, psi, jnp.nan),
                     jnp.where(infeasible, jnp.where(outside, ray_margin, farkas), jnp.where(optimal, bound, jnp.nan)),
-                    x.reshape(k, 3), res, viol, shares, range_res, s2.it)
+                    x[:3 * k].reshape(k, 3), res, viol, shares, range_res, s2.it)
 
 
 @functools.partial(jax.jit, static_argnames=("iterations",))

@@ -1,0 +1,121 @@
+"""The batched JAX interior point (``jaxgrasp.solvers.ipm``) against cvxpy + Clarabel, side by side.
+
+    python -m benchmarks.ipm_certificates [--n 10000] [--batch 1024] [--contacts 3,5]
+        [--reference 2000] [--precision float64,float32] [--out benchmarks/results/ipm_DEVICE_DATE.json]
+
+Random fixed-layout scenarios (contacts at random latitudes and longitudes on spheres of 2–6 cm,
+μ 0.3–0.9, f_g 3–10 N, f_m 1–5 N, f_min 0–0.5 N, random wrenches: about a third feasible):
+
+* agreement: every scenario certified by both; the same verdict, and Ψ* of the optimal ones,
+  relative error (``--reference`` limits how many Clarabel solves; 0 = all ``--n``);
+* speed: seconds per scenario of Clarabel (one scenario at a time, as ``certificate = "clarabel"``
+  runs) and of the interior point at ``--batch`` (compiled once, timed on a second call), and
+  their ratio. ``--reference 0`` on a machine without cvxpy: ``--no-clarabel`` times the interior
+  point alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def scenarios(k: int, n: int, seed: int):
+    import jax
+    import jax.numpy as jnp
+
+    from jaxgrasp.model.problem import layout_grasp
+
+    rng = np.random.default_rng(seed)
+    lat = rng.uniform(-0.5, 0.5, (n, k))
+    lon = np.sort(rng.uniform(0, 2 * np.pi, (n, k)), 1) + np.arange(k) * 0.3
+    r = rng.uniform(0.02, 0.06, n)
+    G = np.asarray(jax.jit(jax.vmap(lambda a, b, c: layout_grasp(a, b, c)[2]))(jnp.asarray(r), jnp.asarray(lat),
+                                                                            jnp.asarray(lon)), float)
+    w = np.concatenate([rng.normal(0, 2, (n, 3)), rng.normal(0, 0.05, (n, 3))], 1)
+    return dict(G=G, w=w, r=r, mu=rng.uniform(0.3, 0.9, n), fg=rng.uniform(3, 10, n), fm=rng.uniform(1, 5, n),
+                fmin=rng.uniform(0, 0.5, n))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=int, default=10000)
+    ap.add_argument("--batch", type=int, default=1024)
+    ap.add_argument("--contacts", default="3,5")
+    ap.add_argument("--reference", type=int, default=2000, help="Clarabel solves per contact count (0: all)")
+    ap.add_argument("--precision", default="float64,float32")
+    ap.add_argument("--no-clarabel", action="store_true")
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args(argv)
+
+    import jax
+    import jax.numpy as jnp
+
+    from jaxgrasp.solvers import ipm
+
+    device = jax.devices()[0]
+    results = dict(date=datetime.date.today().isoformat(), device=f"{device.platform}: {device.device_kind}",
+                   jax=jax.__version__, n=args.n, batch=args.batch, runs=[])
+    for k in map(int, args.contacts.split(",")):
+        d = scenarios(k, args.n, seed=k)
+        m = args.n if args.reference == 0 else min(args.reference, args.n)
+        ref = None
+        if not args.no_clarabel:
+            from jaxgrasp.solvers.certificate import certify
+
+            certify(d["G"][0], d["w"][0], d["mu"][0], d["fg"][0], d["fm"][0], d["fmin"][0], diagnose=False)  # build
+            t0 = time.perf_counter()
+            ref = [certify(d["G"][i], d["w"][i], d["mu"][i], d["fg"][i], d["fm"][i], d["fmin"][i], diagnose=False)
+                   for i in range(m)]
+            t_ref = (time.perf_counter() - t0) / m
+        for prec in args.precision.split(","):
+            with jax.enable_x64(prec == "float64"):
+                dt = jnp.float64 if prec == "float64" else jnp.float32
+                build = jax.jit(jax.vmap(ipm.build))
+                cols = [jnp.asarray(d[c], dt) for c in ("G", "w", "r", "mu", "fg", "fm", "fmin")]
+                status, psi = [], []
+                compiled = None
+                t_batch = []
+                for b0 in range(0, args.n, args.batch):
+                    idx = np.minimum(np.arange(b0, b0 + args.batch), args.n - 1)
+                    pr = build(*[c[idx] for c in cols])
+                    if compiled is None:
+                        t0 = time.perf_counter()
+                        compiled = ipm.solve_batch.lower(pr).compile()
+                        t_compile = time.perf_counter() - t0
+                        jax.block_until_ready(compiled(pr))
+                    t0 = time.perf_counter()
+                    sol = jax.block_until_ready(compiled(pr))
+                    t_batch.append(time.perf_counter() - t0)
+                    keep = min(args.batch, args.n - b0)
+                    status += list(np.asarray(sol.status)[:keep])
+                    psi += list(np.asarray(sol.psi, float)[:keep])
+            run = dict(contacts=k, precision=prec, compile_s=t_compile,
+                       ipm_s_per_scenario=float(np.median(t_batch)) / args.batch,
+                       optimal=int(np.sum(np.asarray(status) == 0)), infeasible=int(np.sum(np.asarray(status) == 1)),
+                       not_converged=int(np.sum(np.asarray(status) == 2)))
+            if ref is not None:
+                verdict_ref = np.array([0 if c.status == "optimal" else 1 if c.status == "infeasible" else 2
+                                        for c in ref])
+                st = np.asarray(status[:m])
+                both = (st == 0) & (verdict_ref == 0)
+                psi_ref = np.array([c.psi_star for c in ref])
+                rel = np.abs(np.asarray(psi[:m])[both] - psi_ref[both]) / np.maximum(np.abs(psi_ref[both]), 1e-3)
+                run.update(compared=m, same_verdict=int(np.sum(st == verdict_ref)),
+                           psi_rel_error_max=float(rel.max()) if rel.size else None,
+                           clarabel_s_per_scenario=t_ref, speedup=t_ref / run["ipm_s_per_scenario"])
+            results["runs"].append(run)
+            print(json.dumps(run))
+    out = Path(args.out or Path(__file__).parent / "results" /
+               f"ipm_{device.platform}_{results['date']}.json")
+    out.write_text(json.dumps(results, indent=1) + "\n")
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
