@@ -92,7 +92,7 @@ class Solver:
     seed: int = 0
     select: str = "min_psi"
     formulation: str = "nullspace"
-    certificate: str = "jax"  # "jax" (batched interior point), "clarabel" (cvxpy, row by row) or "off"
+    certificate: str = "auto"  # "auto" (jax on accelerators, clarabel on CPU), "jax", "clarabel" or "off"
     refine: bool = True
 
 
@@ -210,11 +210,11 @@ def parse_config(data: dict) -> Config:
         raise ConfigError(f"[solver] formulation = {formulation!r}: allowed 'nullspace', 'penalty'")
     if not isinstance(sv.get("refine", True), bool):
         raise ConfigError(f"[solver] refine = {sv['refine']!r}: must be true or false")
-    certificate = sv.get("certificate", "jax")
-    certificate = {True: "jax", False: "off"}.get(certificate, certificate) if isinstance(certificate, bool) else certificate
-    if certificate not in ("jax", "clarabel", "off"):
-        raise ConfigError(f"[solver] certificate = {sv['certificate']!r}: allowed 'jax' (the default), 'clarabel', "
-                          "'off', true (= 'jax') or false (= 'off')")
+    certificate = sv.get("certificate", "auto")
+    certificate = {True: "auto", False: "off"}.get(certificate, certificate) if isinstance(certificate, bool) else certificate
+    if certificate not in ("auto", "jax", "clarabel", "off"):
+        raise ConfigError(f"[solver] certificate = {sv['certificate']!r}: allowed 'auto' (the default), 'jax', "
+                          "'clarabel', 'off', true (= 'auto') or false (= 'off')")
     solver = Solver(
         algorithm=algorithm,
         population=number("solver", "population", sv.get("population", d.population), lo=8, hi=100000, integer=True),

@@ -253,13 +253,15 @@ def _grasp_matrices(radius, lat, lon):
     return jax.vmap(lambda r, a, b: layout_grasp(r, a, b)[2])(radius, lat, lon)
 
 
-CERTIFICATES = ("jax", "clarabel", "off")
+CERTIFICATES = ("auto", "jax", "clarabel", "off")
 
 
 def certificate_mode(certificate) -> str:
-    """``True``/``None`` → ``"jax"`` (the default), ``False`` → ``"off"``, else one of :data:`CERTIFICATES`."""
-    if certificate is None or certificate is True:
-        return "jax"
+    """``True``/``None``/``"auto"`` → ``"jax"`` on an accelerator and ``"clarabel"`` on CPU (where the
+    interior point's compilation, about a minute, outweighs its solves for a run's few hundred rows),
+    ``False`` → ``"off"``, else one of :data:`CERTIFICATES`."""
+    if certificate is None or certificate is True or certificate == "auto":
+        return "clarabel" if jax.default_backend() == "cpu" else "jax"
     if certificate is False:
         return "off"
     if certificate not in CERTIFICATES:
@@ -287,10 +289,11 @@ def certificates(Gs, scenarios: Scenario, mode: str):
     return status, psi, reason
 
 
-def classify(result: BatchResult, scenarios: Scenario, spec: Spec, certificate="jax"):
+def classify(result: BatchResult, scenarios: Scenario, spec: Spec, certificate="auto"):
     """Certificates, gaps and statuses per scenario, as NumPy records.
 
-    ``certificate``: ``"jax"`` (default; ``True`` means it too), ``"clarabel"`` or ``"off"`` (``False``).
+    ``certificate``: ``"auto"`` (default; ``True`` too: see :func:`certificate_mode`), ``"jax"``,
+    ``"clarabel"`` or ``"off"`` (``False``).
     """
     mode = certificate_mode(certificate)
     ev = result.evaluation
@@ -387,7 +390,7 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
 
 
 def solve_batch(scenarios: Scenario, spec: Spec, settings: Settings, seed: int = 0, indices=None,
-                certificate="jax"):
+                certificate="auto"):
     """Solve a batch; returns ``(BatchResult as NumPy, rows, seconds)``."""
     S = scenarios.radius.shape[0]
     idx = np.arange(S) if indices is None else np.asarray(indices)
