@@ -243,26 +243,3 @@ def solve_small(A: jnp.ndarray, b: jnp.ndarray) -> jnp.ndarray:
     """``jnp.linalg.solve(A, b)`` for small batched systems, in array operations (see above)."""
     return lu_solve_small(*lu_small(A), b)
 
-
-def inv_small(A: jnp.ndarray) -> jnp.ndarray:
-    """``A⁻¹`` of ``A (..., n, n)`` by Gauss–Jordan elimination with partial pivoting, in array
-    operations (see above) inside one ``fori_loop`` over the columns, so the program stays
-    small for any n. A singular ``A`` gives inf or NaN entries."""
-    n = A.shape[-1]
-    rows = jnp.arange(n)
-    M = jnp.concatenate([A, jnp.broadcast_to(jnp.eye(n, dtype=A.dtype), A.shape)], axis=-1)
-
-    def column(j, M):
-        col = jnp.take(M, j, axis=-1)  # (..., n)
-        p = jnp.argmax(jnp.where(rows >= j, jnp.abs(col), -1.0), axis=-1)
-        row_j = jnp.take(M, j, axis=-2)
-        row_p = jnp.take_along_axis(M, p[..., None, None], axis=-2)[..., 0, :]
-        is_j, is_p = rows == j, rows == p[..., None]
-        M = jnp.where(is_j[..., None], row_p[..., None, :], jnp.where(is_p[..., None], row_j[..., None, :], M))
-        pivot_row = row_p / jnp.take(row_p, j, axis=-1)[..., None]
-        factor = jnp.where(is_j, 0.0, jnp.take(M, j, axis=-1))  # (..., n)
-        M = M - factor[..., None] * pivot_row[..., None, :]
-        return jnp.where(is_j[..., None], pivot_row[..., None, :], M)
-
-    M = jax.lax.fori_loop(0, n, column, M)
-    return M[..., n:]

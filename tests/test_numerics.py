@@ -11,7 +11,7 @@ import pytest
 
 from jaxgrasp.model.contact import contact_frame, contact_normal
 from jaxgrasp.model.grasp import sphere_grasp_matrix
-from jaxgrasp.numerics import inv_small, materialise, sincos, solve_small
+from jaxgrasp.numerics import materialise, sincos, solve_small
 
 
 def test_sincos_float32_within_one_ulp_of_float64_and_exact_derivative():
@@ -77,7 +77,6 @@ def test_small_solvers_agree_with_lapack_and_pivot(n):
     np.testing.assert_allclose(solve_small(jnp.asarray(A), jnp.asarray(b)), ref_b, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(jax.vmap(solve_small)(jnp.asarray(A), jnp.asarray(B)), np.linalg.solve(A, B),
                                rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(jax.jit(jax.vmap(inv_small))(jnp.asarray(A)), np.linalg.inv(A), rtol=1e-8, atol=1e-8)
 
 
 def _lapack_calls(lowered) -> list:

@@ -22,6 +22,9 @@ class ConfigError(ValueError):
     """A config value is missing, unknown, of the wrong type or out of range."""
 
 
+CERTIFICATES = ("auto", "jax", "clarabel", "off")  # [solver] certificate
+
+
 def number(section, key, value, *, lo=None, hi=None, lo_open=False, integer=False, unit=""):
     """``value`` checked as a number of ``[section] key`` within its range; a one-line ConfigError otherwise."""
     where = f"[{section}] {key} = {value!r}"
@@ -211,8 +214,9 @@ def parse_config(data: dict) -> Config:
     if not isinstance(sv.get("refine", True), bool):
         raise ConfigError(f"[solver] refine = {sv['refine']!r}: must be true or false")
     certificate = sv.get("certificate", "auto")
-    certificate = {True: "auto", False: "off"}.get(certificate, certificate) if isinstance(certificate, bool) else certificate
-    if certificate not in ("auto", "jax", "clarabel", "off"):
+    if isinstance(certificate, bool):
+        certificate = "auto" if certificate else "off"
+    if certificate not in CERTIFICATES:
         raise ConfigError(f"[solver] certificate = {sv['certificate']!r}: allowed 'auto' (the default), 'jax', "
                           "'clarabel', 'off', true (= 'auto') or false (= 'off')")
     solver = Solver(

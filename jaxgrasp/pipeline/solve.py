@@ -50,7 +50,7 @@ from ..solvers import ade, base, ipm, nsga2
 from ..solvers.certificate import certify, relative_gap
 from ..solvers.refine import refine as refine_one
 from . import outputs
-from .config import Config, ConfigError
+from .config import CERTIFICATES, Config, ConfigError
 from .outputs import force_table
 
 FEASIBILITY_TOL = 1e-6  # N: a constraint counts as satisfied when g <= this
@@ -251,9 +251,6 @@ def scenario_keys(seed: int, indices) -> jnp.ndarray:
 @jax.jit
 def _grasp_matrices(radius, lat, lon):
     return jax.vmap(lambda r, a, b: layout_grasp(r, a, b)[2])(radius, lat, lon)
-
-
-CERTIFICATES = ("auto", "jax", "clarabel", "off")
 
 
 def certificate_mode(certificate) -> str:

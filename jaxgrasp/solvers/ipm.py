@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..numerics import HIGHEST, inv_small, lu_small, lu_solve_small
+from ..numerics import HIGHEST, lu_small, lu_solve_small
 
 ITERATIONS = 40
 REFINEMENT = 3  # iterative-refinement passes per Newton direction
@@ -257,21 +257,20 @@ def _least_norm(G, w):
     """
     GGt = G @ G.T
     eps = (1e-12 if G.dtype == jnp.float64 else 1e-7) * jnp.trace(GGt) / G.shape[0]
-    inv = inv_small(GGt + eps * jnp.eye(G.shape[0], dtype=G.dtype))
+    fact = lu_small(GGt + eps * jnp.eye(G.shape[0], dtype=G.dtype))
     x = jnp.zeros(G.shape[1], G.dtype)
     for _ in range(3):
-        x = x + G.T @ (inv @ (w - G @ x))
+        x = x + G.T @ lu_solve_small(*fact, w - G @ x)
     return x
 
 
-def _solve_one(pr: Problem, c: jnp.ndarray, iterations: int, tol: float, skip=False, early=None):
-    """min ½ xᵀPx + cᵀx s.t. Gx = w, h − Ax ∈ K (one scenario); returns the final state.
+def _solve_one(pr: Problem, c: jnp.ndarray, x0: jnp.ndarray, iterations: int, tol: float, skip=False, early=None):
+    """min ½ xᵀPx + cᵀx s.t. Gx = w, h − Ax ∈ K (one scenario), from ``x0 = G⁺ w``; returns the final state.
 
     ``skip``: start frozen (no iteration). ``early(x)``: stop as soon as a primal-feasible
     iterate (residuals within tolerance) satisfies it.
     """
     dt = pr.G.dtype
-    x0 = _least_norm(pr.G, pr.w)
     s_l, s_q = _shift_into(pr.h_l - pr.A_l @ x0, pr.h_q - jnp.einsum("cai,i->ca", pr.A_q, x0))
     z_l, z_q = jnp.ones_like(s_l), jnp.zeros_like(s_q).at[..., 0].set(1.0)
     st = _State(x0, jnp.zeros(pr.G.shape[0], dt), s_l, s_q, z_l, z_q, jnp.asarray(skip), jnp.array(0))
@@ -400,7 +399,7 @@ def solve(pr: Problem, iterations: int = ITERATIONS, tol: float | None = None) -
     # equilibrium-feasible iterate with t < 0: a strictly feasible force exists, the scenario is feasible.
     p1 = _phase_one(pr)
     c1 = jnp.zeros(n + 1, dt).at[n].set(1.0)
-    s1 = _solve_one(p1, c1, iterations, tol, skip=outside, early=lambda x: x[n] < 0)
+    s1 = _solve_one(p1, c1, jnp.append(x_ls, 0.0), iterations, tol, skip=outside, early=lambda x: x[n] < 0)
     t_star = s1.x[n]
     # Farkas margin on the original problem: min over B of yᵀ(Gx − w) + zᵀ(Ax − h) with the phase-I multipliers.
     orig_zl = s1.z_l[:-1]
@@ -408,7 +407,7 @@ def solve(pr: Problem, iterations: int = ITERATIONS, tol: float | None = None) -
     ray_margin = range_res**2 - jnp.max(jnp.abs(pr.G.T @ y_ray)) * jnp.sum(jnp.maximum(jnp.abs(pr.lo), jnp.abs(pr.hi)))
     infeasible = outside | ((t_star > 0) & (farkas > 0))
     # Phase II: the min-Ψ program itself, for the scenarios not proven infeasible.
-    s2 = _solve_one(pr, pr.c, iterations, tol, skip=infeasible)
+    s2 = _solve_one(pr, pr.c, x_ls, iterations, tol, skip=infeasible)
     bound, _ = _lagrangian_bound(pr, s2.y, s2.z_l, s2.z_q, quadratic=True)
     x = s2.x
     psi = 0.5 * jnp.sum(pr.P * x * x) + pr.c @ x
@@ -492,7 +491,7 @@ def certify_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, m
         bad = [i for i in range(S) if status[i] == "infeasible"]
         reasons = [""] * S
         if bad:
-            reasons_bad = _reasons(args, cast, bad, sol, actuators, dt)
+            reasons_bad = _reasons(args, bad, sol, dt)
             for i, r in zip(bad, reasons_bad):
                 reasons[i] = r
     for i in range(S):
@@ -501,7 +500,7 @@ def certify_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, m
     return status, psi, reasons
 
 
-def _reasons(args, cast, bad, sol, actuators, dt):
+def _reasons(args, bad, sol, dt):
     """The first relaxation that is still infeasible names the reason (as the Clarabel certificate)."""
     G, w, r, mu, fg, fm, fmin, q, E, lim = args
     n_bad = len(bad)
