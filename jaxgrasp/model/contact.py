@@ -86,3 +86,64 @@ def angular_separation(normals: jnp.ndarray) -> jnp.ndarray:
     safe = jnp.where(sq > 0, sq, 1.0)
     sin = jnp.where(sq > 0, jnp.sqrt(safe), 0.0)
     return jnp.arctan2(sin, jnp.sum(a * b, axis=-1))
+
+
+def displaced_contacts(surface, lat, lon, centre, pad_radius, iterations: int = 12):
+    """Where fingers aimed at a layout touch the fruit when its centre is off by ``centre`` (SPEC §11–12).
+
+    ``surface(lat, lon) -> (pos (*, 3), R_OC (*, 3, 3))`` is the fruit's surface in its own frame
+    (a star-shaped fruit, contacts along the ray from the centroid; the outward normal is
+    ``−R_OC[..., 2]``). Finger i's pad (a sphere of ``pad_radius``) was placed touching the planned
+    point ``p_i`` with its centre ``q_i = p_i + ρ n_i``, and closes along its planned axis: its centre
+    travels ``q_i − t n_i``. The fruit sits at ``centre (*, 3)``; the pad touches it at the
+    surface point ``P(u)`` of ray direction u where ``centre + P(u) + ρ N(u) = q_i − t n_i``, three
+    equations in u (two tangent coordinates about the planned ray) and t, solved by Newton's method
+    from the planned contact (``t = 0``, exact at ``centre = 0``). On a sphere of radius r this is
+    the closed form ``t = r + ρ − s`` of :func:`jaxgrasp.solvers.robust.displaced_normals`.
+
+    ``lat, lon (k,)``; returns ``lat, lon (*, k)`` of the touched points in the fruit frame, the pad
+    centres ``(*, k, 3)`` in the aim frame (where the finger stops on first touch) and
+    ``converged (*, k)``; unconverged contacts (the axis misses the fruit, or a step left its
+    basin) have NaN coordinates. Batched, jit-compatible and differentiable within a mesh triangle.
+    """
+    import jax
+
+    lat, lon = jnp.asarray(lat, dtype=float), jnp.asarray(lon, dtype=float)
+    c = jnp.asarray(centre, dtype=lat.dtype)
+    p0, R0 = surface(lat, lon)  # (k, 3), (k, 3, 3)
+    n0 = -R0[..., 2]
+    q0 = p0 + pad_radius * n0
+    d0 = contact_normal(lat, lon)
+    e1 = jnp.stack(frame_axes(lat, lon)[0], axis=-1)
+    e2 = jnp.cross(d0, e1)
+    scale = jnp.max(jnp.linalg.norm(q0, axis=-1))
+
+    def coords(z, i):
+        u = d0[i] + z[0] * e1[i] + z[1] * e2[i]
+        u = u / jnp.linalg.norm(u)
+        return jnp.arcsin(jnp.clip(u[2], -1.0, 1.0)), jnp.arctan2(u[1], u[0])
+
+    def residual(z, i, ci):
+        la, lo = coords(z, i)
+        p, R = surface(la[None], lo[None])
+        return ci + p[0] - pad_radius * R[0, :, 2] - (q0[i] - z[2] * n0[i])
+
+    def one(i, ci):
+        def step(z, _):
+            F = residual(z, i, ci)
+            J = jax.jacfwd(residual)(z, i, ci)
+            return z - jnp.linalg.solve(J, F), None
+
+        z, _ = jax.lax.scan(step, jnp.zeros(3, lat.dtype), None, length=iterations)
+        ok = jnp.linalg.norm(residual(z, i, ci)) <= 1e-5 * scale
+        la, lo = coords(z, i)
+        nan = jnp.asarray(jnp.nan, lat.dtype)
+        return (jnp.where(ok, la, nan), jnp.where(ok, lo, nan),
+                jnp.where(ok, q0[i] - z[2] * n0[i], nan), ok)
+
+    batch = c.shape[:-1]
+    flat = c.reshape(-1, 3)
+    idx = jnp.arange(lat.shape[-1])
+    la, lo, q, ok = jax.vmap(lambda ci: jax.vmap(lambda i: one(i, ci))(idx))(flat)
+    k = lat.shape[-1]
+    return la.reshape(batch + (k,)), lo.reshape(batch + (k,)), q.reshape(batch + (k, 3)), ok.reshape(batch + (k,))

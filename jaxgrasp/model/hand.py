@@ -375,23 +375,28 @@ def _effort_map(screws, M, C, offset, pad, act, rot_base_fruit, contact_frame_fr
     return jnp.stack(cols, axis=-1)
 
 
-def layout_postures(hand: Hand, fingers, hand_pose, radius, lat, lon, **ik_kwargs):
+def layout_postures(hand: Hand, fingers, hand_pose, radius, lat, lon, layout=None, **ik_kwargs):
     """IK postures of contact layouts grasped by ``hand`` (see :func:`layout_effort_maps`).
 
     Batched: ``radius (*)``, ``lat, lon (*, k)``. Returns ``(act (*, k, a), ik_error (*, k),
     reachable (*, k), rot_base_fruit (k, 3, 3))``: finger i's actuator values that put its pad
-    centre at ``p_i + ρ_i n_i``, and ``R_BO``.
+    centre at ``p_i + ρ_i n_i``, and ``R_BO``. ``layout``: the points and frames ``(pos (*, k, 3),
+    R_OC (*, k, 3, 3))`` of a fruit that is not a sphere (:func:`jaxgrasp.model.problem.surface_layout`;
+    default the sphere of ``radius``).
     """
     from .contact import contact_normal
     from .kinematics import inverse_transform
 
     idx = [hand.finger_index(f) for f in fingers]
-    n = contact_normal(jnp.asarray(lat, dtype=float), jnp.asarray(lon, dtype=float))  # (*, k, 3)
-    r = jnp.asarray(radius, dtype=n.dtype)[..., None]
+    if layout is None:
+        n = contact_normal(jnp.asarray(lat, dtype=float), jnp.asarray(lon, dtype=float))  # (*, k, 3)
+        pos = jnp.asarray(radius, dtype=n.dtype)[..., None, None] * n
+    else:
+        pos, n = jnp.asarray(layout[0], dtype=float), -jnp.asarray(layout[1], dtype=float)[..., 2]
     T_HO = inverse_transform(jnp.asarray(hand_pose, dtype=float))
     acts, errs, oks, rots = [], [], [], []
     for i, fi in enumerate(idx):
-        pad_centre_O = (r + hand.pad_radius[fi]) * n[..., i, :]
+        pad_centre_O = pos[..., i, :] + hand.pad_radius[fi] * n[..., i, :]
         T_BO = mm(inverse_transform(jnp.asarray(hand.finger_base[fi])), T_HO)
         target_B = pad_centre_O @ T_BO[:3, :3].T + T_BO[:3, 3]
         act, err, ok = inverse_kinematics(hand, fi, target_B, **ik_kwargs)
@@ -402,7 +407,7 @@ def layout_postures(hand: Hand, fingers, hand_pose, radius, lat, lon, **ik_kwarg
     return jnp.stack(acts, -2), jnp.stack(errs, -1), jnp.stack(oks, -1), jnp.stack(rots)
 
 
-def layout_effort_maps(hand: Hand, fingers, hand_pose, radius, lat, lon, **ik_kwargs):
+def layout_effort_maps(hand: Hand, fingers, hand_pose, radius, lat, lon, layout=None, **ik_kwargs):
     """Effort maps of a fixed contact layout grasped by ``hand``.
 
     Args:
@@ -414,13 +419,14 @@ def layout_effort_maps(hand: Hand, fingers, hand_pose, radius, lat, lon, **ik_kw
     The pad centre of finger i must sit at ``p_i + ρ_i n_i`` (the pad of radius ρ_i
     touching the fruit at ``p_i``). Returns ``(effort_map (*, k, a, 3), effort_limit
     (*, k, a), ik_error (*, k), reachable (*, k))`` with ``e = effort_map[i] @ f_i`` for a
-    contact force in contact frame i.
+    contact force in contact frame i. ``layout``: as for :func:`layout_postures`.
     """
     from .contact import contact_frame as _frame
 
     idx = [hand.finger_index(f) for f in fingers]
-    frames = _frame(jnp.asarray(lat, dtype=float), jnp.asarray(lon, dtype=float))  # (*, k, 3, 3)
-    act, errs, oks, rots = layout_postures(hand, fingers, hand_pose, radius, lat, lon, **ik_kwargs)
+    frames = (_frame(jnp.asarray(lat, dtype=float), jnp.asarray(lon, dtype=float)) if layout is None
+              else jnp.asarray(layout[1], dtype=float))  # (*, k, 3, 3)
+    act, errs, oks, rots = layout_postures(hand, fingers, hand_pose, radius, lat, lon, layout, **ik_kwargs)
     batch = errs.shape[:-1]
     flat_act, flat_frames = act.reshape((-1,) + act.shape[-2:]), frames.reshape((-1,) + frames.shape[-3:])
     maps = [jax.vmap(lambda a, fr, fi=fi, i=i: finger_effort_map(hand, fi, a[i], rots[i], fr[i]))(flat_act, flat_frames)

@@ -27,6 +27,7 @@ and Jacobians at a fixed layout.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -35,7 +36,14 @@ import jax.numpy as jnp
 
 from ..numerics import HIGHEST, mm
 from . import objectives as obj
-from .contact import angular_separation, contact_frame, contact_normal, contact_pos, ellipsoid_contacts
+from .contact import (
+    angular_separation,
+    contact_frame,
+    contact_normal,
+    contact_pos,
+    displaced_contacts,
+    ellipsoid_contacts,
+)
 from .grasp import (
     Equilibrium,
     continuous_equilibrium,
@@ -200,19 +208,34 @@ def layout_grasp(radius, lat, lon):
     return pos, frame, sphere_grasp_matrix(radius, lat, lon)  # = grasp_matrix(pos, frame)
 
 
+def surface_layout(radius, axis_scale, lat, lon, shape="sphere"):
+    """Contact positions ``(*, k, 3)`` and frames ``R_OC (*, k, 3, 3)`` on a fruit (SPEC §12): the sphere
+    of ``radius (*)``; with ``shape = "ellipsoid"`` the ellipsoid of semi-axes ``radius · axis_scale``;
+    with a :class:`~jaxgrasp.model.mesh.FruitMesh` (:attr:`Spec.surface`) that mesh scaled by them."""
+    if isinstance(shape, str) and shape == "sphere":
+        return contact_pos(jnp.asarray(radius)[..., None], lat, lon), contact_frame(lat, lon)
+    semi = jnp.asarray(radius)[..., None] * jnp.asarray(axis_scale)
+    if isinstance(shape, str) and shape == "ellipsoid":
+        return ellipsoid_contacts(semi, lat, lon)
+    from .mesh import mesh_contacts
+
+    return mesh_contacts(shape, semi, lat, lon)
+
+
+@functools.partial(jax.jit, static_argnames=("shape", "pad_radius"))
+def displaced_layout(radius, axis_scale, lat, lon, centre, shape, pad_radius):
+    """:func:`jaxgrasp.model.contact.displaced_contacts` on the fruit of :func:`surface_layout`
+    (compiled once per shape, layout size and sample count)."""
+    return displaced_contacts(lambda la, lo: surface_layout(radius, axis_scale, la, lo, shape), lat, lon, centre,
+                              pad_radius)
+
+
 def fruit_layout(sc: Scenario, lat, lon, shape="sphere"):
-    """:func:`layout_grasp` on the scenario's fruit (SPEC §12): the sphere of ``sc.radius``; with
-    ``shape = "ellipsoid"`` the ellipsoid of semi-axes ``sc.radius · sc.axis_scale``; with a
-    :class:`~jaxgrasp.model.mesh.FruitMesh` (:attr:`Spec.surface`) that mesh scaled by them."""
+    """:func:`layout_grasp` on the scenario's fruit: :func:`surface_layout` of ``sc.radius`` and
+    ``sc.axis_scale``."""
     if isinstance(shape, str) and shape == "sphere":
         return layout_grasp(sc.radius, lat, lon)
-    semi = jnp.asarray(sc.radius)[..., None] * sc.axis_scale
-    if isinstance(shape, str) and shape == "ellipsoid":
-        pos, frame = ellipsoid_contacts(semi, lat, lon)
-    else:
-        from .mesh import mesh_contacts
-
-        pos, frame = mesh_contacts(shape, semi, lat, lon)
+    pos, frame = surface_layout(sc.radius, sc.axis_scale, lat, lon, shape)
     return pos, frame, grasp_matrix(pos, frame)
 
 
@@ -318,8 +341,7 @@ def evaluate(x: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec, layout_e
         parts.append(robust_constraints(fc[:, 2], sc.radius, lat, lon, sc.wrench, sc.friction, sc.manipulation_limit,
                                         sc.grasp_limit, spec.robust, spec.range_tol,
                                         SEARCH_SAMPLES if spec.search_layout else None,
-                                        None if spec.shape == "sphere" else
-                                        (lambda la, lo: fruit_layout(sc, la, lo, spec.surface)[2])))
+                                        spec.surface, sc.axis_scale))
     g = jnp.concatenate(parts)
     psi = obj.grasping_force(fc, sc.weights)
     phi = obj.stability(fc, sc.friction)

@@ -75,6 +75,11 @@ class Fruit:
     def semi_axes(self) -> tuple:
         return tuple(self.radius * s for s in self.axis_scale)
 
+    @property
+    def surface(self):
+        """The shape as :func:`jaxgrasp.model.problem.surface_layout` takes it: a name, or the mesh."""
+        return self.mesh if self.shape == "mesh" else self.shape
+
 
 @dataclass(frozen=True)
 class Contacts:
@@ -326,14 +331,6 @@ def parse_config(data: dict, base=None) -> Config:
             parameters=tuple(sorted((n, number("hand.parameters", n, v)) for n, v in params.items())),
         )
     robust = parse_robust(data["robust"], k, solver.seed, search) if "robust" in data else None
-    if fruit.shape != "sphere":  # these model the fruit as a sphere
-        if robust is not None and robust.placement_error > 0:
-            raise ConfigError("[robust] placement_error_mm: sampled placement errors model a spherical fruit; set it "
-                              f"to 0 for shape = {fruit.shape!r} (friction_rel_error and wrench_margin apply)")
-        for name, given in (("[hand]", hand is not None), ("[trial]", "trial" in data)):
-            if given:
-                raise ConfigError(f"{name}: needs [fruit] shape = 'sphere' (it models the fruit as a sphere); "
-                                  f"shape = {fruit.shape!r} runs with fingertips, without {name}")
     return Config(fruit, contacts, tuple(stages), weights, solver, hand, robust, source=data)
 
 

@@ -44,6 +44,7 @@ from ..model.problem import (
     prepare,
     psi_upper_bound,
     stage_wrench,
+    surface_layout,
 )
 from ..numerics import solver_compiler_options
 from ..plots import plot_fronts
@@ -121,7 +122,8 @@ def build_scenarios(cfg: Config):
         T = np.eye(4)
         T[:3, :3] = rpy_matrix(np.deg2rad(cfg.hand.rpy_deg))
         T[:3, 3] = cfg.hand.position
-        emap, elim, err, ok = layout_effort_maps(hand, cfg.hand.fingers, T, fr.radius, lat0, lon0)
+        layout = None if fr.shape == "sphere" else surface_layout(fr.radius, fr.axis_scale, lat0, lon0, fr.surface)
+        emap, elim, err, ok = layout_effort_maps(hand, cfg.hand.fingers, T, fr.radius, lat0, lon0, layout)
         bad = [i for i in range(k) if not bool(ok[i])]
         if bad:
             msg = "; ".join(f"contact {i + 1} ({cfg.hand.fingers[i]}): {1e3 * float(err[i]):.1f} mm short" for i in bad)
@@ -374,7 +376,6 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
     becomes ``infeasible`` with the part of the uncertainty that makes it so. Returns
     ``(res, rows, extra)``, ``extra`` the robust columns of every row (:data:`ROBUST_COLUMNS`).
     """
-    from ..model.contact import contact_frame
     from ..model.objectives import stability
     from ..solvers.robust import realisations, solve_robust
 
@@ -394,15 +395,15 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
         plan = None
         if rows[s]["status"] != "infeasible":
             real = realisations(sc.radius, ev.lat[s], ev.lon[s], sc.wrench, sc.friction, robust,  # the found layout
-                                None if spec.shape == "sphere" else
-                                (lambda la, lo, sc=sc: fruit_layout(sc, la, lo, spec.surface)[2]))
+                                spec.surface, sc.axis_scale)
             emap, elim = (sc.effort_map, sc.effort_limit) if np.isfinite(sc.effort_limit).any() else (None, None)
             plan = solve_robust(real, sc.grasp_limit, sc.manipulation_limit, sc.min_normal, sc.weights,
                                 robust.force_headroom, emap, elim, friction=sc.friction)
         if plan is not None and plan.status == "optimal":
             f = np.concatenate([plan.tangential[0], plan.fz[:, None]], -1)
             fc[s] = f
-            ff[s] = np.einsum("kij,kj->ki", np.asarray(contact_frame(jnp.asarray(ev.lat[s]), jnp.asarray(ev.lon[s]))), f)
+            _, frame = surface_layout(sc.radius, sc.axis_scale, jnp.asarray(ev.lat[s]), jnp.asarray(ev.lon[s]), spec.surface)
+            ff[s] = np.einsum("kij,kj->ki", np.asarray(frame), f)
             obj[s] = (plan.psi, float(stability(jnp.asarray(f), sc.friction)))
             cv[s] = 0.0 if plan.cone_violation <= FEASIBILITY_TOL else plan.cone_violation
             resid[s] = plan.residual

@@ -84,7 +84,8 @@ def build_rows(cfg: Config, combos: list[dict]):
                 cols["axis_scale"][i] = (q ** (-1.0 / 3.0), q ** (-1.0 / 3.0), q ** (2.0 / 3.0))
             cols["lat"][i] = base.lat[s] + np.deg2rad(c.get("lat_offset_deg", 0.0))
             cols["lon"][i] = base.lon[s] + np.deg2rad(c.get("lon_offset_deg", 0.0))
-    if cfg.hand is not None and any(k in c for c in combos for k in ("radius", "lat_offset_deg", "lon_offset_deg")):
+    if cfg.hand is not None and any(k in c for c in combos
+                                    for k in ("radius", "aspect_ratio", "lat_offset_deg", "lon_offset_deg")):
         _hand_maps(cfg, cols, combos, S)
     return Scenario(**cols), spec
 
@@ -99,14 +100,18 @@ def _without_unholdable(cfg: Config) -> Config:
 
 def _hand_maps(cfg, cols, combos, S):
     from ..model.hand import layout_effort_maps, load_hand
+    from ..model.problem import surface_layout
 
     hand = load_hand(cfg.hand.model, **dict(cfg.hand.parameters))
     T = np.eye(4)
     T[:3, :3] = rpy_matrix(np.deg2rad(cfg.hand.rpy_deg))
     T[:3, 3] = cfg.hand.position
     first = np.arange(len(combos)) * S  # the layout is shared by the S scenarios of a combination
+    fr = cfg.fruit
+    layout = None if fr.shape == "sphere" else surface_layout(cols["radius"][first], cols["axis_scale"][first],
+                                                              cols["lat"][first], cols["lon"][first], fr.surface)
     emap, elim, err, ok = layout_effort_maps(hand, cfg.hand.fingers, T, cols["radius"][first], cols["lat"][first],
-                                             cols["lon"][first])
+                                             cols["lon"][first], layout)
     emap, elim = np.asarray(emap), np.array(elim)
     elim[~np.all(np.asarray(ok), axis=-1)] = 0.0  # unreachable: no force can be applied (reported infeasible)
     cols["effort_map"][:] = np.repeat(emap, S, axis=0)

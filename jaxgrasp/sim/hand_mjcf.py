@@ -41,7 +41,8 @@ def hand_mjcf(hand: Hand, T_world_hand: np.ndarray | None = None, *, link_radius
               fruit: dict | None = None, sim=None) -> str:
     """MJCF of ``hand`` placed at ``T_world_hand`` (4 × 4; the hand frame in the world/fruit frame).
 
-    ``fruit`` (optional: ``radius``, ``mass``, ``friction``) adds the fruit as a free sphere at
+    ``fruit`` (optional: ``radius``, ``mass``, ``friction``, and ``semi_axes`` or ``mesh`` for a fruit that
+    is not a sphere, :func:`jaxgrasp.sim.scene.fruit_xml`) adds the fruit as a free body at
     the world origin (the first body, so ``qpos[:7]`` is the fruit's); the hand's geoms then
     take the fruit's friction, since MuJoCo uses the larger of two geoms' coefficients.
     ``sim`` (a :class:`jaxgrasp.validate.SimOptions`) sets timestep, cone, impratio,
@@ -100,21 +101,21 @@ def hand_mjcf(hand: Hand, T_world_hand: np.ndarray | None = None, *, link_radius
             lim = float(hand.effort_limit[f, ai])
             ctrl = f' ctrllimited="true" ctrlrange="{-lim:.6g} {lim:.6g}"' if np.isfinite(lim) else ""
             actuators.append(f'<motor name="{name}_{aname}" tendon="{name}_{aname}"{ctrl}/>')
-    fruit_xml = ""
+    asset, fruit_body = "", ""
     if fruit is not None:
-        r, m, mu = float(fruit["radius"]), float(fruit["mass"]), float(fruit["friction"])
-        inertia = 0.4 * m * r * r
-        fruit_xml = (f'<body name="fruit"><freejoint/><geom type="sphere" size="{r:.9g}" contype="1" conaffinity="2" '
-                     f'friction="{mu:.6g} 0 0"/><inertial pos="0 0 0" mass="{m:.9g}" diaginertia="{inertia:.6g} {inertia:.6g} '
-                     f'{inertia:.6g}"/></body>')
+        from .scene import fruit_xml
+
+        asset, fruit_body = fruit_xml(fruit["radius"], fruit["mass"], fruit["friction"], fruit.get("semi_axes"),
+                                      fruit.get("mesh"))
     ts, cone, imp = (sim.timestep, sim.cone, sim.impratio) if sim is not None else (0.0005, "elliptic", 10.0)
     sr, si = (sim.solref, sim.solimp) if sim is not None else ((0.002, 1.0), (0.95, 0.99, 0.001))
     return f"""<mujoco model="{hand.name}">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{ts:g}" gravity="0 0 0" cone="{cone}" impratio="{imp:g}" integrator="implicitfast"/>
   <default><geom condim="3" solref="{_v(sr)}" solimp="{_v(si)}"/></default>
+  {asset}
   <worldbody>
-    {fruit_xml}
+    {fruit_body}
     <body name="hand" pos="{_v(T[:3, 3])}" quat="{_v(_quat(T[:3, :3]))}">{''.join(bodies)}</body>
   </worldbody>
   <tendon>{''.join(tendons)}</tendon>

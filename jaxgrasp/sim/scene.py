@@ -57,8 +57,33 @@ class SimOptions:
         return int(round((self.settle_s + self.ramp_s + self.hold_s) / self.timestep))
 
 
+def fruit_xml(radius: float, mass: float, friction: float, semi_axes=None, mesh=None, pos=(0.0, 0.0, 0.0)):
+    """MJCF ``(asset, body)`` of the fruit, a free body named ``fruit`` at ``pos``: a sphere of ``radius``,
+    the ellipsoid of ``semi_axes``, or ``mesh`` (a :class:`~jaxgrasp.model.mesh.FruitMesh`) scaled by
+    ``radius``, each with its solid inertia at ``mass``; it collides with geoms of contype 2."""
+    if mesh is None:
+        ax = np.full(3, radius) if semi_axes is None else np.asarray(semi_axes, float)
+        inertia = 0.2 * mass * (np.sum(ax**2) - ax**2)  # a solid ellipsoid's principal moments (sphere: 0.4 m r²)
+        body_inertia = f'diaginertia="{inertia[0]:.9g} {inertia[1]:.9g} {inertia[2]:.9g}"'
+        geom = f'type="sphere" size="{float(radius)}"' if semi_axes is None else \
+            'type="ellipsoid" size="' + " ".join(f"{a:.9g}" for a in ax) + '"'
+        asset = ""
+    else:
+        I = mesh.inertia * mass * radius**2  # noqa: E741  the unit mesh's, per unit mass
+        body_inertia = "fullinertia=\"" + " ".join(f"{v:.9g}" for v in (I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2],
+                                                                      I[1, 2])) + "\""
+        geom, asset = 'type="mesh" mesh="fruit"', (
+            '<asset><mesh name="fruit" vertex="' + " ".join(f"{v:.9g}" for v in (mesh.vertices * radius).ravel())
+            + '" face="' + " ".join(str(int(f)) for f in mesh.faces.ravel()) + '"/></asset>')
+    p = np.asarray(pos, float)
+    body = (f'<body name="fruit" pos="{p[0]:.9g} {p[1]:.9g} {p[2]:.9g}"><freejoint/>'
+            f'<geom {geom} contype="1" conaffinity="2" friction="{float(friction)} 0.0 0.0"/>'
+            f'<inertial pos="0 0 0" mass="{float(mass)}" {body_inertia}/></body>')
+    return asset, body
+
+
 def scene_xml(radius: float, mass: float, friction: float, contact_normals, opt: SimOptions = SimOptions(),
-              centre=None, semi_axes=None, points=None, mesh=None) -> str:
+              centre=None, semi_axes=None, points=None, mesh=None, tips=None) -> str:
     """MJCF of one validation scene; ``contact_normals (k, 3)`` outward unit normals.
 
     ``centre`` (m) puts the fruit off the origin that the fingers aim at (a placement
@@ -67,24 +92,20 @@ def scene_xml(radius: float, mass: float, friction: float, contact_normals, opt:
     fingertip touching it at ``points (k, 3)`` and pressing along the surface normal there.
     ``mesh``: the fruit is that :class:`~jaxgrasp.model.mesh.FruitMesh` scaled to ``radius``, with the
     points as for an ellipsoid; MuJoCo collides a mesh's convex hull, so a contact in a concave
-    part of the surface is simulated on the hull above it.
+    part of the surface is simulated on the hull above it. An ellipsoid or a mesh off the aim
+    point (``centre``) needs ``tips (k, 3)``: where each pad, closing along its planned axis, first
+    touches it (:func:`jaxgrasp.model.problem.displaced_layout`).
     """
     n = np.asarray(contact_normals, float)
     c = np.zeros(3) if centre is None else np.asarray(centre, float)
     surface = semi_axes is not None or mesh is not None
-    if surface and centre is not None:
-        raise ValueError("a scene of an ellipsoid or a mesh has no centre offset")
-    ax = np.full(3, radius) if semi_axes is None else np.asarray(semi_axes, float)
-    if mesh is None:
-        inertia = 0.2 * mass * (np.sum(ax**2) - ax**2)  # a solid ellipsoid's principal moments (sphere: 0.4 m r²)
-        body_inertia = f'diaginertia="{inertia[0]:.9g} {inertia[1]:.9g} {inertia[2]:.9g}"'
-    else:
-        I = mesh.inertia * mass * radius**2  # noqa: E741  the unit mesh's, per unit mass
-        body_inertia = "fullinertia=\"" + " ".join(f"{v:.9g}" for v in (I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2],
-                                                                      I[1, 2])) + "\""
-    tips = []
+    if surface and centre is not None and tips is None:
+        raise ValueError("an ellipsoid or a mesh off the aim point needs the pads' touching positions (tips)")
+    bodies = []
     for i, ni in enumerate(n):
-        if surface:  # the pad's centre on the normal through the contact point
+        if tips is not None:
+            pos = np.asarray(tips[i], float)
+        elif surface:  # the pad's centre on the normal through the contact point
             pos = np.asarray(points[i], float) + opt.pad_radius * ni
         else:  # the point t·n on the planned axis at distance r + pad from the fruit's centre
             b = float(ni @ c)
@@ -93,21 +114,14 @@ def scene_xml(radius: float, mass: float, friction: float, contact_normals, opt:
                 raise ValueError(f"finger {i + 1}'s axis misses the fruit (centre offset {np.linalg.norm(c) * 1e3:.1f} mm)")
             pos = (b + math.sqrt(disc)) * ni
         axis = -ni
-        tips.append(
+        bodies.append(
             f'<body name="tip{i}" pos="{pos[0]:.9g} {pos[1]:.9g} {pos[2]:.9g}">'
             f'<joint name="slide{i}" type="slide" axis="{axis[0]:.9g} {axis[1]:.9g} {axis[2]:.9g}" '
             f'damping="{opt.tip_damping}"/>'
             f'<geom type="sphere" size="{opt.pad_radius}" mass="{opt.tip_mass}" contype="2" conaffinity="1" '
             f'friction="{friction} 0.0 0.0"/></body>')
     acts = "".join(f'<motor joint="slide{i}" gear="1"/>' for i in range(len(n)))
-    if mesh is not None:
-        geom, asset = 'type="mesh" mesh="fruit"', (
-            '<asset><mesh name="fruit" vertex="' + " ".join(f"{v:.9g}" for v in (mesh.vertices * radius).ravel())
-            + '" face="' + " ".join(str(int(f)) for f in mesh.faces.ravel()) + '"/></asset>')
-    else:
-        geom = f'type="sphere" size="{radius}"' if semi_axes is None else \
-            'type="ellipsoid" size="' + " ".join(f"{a:.9g}" for a in ax) + '"'
-        asset = ""
+    asset, fruit = fruit_xml(radius, mass, friction, semi_axes, mesh, c)
     return f"""<mujoco>
   <option timestep="{opt.timestep}" gravity="0 0 0" cone="{opt.cone}" impratio="{opt.impratio}"
           integrator="implicitfast"/>
@@ -115,11 +129,8 @@ def scene_xml(radius: float, mass: float, friction: float, contact_normals, opt:
            solimp="{opt.solimp[0]} {opt.solimp[1]} {opt.solimp[2]}"/></default>
   {asset}
   <worldbody>
-    <body name="fruit" pos="{c[0]:.9g} {c[1]:.9g} {c[2]:.9g}"><freejoint/>
-      <geom {geom} contype="1" conaffinity="2" friction="{friction} 0.0 0.0"/>
-      <inertial pos="0 0 0" mass="{mass}" {body_inertia}/>
-    </body>
-    {''.join(tips)}
+    {fruit}
+    {''.join(bodies)}
   </worldbody>
   <actuator>{acts}</actuator>
 </mujoco>"""
@@ -138,7 +149,8 @@ def batch_models(rows, opt: SimOptions, xml=None):
     from mujoco import mjx
 
     xml = xml or (lambda r: scene_xml(r["radius"], r["mass"], r["friction"], r["normals"], opt, centre=r.get("centre"),
-                                      semi_axes=r.get("semi_axes"), points=r.get("points"), mesh=r.get("mesh")))
+                                      semi_axes=r.get("semi_axes"), points=r.get("points"), mesh=r.get("mesh"),
+                                      tips=r.get("tips")))
     # Models are converted and stacked on the host, then sent to the device once: per-row
     # device arrays and a device-side stack of every leaf cost about 4x more (CPU, 256 rows).
     with jax.default_device(jax.devices("cpu")[0]):

@@ -244,6 +244,35 @@ def rollout_fn(sim: SimOptions, to: TrialOptions, k: int, S: int):
     return jax.jit(jax.vmap(one)), steps, n_settle, n_stage
 
 
+def _scenes(cfg: Config, fruits, lat, lon, pad_radius):
+    """Per trial, what :func:`jaxgrasp.sim.scene.scene_xml` needs beyond size, mass, friction and
+    centre: the planned normals (the fingers' axes) and, for a fruit that is not a sphere, its
+    shape, the planned points and where each pad, closing along its axis, first touches the
+    fruit as it lies off the aim point (:func:`jaxgrasp.model.problem.displaced_layout`)."""
+    from ..model.contact import contact_normal
+    from ..model.problem import displaced_layout, surface_layout
+
+    fr = cfg.fruit
+    if fr.shape == "sphere":
+        axes = np.asarray(contact_normal(jnp.asarray(lat), jnp.asarray(lon)), float)
+        return [dict(normals=a) for a in axes]
+    shape = fr.surface
+    scale = np.asarray(fr.axis_scale, float)
+    with jax.enable_x64(True):
+        f64 = lambda a: jnp.asarray(a, jnp.float64)  # noqa: E731
+        pts, frames = (np.asarray(v) for v in surface_layout(f64(fruits["radius"]), f64(scale), f64(lat), f64(lon), shape))
+        tips, ok = (np.asarray(v) for v in jax.vmap(
+            lambda r, la, lo, c: displaced_layout(r, f64(scale), la, lo, c[None], shape, pad_radius)[2:])(
+            f64(fruits["radius"]), f64(lat), f64(lon), f64(fruits["centre"])))
+    bad = np.flatnonzero(~ok.all(axis=(1, 2)))
+    if len(bad):
+        raise ValueError(f"[trial] placement_error_mm: in trial {bad[0] + 1} a finger's axis misses the fruit "
+                         f"(centre off by {np.linalg.norm(fruits['centre'][bad[0]]) * 1e3:.1f} mm)")
+    return [dict(normals=-frames[t, :, :, 2], points=pts[t], tips=tips[t, 0],
+                 **({"mesh": fr.mesh} if fr.shape == "mesh" else {"semi_axes": fruits["radius"][t] * scale}))
+            for t in range(len(pts))]
+
+
 def _quat_rel(q, q0):
     """Rotation from q0 to q (unit quaternions, w first): q0⁻¹ ⊗ q."""
     w0, v0 = q0[0], -q0[1:]
@@ -257,8 +286,6 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print, pla
               force: bool = False) -> dict:
     """Run the trials; ``planned``: a previous :func:`plan` result for the same fruits (radius and
     mass), which the trials' true friction and placement do not change (``benchmarks/robust_curves``)."""
-    from ..model.contact import contact_normal
-
     to = trial_options(cfg)
     if trials is not None:
         if trials < 1:
@@ -278,7 +305,7 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print, pla
     if lat.shape[0] != to.trials:
         raise ValueError("planned: made for another number of trials")
     t_plan = time.perf_counter() - t0
-    axes = np.asarray(contact_normal(jnp.asarray(lat), jnp.asarray(lon)), float)  # (T, k, 3)
+    scenes = _scenes(cfg, fruits, lat, lon, sim.pad_radius)  # per trial: the fruit and where the fingers touch it
     fn, steps, n_settle, n_stage = rollout_fn(sim, to, k, S)
     fg = cfg.fruit.grasp_limit
 
@@ -309,7 +336,7 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print, pla
         part = jobs[b0:b0 + to.batch]
         pad = part + [part[-1]] * (to.batch - len(part)) if len(jobs) > to.batch else part
         mx, dx = batch_models([dict(radius=fruits["radius"][t], mass=fruits["mass"][t], friction=fruits["friction"][t],
-                                    normals=axes[t], centre=fruits["centre"][t]) for t, _ in pad], sim)
+                                    centre=fruits["centre"][t], **scenes[t]) for t, _ in pad], sim)
         servo = jnp.asarray([m == "position" for _, m in pad])
         F = np.array([cmd[j] for j in pad])
         F = np.where(F < MIN_CONTROL_N, 0.0, F)  # see scene.validate_rows: sub-mN controls as 0

@@ -56,7 +56,8 @@ def rows_from_table(table, k, mesh=None):
         pts, frames = (np.asarray(a, float) for a in (ellipsoid_contacts(*args) if ellipsoid else
                                                       mesh_contacts(mesh, *args)))
         for j, r in enumerate(rows):
-            r.update(points=pts[j], normals=-frames[j][..., 2], **({"semi_axes": semi[j]} if ellipsoid else {"mesh": mesh}))
+            r.update(points=pts[j], frames=frames[j], normals=-frames[j][..., 2],
+                     **({"semi_axes": semi[j]} if ellipsoid else {"mesh": mesh}))
     return rows
 
 

@@ -6,8 +6,8 @@ forces and the simulator that checks them (:func:`jaxgrasp.hand_mjcf.hand_mjcf`)
 
 Per row of ``forces.csv``:
 
-1. the fruit (radius, mass, friction of the row) is a free sphere at the origin and the
-   hand sits at the configuration's pose ``T_OH``;
+1. the fruit (radius, mass, friction of the row; its shape, :func:`jaxgrasp.sim.scene.fruit_xml`)
+   is a free body at the origin and the hand sits at the configuration's pose ``T_OH``;
 2. each contact finger is posed by the same IK that built the effort maps
    (:func:`jaxgrasp.hand.layout_postures`): its pad touches the fruit at the planned
    point. Fingers that hold no contact stay at the bottom of their actuator ranges;
@@ -85,7 +85,8 @@ class HandSetup:
         from .hand_mjcf import hand_mjcf
 
         return hand_mjcf(self.hand, self.pose, sim=opt,
-                         fruit=dict(radius=row["radius"], mass=row["mass"], friction=row["friction"]))
+                         fruit=dict(radius=row["radius"], mass=row["mass"], friction=row["friction"],
+                                    semi_axes=row.get("semi_axes"), mesh=row.get("mesh")))
 
 
 def prepare_rows(setup: HandSetup, rows, opt: SimOptions):
@@ -105,7 +106,10 @@ def prepare_rows(setup: HandSetup, rows, opt: SimOptions):
     lat = np.array([r["lat"] for r in rows])
     lon = np.array([r["lon"] for r in rows])
     radius = np.array([r["radius"] for r in rows])
-    frames = np.asarray(contact_frame(jnp.asarray(lat), jnp.asarray(lon)))  # (R, k, 3, 3) R_OC
+    surface = "frames" in rows[0]  # a fruit that is not a sphere: its rows' points and frames (rows_from_table)
+    frames = (np.array([r["frames"] for r in rows]) if surface else
+              np.asarray(contact_frame(jnp.asarray(lat), jnp.asarray(lon))))  # (R, k, 3, 3) R_OC
+    points = np.array([r["points"] for r in rows]) if surface else np.zeros(frames.shape[:-1])
     F = np.array([r["F"] for r in rows])  # (R, k, 3) fruit frame
     f = np.einsum("rkji,rkj->rki", frames, F)  # contact frames
     qpos = np.zeros((len(rows), setup.nq))
@@ -117,8 +121,9 @@ def prepare_rows(setup: HandSetup, rows, opt: SimOptions):
             qpos[:, setup.qadr[fi]] = th[: len(setup.qadr[fi])]
     # The planner's own IK (jaxgrasp.hand.layout_postures), over every row at once.
     acts, errs, oks, rots = (np.asarray(v) for v in jax.vmap(
-        lambda r_, a_, b_: layout_postures(hand, setup.fingers, setup.pose, r_, a_, b_))(
-        jnp.asarray(radius), jnp.asarray(lat), jnp.asarray(lon)))
+        lambda r_, a_, b_, p_, R_: layout_postures(hand, setup.fingers, setup.pose, r_, a_, b_,
+                                                   (p_, R_) if surface else None))(
+        jnp.asarray(radius), jnp.asarray(lat), jnp.asarray(lon), jnp.asarray(points), jnp.asarray(frames)))
     for i, fi in enumerate(setup.index):
         act, err, ok = acts[:, i], errs[:, i], oks[:, i]
         A = np.asarray(jax.vmap(lambda a_, R_, c_: finger_effort_map(hand, fi, a_, R_, c_))(  # noqa: B023

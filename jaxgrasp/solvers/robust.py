@@ -173,11 +173,14 @@ def placement_samples(spec: RobustSpec):
     return centre, box[rng.integers(0, len(box), spec.samples)]
 
 
-def realisation_layouts(radius, lat, lon, spec: RobustSpec):
+def realisation_layouts(radius, lat, lon, spec: RobustSpec, shape="sphere", axis_scale=(1.0, 1.0, 1.0)):
     """Contact coordinates ``(R, k)`` and wrench offsets ``(R, 6)`` of every realisation, and ``sampled (R,)``.
 
     Row 0 is the nominal stage, then the wrench box's vertices at the nominal layout, then the
-    placement samples. NumPy in, NumPy out; JAX arrays in (traced included), JAX out.
+    placement samples: on the sphere of ``radius`` in closed form (:func:`displaced_normals`), on
+    another ``shape`` (:func:`jaxgrasp.model.problem.surface_layout` of ``radius · axis_scale``) by
+    :func:`jaxgrasp.model.contact.displaced_contacts`. NumPy in, NumPy out (a surface's samples
+    in float64); JAX arrays in (traced included), JAX out.
     """
     xp = _xp(radius, lat, lon)
     lat, lon = xp.asarray(lat), xp.asarray(lon)
@@ -186,7 +189,11 @@ def realisation_layouts(radius, lat, lon, spec: RobustSpec):
     nominal = np.zeros((1, 6)) if not np.any(box) else np.concatenate([np.zeros((1, 6)), box])
     centre, vert = placement_samples(spec)
     lats, lons = [xp.broadcast_to(lat, (len(nominal), k))], [xp.broadcast_to(lon, (len(nominal), k))]
-    if len(centre):
+    if len(centre) and not _is_sphere(shape):
+        la, lo = _surface_samples(radius, axis_scale, lat, lon, centre, shape, spec.pad_radius, xp is np)
+        lats.append(la)
+        lons.append(lo)
+    elif len(centre):
         axes = xp.stack([xp.cos(lat) * xp.cos(lon), xp.cos(lat) * xp.sin(lon), xp.sin(lat)], -1)
         n = displaced_normals(axes, xp.asarray(centre, dtype=axes.dtype), radius, spec.pad_radius)
         lats.append(xp.arcsin(xp.clip(n[..., 2], -1.0, 1.0)))
@@ -195,27 +202,52 @@ def realisation_layouts(radius, lat, lon, spec: RobustSpec):
     return xp.concatenate(lats), xp.concatenate(lons), np.concatenate([nominal, vert]), sampled
 
 
-def _layout_grasp(radius, LAT, LON, grasp_of):
-    """The realisations' grasp matrices ``(R, 6, 3k)``: on the sphere, or ``grasp_of(LAT, LON)``."""
-    from ..model.grasp import sphere_grasp_matrix
-
-    return sphere_grasp_matrix(radius, LAT, LON) if grasp_of is None else grasp_of(LAT, LON)
+def _is_sphere(shape) -> bool:
+    return isinstance(shape, str) and shape == "sphere"
 
 
-def _sphere_only_placement(spec: RobustSpec, grasp_of):
-    if grasp_of is not None and spec.placement_error > 0:
-        raise ValueError("[robust] placement_error_mm: sampled placement errors model a spherical fruit; "
-                         "set it to 0 for another shape (friction_rel_error and wrench_margin apply)")
-
-
-def realisations(radius, lat, lon, wrench, friction, spec: RobustSpec, grasp_of=None) -> Realisations:
-    """Every realisation of ``spec`` for one fixed-layout scenario (NumPy float64, radians, SI);
-    ``grasp_of(lat, lon) -> G``: a fruit that is not a sphere (no placement samples)."""
+def _surface_samples(radius, axis_scale, lat, lon, centre, shape, pad_radius, host: bool):
+    import jax
     import jax.numpy as jnp
 
-    _sphere_only_placement(spec, grasp_of)
-    LAT, LON, offsets, sampled = realisation_layouts(float(radius), np.asarray(lat, float), np.asarray(lon, float), spec)
-    G = np.asarray(_layout_grasp(jnp.asarray(float(radius)), jnp.asarray(LAT), jnp.asarray(LON), grasp_of), np.float64)
+    from ..model.problem import displaced_layout
+
+    if not host:
+        la, lo, _, _ = displaced_layout(radius, jnp.asarray(axis_scale, lat.dtype), lat, lon,
+                                        jnp.asarray(centre, dtype=lat.dtype), shape, pad_radius)
+        return la, lo
+    with jax.enable_x64(True):
+        f64 = lambda a: jnp.asarray(a, jnp.float64)  # noqa: E731
+        la, lo, _, ok = (np.asarray(v) for v in displaced_layout(f64(radius), f64(axis_scale), f64(lat), f64(lon),
+                                                                 f64(centre), shape, pad_radius))
+    if not ok.all():
+        raise ValueError("placement error too large for this fruit: a finger's axis misses it in "
+                         f"{int(np.sum(~ok.all(-1)))} of {len(ok)} samples")
+    return la, lo
+
+
+def _layout_grasp(radius, LAT, LON, shape, axis_scale):
+    """The realisations' grasp matrices ``(R, 6, 3k)`` on the fruit (SPEC §12)."""
+    from ..model.grasp import grasp_matrix, sphere_grasp_matrix
+    from ..model.problem import surface_layout
+
+    if _is_sphere(shape):
+        return sphere_grasp_matrix(radius, LAT, LON)
+    return grasp_matrix(*surface_layout(radius, axis_scale, LAT, LON, shape))
+
+
+def realisations(radius, lat, lon, wrench, friction, spec: RobustSpec, shape="sphere",
+                 axis_scale=(1.0, 1.0, 1.0)) -> Realisations:
+    """Every realisation of ``spec`` for one fixed-layout scenario (NumPy float64, radians, SI) on the
+    fruit of ``shape`` and ``axis_scale`` (:func:`jaxgrasp.model.problem.surface_layout`)."""
+    import jax
+    import jax.numpy as jnp
+
+    LAT, LON, offsets, sampled = realisation_layouts(float(radius), np.asarray(lat, float), np.asarray(lon, float), spec,
+                                                     shape, np.asarray(axis_scale, float))
+    with jax.enable_x64(True):
+        G = np.asarray(_layout_grasp(jnp.asarray(float(radius)), jnp.asarray(LAT), jnp.asarray(LON), shape,
+                                     jnp.asarray(axis_scale, jnp.float64)), np.float64)
     w = np.asarray(wrench, float) + offsets
     return Realisations(G, w, float(friction) * (1.0 - spec.friction_rel_error), LAT, LON, sampled)
 
@@ -224,7 +256,8 @@ SEARCH_SAMPLES = 32  # placement samples the layout search tests each individual
 
 
 def robust_constraints(fz, radius, lat, lon, wrench, friction, manipulation_limit, grasp_limit, spec: RobustSpec,
-                       range_tol: float = 1e-4, max_samples: int | None = None, grasp_of=None):
+                       range_tol: float = 1e-4, max_samples: int | None = None, shape="sphere",
+                       axis_scale=(1.0, 1.0, 1.0)):
     """The robust program's constraints on commanded normal forces, for the evolutionary solvers (JAX).
 
     Per realisation j the tangential forces are the least-norm solution of
@@ -236,8 +269,8 @@ def robust_constraints(fz, radius, lat, lon, wrench, friction, manipulation_limi
     over its tolerance, and per contact ``f_z − f_g (1 − h)``. Differentiable, batched by vmap;
     the realisations depend only on the layout, so for a fixed layout XLA computes them once.
     ``max_samples``: test only the first placement samples (the layout search uses
-    :data:`SEARCH_SAMPLES`; its final plan is the exact program on every sample). ``grasp_of(lat, lon)
-    -> G``: a fruit that is not a sphere (no placement samples).
+    :data:`SEARCH_SAMPLES`; its final plan is the exact program on every sample). ``shape``,
+    ``axis_scale``: the fruit (:func:`jaxgrasp.model.problem.surface_layout`).
     """
     import dataclasses
 
@@ -245,12 +278,12 @@ def robust_constraints(fz, radius, lat, lon, wrench, friction, manipulation_limi
 
     from ..numerics import HIGHEST, solve_small
 
-    _sphere_only_placement(spec, grasp_of)
     k = fz.shape[-1]
     if max_samples is not None and spec.samples > max_samples:
         spec = dataclasses.replace(spec, samples=max_samples)
-    LAT, LON, offsets, _ = realisation_layouts(jnp.asarray(radius), jnp.asarray(lat), jnp.asarray(lon), spec)
-    G = _layout_grasp(radius, LAT, LON, grasp_of).reshape(LAT.shape[0], 6, k, 3)
+    LAT, LON, offsets, _ = realisation_layouts(jnp.asarray(radius), jnp.asarray(lat), jnp.asarray(lon), spec, shape,
+                                               axis_scale)
+    G = _layout_grasp(radius, LAT, LON, shape, axis_scale).reshape(LAT.shape[0], 6, k, 3)
     Gt, Gn = G[..., :2].reshape(LAT.shape[0], 6, 2 * k), G[..., 2]
     W = wrench + jnp.asarray(offsets, dtype=fz.dtype)
     rhs = W - jnp.einsum("rik,k->ri", Gn, fz, precision=HIGHEST)
