@@ -14,6 +14,7 @@ import pytest
 from jaxgrasp.model import problem as P
 from jaxgrasp.model.contact import ellipsoid_contacts
 from jaxgrasp.pipeline.config import ConfigError, parse_config
+from jaxgrasp.sim.scene import SimOptions
 
 FRUIT = """[fruit]
 shape = "ellipsoid"
@@ -146,7 +147,6 @@ def test_config_shapes_and_their_errors():
         (FRUIT.replace("mass = 0.15", "mass = 0.15\nradius = 0.04"), r"\[fruit\] radius: not a key of shape"),
         (FRUIT.replace("0.032]", "-0.032]"), r"semi_axes\[2\]"),
         (FRUIT.replace("mass = 0.15", "mass = 0.15\ndensity = 900.0"), r"\[fruit\] mass or density: give one"),
-        (FRUIT + stage + "[robust]\nplacement_error_mm = 1.0\nsamples = 50\n", r"placement_error_mm: .*set it to 0"),
         (FRUIT.replace('shape = "ellipsoid"\nsemi_axes = [0.045, 0.04, 0.032]', "radius = 0.04") + stage
          + "[sweep]\naspect_ratio = [0.7, 1.4]\n", r"aspect_ratio: needs \[fruit\] shape = 'ellipsoid'"),
     ]
@@ -415,3 +415,172 @@ def test_a_searched_population_on_an_ellipsoid_is_evaluated_as_each_individual_a
     a = P.evaluate_population(X, sc, None, spec)
     b = jax.vmap(lambda x: P.evaluate(x, sc, None, spec))(X)
     assert np.allclose(a.force_contact, b.force_contact, atol=1e-12) and np.allclose(a.cv, b.cv, atol=1e-12)
+
+
+# ------------------------------------------------------------------ placement errors, trials and the hand
+
+
+def test_where_displaced_fingers_touch_a_sphere_an_ellipsoid_and_the_pear(x64):
+    """Fingers closing along their planned axes on a fruit off the aim point: on a sphere (given as an
+    ellipsoid) the closed form of the robust module; on an ellipsoid and on the pear, a surface point
+    whose pad centre, one pad radius out along the surface normal, lies on the finger's axis."""
+    import trimesh
+
+    from jaxgrasp.model.contact import displaced_contacts
+    from jaxgrasp.model.mesh import load_mesh
+    from jaxgrasp.model.problem import surface_layout
+    from jaxgrasp.solvers.robust import displaced_normals
+
+    pad, rng = 0.005, np.random.default_rng(11)
+    lat, lon = np.radians([-20.0, 10.0, 35.0]), np.radians([0.0, 120.0, 250.0])
+    centre = rng.normal(0.0, 0.002, (40, 3))
+    d = np.stack([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)], -1)
+    la, lo, _, ok = displaced_contacts(lambda a, b: surface_layout(0.031, np.ones(3), a, b, "ellipsoid"), lat, lon,
+                                       centre, pad)
+    n = np.stack([np.cos(la) * np.cos(lo), np.cos(la) * np.sin(lo), np.sin(la)], -1)
+    assert np.all(ok) and np.allclose(n, displaced_normals(d, centre, 0.031, pad), atol=1e-12)
+
+    ax = np.array([0.045, 0.04, 0.032])
+    la, lo, tips, ok = displaced_contacts(lambda a, b: surface_layout(1.0, ax, a, b, "ellipsoid"), lat, lon, centre, pad)
+    u = np.stack([np.cos(la) * np.cos(lo), np.cos(la) * np.sin(lo), np.sin(la)], -1)
+    p = u / np.linalg.norm(u / ax, axis=-1, keepdims=True)  # on x²/a² + y²/b² + z²/c² = 1
+    g = p / ax**2
+    g /= np.linalg.norm(g, axis=-1, keepdims=True)
+    p0 = d / np.linalg.norm(d / ax, axis=-1, keepdims=True)
+    n0 = p0 / ax**2
+    n0 /= np.linalg.norm(n0, axis=-1, keepdims=True)
+    q = centre[:, None] + p + pad * g  # the pad's centre, in the frame the fingers aim in
+    off_axis = (q - p0 - pad * n0) - np.sum((q - p0 - pad * n0) * n0, -1, keepdims=True) * n0
+    assert np.all(ok) and np.abs(off_axis).max() < 1e-12 and np.allclose(q, tips, atol=1e-12)
+
+    mesh = load_mesh(PEAR.parent / "meshes" / "pear.stl", 0.001)
+    ref = trimesh.load(PEAR.parent / "meshes" / "pear.stl", force="mesh")
+    ref.apply_scale(0.001)
+    ref.apply_translation(-ref.center_mass)
+    ref.apply_scale(0.035 / (3 * ref.volume / (4 * np.pi)) ** (1 / 3))
+    surf = lambda a, b: surface_layout(0.035, np.ones(3), a, b, mesh)  # noqa: E731
+    la, lo, tips, ok = displaced_contacts(surf, lat, lon, centre[:10], pad)
+    pts, frames = surf(jnp.asarray(la), jnp.asarray(lo))
+    tris, fn = ref.triangles, ref.face_normals
+    for x in np.asarray(pts).reshape(-1, 3):  # on one of trimesh's triangles: in its plane, inside its edges
+        plane = np.abs(np.sum((x - tris[:, 0]) * fn, 1))
+        bary = trimesh.triangles.points_to_barycentric(tris, np.broadcast_to(x, (len(tris), 3)))
+        assert np.min(np.where(np.min(bary, 1) > -1e-9, plane, np.inf)) < 1e-9
+    assert np.all(ok)
+    p0, R0 = surf(jnp.asarray(lat), jnp.asarray(lon))
+    n0 = -np.asarray(R0)[..., 2]
+    q = centre[:10, None] + np.asarray(pts) - pad * np.asarray(frames)[..., 2]
+    rel = q - (np.asarray(p0) + pad * n0)
+    assert np.abs(rel - np.sum(rel * n0, -1, keepdims=True) * n0).max() < 1e-9  # on the finger's axis
+
+
+def test_a_sphere_given_as_an_ellipsoid_has_the_spheres_robust_plan_under_placement_error():
+    from jaxgrasp.solvers.robust import RobustSpec, realisations, solve_robust
+
+    spec = RobustSpec(friction_rel_error=0.2, placement_error=0.0015, wrench_margin=(0.2,) * 3 + (0.005,) * 3,
+                      force_headroom=0.05, samples=120, seed=1)
+    lat, lon, w = np.radians([-20.0, -20.0, -20.0]), np.radians([0.0, 120.0, 240.0]), np.array([0, 0, 1.1, 0, 0, 0.005])
+    sphere = solve_robust(realisations(0.031, lat, lon, w, 0.6, spec), 10.0, 3.5)
+    ellipsoid = solve_robust(realisations(0.031, lat, lon, w, 0.6, spec, "ellipsoid", (1.0, 1.0, 1.0)), 10.0, 3.5)
+    assert sphere.status == ellipsoid.status == "optimal"
+    assert ellipsoid.psi == pytest.approx(sphere.psi, rel=1e-9) and np.allclose(ellipsoid.fz, sphere.fz, atol=1e-8)
+    oblate = realisations(0.031, lat, lon, w, 0.6, spec, "ellipsoid", (1.05, 1.05, 1 / 1.05**2))
+    assert not np.allclose(oblate.lat[len(oblate.lat) - 120:], realisations(0.031, lat, lon, w, 0.6, spec).lat[-120:])
+
+
+TRIAL = FRUIT.replace("[0.045, 0.04, 0.032]", "[0.034, 0.033, 0.0265]").replace("mass = 0.15\n", "density = 950.0\n") \
+    .replace("[10.0, -15.0, 5.0]", "[0.0, 0.0, 0.0]") + """[[stages]]
+name = "hold"
+wrench = [0, 0, 0, 0, 0, 0]
+include_gravity = true
+[[stages]]
+name = "pull"
+wrench = [0, -1.0, -1.0, 0, 0, 0]
+[robust]
+friction_rel_error = 0.1
+placement_error_mm = 1.5
+samples = 100
+force_headroom = 0.05
+[solver]
+population = 16
+generations = 40
+[trial]
+trials = 3
+radius = [0.028, 0.034]
+placement_error_mm = 1.5
+friction_rel_error = 0.05
+stiffness_n_per_mm = [5.0, 5.0]
+stage_s = 0.06
+ramp_s = 0.02
+settle_s = 0.03
+modes = ["robust", "constant"]
+batch = 6
+"""
+
+
+def test_trial_fingers_start_touching_the_displaced_ellipsoid_and_its_robust_picks_hold(tmp_path):
+    """`jaxgrasp trial` on an ellipsoid off the aim point by 1.5 mm: in every trial's scene each pad
+    starts touching the fruit (MuJoCo's own collision distance), and the robust plans hold."""
+    import json
+    import tomllib
+
+    import mujoco
+
+    from jaxgrasp.cli import main
+    from jaxgrasp.sim.scene import SimOptions, scene_xml
+    from jaxgrasp.sim.trial import _scenes, draw, trial_options
+
+    cfg = parse_config(tomllib.loads(TRIAL))
+    fruits = draw(cfg, trial_options(cfg))
+    lat = np.zeros((3, 3))
+    lon = np.tile(np.radians([0.0, 120.0, 240.0]), (3, 1))
+    scenes = _scenes(cfg, fruits, lat, lon, SimOptions().pad_radius)
+    for t, sc in enumerate(scenes):
+        assert np.allclose(sc["semi_axes"], fruits["radius"][t] * np.array(cfg.fruit.axis_scale))
+        m = mujoco.MjModel.from_xml_string(scene_xml(fruits["radius"][t], fruits["mass"][t], 0.6, sc["normals"],
+                                                     centre=fruits["centre"][t], semi_axes=sc["semi_axes"],
+                                                     points=sc["points"], tips=sc["tips"]))
+        assert m.geom_type[0] == mujoco.mjtGeom.mjGEOM_ELLIPSOID
+        m.geom_margin[:] = 1e-3  # report contacts within 1 mm, with their signed distance
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        dist = sorted(float(c.dist) for c in d.contact[:d.ncon])
+        assert d.ncon == 3 and max(abs(x) for x in dist) < 2e-6, dist
+    (tmp_path / "c.toml").write_text(TRIAL)
+    assert main(["trial", str(tmp_path / "c.toml"), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    s = json.loads((tmp_path / "out" / "trials.json").read_text())
+    assert s["modes"]["robust"]["refused"] == 0.0 and s["modes"]["robust"]["success"] == 100.0, s["failures"]
+    assert s["modes"]["constant"]["success"] == 100.0
+
+
+def test_the_hand_holds_its_robust_plan_on_an_ellipsoid_and_drops_it_scaled_down(tmp_path):
+    """experiments/peach_hand.toml on an oblate fruit, robust to friction and a 1 mm placement error:
+    the hand's scene has the ellipsoid, posed by IK to the surface's points; it holds the plans and
+    drops them at 30 %."""
+    import re
+
+    import mujoco
+    from test_validate import scaled_copy
+
+    from jaxgrasp.cli import main
+    from jaxgrasp.sim.validate import run_validate
+    from jaxgrasp.sim.validate_hand import HandSetup
+
+    text = (Path(__file__).parents[1] / "experiments" / "peach_hand.toml").read_text()
+    text = re.sub(r"radius = 0.035[^\n]*\n", 'shape = "ellipsoid"\nsemi_axes = [0.037, 0.036, 0.032]\n', text)
+    text = text.replace("population = 120", "population = 32").replace("generations = 2000", "generations = 100")
+    (tmp_path / "c.toml").write_text(text + "\n[robust]\nfriction_rel_error = 0.2\nplacement_error_mm = 1.0\n"
+                                            "samples = 40\n")
+    run = tmp_path / "run"
+    assert main(["solve", str(tmp_path / "c.toml"), "--out", str(run), "--quiet"]) == 0
+    assert [r["status"] for r in csv.DictReader(open(run / "forces.csv"))] == ["feasible"] * 3
+    import json
+
+    setup = HandSetup(json.loads((run / "config.json").read_text()))
+    m = mujoco.MjModel.from_xml_string(setup.xml(dict(radius=0.035, mass=0.16, friction=0.5,
+                                                      semi_axes=(0.037, 0.036, 0.032)), SimOptions()))
+    assert m.geom_type[setup.fruit_geom] == mujoco.mjtGeom.mjGEOM_ELLIPSOID
+    ok = run_validate(run, log=lambda *a: None)
+    assert ok["scene"] == "seed_three_finger" and ok["held"] == 3 and ok["mean_abs_fz_error_N"] < 0.01, ok
+    scaled_copy(run, tmp_path / "low", 0.3)
+    assert run_validate(tmp_path / "low", log=lambda *a: None)["held"] < 3

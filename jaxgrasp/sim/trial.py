@@ -296,7 +296,7 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print, pla
     k, S = cfg.contacts.count, len(cfg.stages)
     t0 = time.perf_counter()
     fruits = draw(cfg, to)
-    log(f"jaxgrasp trial: {to.trials} peaches (r {to.radius[0] * 100:g}–{to.radius[1] * 100:g} cm), {S} stages, "
+    log(f"jaxgrasp trial: {to.trials} {_fruit_name(cfg)} (r {to.radius[0] * 100:g}–{to.radius[1] * 100:g} cm), {S} stages, "
         f"modes {', '.join(to.modes)}; placement error {to.placement_error_mm:g} mm, friction "
         f"±{to.friction_rel_error * 100:g} %; writing {out}/trials.csv, trials.md, trials.json, trials.png")
     if planned is None:
@@ -417,6 +417,15 @@ def _peak(trace, win):
     return float(((c[win:] - c[:-win]) / win).max())
 
 
+def _fruit_name(cfg: Config) -> str:
+    fr = cfg.fruit
+    if fr.shape == "sphere":
+        return "peaches"
+    if fr.shape == "ellipsoid":
+        return "ellipsoidal fruit (semi-axes ∝ " + " : ".join(f"{a:.3g}" for a in fr.axis_scale) + ")"
+    return f"fruit of mesh {Path(fr.mesh.source).name}"
+
+
 def _rate(xs):
     return 100 * float(np.mean(xs)) if xs else math.nan
 
@@ -426,9 +435,10 @@ def _report(cfg, to, s) -> str:
     robust = ("" if rb is None else
               f" Robust plans for μ ≥ {1 - rb.friction_rel_error:g} μ, placement σ {rb.placement_error * 1e3:g} mm "
               f"({rb.samples} samples), wrench margin {list(rb.wrench_margin)}, headroom {rb.force_headroom:g}.")
-    L = [f"# Simulated field trials ({to.trials} peaches, {len(to.modes)} modes)", "",
+    L = [f"# Simulated field trials ({to.trials} {_fruit_name(cfg)}, {len(to.modes)} modes)", "",
          f"MuJoCo MJX, {s['steps_per_pick']} steps of 0.5 ms per pick ({to.settle_s:g} s settle, then "
-         f"{to.stage_s:g} s per stage: {', '.join(st.name for st in cfg.stages)}). Radii uniform in "
+         f"{to.stage_s:g} s per stage: {', '.join(st.name for st in cfg.stages)}). Radii"
+         f"{'' if cfg.fruit.shape == 'sphere' else ' (of the sphere of equal volume)'} uniform in "
          f"{to.radius[0] * 100:g}–{to.radius[1] * 100:g} cm, density {to.density:g} kg/m³, true friction nominal "
          f"{cfg.fruit.friction:g} × (1 ± {to.friction_rel_error:g}), fruit centre off the aim point by "
          f"N(0, {to.placement_error_mm:g} mm) per axis.{robust} Optimised (min-Ψ) forces × {to.margin:g}; constant "
