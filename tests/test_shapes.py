@@ -584,3 +584,26 @@ def test_the_hand_holds_its_robust_plan_on_an_ellipsoid_and_drops_it_scaled_down
     assert ok["scene"] == "seed_three_finger" and ok["held"] == 3 and ok["mean_abs_fz_error_N"] < 0.01, ok
     scaled_copy(run, tmp_path / "low", 0.3)
     assert run_validate(tmp_path / "low", log=lambda *a: None)["held"] < 3
+
+
+def test_meshes_of_several_sizes_are_simulated_in_one_batch_as_each_alone():
+    """MJX models of the pear at two sizes stack (their hulls share one structure) and each row's
+    outcome in the batch is its outcome alone."""
+    from jaxgrasp.model.mesh import load_mesh
+    from jaxgrasp.model.problem import surface_layout
+    from jaxgrasp.sim.scene import validate_rows
+
+    mesh = load_mesh(PEAR.parent / "meshes" / "pear.stl", 0.001)
+    lat, lon = np.radians([-25.0, -25.0, -25.0]), np.radians([0.0, 120.0, 240.0])
+
+    def row(r):
+        p, R = (np.asarray(a) for a in surface_layout(r, np.ones(3), lat, lon, mesh))
+        return dict(radius=r, mass=0.18, friction=0.5, normals=-R[:, :, 2], points=p, mesh=mesh, fz=np.full(3, 3.0),
+                    wrench=np.zeros(6))
+
+    opt = SimOptions(hold_s=0.02)
+    both = validate_rows([row(0.033), row(0.037)], opt)
+    alone = validate_rows([row(0.037)], opt)
+    assert both[1]["held"] and alone[0]["held"]
+    assert np.allclose(both[1]["sim_fz"], alone[0]["sim_fz"], atol=1e-4)
+    assert abs(both[1]["slip_mm"] - alone[0]["slip_mm"]) < 1e-4

@@ -160,6 +160,16 @@ def batch_models(rows, opt: SimOptions, xml=None):
         # height-field collisions, and these scenes have none: one constant for every model.
         mxs = [m.replace(_impl=m._impl.replace(geom_rbound_hfield=np.zeros_like(m._impl.geom_rbound_hfield)))
                for m in mxs]
+        # Likewise a mesh's vertices, normals, graph and position: MJX reads them only in put_model,
+        # to build the convex hull it collides (mesh_convex, device arrays), and to cast rays, which
+        # nothing here does. Meshes of other sizes then stack, provided their hulls have one structure.
+        if mxs[0].nmesh:
+            hull = [jax.tree.map(np.shape, m._impl.mesh_convex) for m in mxs]
+            if any(h != hull[0] for h in hull):
+                raise ValueError("the fruit mesh's convex hull has another structure at another size; "
+                                 "simulate these rows in batches of one size")
+            static = ("mesh_vert", "mesh_normal", "mesh_graph", "mesh_pos")
+            mxs = [m.replace(**{f: np.zeros_like(getattr(m, f)) for f in static}) for m in mxs]
         mx = jax.tree.map(lambda *a: np.stack([np.asarray(x) for x in a]), *mxs)
         dx0 = mjx.make_data(mxs[0], impl="jax")
     mx = jax.device_put(mx)
