@@ -9,8 +9,8 @@ Random fixed-layout scenarios (contacts at random latitudes and longitudes on sp
 * agreement: every scenario certified by both; the same verdict, and Ψ* of the optimal ones,
   relative error (``--reference`` limits how many Clarabel solves; 0 = all ``--n``);
 * speed: seconds per scenario of Clarabel (one scenario at a time, as ``certificate = "clarabel"``
-  runs) and of the interior point at ``--batch`` (compiled once, timed on a second call), and
-  their ratio. ``--reference 0`` on a machine without cvxpy: ``--no-clarabel`` times the interior
+  runs) and of the interior point at ``--batch`` as ``certify_rows`` runs it (the batch, then
+  phase I for any it leaves unconverged; compiled once, timed on a second call), and their ratio. ``--reference 0`` on a machine without cvxpy: ``--no-clarabel`` times the interior
   point alone.
 """
 
@@ -84,15 +84,17 @@ def main(argv=None):
                 for b0 in range(0, args.n, args.batch):
                     idx = np.minimum(np.arange(b0, b0 + args.batch), args.n - 1)
                     pr = build(*[c[idx] for c in cols])
+                    keep = min(args.batch, args.n - b0)
                     if compiled is None:
                         t0 = time.perf_counter()
                         compiled = ipm.solve_batch.lower(pr).compile()
                         t_compile = time.perf_counter() - t0
-                        jax.block_until_ready(compiled(pr))
+                    # What certify_rows runs: the batch, then phase I for any it leaves unconverged
+                    # (a first call compiles that for the sub-batch's size; the second is timed).
+                    ipm.solve_rows(pr, keep)
                     t0 = time.perf_counter()
-                    sol = jax.block_until_ready(compiled(pr))
+                    sol = ipm.solve_rows(pr, keep)
                     t_batch.append(time.perf_counter() - t0)
-                    keep = min(args.batch, args.n - b0)
                     status += list(np.asarray(sol.status)[:keep])
                     psi += list(np.asarray(sol.psi, float)[:keep])
             run = dict(contacts=k, precision=prec, compile_s=t_compile,

@@ -10,10 +10,13 @@ with ``K`` = R₊^l (the bounds and actuator rows) × Q³ × … (a friction con
 it is solved by a primal-dual path-following method with Nesterov–Todd scaling and Mehrotra's
 predictor-corrector (as in CVXOPT's ``coneqp``, Vandenberghe 2010), one reduced KKT system per
 iteration (:func:`_kkt_factor`: by contact blocks in float64, whole in float32): jit-compiled,
-vmapped over scenarios, at most :data:`ITERATIONS` iterations, stopped when every scenario of the
-batch has converged (converged ones are frozen), no host round trip. A scenario converges only
-once its dual bound proves its objective to :data:`GAP_TOL`. The dtype follows the inputs (float64
-needs ``jax_enable_x64``).
+vmapped over scenarios, at most :data:`ITERATIONS` iterations, no host round trip. A batch
+(:func:`solve_batch`) takes a few iterations in lockstep, then the scenarios still running are
+gathered into smaller sub-batches until none is left (converged ones are frozen); it runs phase II
+alone, each scenario stopping at its proven optimum or its first Farkas certificate, and
+:func:`certify_rows` solves the few left unconverged again with phase I first. A scenario converges
+only once its dual bound proves its objective to :data:`GAP_TOL`. The dtype follows the inputs
+(float64 needs ``jax_enable_x64``).
 
 Every answer carries its own proof, not a comparison with another program:
 
@@ -41,7 +44,7 @@ import numpy as np
 from ..numerics import HIGHEST, lu_rolled, lu_small, lu_solve_rolled, lu_solve_small
 
 ITERATIONS = 40
-REFINEMENT = 3  # iterative-refinement passes per Newton direction
+REFINEMENT = {"float64": 2, "float32": 3}  # iterative-refinement passes per Newton direction
 GROUPS = ("bruise limits", "min_normal", "actuator limits", "friction", "bruise limits")  # nonneg rows, then cones
 
 
@@ -295,7 +298,7 @@ def _kkt_solve(pr, fact, wl, Wq_inv, rx, ry, rs_l, rs_q):
         return dx, dy, _mv(At, dx) - r3
 
     dx, dy, dzt = reduced(rx, ry, b3)
-    for _ in range(REFINEMENT):
+    for _ in range(REFINEMENT["float64" if rx.dtype == jnp.float64 else "float32"]):
         e1 = rx - (pr.P * dx + _mtv(pr.G, dy) + _mtv(At, dzt))
         e2 = ry - _mv(pr.G, dx)
         e3 = b3 - (_mv(At, dx) - dzt)
@@ -323,6 +326,14 @@ def _least_norm(G, w, rolled: bool = False):
     return x
 
 
+def _start(pr: Problem, x0: jnp.ndarray, skip=False) -> _State:
+    """The interior point's first iterate from ``x0 = G⁺ w`` (slacks shifted into the cones); ``skip``:
+    frozen from the start (no iteration)."""
+    s_l, s_q = _shift_into(pr.h_l - _mv(pr.A_l, x0), pr.h_q - _mv(pr.A_q, x0))
+    z_l, z_q = jnp.ones_like(s_l), jnp.zeros_like(s_q).at[..., 0].set(1.0)
+    return _State(x0, jnp.zeros(pr.w.shape[0], pr.w.dtype), s_l, s_q, z_l, z_q, jnp.asarray(skip), jnp.array(0))
+
+
 def _solve_one(pr: Problem, c: jnp.ndarray, x0: jnp.ndarray, iterations: int, tol: float, skip=False, early=None,
                rolled: bool = False, proven=None):
     """min ½ xᵀPx + cᵀx s.t. Gx = w, h − Ax ∈ K (one scenario), from ``x0 = G⁺ w``; returns the final state.
@@ -331,11 +342,14 @@ def _solve_one(pr: Problem, c: jnp.ndarray, x0: jnp.ndarray, iterations: int, to
     (``primal_ok``: the iterate's residuals are within tolerance). ``proven(state)``: an extra condition
     of convergence (the objective within :data:`GAP_TOL` of the dual bound).
     """
-    dt = pr.w.dtype
-    s_l, s_q = _shift_into(pr.h_l - _mv(pr.A_l, x0), pr.h_q - _mv(pr.A_q, x0))
-    z_l, z_q = jnp.ones_like(s_l), jnp.zeros_like(s_q).at[..., 0].set(1.0)
-    st = _State(x0, jnp.zeros(pr.w.shape[0], dt), s_l, s_q, z_l, z_q, jnp.asarray(skip), jnp.array(0))
-    m_deg = s_l.shape[0] + s_q.shape[0]
+    step = _stepper(pr, c, tol, early, rolled, proven)
+    # Until every scenario has converged (under vmap the stop is batch-wide; finished ones are frozen).
+    return jax.lax.while_loop(lambda s: ~s.done & (s.it < iterations), step, _start(pr, x0, skip))
+
+
+def _stepper(pr: Problem, c: jnp.ndarray, tol: float, early=None, rolled: bool = False, proven=None):
+    """One predictor-corrector iteration ``state -> state`` of :func:`_solve_one` (finished states frozen)."""
+    m_deg = pr.h_l.shape[0] + pr.h_q.shape[0]
     scale_p = 1.0 + jnp.max(jnp.abs(pr.w)) + jnp.max(jnp.abs(pr.h_l), initial=0.0)
     scale_d = 1.0 + jnp.max(jnp.abs(c)) + jnp.max(pr.P)
 
@@ -399,8 +413,7 @@ def _solve_one(pr: Problem, c: jnp.ndarray, x0: jnp.ndarray, iterations: int, to
         out = jax.tree.map(lambda a, b: jnp.where(keep, a, b), st, new)
         return out._replace(done=st.done | conv | ~ok, it=jnp.where(keep, st.it, new.it))
 
-    # Until every scenario has converged (under vmap the stop is batch-wide; finished ones are frozen).
-    return jax.lax.while_loop(lambda s: ~s.done & (s.it < iterations), step, st)
+    return step
 
 
 def _box_min(Pd, cvec, lo, hi):
@@ -474,55 +487,57 @@ def _normalised_farkas(pr, st):
     return _lagrangian_bound(pr, st.y / size, st.z_l / size, st.z_q / size, quadratic=False)
 
 
-def solve(pr: Problem, iterations: int = ITERATIONS, tol: float | None = None, phase_one: bool = True,
-          rolled: bool = False) -> Solution:
-    """Solve and certify one scenario's problem (vmap it over a batch; see :func:`solve_batch`).
+class _Pre(NamedTuple):
+    """Per scenario, what the phases share: the least-norm start and the range test."""
 
-    ``phase_one=False``: no phase I; phase II from its infeasible start stops at the optimum or at the
-    first iterate whose normalised multipliers make a Farkas certificate. Half the compiled program,
-    for a caller that needs the optimum and a proven verdict but not the phase-I certificate's reason
-    (the bilevel layout search, whose unconverged layouts simply count as infeasible). ``rolled``: the
-    float32 KKT factorisation as a loop (:func:`_kkt_factor`).
-    """
+    x_ls: jnp.ndarray
+    outside: jnp.ndarray
+    range_res: jnp.ndarray
+    ray_margin: jnp.ndarray
+    margin_tol: jnp.ndarray
+
+
+def _prelude(pr: Problem, tol: float, rolled: bool) -> _Pre:
+    """Range test: a wrench outside range(G) has the Farkas ray y = w − G G⁺ w."""
     dt = pr.G.dtype
-    tol = (1e-9 if dt == jnp.float64 else 1e-5) if tol is None else tol
-    n = pr.G.shape[1]
-    k = n // 3
-    # Range test: a wrench outside range(G) has the Farkas ray y = w − G G⁺ w.
     x_ls = _least_norm(pr.G, pr.w, rolled)
     y_ray = pr.w - _mv(pr.G, x_ls)
     range_res = jnp.linalg.norm(y_ray)
-    outside = range_res > 1e-6 * (1.0 + jnp.linalg.norm(pr.w)) if dt == jnp.float64 else \
-        range_res > 1e-4 * (1.0 + jnp.linalg.norm(pr.w))
+    outside = range_res > (1e-6 if dt == jnp.float64 else 1e-4) * (1.0 + jnp.linalg.norm(pr.w))
     ray_margin = range_res**2 - jnp.max(jnp.abs(_mtv(pr.G, y_ray))) * jnp.sum(jnp.maximum(jnp.abs(pr.lo), jnp.abs(pr.hi)))
     margin_tol = tol * (1.0 + jnp.max(jnp.abs(pr.w)) + jnp.max(jnp.abs(pr.h_l), initial=0.0))
-    it1 = jnp.array(0)
-    if phase_one:
-        # Phase I: min t, with the relaxed cones; t* > 0 proves infeasibility. It stops at the first
-        # equilibrium-feasible iterate with t < 0 (a strictly feasible force exists: the scenario is
-        # feasible), or at the first whose multipliers already make a Farkas certificate of the original
-        # problem (min over B of yᵀ(Gx − w) + zᵀ(Ax − h) > 0 with z ∈ K*: no force can be feasible).
-        p1 = _phase_one(pr)
-        c1 = jnp.zeros(n + 1, dt).at[n].set(1.0)
+    return _Pre(x_ls, outside, range_res, ray_margin, margin_tol)
 
-        def farkas_of(st):
-            return _lagrangian_bound(pr, st.y, st.z_l[:-1], st.z_q, quadratic=False)
 
-        def settled(st, primal_ok):
-            return (primal_ok & (st.x[n] < 0)) | (farkas_of(st)[0] > margin_tol)
+def _phase_one_farkas(pr: Problem, st):
+    """The Farkas margin of a phase-I iterate's multipliers for the original problem."""
+    return _lagrangian_bound(pr, st.y, st.z_l[:-1], st.z_q, quadratic=False)
 
-        s1 = _solve_one(p1, c1, jnp.append(x_ls, 0.0), iterations, tol, skip=outside, early=settled, rolled=rolled)
-        farkas, (fz_l, fz_q) = farkas_of(s1)
-        infeasible = outside | (farkas > margin_tol)
-        it1 = s1.it
-        s2 = _solve_one(pr, pr.c, x_ls, iterations, tol, skip=infeasible, rolled=rolled,
-                        proven=_proof(pr))  # phase II, where not proven infeasible
-    else:
-        s2 = _solve_one(pr, pr.c, x_ls, iterations, tol, skip=outside,
-                        early=lambda st, ok: _normalised_farkas(pr, st)[0] > margin_tol, rolled=rolled,
-                        proven=_proof(pr))
-        farkas, (fz_l, fz_q) = _normalised_farkas(pr, s2)
-        infeasible = outside | (farkas > margin_tol)
+
+def _phase_one_step(pr: Problem, pre: _Pre, tol: float, rolled: bool):
+    """Phase I: min t, with the relaxed cones; t* > 0 proves infeasibility. It stops at the first
+    equilibrium-feasible iterate with t < 0 (a strictly feasible force exists: the scenario is
+    feasible), or at the first whose multipliers already make a Farkas certificate of the original
+    problem (min over B of yᵀ(Gx − w) + zᵀ(Ax − h) > 0 with z ∈ K*: no force can be feasible)."""
+    n = pr.G.shape[1]
+
+    def settled(st, primal_ok):
+        return (primal_ok & (st.x[n] < 0)) | (_phase_one_farkas(pr, st)[0] > pre.margin_tol)
+
+    return _stepper(_phase_one(pr), jnp.zeros(n + 1, pr.G.dtype).at[n].set(1.0), tol, early=settled, rolled=rolled)
+
+
+def _phase_two_step(pr: Problem, pre: _Pre, tol: float, rolled: bool, phase_one: bool):
+    """Phase II, converged once the dual bound proves the objective; without phase I, also stopped at
+    the first iterate whose normalised multipliers make a Farkas certificate."""
+    early = None if phase_one else (lambda st, ok: _normalised_farkas(pr, st)[0] > pre.margin_tol)
+    return _stepper(pr, pr.c, tol, early=early, rolled=rolled, proven=_proof(pr))
+
+
+def _epilogue(pr: Problem, pre: _Pre, it1, s2, farkas, fz_l, fz_q) -> Solution:
+    dt = pr.G.dtype
+    k = pr.G.shape[1] // 3
+    infeasible = pre.outside | (farkas > pre.margin_tol)
     bound, _ = _lagrangian_bound(pr, s2.y, s2.z_l, s2.z_q, quadratic=True)
     x = s2.x
     psi = 0.5 * jnp.sum(pr.P * x * x) + _vdot(pr.c, x)
@@ -540,17 +555,99 @@ def solve(pr: Problem, iterations: int = ITERATIONS, tol: float | None = None, p
     shares = share_l.at[3].add(share_q[0]).at[4].add(share_q[1])
     shares = shares / jnp.maximum(jnp.sum(shares), 1e-30)
     return Solution(status, jnp.where(optimal, psi, jnp.nan),
-                    jnp.where(infeasible, jnp.where(outside, ray_margin, farkas), jnp.where(optimal, bound, jnp.nan)),
-                    x[:3 * k].reshape(k, 3), res, viol, shares, range_res, it1 + s2.it)
+                    jnp.where(infeasible, jnp.where(pre.outside, pre.ray_margin, farkas),
+                              jnp.where(optimal, bound, jnp.nan)),
+                    x[:3 * k].reshape(k, 3), res, viol, shares, pre.range_res, it1 + s2.it)
 
 
-@functools.partial(jax.jit, static_argnames=("iterations",))
-def solve_batch(problems: Problem, iterations: int = ITERATIONS) -> Solution:
-    """:func:`solve` over a batch of problems (leading axis), compiled once per shape and dtype.
+def _solve(pr: Problem, iterations: int, tol, phase_one: bool, rolled: bool, vm, run) -> Solution:
+    """The two phases on one scenario (``vm`` the identity, ``run`` :func:`_run_lane`) or on a batch
+    (``vm = jax.vmap``, ``run`` :func:`_run_compacted`): one program for both."""
+    dt = pr.G.dtype
+    tol = (1e-9 if dt == jnp.float64 else 1e-5) if tol is None else tol
+    pre = vm(lambda p: _prelude(p, tol, rolled))(pr)
+    if phase_one:
+        st0 = vm(lambda p, q: _start(_phase_one(p), jnp.append(q.x_ls, 0.0), q.outside))(pr, pre)
+        s1 = run((pr, pre), lambda lane: _phase_one_step(*lane, tol, rolled), st0, iterations)
+        farkas, (fz_l, fz_q) = vm(_phase_one_farkas)(pr, s1)
+        skip = pre.outside | (farkas > pre.margin_tol)
+        it1 = s1.it
+    else:
+        skip, it1 = pre.outside, jnp.zeros_like(pre.outside, dtype=jnp.int32)
+    st0 = vm(_start)(pr, pre.x_ls, skip)
+    s2 = run((pr, pre), lambda lane: _phase_two_step(*lane, tol, rolled, phase_one), st0, iterations)
+    if not phase_one:
+        farkas, (fz_l, fz_q) = vm(_normalised_farkas)(pr, s2)
+    return vm(_epilogue)(pr, pre, it1, s2, farkas, fz_l, fz_q)
 
-    Every product is in full precision (no TF32 on GPUs: :data:`jaxgrasp.numerics.HIGHEST`).
+
+def _run_lane(lane, make_step, st, iterations):
+    """Iterate one scenario until it converges (vmapped, the stop is batch-wide)."""
+    return jax.lax.while_loop(lambda s: ~s.done & (s.it < iterations), make_step(lane), st)
+
+
+COMPACT_AFTER = 5  # iterations the whole batch takes before the unfinished scenarios are gathered
+COMPACT_SHARE = 8  # ... into sub-batches of 1/COMPACT_SHARE of the batch, each iterated to the end
+
+
+def _run_compacted(lane, make_step, st, iterations):
+    """Iterate a batch: :data:`COMPACT_AFTER` iterations of every scenario, then the ones still running
+    gathered into sub-batches of ``B / COMPACT_SHARE`` (in a loop, until none is left), so the
+    stragglers no longer step the whole batch in lockstep. In the compiled program; the same
+    iterates as :func:`_run_lane` (each scenario's iteration depends on itself alone)."""
+    running = lambda s: ~s.done & (s.it < iterations)  # noqa: E731
+    step = jax.vmap(lambda ln, s: make_step(ln)(s))
+
+    def vstep(ln, s):  # as a vmapped while_loop does: a scenario past its last iteration is left as it is
+        new = step(ln, s)
+        go = running(s)
+        return jax.tree.map(lambda a, b: jnp.where(go.reshape(go.shape + (1,) * (a.ndim - 1)), a, b), new, s)
+
+    B = st.done.shape[0]
+    M = max(1, B // COMPACT_SHARE)
+
+    def first(carry):
+        s, i = carry
+        return vstep(lane, s), i + 1
+
+    st, _ = jax.lax.while_loop(lambda c: jnp.any(running(c[0])) & (c[1] < COMPACT_AFTER), first, (st, 0))
+    if M >= B:
+        return jax.lax.while_loop(lambda s: jnp.any(running(s)), lambda s: vstep(lane, s), st)
+
+    def round_(s):
+        idx = jnp.argsort(~running(s), stable=True)[:M]  # the running ones first
+        take = lambda a: a[idx]  # noqa: E731
+        sub_lane = jax.tree.map(take, lane)
+        sub = jax.lax.while_loop(lambda u: jnp.any(running(u)), lambda u: vstep(sub_lane, u), jax.tree.map(take, s))
+        return jax.tree.map(lambda a, b: a.at[idx].set(b), s, sub)
+
+    return jax.lax.while_loop(lambda s: jnp.any(running(s)), round_, st)
+
+
+def solve(pr: Problem, iterations: int = ITERATIONS, tol: float | None = None, phase_one: bool = True,
+          rolled: bool = False) -> Solution:
+    """Solve and certify one scenario's problem (vmap it over a batch; see :func:`solve_batch`).
+
+    ``phase_one=False``: no phase I; phase II from its infeasible start stops at the optimum or at the
+    first iterate whose normalised multipliers make a Farkas certificate. Half the compiled program,
+    for a caller that needs the optimum and a proven verdict but not the phase-I certificate's reason
+    (the bilevel layout search, whose unconverged layouts simply count as infeasible). ``rolled``: the
+    float32 KKT factorisation as a loop (:func:`_kkt_factor`).
     """
-    return jax.vmap(lambda p: solve(p, iterations))(problems)
+    return _solve(pr, iterations, tol, phase_one, rolled, lambda f: f, _run_lane)
+
+
+@functools.partial(jax.jit, static_argnames=("iterations", "phase_one"))
+def solve_batch(problems: Problem, iterations: int = ITERATIONS, phase_one: bool = False) -> Solution:
+    """:func:`solve` over a batch of problems (leading axis), compiled once per shape and dtype, every
+    loop's stragglers compacted (:func:`_run_compacted`).
+
+    By default phase II alone (``phase_one=False``: each scenario stopped at its proven optimum or at
+    its first Farkas certificate); :func:`certify_rows` solves the few it leaves unconverged again
+    with ``phase_one=True``. Every product is in full precision (no TF32 on GPUs:
+    :data:`jaxgrasp.numerics.HIGHEST`).
+    """
+    return _solve(problems, iterations, None, phase_one, False, jax.vmap, _run_compacted)
 
 
 def reason(sol_groups, outside: bool) -> str:
@@ -571,6 +668,27 @@ LOOSE = 1e3  # N: stands for "no limit" in the relaxations that name an infeasib
 def _build_rows(G, wrench, radius, friction, fg, fm, fmin, weights, effort_map, effort_limit, actuators: bool):
     one = lambda *a: build(*a[:8], *((a[8], a[9]) if actuators else (None, None)))  # noqa: E731
     return jax.vmap(one)(G, wrench, radius, friction, fg, fm, fmin, weights, effort_map, effort_limit)
+
+
+def solve_rows(pr: Problem, n: int) -> Solution:
+    """:func:`solve_batch` of a batch (NumPy out); of its first ``n`` scenarios, those it leaves
+    unconverged in phase II alone are solved again with phase I, then phase II, in sub-batches of
+    one size per batch size (``B /`` :data:`COMPACT_SHARE`, at least 8: one more compilation)."""
+    sol = jax.tree.map(np.asarray, solve_batch(pr))
+    again = np.flatnonzero(sol.status[:n] == 2)
+    m = max(8, sol.status.shape[0] // COMPACT_SHARE)
+    for c0 in range(0, len(again), m):
+        part = again[c0:c0 + m]
+        sel = part[np.minimum(np.arange(m), len(part) - 1)]
+        redo = jax.tree.map(np.asarray, solve_batch(jax.tree.map(lambda a: a[sel], pr), phase_one=True))
+        sol = jax.tree.map(lambda a, b: _put(a, part, b[:len(part)]), sol, redo)
+    return sol
+
+
+def _put(a, idx, b):
+    a = np.array(a)
+    a[idx] = b
+    return a
 
 
 def _bucket(n: int) -> int:
@@ -603,7 +721,7 @@ def certify_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, m
     with jax.enable_x64(precision == "float64"):
         dt = jnp.float64 if precision == "float64" else jnp.float32
         cast = [jnp.asarray(a, dt) for a in args]
-        sol = jax.tree.map(np.asarray, solve_batch(_build_rows(*cast, actuators=actuators)))
+        sol = solve_rows(_build_rows(*cast, actuators=actuators), S)
         status = ["optimal" if s == 0 else "infeasible" if s == 1 else "error" for s in sol.status[:S]]
         psi = [float(p) if st == "optimal" else float("nan") for p, st in zip(sol.psi[:S], status)]
         bad = [i for i in range(S) if status[i] == "infeasible"]
@@ -630,7 +748,7 @@ def _reasons(args, bad, sol, dt):
     def infeasible(fg_, fm_, fmin_, act):
         pr = _build_rows(*part[:4], jnp.asarray(fg_, dt), jnp.asarray(fm_, dt), jnp.asarray(fmin_, dt), part[7],
                          part[8], part[9], actuators=act)
-        return np.asarray(solve_batch(pr).status)[:n_bad] == 1
+        return solve_rows(pr, n_bad).status[:n_bad] == 1
 
     no_friction_only = infeasible(loose, loose, -loose, False)
     bruise = infeasible(fg[sel], fm[sel], -loose, False)
