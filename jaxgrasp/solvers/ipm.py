@@ -592,9 +592,9 @@ COMPACT_SHARE = 8  # ... into sub-batches of 1/COMPACT_SHARE of the batch, each 
 
 def _run_compacted(lane, make_step, st, iterations):
     """Iterate a batch: :data:`COMPACT_AFTER` iterations of every scenario, then the ones still running
-    gathered into sub-batches of ``B / COMPACT_SHARE`` (in a loop, until none is left), so the
-    stragglers no longer step the whole batch in lockstep. In the compiled program; the same
-    iterates as :func:`_run_lane` (each scenario's iteration depends on itself alone)."""
+    gathered into sub-batches of ``B / COMPACT_SHARE`` (in a loop, until none is left), so a
+    straggler does not step the whole batch. In the compiled program; the iterates of
+    :func:`_run_lane` up to rounding (each scenario's iteration depends on itself alone)."""
     running = lambda s: ~s.done & (s.it < iterations)  # noqa: E731
     step = jax.vmap(lambda ln, s: make_step(ln)(s))
 
