@@ -488,34 +488,23 @@ def test_a_sphere_given_as_an_ellipsoid_has_the_spheres_robust_plan_under_placem
     assert not np.allclose(oblate.lat[len(oblate.lat) - 120:], realisations(0.031, lat, lon, w, 0.6, spec).lat[-120:])
 
 
-TRIAL = FRUIT.replace("[0.045, 0.04, 0.032]", "[0.034, 0.033, 0.0265]").replace("mass = 0.15\n", "density = 950.0\n") \
-    .replace("[10.0, -15.0, 5.0]", "[0.0, 0.0, 0.0]") + """[[stages]]
-name = "hold"
-wrench = [0, 0, 0, 0, 0, 0]
-include_gravity = true
-[[stages]]
-name = "pull"
-wrench = [0, -1.0, -1.0, 0, 0, 0]
-[robust]
-friction_rel_error = 0.1
-placement_error_mm = 1.5
-samples = 100
-force_headroom = 0.05
-[solver]
-population = 16
-generations = 40
-[trial]
-trials = 3
-radius = [0.028, 0.034]
-placement_error_mm = 1.5
-friction_rel_error = 0.05
-stiffness_n_per_mm = [5.0, 5.0]
-stage_s = 0.06
-ramp_s = 0.02
-settle_s = 0.03
-modes = ["robust", "constant"]
-batch = 6
-"""
+def _trial_config() -> str:
+    """tests/test_trial.py's config on an ellipsoid of 950 kg/m³, its robust plans and its trials with
+    a 1.5 mm placement error, 5 % friction error and two modes."""
+    from test_trial import CONFIG
+
+    edits = (("radius = 0.031\nmass = 0.112\n", 'shape = "ellipsoid"\nsemi_axes = [0.034, 0.033, 0.0265]\n'
+              "density = 950.0\n"),
+             ("force_headroom = 0.05", "placement_error_mm = 1.5\nsamples = 100\nforce_headroom = 0.05"),
+             ("radius = [0.03, 0.035]", "radius = [0.028, 0.034]"),
+             ("placement_error_mm = 0.0", "placement_error_mm = 1.5"),
+             ("friction_rel_error = 0.0", "friction_rel_error = 0.05"),
+             ("batch = 9", 'modes = ["robust", "constant"]\nbatch = 6'))
+    text = CONFIG
+    for old, new in edits:
+        assert text.count(old) == 1, old
+        text = text.replace(old, new)
+    return text
 
 
 def test_trial_fingers_start_touching_the_displaced_ellipsoid_and_its_robust_picks_hold(tmp_path):
@@ -530,7 +519,7 @@ def test_trial_fingers_start_touching_the_displaced_ellipsoid_and_its_robust_pic
     from jaxgrasp.sim.scene import SimOptions, scene_xml
     from jaxgrasp.sim.trial import _scenes, draw, trial_options
 
-    cfg = parse_config(tomllib.loads(TRIAL))
+    cfg = parse_config(tomllib.loads(_trial_config()))
     fruits = draw(cfg, trial_options(cfg))
     lat = np.zeros((3, 3))
     lon = np.tile(np.radians([0.0, 120.0, 240.0]), (3, 1))
@@ -546,7 +535,7 @@ def test_trial_fingers_start_touching_the_displaced_ellipsoid_and_its_robust_pic
         mujoco.mj_forward(m, d)
         dist = sorted(float(c.dist) for c in d.contact[:d.ncon])
         assert d.ncon == 3 and max(abs(x) for x in dist) < 2e-6, dist
-    (tmp_path / "c.toml").write_text(TRIAL)
+    (tmp_path / "c.toml").write_text(_trial_config())
     assert main(["trial", str(tmp_path / "c.toml"), "--out", str(tmp_path / "out"), "--quiet"]) == 0
     s = json.loads((tmp_path / "out" / "trials.json").read_text())
     assert s["modes"]["robust"]["refused"] == 0.0 and s["modes"]["robust"]["success"] == 100.0, s["failures"]
