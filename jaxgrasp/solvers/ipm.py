@@ -63,6 +63,10 @@ class Problem(NamedTuple):
     group_l: jnp.ndarray  # (l,) int: which constraint group each row belongs to (index into GROUPS)
     c: jnp.ndarray  # (n,) linear objective (the objective is ½ xᵀPx + cᵀx)
 
+    def operators(self, rolled: bool = False) -> "Dense":
+        """The products with ``A``, ``G`` and the KKT solves the method needs (:class:`Dense`)."""
+        return Dense(self, rolled)
+
 
 class Solution(NamedTuple):
     """A batch of answers (leading axis = scenarios); every field is a JAX array."""
@@ -286,27 +290,73 @@ def _reduced_solve(pr: Problem, fact, r, r2):
     return jnp.concatenate([a - _mv(HiC, u), u[: n - nf]]), u[n - nf:]
 
 
-def _kkt_solve(pr, fact, wl, Wq_inv, rx, ry, rs_l, rs_q):
-    """One Newton direction from :func:`_kkt_factor`'s factors, with iterative refinement against the
-    full, unreduced system (in ``dx, dy, dz̃ = W dz``)."""
-    At, fact = fact
+def _kkt_solve(ops, fact, wl, Wq_inv, rx, ry, rs_l, rs_q):
+    """One Newton direction from ``ops.factor``'s factors, with iterative refinement against the full,
+    unreduced system (in ``dx, dy, dz̃ = W dz``), whose products are ``ops``'s (any structure)."""
     nl = wl.shape[0]
+    P = ops.pr.P
+    scaled, scaled_t = ops.scaled(fact, wl, Wq_inv)
     b3 = -jnp.concatenate([rs_l / wl, _mv(Wq_inv, rs_q).reshape(-1)])
 
     def reduced(r1, r2, r3):  # dz̃ = Ã dx − r3 eliminated: H dx + Gᵀ dy = r1 + Ãᵀ r3, G dx = r2
-        dx, dy = _reduced_solve(pr, fact, r1 + _mtv(At, r3), r2)
-        return dx, dy, _mv(At, dx) - r3
+        dx, dy = ops.reduced(fact, r1 + scaled_t(r3), r2)
+        return dx, dy, scaled(dx) - r3
 
     dx, dy, dzt = reduced(rx, ry, b3)
     for _ in range(REFINEMENT["float64" if rx.dtype == jnp.float64 else "float32"]):
-        e1 = rx - (pr.P * dx + _mtv(pr.G, dy) + _mtv(At, dzt))
-        e2 = ry - _mv(pr.G, dx)
-        e3 = b3 - (_mv(At, dx) - dzt)
+        e1 = rx - (P * dx + ops.GT(dy) + scaled_t(dzt))
+        e2 = ry - ops.G(dx)
+        e3 = b3 - (scaled(dx) - dzt)
         cx, cy, cz = reduced(e1, e2, e3)
         dx, dy, dzt = dx + cx, dy + cy, dzt + cz
     dz_l = dzt[:nl] / wl
     dz_q = _mv(Wq_inv, dzt[nl:].reshape(-1, 3))
     return dx, dy, dz_l, dz_q
+
+
+def scaled_rows(ops, wl, Wq_inv):
+    """``(Ã dx, Ãᵀ r)`` with ``Ã = (A_l / w_l; W⁻¹ A_q)`` from ``ops``'s products (W⁻¹ is symmetric)."""
+    nl = wl.shape[0]
+
+    def scaled(dx):
+        al, aq = ops.A(dx)
+        return jnp.concatenate([al / wl, _mv(Wq_inv, aq).reshape(-1)])
+
+    def scaled_t(r):
+        return ops.AT(r[:nl] / wl, _mv(Wq_inv, r[nl:].reshape(-1, 3)))
+
+    return scaled, scaled_t
+
+
+class Dense:
+    """A :class:`Problem`'s products and KKT solves: dense ``A`` and ``G``, the force block by contacts."""
+
+    def __init__(self, pr: Problem, rolled: bool = False):
+        self.pr, self.rolled = pr, rolled
+
+    def A(self, x):
+        return _mv(self.pr.A_l, x), _mv(self.pr.A_q, x)
+
+    def AT(self, z_l, z_q):
+        return _mtv(self.pr.A_l, z_l) + _mtv(self.pr.A_q, z_q)
+
+    def G(self, x):
+        return _mv(self.pr.G, x)
+
+    def GT(self, y):
+        return _mtv(self.pr.G, y)
+
+    def factor(self, wl, Wq_inv):
+        pr = self.pr
+        return _kkt_factor(pr.P, pr.G, pr.A_l, pr.A_q, wl, Wq_inv, self.rolled)
+
+    def scaled(self, fact, wl, Wq_inv):
+        """``(Ã dx, Ãᵀ r)`` with ``Ã = (A_l / w_l; W⁻¹ A_q)``, from the factorisation's dense ``Ã``."""
+        At = fact[0]
+        return (lambda dx: _mv(At, dx)), (lambda r: _mtv(At, r))
+
+    def reduced(self, fact, r, r2):
+        return _reduced_solve(self.pr, fact[1], r, r2)
 
 
 def _least_norm(G, w, rolled: bool = False):
@@ -327,9 +377,10 @@ def _least_norm(G, w, rolled: bool = False):
 
 
 def _start(pr: Problem, x0: jnp.ndarray, skip=False) -> _State:
-    """The interior point's first iterate from ``x0 = G⁺ w`` (slacks shifted into the cones); ``skip``:
-    frozen from the start (no iteration)."""
-    s_l, s_q = _shift_into(pr.h_l - _mv(pr.A_l, x0), pr.h_q - _mv(pr.A_q, x0))
+    """The interior point's first iterate from ``x0`` (for a :class:`Problem`, ``G⁺ w``; slacks shifted
+    into the cones); ``skip``: frozen from the start (no iteration)."""
+    al, aq = pr.operators().A(x0)
+    s_l, s_q = _shift_into(pr.h_l - al, pr.h_q - aq)
     z_l, z_q = jnp.ones_like(s_l), jnp.zeros_like(s_q).at[..., 0].set(1.0)
     return _State(x0, jnp.zeros(pr.w.shape[0], pr.w.dtype), s_l, s_q, z_l, z_q, jnp.asarray(skip), jnp.array(0))
 
@@ -349,16 +400,16 @@ def _solve_one(pr: Problem, c: jnp.ndarray, x0: jnp.ndarray, iterations: int, to
 
 def _stepper(pr: Problem, c: jnp.ndarray, tol: float, early=None, rolled: bool = False, proven=None):
     """One predictor-corrector iteration ``state -> state`` of :func:`_solve_one` (finished states frozen)."""
+    ops = pr.operators(rolled)
     m_deg = pr.h_l.shape[0] + pr.h_q.shape[0]
     scale_p = 1.0 + jnp.max(jnp.abs(pr.w)) + jnp.max(jnp.abs(pr.h_l), initial=0.0)
     scale_d = 1.0 + jnp.max(jnp.abs(c)) + jnp.max(pr.P)
 
     def residuals(st):
-        rd = pr.P * st.x + c + _mtv(pr.G, st.y) + _mtv(pr.A_l, st.z_l) + _mtv(pr.A_q, st.z_q)
-        rp = _mv(pr.G, st.x) - pr.w
-        rl = st.s_l + _mv(pr.A_l, st.x) - pr.h_l
-        rq = st.s_q + _mv(pr.A_q, st.x) - pr.h_q
-        return rd, rp, rl, rq
+        rd = pr.P * st.x + c + ops.GT(st.y) + ops.AT(st.z_l, st.z_q)
+        rp = ops.G(st.x) - pr.w
+        al, aq = ops.A(st.x)
+        return rd, rp, st.s_l + al - pr.h_l, st.s_q + aq - pr.h_q
 
     def step(st):
         rd, rp, rl, rq = residuals(st)
@@ -368,7 +419,7 @@ def _stepper(pr: Problem, c: jnp.ndarray, tol: float, early=None, rolled: bool =
         lam_q = _mv(Wq, st.z_q)
 
         wl = jnp.sqrt(st.s_l / st.z_l)
-        fact = _kkt_factor(pr.P, pr.G, pr.A_l, pr.A_q, wl, Wq_inv, rolled)
+        fact = ops.factor(wl, Wq_inv)
 
         def direction(cl, cq):
             # λ ∘ (W⁻¹ ds + W dz) = c, so with u = λ \ c: ds = W (u − W dz), and A dx + ds = −r_s gives
@@ -377,12 +428,12 @@ def _stepper(pr: Problem, c: jnp.ndarray, tol: float, early=None, rolled: bool =
             uq = _jdiv(lam_q, cq)
             rs_l = rl + wl * ul
             rs_q = rq + _mv(Wq, uq)
-            dx, dy, dz_l, dz_q = _kkt_solve(pr, fact, wl, Wq_inv, -rd, -rp, rs_l, rs_q)
+            dx, dy, dz_l, dz_q = _kkt_solve(ops, fact, wl, Wq_inv, -rd, -rp, rs_l, rs_q)
             # ds from the linearised constraint A dx + ds = −r_s rather than from W (u − W dz): where a
             # cone's s and z both reach its boundary, W's entries grow without bound and the latter
             # loses the primal residual (from 1e-8 to order 1 within four steps: tests/test_ipm.py's example).
-            ds_l = -rl - _mv(pr.A_l, dx)
-            ds_q = -rq - _mv(pr.A_q, dx)
+            al, aq = ops.A(dx)
+            ds_l, ds_q = -rl - al, -rq - aq
             return dx, dy, ds_l, ds_q, dz_l, dz_q
 
         # Predictor (affine scaling), then the combined step with Mehrotra's correction.
@@ -441,7 +492,8 @@ def _project_dual(z_l, z_q):
 def _lagrangian_bound(pr: Problem, y, z_l, z_q, quadratic: bool):
     """min over the box B of  [½xᵀPx + cᵀx] + yᵀ(Gx − w) + zᵀ(Ax − h), with z projected into K*."""
     z_l, z_q = _project_dual(z_l, z_q)
-    cvec = _mtv(pr.G, y) + _mtv(pr.A_l, z_l) + _mtv(pr.A_q, z_q) + (pr.c if quadratic else 0.0)
+    ops = pr.operators()
+    cvec = ops.GT(y) + ops.AT(z_l, z_q) + (pr.c if quadratic else 0.0)
     const = -_vdot(pr.w, y) - _vdot(pr.h_l, z_l) - _vdot(pr.h_q, z_q)
     Pd = pr.P if quadratic else jnp.zeros_like(pr.P)
     return _box_min(Pd, cvec, pr.lo, pr.hi) + const, (z_l, z_q)

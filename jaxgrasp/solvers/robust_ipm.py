@@ -1,0 +1,326 @@
+"""The robust program (SPEC §11, :mod:`jaxgrasp.solvers.robust`) solved in batch by :mod:`.ipm`'s method.
+
+Variables ``x = (f_z (k,), t_1 … t_R (R, k, 2))``: one shared normal force per contact and one set
+of tangential forces per realisation. Constraints:
+
+* ``G_t,j t_j + G_n,j f_z = w_j`` per realisation (6 rows each; torque rows divided by the fruit's
+  size, as :func:`jaxgrasp.solvers.ipm.build` does);
+* ``f_min ≤ f_z ≤ f_g (1 − h)``, and ``|E_i (t_ji, f_zi)| ≤ e_max`` per realisation where the
+  actuators are limited;
+* ``(μ_low f_zi, t_ji) ∈ Q³`` and ``(f_m, t_ji) ∈ Q³`` per realisation and contact.
+
+The interior point is :mod:`.ipm`'s (the same predictor-corrector, stopping rules, dual bound and
+Farkas test); only the products and the Newton system are this structure's
+(:class:`RobustOps`). Every cone and bound row touches one realisation's contact, so the reduced
+KKT matrix is a block arrow: per realisation a saddle block ``[[H_tt,j, G_t,jᵀ], [G_t,j, 0]]`` (its
+tangential forces, 2 × 2 blocks per contact, and its 6 equilibrium multipliers, size 2k + 6),
+coupled only through the shared ``f_z``. Eliminating every saddle block (side by side, by pivoted
+LU) leaves a k × k Schur complement: the cost is linear in the realisations, where the program's
+dense KKT matrix has (k + 2kR + 6R)² entries.
+
+Phase II runs alone (each scenario stops at its proven optimum or at its first Farkas certificate);
+scenarios it leaves unconverged, and the wording of an infeasible plan's reason (which part of the
+uncertainty is to blame: relaxations of the program with fewer realisations), go to Clarabel
+(:func:`jaxgrasp.solvers.robust.solve_robust`).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..numerics import HIGHEST, lu_small, lu_solve_small
+from . import ipm
+from .robust import Realisations, RobustPlan, solve_robust
+
+ITERATIONS = 60
+REGULARISATION = 1e-13  # the equilibrium block's −δ I, as in :func:`jaxgrasp.solvers.ipm._kkt_factor`
+
+
+def _es(spec, *ops):
+    return jnp.einsum(spec, *ops, precision=HIGHEST)
+
+
+class RobustProblem(NamedTuple):
+    """One scenario's robust program as cone-program data (add a leading axis for a batch)."""
+
+    P: jnp.ndarray  # (n,) diagonal of P: 2 Q_i on f_z, 0 on t
+    c: jnp.ndarray  # (n,) zero
+    Gt: jnp.ndarray  # (R, 6, k, 2) equilibrium on the tangential forces (torque rows scaled)
+    Gn: jnp.ndarray  # (R, 6, k) ... on the normal forces
+    w: jnp.ndarray  # (6R,) the realisations' wrenches (torques scaled)
+    E: jnp.ndarray  # (k, a, 3) actuator rows on (t_ji, f_zi); a = 0 without limits
+    mu: jnp.ndarray  # () μ_low
+    h_l: jnp.ndarray  # (2k + 2Rka,) f_g (1 − h), −f_min, then e_max twice
+    h_q: jnp.ndarray  # (2Rk, 3) per realisation and contact: friction (0, 0, 0), cap (f_m, 0, 0)
+    lo: jnp.ndarray  # (n,) the box holding every feasible point
+    hi: jnp.ndarray  # (n,)
+
+    def operators(self, rolled: bool = False) -> "RobustOps":
+        return RobustOps(self)
+
+
+class RobustOps:
+    """The products with ``A`` and ``G`` of a :class:`RobustProblem`, and its block-arrow KKT solve."""
+
+    def __init__(self, pr: RobustProblem):
+        self.pr = pr
+        self.R, _, self.k = pr.Gn.shape
+        self.a = pr.E.shape[1]
+
+    def _split(self, x):
+        k = self.k
+        return x[:k], x[k:].reshape(self.R, k, 2)
+
+    def _act(self, fz, t):  # e[j, i, a] = E_ia · (t_ji, f_zi)
+        E = self.pr.E
+        return _es("iac,jic->jia", E[..., :2], t) + (E[..., 2] * fz[:, None])[None]
+
+    def A(self, x):
+        fz, t = self._split(x)
+        rows = [fz, -fz]
+        if self.a:
+            e = self._act(fz, t).reshape(-1)
+            rows += [e, -e]
+        fric = jnp.concatenate([jnp.broadcast_to(-self.pr.mu * fz[None, :, None], (self.R, self.k, 1)), -t], -1)
+        cap = jnp.concatenate([jnp.zeros((self.R, self.k, 1), x.dtype), -t], -1)
+        return jnp.concatenate(rows), jnp.stack([fric, cap], 2).reshape(-1, 3)
+
+    def AT(self, z_l, z_q):
+        k, R, a = self.k, self.R, self.a
+        g_fz = z_l[:k] - z_l[k:2 * k]
+        zq = z_q.reshape(R, k, 2, 3)
+        g_fz = g_fz - self.pr.mu * jnp.sum(zq[:, :, 0, 0], 0)
+        g_t = -(zq[:, :, 0, 1:] + zq[:, :, 1, 1:])
+        if a:
+            m = R * k * a
+            d = (z_l[2 * k:2 * k + m] - z_l[2 * k + m:]).reshape(R, k, a)
+            E = self.pr.E
+            g_fz = g_fz + _es("jia,ia->i", d, E[..., 2])
+            g_t = g_t + _es("jia,iac->jic", d, E[..., :2])
+        return jnp.concatenate([g_fz, g_t.reshape(-1)])
+
+    def G(self, x):
+        fz, t = self._split(x)
+        return (_es("rskc,rkc->rs", self.pr.Gt, t) + _es("rsk,k->rs", self.pr.Gn, fz)).reshape(-1)
+
+    def GT(self, y):
+        Y = y.reshape(self.R, 6)
+        return jnp.concatenate([_es("rsk,rs->k", self.pr.Gn, Y), _es("rskc,rs->rkc", self.pr.Gt, Y).reshape(-1)])
+
+    def factor(self, wl, Wq_inv):
+        """Each realisation's saddle block ``M_j`` by pivoted LU (side by side), ``M_j⁻¹ C_j`` and the
+        k × k Schur complement on ``f_z``.
+
+        ``H = P + ÃᵀÃ`` is a 3 × 3 block ``B_ji`` per realisation and contact on ``(t_ji, f_zi)``
+        (its friction cone, cap and actuator rows), plus the bounds on ``f_z``. A realisation whose
+        cones are all slack has ``H_tt,j → 0``: its tangential forces are then fixed by equilibrium
+        alone, which the pivoted saddle block resolves (eliminating ``H_tt,j`` first would not).
+        """
+        pr, k, R, a = self.pr, self.k, self.R, self.a
+        dt = wl.dtype
+        Wi = Wq_inv.reshape(R, k, 2, 3, 3)
+        # Ã of the friction cone on (t0, t1, f_z): W⁻¹ [[0, 0, −μ], [−1, 0, 0], [0, −1, 0]]; of the cap on (t0, t1).
+        Af = jnp.stack([-Wi[:, :, 0, :, 1], -Wi[:, :, 0, :, 2], -pr.mu * Wi[:, :, 0, :, 0]], -1)  # (R, k, 3, 3)
+        Ac = -Wi[:, :, 1, :, 1:]  # (R, k, 3, 2)
+        B = _es("jimc,jimd->jicd", Af, Af)
+        B = B.at[..., :2, :2].add(_es("jimc,jimd->jicd", Ac, Ac))
+        if a:
+            m = R * k * a
+            coef = (1.0 / wl[2 * k:2 * k + m] ** 2 + 1.0 / wl[2 * k + m:] ** 2).reshape(R, k, a)
+            B = B + _es("jia,iac,iad->jicd", coef, pr.E, pr.E)
+        Htt = B[..., :2, :2] + (pr.P[k:].reshape(R, k, 2) + 1e-13)[..., None] * jnp.eye(2, dtype=dt)
+        Hzz = pr.P[:k] + 1.0 / wl[:k] ** 2 + 1.0 / wl[k:2 * k] ** 2 + jnp.sum(B[..., 2, 2], 0) + 1e-13
+        eye_k = jnp.eye(k, dtype=dt)
+        Mtt = (Htt[:, :, :, None, :] * eye_k[None, :, None, :, None]).reshape(R, 2 * k, 2 * k)  # block diagonal
+        Gt = pr.Gt.reshape(R, 6, 2 * k)
+        M = jnp.concatenate([jnp.concatenate([Mtt, jnp.swapaxes(Gt, 1, 2)], 2),
+                             jnp.concatenate([Gt, jnp.broadcast_to(-REGULARISATION * jnp.eye(6, dtype=dt),
+                                                                   (R, 6, 6))], 2)], 1)
+        C = jnp.concatenate([(B[..., :2, 2][:, :, :, None] * eye_k[None, :, None, :]).reshape(R, 2 * k, k), pr.Gn], 1)
+        mlu = lu_small(M)
+        MiC = lu_solve_small(*mlu, C)
+        S = jnp.diag(Hzz) - _es("jmk,jml->kl", C, MiC)
+        return mlu, C, MiC, lu_small(S)
+
+    def reduced(self, fact, r, r2):
+        """``[[H, Gᵀ], [G, −δ I]] (dx, dy) = (r, r2)`` by the block arrow: each ``M_j``, then ``S``."""
+        (mlu, C, MiC, slu), k, R = fact, self.k, self.R
+        a_ = lu_solve_small(*mlu, jnp.concatenate([r[k:].reshape(R, 2 * k), r2.reshape(R, 6)], 1))
+        u = lu_solve_small(*slu, r[:k] - _es("jmk,jm->k", C, a_))
+        sol = a_ - _es("jmk,k->jm", MiC, u)
+        return jnp.concatenate([u, sol[:, :2 * k].reshape(-1)]), sol[:, 2 * k:].reshape(-1)
+
+    def scaled(self, fact, wl, Wq_inv):
+        return ipm.scaled_rows(self, wl, Wq_inv)
+
+
+def build(G, wrench, friction_low, grasp_limit, manipulation_limit, min_normal, weights, headroom,
+          effort_map=None, effort_limit=None, scale=None) -> RobustProblem:
+    """The :class:`RobustProblem` of one scenario's realisations (``G (R, 6, 3k)``, ``wrench (R, 6)``; JAX)."""
+    G = jnp.asarray(G)
+    dt = G.dtype
+    R, _, k3 = G.shape
+    k = k3 // 3
+    scale = jnp.max(jnp.abs(G[:, 3:])) if scale is None else jnp.asarray(scale, dt)
+    rows = jnp.concatenate([jnp.ones(3, dt), jnp.full(3, 1.0 / scale, dt)])
+    Gs = (G * rows[None, :, None]).reshape(R, 6, k, 3)
+    w = (jnp.asarray(wrench, dt) * rows).reshape(-1)
+    n = k + 2 * k * R
+    P = jnp.zeros(n, dt).at[:k].set(2.0 * jnp.asarray(weights, dt))
+    ub = jnp.asarray(grasp_limit, dt) * (1.0 - jnp.asarray(headroom, dt))
+    fm, fmin = jnp.asarray(manipulation_limit, dt), jnp.asarray(min_normal, dt)
+    h = [jnp.full(k, ub), jnp.full(k, -fmin)]
+    if effort_map is not None:
+        E = jnp.asarray(effort_map, dt)
+        lim = jnp.asarray(effort_limit, dt)
+        live = jnp.isfinite(lim)
+        E = jnp.where(live[..., None], E, 0.0)
+        lim = jnp.broadcast_to(jnp.where(live, lim, 1.0)[None], (R,) + lim.shape).reshape(-1)  # padding: 0 ≤ 1
+        h += [lim, lim]
+    else:
+        E = jnp.zeros((k, 0, 3), dt)
+    h_q = jnp.zeros((R, k, 2, 3), dt).at[:, :, 1, 0].set(fm).reshape(-1, 3)
+    lo = jnp.concatenate([jnp.full(k, fmin), jnp.full(2 * k * R, -fm)])
+    hi = jnp.concatenate([jnp.full(k, ub), jnp.full(2 * k * R, fm)])
+    return RobustProblem(P, jnp.zeros(n, dt), Gs[..., :2], Gs[..., 2], w, E, jnp.asarray(friction_low, dt),
+                         jnp.concatenate(h), h_q, lo, hi)
+
+
+def _start_point(pr: RobustProblem):
+    """``f_z`` mid-box and each realisation's least-norm tangential forces for it."""
+    ops = pr.operators()
+    k, R = ops.k, ops.R
+    fz = 0.5 * (pr.lo[:k] + pr.hi[:k])
+    Gt = pr.Gt.reshape(R, 6, 2 * k)
+    rhs = pr.w.reshape(R, 6) - _es("rsk,k->rs", pr.Gn, fz)
+    GGt = _es("rsm,rqm->rsq", Gt, Gt) + 1e-9 * jnp.eye(6, dtype=fz.dtype)
+    t = _es("rsm,rs->rm", Gt, lu_solve_small(*lu_small(GGt), rhs))
+    return jnp.concatenate([fz, t.reshape(-1)])
+
+
+class RobustSolution(NamedTuple):
+    status: jnp.ndarray  # 0 optimal, 1 infeasible (Farkas certificate), 2 not converged
+    x: jnp.ndarray  # (n,) the primal point: f_z, then every realisation's tangential forces
+    psi: jnp.ndarray  # Σ Q_i f_zi² of the primal point
+    bound: jnp.ndarray  # the dual lower bound on Ψ* (optimal) or the Farkas margin (infeasible)
+    iterations: jnp.ndarray
+
+
+def _margin_tol(pr, tol):
+    return tol * (1.0 + jnp.max(jnp.abs(pr.w)) + jnp.max(jnp.abs(pr.h_l)))
+
+
+def _step(lane, tol):
+    pr, margin = lane
+    early = lambda st, ok: ipm._normalised_farkas(pr, st)[0] > margin  # noqa: E731
+    return ipm._stepper(pr, pr.c, tol, early=early, proven=ipm._proof(pr))
+
+
+def _finish(pr: RobustProblem, st, margin):
+    farkas, _ = ipm._normalised_farkas(pr, st)
+    bound, _ = ipm._lagrangian_bound(pr, st.y, st.z_l, st.z_q, quadratic=True)
+    psi = 0.5 * jnp.sum(pr.P * st.x * st.x)
+    ops = pr.operators()
+    al, aq = ops.A(st.x)
+    res = jnp.max(jnp.abs(ops.G(st.x) - pr.w))
+    sl, sq = pr.h_l - al, pr.h_q - aq
+    viol = jnp.maximum(jnp.max(-sl), jnp.max(jnp.linalg.norm(sq[..., 1:], axis=-1) - sq[..., 0]))
+    acc = 1e-5 if pr.w.dtype == jnp.float64 else 1e-4
+    infeasible = farkas > margin
+    optimal = ~infeasible & st.done & (res <= acc * (1 + jnp.max(jnp.abs(pr.w)))) & \
+        (viol <= acc * (1 + jnp.max(jnp.abs(pr.hi)))) & ipm._proven(psi, bound, pr.w.dtype)
+    status = jnp.where(infeasible, 1, jnp.where(optimal, 0, 2))
+    return RobustSolution(status, st.x, psi, jnp.where(infeasible, farkas, bound), st.it)
+
+
+@functools.partial(jax.jit, static_argnames=("iterations",))
+def solve_batch(problems: RobustProblem, iterations: int = ITERATIONS) -> RobustSolution:
+    """Solve and certify a batch of robust programs (leading axis), compiled once per shape and dtype,
+    the stragglers compacted as :func:`jaxgrasp.solvers.ipm.solve_batch`'s."""
+    tol = 1e-9 if problems.w.dtype == jnp.float64 else 1e-5
+    margin = jax.vmap(lambda p: _margin_tol(p, tol))(problems)
+    x0 = jax.vmap(_start_point)(problems)
+    st0 = jax.vmap(ipm._start)(problems, x0)
+    st = ipm._run_compacted((problems, margin), lambda lane: _step(lane, tol), st0, iterations)
+    return jax.vmap(_finish)(problems, st, margin)
+
+
+@functools.partial(jax.jit, static_argnames=("actuators",))
+def _build_rows(G, wrench, mu, fg, fm, fmin, weights, headroom, effort_map, effort_limit, actuators: bool):
+    one = lambda *a: build(*a[:8], *((a[8], a[9]) if actuators else (None, None)))  # noqa: E731
+    return jax.vmap(one)(G, wrench, mu, fg, fm, fmin, weights, headroom, effort_map, effort_limit)
+
+
+def solve_robust_rows(reals: list[Realisations], grasp_limit, manipulation_limit, min_normal, weights, headroom,
+                      effort_map=None, effort_limit=None, friction=None, precision: str = "float64",
+                      diagnose: bool = True) -> list[RobustPlan]:
+    """The robust plans of a batch of rows (one :class:`Realisations` each, NumPy per-row arrays for the
+    rest; ``effort_map (S, k, a, 3)`` / ``effort_limit (S, k, a)`` or None), as
+    :func:`jaxgrasp.solvers.robust.solve_robust` gives them one by one: the interior point in one
+    compiled call per realisation count, Clarabel for the rows it leaves unconverged and for the
+    reason of an infeasible one (``diagnose``). ``dual`` is the interior point's bound."""
+    if precision not in ("float32", "float64"):
+        raise ValueError(f"precision = {precision!r}: allowed 'float32', 'float64'")
+    S = len(reals)
+    plans: list[RobustPlan | None] = [None] * S
+    fg, fm, fmin = (np.broadcast_to(np.asarray(a, float), (S,)) for a in (grasp_limit, manipulation_limit, min_normal))
+    hr = np.broadcast_to(np.asarray(headroom, float), (S,))
+    mu_nom = [None] * S if friction is None else list(np.broadcast_to(np.asarray(friction, float), (S,)))
+    groups: dict[tuple, list[int]] = {}
+    for s, r in enumerate(reals):
+        groups.setdefault(r.grasp.shape, []).append(s)
+    for shape, members in groups.items():
+        R, _, k3 = shape
+        k = k3 // 3
+        B = ipm._bucket(len(members))
+        sel = np.asarray(members)[np.minimum(np.arange(B), len(members) - 1)]
+        q = np.ones((S, k)) if weights is None else np.broadcast_to(np.asarray(weights, float), (S, k))
+        actuators = effort_map is not None and bool(np.isfinite(np.asarray(effort_limit, float)[sel]).any())
+        emap = np.asarray(effort_map, float)[sel] if actuators else np.zeros((B, k, 1, 3))
+        elim = np.asarray(effort_limit, float)[sel] if actuators else np.full((B, k, 1), np.inf)
+        with jax.enable_x64(precision == "float64"):
+            dt = jnp.float64 if precision == "float64" else jnp.float32
+            cols = [np.stack([reals[s].grasp for s in sel]), np.stack([reals[s].wrench for s in sel]),
+                    np.array([reals[s].friction for s in sel]), fg[sel], fm[sel], fmin[sel], q[sel], hr[sel], emap, elim]
+            pr = _build_rows(*[jnp.asarray(c, dt) for c in cols], actuators=actuators)
+            sol = jax.tree.map(np.asarray, solve_batch(pr))
+        for j, s in enumerate(members):
+            real = reals[s]
+            args = (fg[s], fm[s], fmin[s], None if weights is None else q[s], hr[s],
+                    emap[j] if actuators else None, elim[j] if actuators else None)
+            if sol.status[j] == 0:
+                plans[s] = _plan(real, sol.x[j].astype(float), float(sol.bound[j]), q[s], fm[s])
+            elif sol.status[j] == 1 and not diagnose:
+                plans[s] = _infeasible(real, "infeasible")
+            elif sol.status[j] == 1:
+                from .robust import _reason
+
+                plans[s] = _infeasible(real, _reason(real, *args[:5], *args[5:], mu_nom[s]))
+            else:  # not converged: Clarabel
+                plans[s] = solve_robust(real, *args[:5], *args[5:], diagnose=diagnose, friction=mu_nom[s])
+    return plans
+
+
+def _infeasible(real, reason):
+    R, _, k3 = real.grasp.shape
+    k = k3 // 3
+    return RobustPlan("infeasible", np.full(k, np.nan), np.full((R, k, 2), np.nan), math.nan, math.nan, math.nan,
+                      math.nan, reason)
+
+
+def _plan(real, x, bound, q, fm) -> RobustPlan:
+    """The plan of a primal point, its residuals measured on the realisations as given (unscaled)."""
+    R, _, k3 = real.grasp.shape
+    k = k3 // 3
+    fz, t = x[:k], x[k:].reshape(R, k, 2)
+    f = np.concatenate([t, np.broadcast_to(fz[None, :, None], (R, k, 1))], -1).reshape(R, k3)
+    residual = float(np.max(np.abs(np.einsum("rij,rj->ri", real.grasp, f) - real.wrench)))
+    tn = np.linalg.norm(t, axis=-1)
+    viol = float(max(np.max(tn - real.friction * fz[None]), np.max(tn - float(fm))))
+    return RobustPlan("optimal", fz, t, float(np.sum(q * fz**2)), bound, residual, viol, "")
