@@ -56,6 +56,33 @@ def test_robust_program_matches_an_independent_cvxpy_formulation(seed):
         assert plan.residual < 1e-7 and plan.cone_violation < 1e-7
 
 
+def test_the_batched_interior_point_gives_clarabels_robust_plans_with_its_own_proof():
+    """solvers.robust_ipm on random robust programs (some with actuator limits), all in one call: the
+    verdicts, plans and reasons of Clarabel's solve_robust, Ψ* proven by its own dual bound."""
+    from jaxgrasp.solvers.robust_ipm import solve_robust_rows
+
+    rng = np.random.default_rng(7)
+    cases = [random_case(rng, 3) for _ in range(12)]
+    reals = [R.realisations(c["radius"], c["lat"], c["lon"], c["wrench"], c["friction"], c["spec"]) for c in cases]
+    emap = rng.normal(0, 0.02, (12, 3, 2, 3))
+    elim = np.where(np.arange(12)[:, None, None] % 2 == 0, rng.uniform(0.01, 0.06, (12, 3, 2)), np.inf)
+    col = lambda key: np.array([c[key] for c in cases])  # noqa: E731
+    heads = np.array([c["spec"].force_headroom for c in cases])
+    plans = solve_robust_rows(reals, col("fg"), col("fm"), col("fmin"), None, heads, emap, elim, friction=col("friction"))
+    verdicts = set()
+    for i, (c, real, plan) in enumerate(zip(cases, reals, plans)):
+        act = (emap[i], elim[i]) if i % 2 == 0 else (None, None)
+        ref = R.solve_robust(real, c["fg"], c["fm"], c["fmin"], None, heads[i], *act, friction=c["friction"])
+        assert plan.status == ref.status and plan.reason == ref.reason, (i, plan, ref)
+        verdicts.add((plan.status, i % 2))
+        if plan.status == "optimal":
+            assert plan.psi == pytest.approx(ref.psi, rel=1e-6)
+            assert plan.dual <= plan.psi and plan.psi - plan.dual <= 1e-6 * max(1.0, plan.psi)
+            assert plan.residual < 1e-7 and plan.cone_violation < 1e-7
+            np.testing.assert_allclose(plan.fz, ref.fz, rtol=1e-4, atol=1e-6)
+    assert {s for s, _ in verdicts} == {"optimal", "infeasible"} and {a for _, a in verdicts} == {0, 1}
+
+
 def test_shared_normal_forces_hold_at_every_realisation():
     """Fix the plan's f_z; at each realisation alone, tangential forces inside the cones balance it."""
     import cvxpy as cp
@@ -195,7 +222,11 @@ samples = 30
     sc, spec = S.build_scenarios(cfg)
     assert spec.robust == cfg.robust and spec.num_constraints == dataclasses.replace(spec, robust=None).num_constraints + 10
     res, rows, _ = S.solve_batch(sc, spec, S.Settings.from_config(cfg))
-    _, exact, extra = S.robust_plans(res, rows, sc, spec, cfg.robust)
+    _, exact, extra = S.robust_plans(res, rows, sc, spec, cfg.robust, certificate="clarabel")
+    _, exact_jax, extra_jax = S.robust_plans(res, rows, sc, spec, cfg.robust, certificate="jax")
+    for e, x, ej, xj in zip(exact, extra, exact_jax, extra_jax):  # the batched interior point's plans are Clarabel's
+        assert ej["status"] == e["status"] and xj["robust_cost"] == pytest.approx(x["robust_cost"], rel=1e-6)
+        assert 0 <= xj["robust_dual_gap"] <= 1e-6 * xj["robust_cost"] * xj["psi_nominal"]
     for r, e, x, psi in zip(rows, exact, extra, res.evaluation.objectives[:, 0]):
         assert r["status"] == e["status"] == "feasible"
         exact_psi = x["robust_cost"] * x["psi_nominal"]

@@ -368,16 +368,20 @@ ROBUST_COLUMNS = ("friction_rel_error", "placement_error_mm", "margin_wx", "marg
                   "psi_nominal", "robust_cost", "robust_dual_gap")
 
 
-def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust, log=None):
+def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust, log=None, certificate="auto"):
     """Each row's forces replaced by its robust plan (:mod:`jaxgrasp.solvers.robust`, SPEC §11).
 
     The commanded normal forces are the robust program's shared ``f_z``; the tangential forces
     reported are its witness at the nominal stage. A row whose robust program is infeasible
-    becomes ``infeasible`` with the part of the uncertainty that makes it so. Returns
-    ``(res, rows, extra)``, ``extra`` the robust columns of every row (:data:`ROBUST_COLUMNS`).
+    becomes ``infeasible`` with the part of the uncertainty that makes it so. The program is solved
+    by the batched interior point (:mod:`jaxgrasp.solvers.robust_ipm`, every row in one call) where
+    ``certificate`` resolves to ``"jax"`` (:func:`certificate_mode`; ``"off"`` counts as its
+    default), else by Clarabel row by row. Returns ``(res, rows, extra)``, ``extra`` the robust
+    columns of every row (:data:`ROBUST_COLUMNS`).
     """
     from ..model.objectives import stability
     from ..solvers.robust import realisations, solve_robust
+    from ..solvers.robust_ipm import solve_robust_rows
 
     if spec.search_layout:
         # The layout was searched against the samples of ``robust.seed``; the exact plan at it is made
@@ -390,14 +394,32 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
     extra = []
     k = spec.num_contacts
     eps = robust.epsilon(k)
+    mode = certificate_mode(certificate)
+    if mode == "off":
+        mode = certificate_mode("auto")
+    sc_all = jax.tree.map(lambda a: np.asarray(a, dtype=np.float64), scenarios)
+    todo = [s for s in range(len(rows)) if rows[s]["status"] != "infeasible"]
+    reals = {s: realisations(sc_all.radius[s], ev.lat[s], ev.lon[s], sc_all.wrench[s], sc_all.friction[s], robust,
+                             spec.surface, sc_all.axis_scale[s]) for s in todo}  # at the found layout
+    limited = [s for s in todo if np.isfinite(sc_all.effort_limit[s]).any()]
+    plans = {}
+    if mode == "jax" and todo:
+        if log:
+            log(f"  robust plans: {len(todo)} rows in one interior-point call")
+        t = np.asarray(todo)
+        emap = sc_all.effort_map[t] if limited else None
+        elim = np.where(np.isfinite(sc_all.effort_limit[t]).any((1, 2))[:, None, None], sc_all.effort_limit[t],
+                        np.inf) if limited else None
+        found = solve_robust_rows([reals[s] for s in todo], sc_all.grasp_limit[t], sc_all.manipulation_limit[t],
+                                  sc_all.min_normal[t], sc_all.weights[t], robust.force_headroom, emap, elim,
+                                  friction=sc_all.friction[t])
+        plans = dict(zip(todo, found))
     for s in range(len(rows)):
-        sc = jax.tree.map(lambda a: np.asarray(a[s], dtype=np.float64), scenarios)
-        plan = None
-        if rows[s]["status"] != "infeasible":
-            real = realisations(sc.radius, ev.lat[s], ev.lon[s], sc.wrench, sc.friction, robust,  # the found layout
-                                spec.surface, sc.axis_scale)
-            emap, elim = (sc.effort_map, sc.effort_limit) if np.isfinite(sc.effort_limit).any() else (None, None)
-            plan = solve_robust(real, sc.grasp_limit, sc.manipulation_limit, sc.min_normal, sc.weights,
+        sc = jax.tree.map(lambda a: a[s], sc_all)
+        plan = plans.get(s)
+        if plan is None and s in reals:
+            emap, elim = (sc.effort_map, sc.effort_limit) if s in limited else (None, None)
+            plan = solve_robust(reals[s], sc.grasp_limit, sc.manipulation_limit, sc.min_normal, sc.weights,
                                 robust.force_headroom, emap, elim, friction=sc.friction)
         if plan is not None and plan.status == "optimal":
             f = np.concatenate([plan.tangential[0], plan.fz[:, None]], -1)
@@ -468,7 +490,7 @@ def run_solve(cfg: Config, out_dir: str | Path, *, certificate=None, force: bool
         log(f"  robust plans: μ ≥ {1 - rb.friction_rel_error:g} μ, placement σ {rb.placement_error * 1e3:g} mm "
             f"({rb.samples} samples: violation ≤ {rb.epsilon(spec.num_contacts):.3g} at confidence {rb.confidence:g}), "
             f"wrench margin {list(rb.wrench_margin)}, headroom {rb.force_headroom:g}")
-        res, rows, extra = robust_plans(res, rows, scenarios, spec, rb)
+        res, rows, extra = robust_plans(res, rows, scenarios, spec, rb, certificate=cert_on)
     table = force_table(scenarios, res, rows, names, spec.num_contacts, scenario_index=[0] * len(names), extra=extra,
                         shape=spec.shape)
     outputs.write_csv(out / "forces.csv", table)

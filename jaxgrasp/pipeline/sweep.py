@@ -353,7 +353,7 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
         part_k = jax.tree.map(lambda a: np.asarray(a)[: hi - lo], part)
         rows = classify(res_k, part_k, spec, cert_on)
         if cfg.robust is not None:  # the rows' commanded forces become their robust plans (saved as such)
-            res_k, rows, extra = robust_plans(res_k, rows, part_k, spec, cfg.robust)
+            res_k, rows, extra = robust_plans(res_k, rows, part_k, spec, cfg.robust, certificate=cert_on)
             rows = [dict(r, robust=e) for r, e in zip(rows, extra)]
             res = jax.tree.map(lambda full, part_: np.concatenate([part_, full[hi - lo:]]), res, res_k)
         t_cert += time.perf_counter() - tc

@@ -193,11 +193,11 @@ def _plan_layout(cfg: Config, fruits, log):
         m = min(chunk, n - lo)
         res = jax.tree.map(lambda a: a[:m], res)
         part = jax.tree.map(lambda a: np.asarray(a)[:m], part)
-        rows = classify(res, part, spec)
+        rows = classify(res, part, spec, cfg.solver.certificate)
         fz["optimised"][lo:lo + m] = np.maximum(res.evaluation.force_contact[:, :, 2], 0.0)
         status["optimised"] += [r["status"] for r in rows]
         if cfg.robust is not None:
-            rres, rrows, _ = robust_plans(res, rows, part, spec, cfg.robust)
+            rres, rrows, _ = robust_plans(res, rows, part, spec, cfg.robust, certificate=cfg.solver.certificate)
             fz["robust"][lo:lo + m] = np.maximum(rres.evaluation.force_contact[:, :, 2], 0.0)
             status["robust"] += [r["status"] for r in rrows]
         log(f"  planned {lo + m}/{n} trial stages")
