@@ -259,12 +259,13 @@ def _build_rows(G, wrench, mu, fg, fm, fmin, weights, headroom, effort_map, effo
 
 def solve_robust_rows(reals: list[Realisations], grasp_limit, manipulation_limit, min_normal, weights, headroom,
                       effort_map=None, effort_limit=None, friction=None, precision: str = "float64",
-                      diagnose: bool = True) -> list[RobustPlan]:
+                      diagnose: bool = True, fallback: bool = True) -> list[RobustPlan]:
     """The robust plans of a batch of rows (one :class:`Realisations` each, NumPy per-row arrays for the
     rest; ``effort_map (S, k, a, 3)`` / ``effort_limit (S, k, a)`` or None), as
     :func:`jaxgrasp.solvers.robust.solve_robust` gives them one by one: the interior point in one
     compiled call per realisation count, Clarabel for the rows it leaves unconverged and for the
-    reason of an infeasible one (``diagnose``). ``dual`` is the interior point's bound."""
+    reason of an infeasible one (``diagnose``). ``dual`` is the interior point's bound.
+    ``fallback=False``: an unconverged row is returned as ``"error"`` instead."""
     if precision not in ("float32", "float64"):
         raise ValueError(f"precision = {precision!r}: allowed 'float32', 'float64'")
     S = len(reals)
@@ -302,15 +303,18 @@ def solve_robust_rows(reals: list[Realisations], grasp_limit, manipulation_limit
                 from .robust import _reason
 
                 plans[s] = _infeasible(real, _reason(real, *args[:5], *args[5:], mu_nom[s]))
+            elif not fallback:
+                plans[s] = _infeasible(real, f"the interior point did not converge in {ITERATIONS} iterations",
+                                       "error")
             else:  # not converged: Clarabel
                 plans[s] = solve_robust(real, *args[:5], *args[5:], diagnose=diagnose, friction=mu_nom[s])
     return plans
 
 
-def _infeasible(real, reason):
+def _infeasible(real, reason, status="infeasible"):
     R, _, k3 = real.grasp.shape
     k = k3 // 3
-    return RobustPlan("infeasible", np.full(k, np.nan), np.full((R, k, 2), np.nan), math.nan, math.nan, math.nan,
+    return RobustPlan(status, np.full(k, np.nan), np.full((R, k, 2), np.nan), math.nan, math.nan, math.nan,
                       math.nan, reason)
 
 
