@@ -11,12 +11,14 @@ it is solved by a primal-dual path-following method with Nesterov–Todd scaling
 predictor-corrector (as in CVXOPT's ``coneqp``, Vandenberghe 2010), one reduced KKT system per
 iteration (:func:`_kkt_factor`: by contact blocks in float64, whole in float32): jit-compiled,
 vmapped over scenarios, at most :data:`ITERATIONS` iterations, no host round trip. A batch
-(:func:`solve_batch`) takes a few iterations in lockstep, then the scenarios still running are
-gathered into smaller sub-batches until none is left (converged ones are frozen); it runs phase II
+(:func:`solve_batch`) takes two iterations in lockstep, then rounds of two iterations on the
+scenarios still running, gathered into a sub-batch (converged ones are frozen); it runs phase II
 alone, each scenario stopping at its proven optimum or its first Farkas certificate, and
 :func:`certify_rows` solves the few left unconverged again with phase I first. A scenario converges
-only once its dual bound proves its objective to :data:`GAP_TOL`. The dtype follows the inputs
-(float64 needs ``jax_enable_x64``).
+once its iterate is primal feasible and its dual bound proves its objective to :data:`GAP_TOL`. The
+dtype follows the inputs (float64 needs ``jax_enable_x64``). The method's products with ``A`` and
+``G`` and its KKT solves are a problem's ``operators()`` (:class:`Dense` here; the robust program's
+block-arrow form in :mod:`.robust_ipm`).
 
 Every answer carries its own proof, not a comparison with another program:
 
@@ -44,6 +46,7 @@ import numpy as np
 from ..numerics import HIGHEST, lu_rolled, lu_small, lu_solve_rolled, lu_solve_small
 
 ITERATIONS = 40
+TOL = {"float64": 1e-9, "float32": 2e-6}  # the residual tolerance (relative to the data's scale)
 REFINEMENT = {"float64": 2, "float32": 3}  # iterative-refinement passes per Newton direction
 GROUPS = ("bruise limits", "min_normal", "actuator limits", "friction", "bruise limits")  # nonneg rows, then cones
 
@@ -259,21 +262,52 @@ def _kkt_factor(Pd, G, A_l, A_q, wl, Wq_inv, rolled: bool = False):
     """
     n, p = Pd.shape[0], G.shape[0]
     At_l = A_l / wl[:, None]
-    At_q = _mm(Wq_inv, A_q).reshape(-1, n)
-    At = jnp.concatenate([At_l, At_q])
-    H = jnp.diag(Pd + 1e-13) + _mm(At.T, At)
     if Pd.dtype != jnp.float64:
+        At = jnp.concatenate([At_l, _mm(Wq_inv, A_q).reshape(-1, n)])
+        H = jnp.diag(Pd + 1e-13) + _mm(At.T, At)
         K = jnp.block([[H, G.T], [G, -1e-13 * jnp.eye(p, dtype=Pd.dtype)]])
         return At, (rolled,) + (lu_rolled(K) if rolled else lu_small(K))
-    k = A_q.shape[0] // 2  # a friction cone and a cap per contact
+    Aq_c, Aq_g = _cone_blocks(A_q)
+    k = Aq_c.shape[0] // 2
     nf = 3 * k
-    blocks = jnp.diagonal(H[:nf, :nf].reshape(k, 3, k, 3), axis1=0, axis2=2).transpose(2, 0, 1)  # (k, 3, 3)
-    C = jnp.concatenate([H[:nf, nf:], G[:, :nf].T], 1)  # (3k, m) couplings to the global unknowns
+    At_c, At_g = _mm(Wq_inv, Aq_c), _mm(Wq_inv, Aq_g)  # the cones' scaled rows, compact
+    # Only H's contact blocks, their couplings to the variables after the forces and that corner.
+    Af, Ag = At_l[:, :nf].reshape(-1, k, 3), At_l[:, nf:]
+    es = functools.partial(jnp.einsum, precision=HIGHEST)
+    blocks = es("rki,rkj->kij", Af, Af) + es("cmi,cmj->cij", At_c, At_c).reshape(2, k, 3, 3).sum(0) + \
+        (Pd[:nf] + 1e-13).reshape(k, 3)[..., None] * jnp.eye(3, dtype=Pd.dtype)  # (k, 3, 3)
+    H_fg = (es("rki,rg->kig", Af, Ag) + es("cmi,cmg->cig", At_c, At_g).reshape(2, k, 3, -1).sum(0)).reshape(nf, n - nf)
+    H_gg = jnp.diag(Pd[nf:] + 1e-13) + _mm(Ag.T, Ag) + es("cmg,cmh->gh", At_g, At_g)
+    C = jnp.concatenate([H_fg, G[:, :nf].T], 1)  # (3k, m) couplings to the global unknowns
     m = C.shape[1]
-    D = jnp.block([[H[nf:, nf:], G[:, nf:].T], [G[:, nf:], -1e-13 * jnp.eye(p, dtype=Pd.dtype)]])
+    D = jnp.block([[H_gg, G[:, nf:].T], [G[:, nf:], -1e-13 * jnp.eye(p, dtype=Pd.dtype)]])
     blu = lu_small(blocks)
     HiC = lu_solve_small(*blu, C.reshape(k, 3, m)).reshape(nf, m)
-    return At, (blu, C, HiC, lu_small(D - _mm(C.T, HiC)))
+    return (At_l, At_c, At_g), (blu, C, HiC, lu_small(D - _mm(C.T, HiC)))
+
+
+def _cone_blocks(A_q):
+    """``A_q (c, 3, n)`` compact: cone j touches contact ``j mod k``'s three forces (the friction cones,
+    then the caps, as :func:`build` orders them) and the variables after the 3k forces, so it is
+    ``(c, 3, 3)`` on its contact and ``(c, 3, n − 3k)`` on those."""
+    c, _, n = A_q.shape
+    k = c // 2
+    j = np.arange(c)
+    return A_q[:, :, :3 * k].reshape(c, 3, k, 3)[j, :, j % k, :], A_q[:, :, 3 * k:]
+
+
+def _cone_mv(Aq_c, Aq_g, x):
+    """``A_q x`` from :func:`_cone_blocks`'s compact form."""
+    k = Aq_c.shape[0] // 2
+    xf = x[:3 * k].reshape(k, 3)
+    return jnp.einsum("cmi,ci->cm", Aq_c, jnp.concatenate([xf, xf]), precision=HIGHEST) + _mv(Aq_g, x[3 * k:])
+
+
+def _cone_mtv(Aq_c, Aq_g, z):
+    """``A_qᵀ z`` (summed over the cones) from :func:`_cone_blocks`'s compact form."""
+    k = Aq_c.shape[0] // 2
+    f = jnp.einsum("cmi,cm->ci", Aq_c, z, precision=HIGHEST).reshape(2, k * 3).sum(0)
+    return jnp.concatenate([f, jnp.einsum("cmg,cm->g", Aq_g, z, precision=HIGHEST)])
 
 
 def _reduced_solve(pr: Problem, fact, r, r2):
@@ -333,12 +367,13 @@ class Dense:
 
     def __init__(self, pr: Problem, rolled: bool = False):
         self.pr, self.rolled = pr, rolled
+        self.cones = _cone_blocks(pr.A_q)
 
     def A(self, x):
-        return _mv(self.pr.A_l, x), _mv(self.pr.A_q, x)
+        return _mv(self.pr.A_l, x), _cone_mv(*self.cones, x)
 
     def AT(self, z_l, z_q):
-        return _mtv(self.pr.A_l, z_l) + _mtv(self.pr.A_q, z_q)
+        return _mtv(self.pr.A_l, z_l) + _cone_mtv(*self.cones, z_q)
 
     def G(self, x):
         return _mv(self.pr.G, x)
@@ -351,9 +386,15 @@ class Dense:
         return _kkt_factor(pr.P, pr.G, pr.A_l, pr.A_q, wl, Wq_inv, self.rolled)
 
     def scaled(self, fact, wl, Wq_inv):
-        """``(Ã dx, Ãᵀ r)`` with ``Ã = (A_l / w_l; W⁻¹ A_q)``, from the factorisation's dense ``Ã``."""
-        At = fact[0]
-        return (lambda dx: _mv(At, dx)), (lambda r: _mtv(At, r))
+        """``(Ã dx, Ãᵀ r)`` with ``Ã = (A_l / w_l; W⁻¹ A_q)``, from the factorisation's ``Ã`` (dense in
+        float32, the cones compact in float64)."""
+        if not isinstance(fact[0], tuple):
+            At = fact[0]
+            return (lambda dx: _mv(At, dx)), (lambda r: _mtv(At, r))
+        At_l, At_c, At_g = fact[0]
+        nl = At_l.shape[0]
+        return (lambda dx: jnp.concatenate([_mv(At_l, dx), _cone_mv(At_c, At_g, dx).reshape(-1)]),
+                lambda r: _mtv(At_l, r[:nl]) + _cone_mtv(At_c, At_g, r[nl:].reshape(-1, 3)))
 
     def reduced(self, fact, r, r2):
         return _reduced_solve(self.pr, fact[1], r, r2)
@@ -385,21 +426,17 @@ def _start(pr: Problem, x0: jnp.ndarray, skip=False) -> _State:
     return _State(x0, jnp.zeros(pr.w.shape[0], pr.w.dtype), s_l, s_q, z_l, z_q, jnp.asarray(skip), jnp.array(0))
 
 
-def _solve_one(pr: Problem, c: jnp.ndarray, x0: jnp.ndarray, iterations: int, tol: float, skip=False, early=None,
-               rolled: bool = False, proven=None):
-    """min ½ xᵀPx + cᵀx s.t. Gx = w, h − Ax ∈ K (one scenario), from ``x0 = G⁺ w``; returns the final state.
+def _stepper(pr: Problem, c: jnp.ndarray, tol: float, early=None, rolled: bool = False, proven: bool = False,
+             farkas_margin=None):
+    """One predictor-corrector iteration ``state -> state`` for min ½ xᵀPx + cᵀx s.t. Gx = w, h − Ax ∈ K
+    (one scenario; finished states are frozen, and so are states whose step is not finite).
 
-    ``skip``: start frozen (no iteration). ``early(state, primal_ok)``: stop as soon as it holds
-    (``primal_ok``: the iterate's residuals are within tolerance). ``proven(state)``: an extra condition
-    of convergence (the objective within :data:`GAP_TOL` of the dual bound).
+    A state converges when its residuals and complementarity are within ``tol``; with ``proven``,
+    when its primal residuals are within ``tol`` and its objective within :data:`GAP_TOL` of its dual
+    bound. It also stops where its normalised
+    multipliers' Farkas margin passes ``farkas_margin`` (infeasible), or where ``early(state,
+    primal_ok)`` holds (``primal_ok``: the residuals are within tolerance).
     """
-    step = _stepper(pr, c, tol, early, rolled, proven)
-    # Until every scenario has converged (under vmap the stop is batch-wide; finished ones are frozen).
-    return jax.lax.while_loop(lambda s: ~s.done & (s.it < iterations), step, _start(pr, x0, skip))
-
-
-def _stepper(pr: Problem, c: jnp.ndarray, tol: float, early=None, rolled: bool = False, proven=None):
-    """One predictor-corrector iteration ``state -> state`` of :func:`_solve_one` (finished states frozen)."""
     ops = pr.operators(rolled)
     m_deg = pr.h_l.shape[0] + pr.h_q.shape[0]
     scale_p = 1.0 + jnp.max(jnp.abs(pr.w)) + jnp.max(jnp.abs(pr.h_l), initial=0.0)
@@ -455,8 +492,15 @@ def _stepper(pr: Problem, c: jnp.ndarray, tol: float, early=None, rolled: bool =
         gap_n = _vdot(new.s_l, new.z_l) + _vdot(new.s_q, new.z_q)
         pres = jnp.maximum(jnp.max(jnp.abs(rp)), jnp.maximum(jnp.max(jnp.abs(rl), initial=0.0), jnp.max(jnp.abs(rq))))
         conv = (pres <= tol * scale_p) & (jnp.max(jnp.abs(rd)) <= tol * scale_d) & (gap_n <= tol * scale_p * scale_d)
-        if proven is not None:  # converged only once the dual bound proves the objective
-            conv = conv & proven(new)
+        if proven or farkas_margin is not None:  # the dual bound and the Farkas margin from one product
+            bound, farkas = _certificates(pr, new)
+            if proven:  # converged once a primal-feasible iterate's objective is proven by the dual bound,
+                # which holds whatever the dual residual (near the optimum the Newton systems' conditioning
+                # makes the dual residual and complementarity stall before their tolerance)
+                conv = (pres <= tol * scale_p) & _proven(0.5 * jnp.sum(pr.P * new.x * new.x) + _vdot(c, new.x),
+                                                         bound, pr.w.dtype)
+            if farkas_margin is not None:
+                conv = conv | (farkas > farkas_margin)
         if early is not None:
             conv = conv | early(new, pres <= tol * scale_p)
         ok = jnp.all(jnp.isfinite(new.x)) & jnp.all(jnp.isfinite(new.z_q)) & jnp.all(jnp.isfinite(new.z_l))
@@ -515,27 +559,39 @@ def _phase_one(pr: Problem) -> Problem:
 
 
 GAP_TOL = {"float64": 1e-6, "float32": 1e-4}  # relative: an optimum counts as proven within this of its bound
+GAP_FLOOR = 1.0  # N²: ... and within GAP_TOL × GAP_FLOOR absolute below it
 
 
 def _proven(psi, bound, dt):
-    """The dual bound proves ``psi`` optimal to :data:`GAP_TOL` (relative, and absolute below 1 N²). A
-    batch member frozen before convergence (a non-finite step) fails this and is reported unconverged."""
-    return psi - bound <= GAP_TOL["float64" if dt == jnp.float64 else "float32"] * jnp.maximum(1.0, jnp.abs(psi))
+    """The dual bound proves ``psi`` optimal to :data:`GAP_TOL` (relative, and absolute below
+    :data:`GAP_FLOOR`), from both sides: a bound above ``psi`` by more says the primal point is not
+    feasible enough to stand for the optimum. A batch member frozen before convergence (a non-finite
+    step) fails this and is reported unconverged."""
+    tol = GAP_TOL["float64" if dt == jnp.float64 else "float32"]
+    return jnp.abs(psi - bound) <= tol * jnp.maximum(GAP_FLOOR, jnp.abs(psi))
 
 
-def _proof(pr):
-    """``state -> bool``: its objective within :data:`GAP_TOL` of its box-Lagrangian dual bound."""
-    def proven(st):
-        obj = 0.5 * jnp.sum(pr.P * st.x * st.x) + _vdot(pr.c, st.x)
-        return _proven(obj, _lagrangian_bound(pr, st.y, st.z_l, st.z_q, quadratic=True)[0], pr.w.dtype)
-    return proven
+def _size(st):
+    size = jnp.sum(jnp.abs(st.y)) + jnp.sum(jnp.abs(st.z_l)) + jnp.sum(jnp.abs(st.z_q[..., 0]))
+    return jnp.maximum(size, jnp.finfo(st.y.dtype).tiny)
+
+
+def _certificates(pr, st):
+    """``(bound, farkas)`` of an iterate from one product with its multipliers: the box-Lagrangian
+    bound on the objective (:func:`_lagrangian_bound`) and the Farkas margin of the multipliers
+    normalised to unit size (:func:`_normalised_farkas`; the margin is positively homogeneous)."""
+    z_l, z_q = _project_dual(st.z_l, st.z_q)
+    ops = pr.operators()
+    g = ops.GT(st.y) + ops.AT(z_l, z_q)
+    const = -_vdot(pr.w, st.y) - _vdot(pr.h_l, z_l) - _vdot(pr.h_q, z_q)
+    bound = _box_min(pr.P, g + pr.c, pr.lo, pr.hi) + const
+    return bound, (_box_min(jnp.zeros_like(pr.P), g, pr.lo, pr.hi) + const) / _size(st)
 
 
 def _normalised_farkas(pr, st):
     """The Farkas margin of an iterate's multipliers scaled to unit size (positively homogeneous, so any
     positive value proves infeasibility; the scale makes it comparable with a tolerance)."""
-    size = jnp.sum(jnp.abs(st.y)) + jnp.sum(jnp.abs(st.z_l)) + jnp.sum(jnp.abs(st.z_q[..., 0]))
-    size = jnp.maximum(size, jnp.finfo(st.y.dtype).tiny)
+    size = _size(st)
     return _lagrangian_bound(pr, st.y / size, st.z_l / size, st.z_q / size, quadratic=False)
 
 
@@ -582,8 +638,7 @@ def _phase_one_step(pr: Problem, pre: _Pre, tol: float, rolled: bool):
 def _phase_two_step(pr: Problem, pre: _Pre, tol: float, rolled: bool, phase_one: bool):
     """Phase II, converged once the dual bound proves the objective; without phase I, also stopped at
     the first iterate whose normalised multipliers make a Farkas certificate."""
-    early = None if phase_one else (lambda st, ok: _normalised_farkas(pr, st)[0] > pre.margin_tol)
-    return _stepper(pr, pr.c, tol, early=early, rolled=rolled, proven=_proof(pr))
+    return _stepper(pr, pr.c, tol, rolled=rolled, proven=True, farkas_margin=None if phase_one else pre.margin_tol)
 
 
 def _epilogue(pr: Problem, pre: _Pre, it1, s2, farkas, fz_l, fz_q) -> Solution:
@@ -616,7 +671,7 @@ def _solve(pr: Problem, iterations: int, tol, phase_one: bool, rolled: bool, vm,
     """The two phases on one scenario (``vm`` the identity, ``run`` :func:`_run_lane`) or on a batch
     (``vm = jax.vmap``, ``run`` :func:`_run_compacted`): one program for both."""
     dt = pr.G.dtype
-    tol = (1e-9 if dt == jnp.float64 else 1e-5) if tol is None else tol
+    tol = TOL[str(jnp.dtype(dt))] if tol is None else tol
     pre = vm(lambda p: _prelude(p, tol, rolled))(pr)
     if phase_one:
         st0 = vm(lambda p, q: _start(_phase_one(p), jnp.append(q.x_ls, 0.0), q.outside))(pr, pre)
@@ -638,15 +693,17 @@ def _run_lane(lane, make_step, st, iterations):
     return jax.lax.while_loop(lambda s: ~s.done & (s.it < iterations), make_step(lane), st)
 
 
-COMPACT_AFTER = 5  # iterations the whole batch takes before the unfinished scenarios are gathered
-COMPACT_SHARE = 8  # ... into sub-batches of 1/COMPACT_SHARE of the batch, each iterated to the end
+COMPACT_AFTER = 2  # iterations the whole batch takes before the unfinished scenarios are gathered
+COMPACT_SHARE = 16  # ... into a sub-batch of 1/COMPACT_SHARE of the batch (at least 8 scenarios),
+COMPACT_ROUND = 2  # ... iterated this many times before the next gathering
 
 
 def _run_compacted(lane, make_step, st, iterations):
-    """Iterate a batch: :data:`COMPACT_AFTER` iterations of every scenario, then the ones still running
-    gathered into sub-batches of ``B / COMPACT_SHARE`` (in a loop, until none is left), so a
-    straggler does not step the whole batch. In the compiled program; the iterates of
-    :func:`_run_lane` up to rounding (each scenario's iteration depends on itself alone)."""
+    """Iterate a batch: :data:`COMPACT_AFTER` iterations of every scenario, then rounds, until none is
+    left running, in which the first ``M = B / COMPACT_SHARE`` scenarios still running are gathered and
+    take :data:`COMPACT_ROUND` iterations, so finished scenarios drop out of the work within two
+    iterations and a straggler does not step the whole batch. In the compiled program; the
+    iterates of :func:`_run_lane` up to rounding (each scenario's iteration depends on itself alone)."""
     running = lambda s: ~s.done & (s.it < iterations)  # noqa: E731
     step = jax.vmap(lambda ln, s: make_step(ln)(s))
 
@@ -656,7 +713,7 @@ def _run_compacted(lane, make_step, st, iterations):
         return jax.tree.map(lambda a, b: jnp.where(go.reshape(go.shape + (1,) * (a.ndim - 1)), a, b), new, s)
 
     B = st.done.shape[0]
-    M = max(1, B // COMPACT_SHARE)
+    M = max(min(B, 8), B // COMPACT_SHARE)
 
     def first(carry):
         s, i = carry
@@ -670,7 +727,8 @@ def _run_compacted(lane, make_step, st, iterations):
         idx = jnp.argsort(~running(s), stable=True)[:M]  # the running ones first
         take = lambda a: a[idx]  # noqa: E731
         sub_lane = jax.tree.map(take, lane)
-        sub = jax.lax.while_loop(lambda u: jnp.any(running(u)), lambda u: vstep(sub_lane, u), jax.tree.map(take, s))
+        sub = jax.lax.while_loop(lambda c: jnp.any(running(c[0])) & (c[1] < COMPACT_ROUND),
+                                 lambda c: (vstep(sub_lane, c[0]), c[1] + 1), (jax.tree.map(take, s), 0))[0]
         return jax.tree.map(lambda a, b: a.at[idx].set(b), s, sub)
 
     return jax.lax.while_loop(lambda s: jnp.any(running(s)), round_, st)

@@ -218,8 +218,7 @@ def _margin_tol(pr, tol):
 
 def _step(lane, tol):
     pr, margin = lane
-    early = lambda st, ok: ipm._normalised_farkas(pr, st)[0] > margin  # noqa: E731
-    return ipm._stepper(pr, pr.c, tol, early=early, proven=ipm._proof(pr))
+    return ipm._stepper(pr, pr.c, tol, proven=True, farkas_margin=margin)
 
 
 def _finish(pr: RobustProblem, st, margin):
@@ -243,7 +242,7 @@ def _finish(pr: RobustProblem, st, margin):
 def solve_batch(problems: RobustProblem, iterations: int = ITERATIONS) -> RobustSolution:
     """Solve and certify a batch of robust programs (leading axis), compiled once per shape and dtype,
     the stragglers compacted as :func:`jaxgrasp.solvers.ipm.solve_batch`'s."""
-    tol = 1e-9 if problems.w.dtype == jnp.float64 else 1e-5
+    tol = ipm.TOL[str(jnp.dtype(problems.w.dtype))]
     margin = jax.vmap(lambda p: _margin_tol(p, tol))(problems)
     x0 = jax.vmap(_start_point)(problems)
     st0 = jax.vmap(ipm._start)(problems, x0)
