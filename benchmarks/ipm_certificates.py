@@ -10,7 +10,9 @@ Random fixed-layout scenarios (contacts at random latitudes and longitudes on sp
   relative error (``--reference`` limits how many Clarabel solves; 0 = all ``--n``);
 * speed: seconds per scenario of Clarabel (one scenario at a time, as ``certificate = "clarabel"``
   runs) and of the interior point at ``--batch`` as ``certify_rows`` runs it (the batch, then
-  phase I for any it leaves unconverged; compiled once, timed on a second call), and their ratio. ``--reference 0`` on a machine without cvxpy: ``--no-clarabel`` times the interior
+  phase I for any it leaves unconverged; compiled once, timed on a second call), batch by batch on
+  the same scenarios one after the other; the ratio is the median of the batches' ratios
+  (``speedup_range``: their smallest and largest). ``--reference 0`` on a machine without cvxpy: ``--no-clarabel`` times the interior
   point alone.
 """
 
@@ -61,56 +63,65 @@ def main(argv=None):
     device = jax.devices()[0]
     results = dict(date=datetime.date.today().isoformat(), device=f"{device.platform}: {device.device_kind}",
                    jax=jax.__version__, n=args.n, batch=args.batch, runs=[])
+    precs = args.precision.split(",")
     for k in map(int, args.contacts.split(",")):
         d = scenarios(k, args.n, seed=k)
         m = args.n if args.reference == 0 else min(args.reference, args.n)
-        ref = None
-        if not args.no_clarabel:
+        clarabel = not args.no_clarabel
+        if clarabel:
             from jaxgrasp.solvers.certificate import certify
 
             certify(d["G"][0], d["w"][0], d["mu"][0], d["fg"][0], d["fm"][0], d["fmin"][0], diagnose=False)  # build
-            t0 = time.perf_counter()
-            ref = [certify(d["G"][i], d["w"][i], d["mu"][i], d["fg"][i], d["fm"][i], d["fmin"][i], diagnose=False)
-                   for i in range(m)]
-            t_ref = (time.perf_counter() - t0) / m
-        for prec in args.precision.split(","):
-            with jax.enable_x64(prec == "float64"):
-                dt = jnp.float64 if prec == "float64" else jnp.float32
-                build = jax.jit(jax.vmap(ipm.build))
-                cols = [jnp.asarray(d[c], dt) for c in ("G", "w", "r", "mu", "fg", "fm", "fmin")]
-                status, psi = [], []
-                compiled = None
-                t_batch = []
-                for b0 in range(0, args.n, args.batch):
-                    idx = np.minimum(np.arange(b0, b0 + args.batch), args.n - 1)
-                    pr = build(*[c[idx] for c in cols])
-                    keep = min(args.batch, args.n - b0)
-                    if compiled is None:
+        ref, t_ref = [], []
+        runs = {p: dict(status=[], psi=[], t=[], compile_s=None) for p in precs}
+        build = jax.jit(jax.vmap(ipm.build))
+        # Batch by batch: the interior point in each precision, then Clarabel on the same scenarios, so
+        # the ratio of each batch compares runs made within seconds of each other on this machine.
+        for b0 in range(0, args.n, args.batch):
+            idx = np.minimum(np.arange(b0, b0 + args.batch), args.n - 1)
+            keep = min(args.batch, args.n - b0)
+            for prec in precs:
+                r = runs[prec]
+                with jax.enable_x64(prec == "float64"):
+                    dt = jnp.float64 if prec == "float64" else jnp.float32
+                    pr = build(*[jnp.asarray(d[c][idx], dt) for c in ("G", "w", "r", "mu", "fg", "fm", "fmin")])
+                    if r["compile_s"] is None:
                         t0 = time.perf_counter()
-                        compiled = ipm.solve_batch.lower(pr).compile()
-                        t_compile = time.perf_counter() - t0
+                        ipm.solve_batch.lower(pr).compile()
+                        r["compile_s"] = time.perf_counter() - t0
                     # What certify_rows runs: the batch, then phase I for any it leaves unconverged
                     # (a first call compiles that for the sub-batch's size; the second is timed).
                     ipm.solve_rows(pr, keep)
                     t0 = time.perf_counter()
                     sol = ipm.solve_rows(pr, keep)
-                    t_batch.append(time.perf_counter() - t0)
-                    status += list(np.asarray(sol.status)[:keep])
-                    psi += list(np.asarray(sol.psi, float)[:keep])
-            run = dict(contacts=k, precision=prec, compile_s=t_compile,
-                       ipm_s_per_scenario=float(np.median(t_batch)) / args.batch,
-                       optimal=int(np.sum(np.asarray(status) == 0)), infeasible=int(np.sum(np.asarray(status) == 1)),
-                       not_converged=int(np.sum(np.asarray(status) == 2)))
-            if ref is not None:
+                    r["t"].append((time.perf_counter() - t0) / args.batch)
+                    r["status"] += list(np.asarray(sol.status)[:keep])
+                    r["psi"] += list(np.asarray(sol.psi, float)[:keep])
+            todo = range(b0, min(b0 + keep, m))
+            if clarabel and len(todo):
+                t0 = time.perf_counter()
+                ref += [certify(d["G"][i], d["w"][i], d["mu"][i], d["fg"][i], d["fm"][i], d["fmin"][i],
+                                diagnose=False) for i in todo]
+                t_ref.append((time.perf_counter() - t0) / len(todo))
+        for prec in precs:
+            r = runs[prec]
+            status = np.asarray(r["status"])
+            run = dict(contacts=k, precision=prec, compile_s=r["compile_s"],
+                       ipm_s_per_scenario=float(np.median(r["t"])),
+                       optimal=int(np.sum(status == 0)), infeasible=int(np.sum(status == 1)),
+                       not_converged=int(np.sum(status == 2)))
+            if clarabel:
                 verdict_ref = np.array([0 if c.status == "optimal" else 1 if c.status == "infeasible" else 2
                                         for c in ref])
-                st = np.asarray(status[:m])
+                st = status[:m]
                 both = (st == 0) & (verdict_ref == 0)
                 psi_ref = np.array([c.psi_star for c in ref])
-                rel = np.abs(np.asarray(psi[:m])[both] - psi_ref[both]) / np.maximum(np.abs(psi_ref[both]), 1e-3)
+                rel = np.abs(np.asarray(r["psi"][:m])[both] - psi_ref[both]) / np.maximum(np.abs(psi_ref[both]), 1e-3)
+                ratios = np.asarray(t_ref) / np.asarray(r["t"][:len(t_ref)])
                 run.update(compared=m, same_verdict=int(np.sum(st == verdict_ref)),
                            psi_rel_error_max=float(rel.max()) if rel.size else None,
-                           clarabel_s_per_scenario=t_ref, speedup=t_ref / run["ipm_s_per_scenario"])
+                           clarabel_s_per_scenario=float(np.median(t_ref)), speedup=float(np.median(ratios)),
+                           speedup_range=[float(ratios.min()), float(ratios.max())])
             results["runs"].append(run)
             print(json.dumps(run))
     out = Path(args.out or Path(__file__).parent / "results" /

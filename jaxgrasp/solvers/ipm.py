@@ -559,7 +559,7 @@ def _phase_one(pr: Problem) -> Problem:
 
 
 GAP_TOL = {"float64": 1e-6, "float32": 1e-4}  # relative: an optimum counts as proven within this of its bound
-GAP_FLOOR = 1.0  # N²: ... and within GAP_TOL × GAP_FLOOR absolute below it
+GAP_FLOOR = {"float64": 1.0, "float32": 1e-3}  # N²: ... and within GAP_TOL × GAP_FLOOR absolute below it
 
 
 def _proven(psi, bound, dt):
@@ -567,8 +567,8 @@ def _proven(psi, bound, dt):
     :data:`GAP_FLOOR`), from both sides: a bound above ``psi`` by more says the primal point is not
     feasible enough to stand for the optimum. A batch member frozen before convergence (a non-finite
     step) fails this and is reported unconverged."""
-    tol = GAP_TOL["float64" if dt == jnp.float64 else "float32"]
-    return jnp.abs(psi - bound) <= tol * jnp.maximum(GAP_FLOOR, jnp.abs(psi))
+    key = "float64" if dt == jnp.float64 else "float32"
+    return jnp.abs(psi - bound) <= GAP_TOL[key] * jnp.maximum(GAP_FLOOR[key], jnp.abs(psi))
 
 
 def _size(st):
