@@ -493,11 +493,11 @@ def _stepper(pr: Problem, c: jnp.ndarray, tol: float, early=None, rolled: bool =
         pres = jnp.maximum(jnp.max(jnp.abs(rp)), jnp.maximum(jnp.max(jnp.abs(rl), initial=0.0), jnp.max(jnp.abs(rq))))
         conv = (pres <= tol * scale_p) & (jnp.max(jnp.abs(rd)) <= tol * scale_d) & (gap_n <= tol * scale_p * scale_d)
         if proven or farkas_margin is not None:  # the dual bound and the Farkas margin from one product
-            bound, farkas = _certificates(pr, new)
+            bound, farkas = certificates(pr, new)
             if proven:  # converged once a primal-feasible iterate's objective is proven by the dual bound,
                 # which holds whatever the dual residual (near the optimum the Newton systems' conditioning
                 # makes the dual residual and complementarity stall before their tolerance)
-                conv = (pres <= tol * scale_p) & _proven(0.5 * jnp.sum(pr.P * new.x * new.x) + _vdot(c, new.x),
+                conv = (pres <= tol * scale_p) & proves(0.5 * jnp.sum(pr.P * new.x * new.x) + _vdot(c, new.x),
                                                          bound, pr.w.dtype)
             if farkas_margin is not None:
                 conv = conv | (farkas > farkas_margin)
@@ -562,7 +562,7 @@ GAP_TOL = {"float64": 1e-6, "float32": 1e-4}  # relative: an optimum counts as p
 GAP_FLOOR = {"float64": 1.0, "float32": 1e-3}  # N²: ... and within GAP_TOL × GAP_FLOOR absolute below it
 
 
-def _proven(psi, bound, dt):
+def proves(psi, bound, dt):
     """The dual bound proves ``psi`` optimal to :data:`GAP_TOL` (relative, and absolute below
     :data:`GAP_FLOOR`), from both sides: a bound above ``psi`` by more says the primal point is not
     feasible enough to stand for the optimum. A batch member frozen before convergence (a non-finite
@@ -576,7 +576,7 @@ def _size(st):
     return jnp.maximum(size, jnp.finfo(st.y.dtype).tiny)
 
 
-def _certificates(pr, st):
+def certificates(pr, st):
     """``(bound, farkas)`` of an iterate from one product with its multipliers: the box-Lagrangian
     bound on the objective (:func:`_lagrangian_bound`) and the Farkas margin of the multipliers
     normalised to unit size (:func:`_normalised_farkas`; the margin is positively homogeneous)."""
@@ -654,7 +654,7 @@ def _epilogue(pr: Problem, pre: _Pre, it1, s2, farkas, fz_l, fz_q) -> Solution:
     viol = jnp.maximum(jnp.max(-sl, initial=0.0), jnp.max(jnp.linalg.norm(sq[..., 1:], axis=-1) - sq[..., 0]))
     acc = 1e-5 if dt == jnp.float64 else 1e-4  # float32 resolves forces of ~10 N to about 1e-6 N
     optimal = ~infeasible & s2.done & (res <= acc * (1 + jnp.max(jnp.abs(pr.w)))) & \
-        (viol <= acc * (1 + jnp.max(jnp.abs(pr.hi)))) & _proven(psi, bound, dt)
+        (viol <= acc * (1 + jnp.max(jnp.abs(pr.hi)))) & proves(psi, bound, dt)
     status = jnp.where(infeasible, 1, jnp.where(optimal, 0, 2))
     # Which groups the certificate's multipliers load (nonneg rows by group; cones: friction, then caps).
     share_l = jnp.zeros(len(GROUPS), dt).at[pr.group_l].add(fz_l)
@@ -734,6 +734,19 @@ def _run_compacted(lane, make_step, st, iterations):
     return jax.lax.while_loop(lambda s: jnp.any(running(s)), round_, st)
 
 
+def iterate(problems, x0, farkas_margin, iterations: int, tol: float | None = None) -> _State:
+    """Phase II of a batch of problems of any structure (each with its ``operators()``; the leading axis
+    is the batch) from ``x0``: each scenario stops once its iterate is primal feasible and proven by
+    its dual bound, or once its normalised Farkas margin passes ``farkas_margin``; the stragglers
+    compacted (:func:`_run_compacted`). Returns the final states (``x, y, s, z, done, it``); their
+    :func:`certificates` and :func:`proves` make the verdicts. Call it inside ``jit``."""
+    tol = TOL[str(jnp.dtype(problems.w.dtype))] if tol is None else tol
+    st0 = jax.vmap(_start)(problems, x0)
+    return _run_compacted((problems, farkas_margin),
+                          lambda lane: _stepper(lane[0], lane[0].c, tol, proven=True, farkas_margin=lane[1]), st0,
+                          iterations)
+
+
 def solve(pr: Problem, iterations: int = ITERATIONS, tol: float | None = None, phase_one: bool = True,
           rolled: bool = False) -> Solution:
     """Solve and certify one scenario's problem (vmap it over a batch; see :func:`solve_batch`).
@@ -801,7 +814,7 @@ def _put(a, idx, b):
     return a
 
 
-def _bucket(n: int) -> int:
+def bucket(n: int) -> int:
     """Batch sizes are padded to powers of two (at least 8): few shapes, few compilations."""
     return max(8, 1 << (max(n, 1) - 1).bit_length())
 
@@ -822,7 +835,7 @@ def certify_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, m
     S = G.shape[0]
     if S == 0:
         return [], [], []
-    B = _bucket(S)
+    B = bucket(S)
     idx = np.minimum(np.arange(B), S - 1)
     elim = np.asarray(effort_limit, float)
     actuators = bool(np.isfinite(elim).any())
@@ -850,7 +863,7 @@ def _reasons(args, bad, sol, dt):
     """The first relaxation that is still infeasible names the reason (as the Clarabel certificate)."""
     G, w, r, mu, fg, fm, fmin, q, E, lim = args
     n_bad = len(bad)
-    B = _bucket(n_bad)
+    B = bucket(n_bad)
     sel = np.asarray(bad)[np.minimum(np.arange(B), n_bad - 1)]
     part = [jnp.asarray(a[sel], dt) for a in args]
     loose = np.full(B, LOOSE)

@@ -421,7 +421,7 @@ def solve_robust(real: Realisations, grasp_limit, manipulation_limit, min_normal
         if status not in _INFEASIBLE:
             return RobustPlan("error", nan, np.full((R, k, 2), np.nan), math.nan, math.nan, math.nan, math.nan,
                               f"Clarabel status {status}")
-        reason = _reason(real, grasp_limit, manipulation_limit, min_normal, weights, headroom, effort_map,
+        reason = infeasibility_reason(real, grasp_limit, manipulation_limit, min_normal, weights, headroom, effort_map,
                          effort_limit, friction) if diagnose else "infeasible"
         return RobustPlan("infeasible", nan, np.full((R, k, 2), np.nan), math.nan, math.nan, math.nan, math.nan,
                           reason)
@@ -441,7 +441,7 @@ def _subset(real: Realisations, keep) -> Realisations:
                         real.sampled[keep])
 
 
-def _reason(real, fg, fm, fmin, weights, headroom, emap, elim, friction) -> str:
+def infeasibility_reason(real, fg, fm, fmin, weights, headroom, emap, elim, friction) -> str:
     """Which part of the uncertainty makes the plan infeasible: relax it part by part."""
     def ok(r, h=headroom):
         return _solve(r, fg, fm, fmin, weights, h, emap, elim)[0] in _SOLVED

@@ -36,10 +36,10 @@ import numpy as np
 
 from ..numerics import HIGHEST, lu_small, lu_solve_small
 from . import ipm
-from .robust import Realisations, RobustPlan, solve_robust
+from .robust import Realisations, RobustPlan, infeasibility_reason, solve_robust
 
 ITERATIONS = 60
-REGULARISATION = 1e-13  # the equilibrium block's −δ I, as in :func:`jaxgrasp.solvers.ipm._kkt_factor`
+REGULARISATION = 1e-13  # the equilibrium block's −δ I, as in :mod:`.ipm`'s dense KKT factorisation
 
 
 def _es(spec, *ops):
@@ -216,14 +216,8 @@ def _margin_tol(pr, tol):
     return tol * (1.0 + jnp.max(jnp.abs(pr.w)) + jnp.max(jnp.abs(pr.h_l)))
 
 
-def _step(lane, tol):
-    pr, margin = lane
-    return ipm._stepper(pr, pr.c, tol, proven=True, farkas_margin=margin)
-
-
 def _finish(pr: RobustProblem, st, margin):
-    farkas, _ = ipm._normalised_farkas(pr, st)
-    bound, _ = ipm._lagrangian_bound(pr, st.y, st.z_l, st.z_q, quadratic=True)
+    bound, farkas = ipm.certificates(pr, st)
     psi = 0.5 * jnp.sum(pr.P * st.x * st.x)
     ops = pr.operators()
     al, aq = ops.A(st.x)
@@ -233,7 +227,7 @@ def _finish(pr: RobustProblem, st, margin):
     acc = 1e-5 if pr.w.dtype == jnp.float64 else 1e-4
     infeasible = farkas > margin
     optimal = ~infeasible & st.done & (res <= acc * (1 + jnp.max(jnp.abs(pr.w)))) & \
-        (viol <= acc * (1 + jnp.max(jnp.abs(pr.hi)))) & ipm._proven(psi, bound, pr.w.dtype)
+        (viol <= acc * (1 + jnp.max(jnp.abs(pr.hi)))) & ipm.proves(psi, bound, pr.w.dtype)
     status = jnp.where(infeasible, 1, jnp.where(optimal, 0, 2))
     return RobustSolution(status, st.x, psi, jnp.where(infeasible, farkas, bound), st.it)
 
@@ -244,9 +238,7 @@ def solve_batch(problems: RobustProblem, iterations: int = ITERATIONS) -> Robust
     the stragglers compacted as :func:`jaxgrasp.solvers.ipm.solve_batch`'s."""
     tol = ipm.TOL[str(jnp.dtype(problems.w.dtype))]
     margin = jax.vmap(lambda p: _margin_tol(p, tol))(problems)
-    x0 = jax.vmap(_start_point)(problems)
-    st0 = jax.vmap(ipm._start)(problems, x0)
-    st = ipm._run_compacted((problems, margin), lambda lane: _step(lane, tol), st0, iterations)
+    st = ipm.iterate(problems, jax.vmap(_start_point)(problems), margin, iterations, tol)
     return jax.vmap(_finish)(problems, st, margin)
 
 
@@ -278,7 +270,7 @@ def solve_robust_rows(reals: list[Realisations], grasp_limit, manipulation_limit
     for shape, members in groups.items():
         R, _, k3 = shape
         k = k3 // 3
-        B = ipm._bucket(len(members))
+        B = ipm.bucket(len(members))
         sel = np.asarray(members)[np.minimum(np.arange(B), len(members) - 1)]
         q = np.ones((S, k)) if weights is None else np.broadcast_to(np.asarray(weights, float), (S, k))
         actuators = effort_map is not None and bool(np.isfinite(np.asarray(effort_limit, float)[sel]).any())
@@ -299,9 +291,7 @@ def solve_robust_rows(reals: list[Realisations], grasp_limit, manipulation_limit
             elif sol.status[j] == 1 and not diagnose:
                 plans[s] = _infeasible(real, "infeasible")
             elif sol.status[j] == 1:
-                from .robust import _reason
-
-                plans[s] = _infeasible(real, _reason(real, *args[:5], *args[5:], mu_nom[s]))
+                plans[s] = _infeasible(real, infeasibility_reason(real, *args[:5], *args[5:], mu_nom[s]))
             elif not fallback:
                 plans[s] = _infeasible(real, f"the interior point did not converge in {ITERATIONS} iterations",
                                        "error")
