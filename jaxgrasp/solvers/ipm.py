@@ -641,20 +641,29 @@ def _phase_two_step(pr: Problem, pre: _Pre, tol: float, rolled: bool, phase_one:
     return _stepper(pr, pr.c, tol, rolled=rolled, proven=True, farkas_margin=None if phase_one else pre.margin_tol)
 
 
+def primal_standing(pr, x):
+    """``(objective, residual, violation, accurate)`` of a primal point of a problem of any structure:
+    ``‖G x − w‖∞``, the largest violation of a cone or bound, and whether both are within the accuracy
+    an optimum is reported at (float32 resolves forces of ~10 N to about 1e-6 N)."""
+    ops = pr.operators()
+    al, aq = ops.A(x)
+    psi = 0.5 * jnp.sum(pr.P * x * x) + _vdot(pr.c, x)
+    res = jnp.max(jnp.abs(ops.G(x) - pr.w))
+    sl, sq = pr.h_l - al, pr.h_q - aq
+    viol = jnp.maximum(jnp.max(-sl, initial=0.0), jnp.max(jnp.linalg.norm(sq[..., 1:], axis=-1) - sq[..., 0]))
+    acc = 1e-5 if x.dtype == jnp.float64 else 1e-4
+    accurate = (res <= acc * (1 + jnp.max(jnp.abs(pr.w)))) & (viol <= acc * (1 + jnp.max(jnp.abs(pr.hi))))
+    return psi, res, viol, accurate
+
+
 def _epilogue(pr: Problem, pre: _Pre, it1, s2, farkas, fz_l, fz_q) -> Solution:
     dt = pr.G.dtype
     k = pr.G.shape[1] // 3
     infeasible = pre.outside | (farkas > pre.margin_tol)
     bound, _ = _lagrangian_bound(pr, s2.y, s2.z_l, s2.z_q, quadratic=True)
     x = s2.x
-    psi = 0.5 * jnp.sum(pr.P * x * x) + _vdot(pr.c, x)
-    res = jnp.max(jnp.abs(_mv(pr.G, x) - pr.w))
-    sl = pr.h_l - _mv(pr.A_l, x)
-    sq = pr.h_q - _mv(pr.A_q, x)
-    viol = jnp.maximum(jnp.max(-sl, initial=0.0), jnp.max(jnp.linalg.norm(sq[..., 1:], axis=-1) - sq[..., 0]))
-    acc = 1e-5 if dt == jnp.float64 else 1e-4  # float32 resolves forces of ~10 N to about 1e-6 N
-    optimal = ~infeasible & s2.done & (res <= acc * (1 + jnp.max(jnp.abs(pr.w)))) & \
-        (viol <= acc * (1 + jnp.max(jnp.abs(pr.hi)))) & proves(psi, bound, dt)
+    psi, res, viol, accurate = primal_standing(pr, x)
+    optimal = ~infeasible & s2.done & accurate & proves(psi, bound, dt)
     status = jnp.where(infeasible, 1, jnp.where(optimal, 0, 2))
     # Which groups the certificate's multipliers load (nonneg rows by group; cones: friction, then caps).
     share_l = jnp.zeros(len(GROUPS), dt).at[pr.group_l].add(fz_l)

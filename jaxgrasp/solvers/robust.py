@@ -416,24 +416,35 @@ def solve_robust(real: Realisations, grasp_limit, manipulation_limit, min_normal
     k = k3 // 3
     status, sol, cols_t = _solve(real, grasp_limit, manipulation_limit, min_normal, weights, headroom,
                                  effort_map, effort_limit)
-    nan = np.full(k, np.nan)
     if status not in _SOLVED:
         if status not in _INFEASIBLE:
-            return RobustPlan("error", nan, np.full((R, k, 2), np.nan), math.nan, math.nan, math.nan, math.nan,
-                              f"Clarabel status {status}")
-        reason = infeasibility_reason(real, grasp_limit, manipulation_limit, min_normal, weights, headroom, effort_map,
-                         effort_limit, friction) if diagnose else "infeasible"
-        return RobustPlan("infeasible", nan, np.full((R, k, 2), np.nan), math.nan, math.nan, math.nan, math.nan,
-                          reason)
+            return no_plan(real, "error", f"Clarabel status {status}")
+        return no_plan(real, "infeasible", infeasibility_reason(
+            real, grasp_limit, manipulation_limit, min_normal, weights, headroom, effort_map, effort_limit, friction)
+            if diagnose else "infeasible")
     x = np.asarray(sol.x)
-    fz = x[:k]
-    t = x[cols_t].reshape(R, k, 2)
+    return plan_at(real, x[:k], x[cols_t].reshape(R, k, 2), weights, manipulation_limit, float(sol.obj_val_dual))
+
+
+def no_plan(real: Realisations, status: str, reason: str) -> RobustPlan:
+    """The :class:`RobustPlan` of a program without one (``"infeasible"`` or ``"error"``): NaN forces."""
+    R, _, k3 = real.grasp.shape
+    k = k3 // 3
+    return RobustPlan(status, np.full(k, np.nan), np.full((R, k, 2), np.nan), math.nan, math.nan, math.nan, math.nan,
+                      reason)
+
+
+def plan_at(real: Realisations, fz, t, weights, manipulation_limit, dual: float) -> RobustPlan:
+    """The optimal :class:`RobustPlan` of a primal point ``(f_z (k,), t (R, k, 2))`` and its solver's dual
+    bound, its residuals measured on the realisations as given."""
+    R, _, k3 = real.grasp.shape
+    k = k3 // 3
     f = np.concatenate([t, np.broadcast_to(fz[None, :, None], (R, k, 1))], -1).reshape(R, k3)
     residual = float(np.max(np.abs(np.einsum("rij,rj->ri", real.grasp, f) - real.wrench)))
     tn = np.linalg.norm(t, axis=-1)
     viol = float(max(np.max(tn - real.friction * fz[None]), np.max(tn - float(manipulation_limit))))
     w = np.ones(k) if weights is None else np.asarray(weights, float)
-    return RobustPlan("optimal", fz, t, float(np.sum(w * fz**2)), float(sol.obj_val_dual), residual, viol, "")
+    return RobustPlan("optimal", fz, t, float(np.sum(w * fz**2)), dual, residual, viol, "")
 
 
 def _subset(real: Realisations, keep) -> Realisations:

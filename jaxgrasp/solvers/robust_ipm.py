@@ -27,7 +27,6 @@ uncertainty is to blame: relaxations of the program with fewer realisations), go
 from __future__ import annotations
 
 import functools
-import math
 from typing import NamedTuple
 
 import jax
@@ -36,7 +35,7 @@ import numpy as np
 
 from ..numerics import HIGHEST, lu_small, lu_solve_small
 from . import ipm
-from .robust import Realisations, RobustPlan, infeasibility_reason, solve_robust
+from .robust import Realisations, RobustPlan, infeasibility_reason, no_plan, plan_at, solve_robust
 
 ITERATIONS = 60
 REGULARISATION = 1e-13  # the equilibrium block's −δ I, as in :mod:`.ipm`'s dense KKT factorisation
@@ -218,16 +217,9 @@ def _margin_tol(pr, tol):
 
 def _finish(pr: RobustProblem, st, margin):
     bound, farkas = ipm.certificates(pr, st)
-    psi = 0.5 * jnp.sum(pr.P * st.x * st.x)
-    ops = pr.operators()
-    al, aq = ops.A(st.x)
-    res = jnp.max(jnp.abs(ops.G(st.x) - pr.w))
-    sl, sq = pr.h_l - al, pr.h_q - aq
-    viol = jnp.maximum(jnp.max(-sl), jnp.max(jnp.linalg.norm(sq[..., 1:], axis=-1) - sq[..., 0]))
-    acc = 1e-5 if pr.w.dtype == jnp.float64 else 1e-4
+    psi, _, _, accurate = ipm.primal_standing(pr, st.x)
     infeasible = farkas > margin
-    optimal = ~infeasible & st.done & (res <= acc * (1 + jnp.max(jnp.abs(pr.w)))) & \
-        (viol <= acc * (1 + jnp.max(jnp.abs(pr.hi)))) & ipm.proves(psi, bound, pr.w.dtype)
+    optimal = ~infeasible & st.done & accurate & ipm.proves(psi, bound, pr.w.dtype)
     status = jnp.where(infeasible, 1, jnp.where(optimal, 0, 2))
     return RobustSolution(status, st.x, psi, jnp.where(infeasible, farkas, bound), st.it)
 
@@ -286,34 +278,14 @@ def solve_robust_rows(reals: list[Realisations], grasp_limit, manipulation_limit
             real = reals[s]
             args = (fg[s], fm[s], fmin[s], None if weights is None else q[s], hr[s],
                     emap[j] if actuators else None, elim[j] if actuators else None)
+            x = sol.x[j].astype(float)
             if sol.status[j] == 0:
-                plans[s] = _plan(real, sol.x[j].astype(float), float(sol.bound[j]), q[s], fm[s])
-            elif sol.status[j] == 1 and not diagnose:
-                plans[s] = _infeasible(real, "infeasible")
+                plans[s] = plan_at(real, x[:k], x[k:].reshape(R, k, 2), q[s], fm[s], float(sol.bound[j]))
             elif sol.status[j] == 1:
-                plans[s] = _infeasible(real, infeasibility_reason(real, *args[:5], *args[5:], mu_nom[s]))
+                plans[s] = no_plan(real, "infeasible", infeasibility_reason(real, *args, mu_nom[s])
+                                   if diagnose else "infeasible")
             elif not fallback:
-                plans[s] = _infeasible(real, f"the interior point did not converge in {ITERATIONS} iterations",
-                                       "error")
+                plans[s] = no_plan(real, "error", f"the interior point did not converge in {ITERATIONS} iterations")
             else:  # not converged: Clarabel
-                plans[s] = solve_robust(real, *args[:5], *args[5:], diagnose=diagnose, friction=mu_nom[s])
+                plans[s] = solve_robust(real, *args, diagnose=diagnose, friction=mu_nom[s])
     return plans
-
-
-def _infeasible(real, reason, status="infeasible"):
-    R, _, k3 = real.grasp.shape
-    k = k3 // 3
-    return RobustPlan(status, np.full(k, np.nan), np.full((R, k, 2), np.nan), math.nan, math.nan, math.nan,
-                      math.nan, reason)
-
-
-def _plan(real, x, bound, q, fm) -> RobustPlan:
-    """The plan of a primal point, its residuals measured on the realisations as given (unscaled)."""
-    R, _, k3 = real.grasp.shape
-    k = k3 // 3
-    fz, t = x[:k], x[k:].reshape(R, k, 2)
-    f = np.concatenate([t, np.broadcast_to(fz[None, :, None], (R, k, 1))], -1).reshape(R, k3)
-    residual = float(np.max(np.abs(np.einsum("rij,rj->ri", real.grasp, f) - real.wrench)))
-    tn = np.linalg.norm(t, axis=-1)
-    viol = float(max(np.max(tn - real.friction * fz[None]), np.max(tn - float(fm))))
-    return RobustPlan("optimal", fz, t, float(np.sum(q * fz**2)), bound, residual, viol, "")
