@@ -47,7 +47,12 @@ from ..numerics import HIGHEST, lu_rolled, lu_small, lu_solve_rolled, lu_solve_s
 
 ITERATIONS = 40
 TOL = {"float64": 1e-9, "float32": 2e-6}  # the residual tolerance (relative to the data's scale)
-REFINEMENT = {"float64": 2, "float32": 3}  # iterative-refinement passes per Newton direction
+# Iterative-refinement passes of a Newton direction, (predictor, corrector), of the fixed-layout
+# program (a problem's operators may set their own: ``refinement``). In float64 its factorisation by
+# contact blocks is accurate enough alone: with (0, 0), benchmarks/ipm_certificates.py's 10⁴ scenarios
+# of 3 and of 5 contacts get Clarabel's verdicts, none unconverged; on 1,024 of 5 contacts, the
+# iteration counts of (2, 2) and Ψ* to 1e-11, 1.45× faster.
+REFINEMENT = {"float64": (0, 0), "float32": (3, 3)}
 GROUPS = ("bruise limits", "min_normal", "actuator limits", "friction", "bruise limits")  # nonneg rows, then cones
 
 
@@ -324,9 +329,10 @@ def _reduced_solve(pr: Problem, fact, r, r2):
     return jnp.concatenate([a - _mv(HiC, u), u[: n - nf]]), u[n - nf:]
 
 
-def _kkt_solve(ops, fact, wl, Wq_inv, rx, ry, rs_l, rs_q):
-    """One Newton direction from ``ops.factor``'s factors, with iterative refinement against the full,
-    unreduced system (in ``dx, dy, dz̃ = W dz``), whose products are ``ops``'s (any structure)."""
+def _kkt_solve(ops, fact, wl, Wq_inv, rx, ry, rs_l, rs_q, passes: int):
+    """One Newton direction from ``ops.factor``'s factors, with ``passes`` of iterative refinement
+    against the full, unreduced system (in ``dx, dy, dz̃ = W dz``), whose products are ``ops``'s
+    (any structure)."""
     nl = wl.shape[0]
     P = ops.pr.P
     scaled, scaled_t = ops.scaled(fact, wl, Wq_inv)
@@ -337,7 +343,7 @@ def _kkt_solve(ops, fact, wl, Wq_inv, rx, ry, rs_l, rs_q):
         return dx, dy, scaled(dx) - r3
 
     dx, dy, dzt = reduced(rx, ry, b3)
-    for _ in range(REFINEMENT["float64" if rx.dtype == jnp.float64 else "float32"]):
+    for _ in range(passes):
         e1 = rx - (P * dx + ops.GT(dy) + scaled_t(dzt))
         e2 = ry - ops.G(dx)
         e3 = b3 - (scaled(dx) - dzt)
@@ -458,14 +464,16 @@ def _stepper(pr: Problem, c: jnp.ndarray, tol: float, early=None, rolled: bool =
         wl = jnp.sqrt(st.s_l / st.z_l)
         fact = ops.factor(wl, Wq_inv)
 
-        def direction(cl, cq):
+        passes = getattr(ops, "refinement", REFINEMENT)["float64" if pr.w.dtype == jnp.float64 else "float32"]
+
+        def direction(cl, cq, passes):
             # λ ∘ (W⁻¹ ds + W dz) = c, so with u = λ \ c: ds = W (u − W dz), and A dx + ds = −r_s gives
             # dz = W⁻² (A dx + r_s + W u); the KKT system then reads (P + Aᵀ W⁻² A) dx + Gᵀ dy = −r_d − Aᵀ W⁻² (r_s + W u).
             ul = cl / lam_l
             uq = _jdiv(lam_q, cq)
             rs_l = rl + wl * ul
             rs_q = rq + _mv(Wq, uq)
-            dx, dy, dz_l, dz_q = _kkt_solve(ops, fact, wl, Wq_inv, -rd, -rp, rs_l, rs_q)
+            dx, dy, dz_l, dz_q = _kkt_solve(ops, fact, wl, Wq_inv, -rd, -rp, rs_l, rs_q, passes)
             # ds from the linearised constraint A dx + ds = −r_s rather than from W (u − W dz): where a
             # cone's s and z both reach its boundary, W's entries grow without bound and the latter
             # loses the primal residual (from 1e-8 to order 1 within four steps: tests/test_ipm.py's example).
@@ -474,7 +482,7 @@ def _stepper(pr: Problem, c: jnp.ndarray, tol: float, early=None, rolled: bool =
             return dx, dy, ds_l, ds_q, dz_l, dz_q
 
         # Predictor (affine scaling), then the combined step with Mehrotra's correction.
-        a_dir = direction(-lam_l * lam_l, -_jdot(lam_q, lam_q))
+        a_dir = direction(-lam_l * lam_l, -_jdot(lam_q, lam_q), passes[0])
         alpha_a = jnp.minimum(1.0, jnp.minimum(
             jnp.minimum(_max_step(st.s_l, a_dir[2]), _max_step(st.s_q, a_dir[3])),
             jnp.minimum(_max_step(st.z_l, a_dir[4]), _max_step(st.z_q, a_dir[5]))))
@@ -482,7 +490,8 @@ def _stepper(pr: Problem, c: jnp.ndarray, tol: float, early=None, rolled: bool =
         corr_l = a_dir[2] * a_dir[4]  # (W⁻¹ ds) ∘ (W dz) for the nonnegative rows
         corr_q = _jdot(_mv(Wq_inv, a_dir[3]), _mv(Wq, a_dir[5]))
         e_q = jnp.zeros_like(lam_q).at[..., 0].set(1.0)
-        d = direction(-lam_l * lam_l - corr_l + sigma * gap, -_jdot(lam_q, lam_q) - corr_q + sigma * gap * e_q)
+        d = direction(-lam_l * lam_l - corr_l + sigma * gap, -_jdot(lam_q, lam_q) - corr_q + sigma * gap * e_q,
+                      passes[1])
         alpha = jnp.minimum(1.0, 0.99 * jnp.minimum(
             jnp.minimum(_max_step(st.s_l, d[2]), _max_step(st.s_q, d[3])),
             jnp.minimum(_max_step(st.z_l, d[4]), _max_step(st.z_q, d[5]))))
@@ -558,7 +567,9 @@ def _phase_one(pr: Problem) -> Problem:
                    jnp.concatenate([pr.group_l, jnp.array([0])]), jnp.zeros(n + 1, dt))
 
 
-GAP_TOL = {"float64": 1e-6, "float32": 1e-4}  # relative: an optimum counts as proven within this of its bound
+# Relative: an optimum counts as proven within this of its bound. Float32's is half its goal of 1e-4
+# against Clarabel, since a float32 primal point's Ψ also moves with its cone violations (about 1e-5 N).
+GAP_TOL = {"float64": 1e-6, "float32": 5e-5}
 GAP_FLOOR = {"float64": 1.0, "float32": 1e-3}  # N²: ... and within GAP_TOL × GAP_FLOOR absolute below it
 
 

@@ -112,6 +112,10 @@ class RobustOps:
         Y = y.reshape(self.R, 6)
         return jnp.concatenate([_es("rsk,rs->k", self.pr.Gn, Y), _es("rskc,rs->rkc", self.pr.Gt, Y).reshape(-1)])
 
+    # The Schur complement on f_z sums a term per realisation: one refinement pass in the corrector
+    # (none left 1 of 256 five-contact programs unconverged in benchmarks/robust_ipm.py).
+    refinement = {"float64": (0, 1), "float32": (3, 3)}
+
     def factor(self, wl, Wq_inv):
         """Each realisation's saddle block ``M_j`` by pivoted LU (side by side), ``M_j⁻¹ C_j`` and the
         k × k Schur complement on ``f_z``.
