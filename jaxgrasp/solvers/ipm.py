@@ -48,7 +48,7 @@ from ..numerics import HIGHEST, lu_rolled, lu_small, lu_solve_rolled, lu_solve_s
 ITERATIONS = 40
 TOL = {"float64": 1e-9, "float32": 2e-6}  # the residual tolerance (relative to the data's scale)
 # Iterative-refinement passes of a Newton direction, (predictor, corrector), of the fixed-layout
-# program (a problem's operators may set their own: ``refinement``). In float64 its factorisation by
+# program (:class:`Dense`; each problem's operators carry theirs as ``refinement``). In float64 its factorisation by
 # contact blocks is accurate enough alone: with (0, 0), benchmarks/ipm_certificates.py's 10⁴ scenarios
 # of 3 and of 5 contacts get Clarabel's verdicts, none unconverged; on 1,024 of 5 contacts, the
 # iteration counts of (2, 2) and Ψ* to 1e-11, 1.45× faster.
@@ -371,6 +371,8 @@ def scaled_rows(ops, wl, Wq_inv):
 class Dense:
     """A :class:`Problem`'s products and KKT solves: dense ``A`` and ``G``, the force block by contacts."""
 
+    refinement = REFINEMENT
+
     def __init__(self, pr: Problem, rolled: bool = False):
         self.pr, self.rolled = pr, rolled
         self.cones = _cone_blocks(pr.A_q)
@@ -464,16 +466,16 @@ def _stepper(pr: Problem, c: jnp.ndarray, tol: float, early=None, rolled: bool =
         wl = jnp.sqrt(st.s_l / st.z_l)
         fact = ops.factor(wl, Wq_inv)
 
-        passes = getattr(ops, "refinement", REFINEMENT)["float64" if pr.w.dtype == jnp.float64 else "float32"]
+        passes = ops.refinement["float64" if pr.w.dtype == jnp.float64 else "float32"]
 
-        def direction(cl, cq, passes):
+        def direction(cl, cq, refine):
             # λ ∘ (W⁻¹ ds + W dz) = c, so with u = λ \ c: ds = W (u − W dz), and A dx + ds = −r_s gives
             # dz = W⁻² (A dx + r_s + W u); the KKT system then reads (P + Aᵀ W⁻² A) dx + Gᵀ dy = −r_d − Aᵀ W⁻² (r_s + W u).
             ul = cl / lam_l
             uq = _jdiv(lam_q, cq)
             rs_l = rl + wl * ul
             rs_q = rq + _mv(Wq, uq)
-            dx, dy, dz_l, dz_q = _kkt_solve(ops, fact, wl, Wq_inv, -rd, -rp, rs_l, rs_q, passes)
+            dx, dy, dz_l, dz_q = _kkt_solve(ops, fact, wl, Wq_inv, -rd, -rp, rs_l, rs_q, refine)
             # ds from the linearised constraint A dx + ds = −r_s rather than from W (u − W dz): where a
             # cone's s and z both reach its boundary, W's entries grow without bound and the latter
             # loses the primal residual (from 1e-8 to order 1 within four steps: tests/test_ipm.py's example).

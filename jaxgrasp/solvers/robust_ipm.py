@@ -114,7 +114,7 @@ class RobustOps:
 
     # The Schur complement on f_z sums a term per realisation: one refinement pass in the corrector
     # (none left 1 of 256 five-contact programs unconverged in benchmarks/robust_ipm.py).
-    refinement = {"float64": (0, 1), "float32": (3, 3)}
+    refinement = {"float64": (0, 1), "float32": ipm.REFINEMENT["float32"]}
 
     def factor(self, wl, Wq_inv):
         """Each realisation's saddle block ``M_j`` by pivoted LU (side by side), ``M_j⁻¹ C_j`` and the
