@@ -14,8 +14,8 @@
 #   bash benchmarks/gpu_call.sh OUTDIR i   # the batched interior point: certificates/s at 1,024 / 16,384 / 65,536
 #                                          # (float32; float64 at 16,384), and the 16,464-row sweep with and
 #                                          # without certificates, end to end (at most 570 s; wheels: cvxpy, Clarabel)
-#   bash benchmarks/gpu_call.sh OUTDIR i2  # i's 16,384 run, the robust program's interior point at 1,024 rows
-#                                          # (3 and 5 contacts, float64 and float32), and i's sweeps (at most 550 s)
+#   bash benchmarks/gpu_call.sh OUTDIR i2  # i's 16,384 run, i's sweeps, then the robust program's interior point
+#                                          # at 1,024 rows (3 and 5 contacts, float64) (at most 560 s)
 #   bash benchmarks/gpu_call.sh OUTDIR r   # the roofline on the GPU (its measured ceilings, NSGA-II, JADE,
 #                                          # MJX), then a profile at 4,096 with the kernel (at most 290 s)
 set -u
@@ -42,10 +42,11 @@ sweep() {  # sweep DEVICES: the main job's 63 rows on the host's CPUs as DEVICES
 }
 sweeps_16k() {  # the main sweep's 16,464 rows (112 radii × 49 frictions × 3 stages, one chunk), certificates off and on
   for C in off jax; do
+    T=100; [ "$C" = jax ] && T=160  # the interior point's compilation on top
     # 112 radii × 49 frictions × 3 stages = 16,464 rows, one chunk
     sed "s/^certificate = .*//; s/^\[solver\]/[solver]\ncertificate = \"$C\"/; s/num = 28/num = 112/; s/num = 12/num = 49/" \
       experiments/peach_sweep_1000.toml > /tmp/sw16k_$C.toml
-    { time timeout 110 python3 -m jaxgrasp.cli sweep /tmp/sw16k_$C.toml --out /tmp/sw16k_$C --chunk 16464 --quiet; } 2>&1 | tail -2
+    { time timeout $T python3 -m jaxgrasp.cli sweep /tmp/sw16k_$C.toml --out /tmp/sw16k_$C --chunk 16464 --quiet; } 2>&1 | tail -2
     cp /tmp/sw16k_$C/summary.json "$OUT/sweep16k_$C.json" 2>/dev/null
   done
 }
@@ -73,12 +74,13 @@ case "$PART" in
      timeout 130 python3 -m benchmarks.ipm_certificates --no-clarabel --n 65536 --batch 65536 --contacts 3,5 \
        --precision float32 --out "$OUT/ipm_65536.json" | tail -3
      sweeps_16k ;;
-  i2) # The fixed-layout interior point at 16,384, the robust program's at 1,024 rows, then i's sweeps
-     timeout 120 python3 -m benchmarks.ipm_certificates --no-clarabel --n 16384 --batch 16384 --contacts 3 \
+  i2) # The fixed-layout interior point at 16,384 (float32 polished in float64, and float64), i's sweeps,
+      # then the robust program's interior point at 1,024 rows in float64 (3 and 5 contacts)
+     timeout 170 python3 -m benchmarks.ipm_certificates --no-clarabel --n 16384 --batch 16384 --contacts 3 \
        --precision float32,float64 --out "$OUT/ipm_16384.json" | tail -3
-     timeout 200 python3 -m benchmarks.robust_ipm --no-clarabel --rows 1024 --contacts 3,5 --precision float64,float32 \
-       --out "$OUT/robust_ipm_1024.json" | tail -5
-     sweeps_16k ;;
+     sweeps_16k
+     timeout 120 python3 -m benchmarks.robust_ipm --no-clarabel --rows 1024 --contacts 3,5 --precision float64 \
+       --out "$OUT/robust_ipm_1024.json" | tail -5 ;;
   k) # The kernel in both divisions (div.rn, and XLA's div.full) against the XLA selection on the same
      # inputs, and whether the answers are as good; then its throughput from 1 to 65,536 scenarios
      timeout 220 python3 -m benchmarks.fused_check --out "$OUT" | tee "$OUT/fused_check.jsonl"

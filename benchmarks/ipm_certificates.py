@@ -8,6 +8,8 @@ Random fixed-layout scenarios (contacts at random latitudes and longitudes on sp
 
 * agreement: every scenario certified by both; the same verdict, and Ψ* of the optimal ones,
   relative error (``--reference`` limits how many Clarabel solves; 0 = all ``--n``);
+* float32: float32 iterations, then each polished in float64 (``ipm.solve_batch(polish=True)``), as
+  ``certify_rows`` runs it;
 * speed: seconds per scenario of Clarabel (one scenario at a time, as ``certificate = "clarabel"``
   runs) and of the interior point at ``--batch`` as ``certify_rows`` runs it (the batch, then
   phase I for any it leaves unconverged; compiled once, timed on a second call), batch by batch on
@@ -82,18 +84,19 @@ def main(argv=None):
             keep = min(args.batch, args.n - b0)
             for prec in precs:
                 r = runs[prec]
-                with jax.enable_x64(prec == "float64"):
+                with jax.enable_x64(True):  # float32 is polished in float64, as certify_rows runs it
                     dt = jnp.float64 if prec == "float64" else jnp.float32
+                    polish = prec == "float32"
                     pr = build(*[jnp.asarray(d[c][idx], dt) for c in ("G", "w", "r", "mu", "fg", "fm", "fmin")])
                     if r["compile_s"] is None:
                         t0 = time.perf_counter()
-                        ipm.solve_batch.lower(pr).compile()
+                        ipm.solve_batch.lower(pr, polish=polish).compile()
                         r["compile_s"] = time.perf_counter() - t0
                     # What certify_rows runs: the batch, then phase I for any it leaves unconverged
                     # (a first call compiles that for the sub-batch's size; the second is timed).
-                    ipm.solve_rows(pr, keep)
+                    ipm.solve_rows(pr, keep, polish)
                     t0 = time.perf_counter()
-                    sol = ipm.solve_rows(pr, keep)
+                    sol = ipm.solve_rows(pr, keep, polish)
                     r["t"].append((time.perf_counter() - t0) / args.batch)
                     r["status"] += list(np.asarray(sol.status)[:keep])
                     r["psi"] += list(np.asarray(sol.psi, float)[:keep])

@@ -152,20 +152,28 @@ def test_any_scenario_gets_clarabels_verdict_and_optimum(seed, k):
         assert float(sol.bound[0]) > 0
 
 
-def test_float32_gives_float64s_verdicts_and_chunks_reuse_the_compilation():
+def test_float32_polished_in_float64_gives_float64s_answers_and_chunks_reuse_the_compilation():
     cs = cases(3, 24, 11)
     cols = {key: np.array([c[key] for c in cs]) for key in ("G", "w", "r", "mu", "fg", "fm", "fmin")}
     S = len(cs)
     args = (cols["G"], cols["w"], cols["r"], cols["mu"], cols["fg"], cols["fm"], cols["fmin"], np.ones((S, 3)),
             np.zeros((S, 3, 1, 3)), np.full((S, 3, 1), np.inf))
-    st64, psi64, _ = ipm.certify_rows(*args, precision="float64")
-    st32, psi32, _ = ipm.certify_rows(*args, precision="float32")
-    decided = [i for i in range(S) if st32[i] != "error"]
-    assert len(decided) >= S - 1 and {st64[i] for i in decided} == {"optimal", "infeasible"}
-    assert [st32[i] for i in decided] == [st64[i] for i in decided]
-    for i in decided:
+    st64, psi64, why64 = ipm.certify_rows(*args, precision="float64")
+    st32, psi32, why32 = ipm.certify_rows(*args, precision="float32")
+    assert set(st64) == {"optimal", "infeasible"}
+    assert st32 == st64 and why32 == why64
+    for i in range(S):
         if st64[i] == "optimal":
-            assert psi32[i] == pytest.approx(psi64[i], rel=1e-4, abs=1e-5)
+            assert psi32[i] == pytest.approx(psi64[i], rel=2e-6, abs=2e-6)  # both proven to GAP_TOL
+    # Polished, each answer is a float64 one: its residuals below what float32 resolves at forces of
+    # ~10 N (1e-6 N). The batch of 32 that certify_rows compiled (no new compilation).
+    pad = np.minimum(np.arange(ipm.bucket(S)), S - 1)
+    with jax.enable_x64(True):
+        pr32 = jax.vmap(ipm.build)(*[jnp.asarray(a[pad], jnp.float32) for a in args[:7]])
+        pol = ipm.solve_batch(pr32, polish=True)
+    opt = np.flatnonzero(np.asarray(pol.status)[:S] == 0)
+    assert pol.psi.dtype == jnp.float64 and len(opt) == st64.count("optimal")
+    assert np.all(np.asarray(pol.residual)[opt] < 1e-7) and np.all(np.asarray(pol.cone_violation)[opt] < 1e-7)
     # Another chunk of rows (here the same rows, reordered: the same buckets): no new compilation.
     n = ipm.solve_batch._cache_size()
     order = np.random.default_rng(0).permutation(S)

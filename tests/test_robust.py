@@ -81,6 +81,14 @@ def test_the_batched_interior_point_gives_clarabels_robust_plans_with_its_own_pr
             assert plan.residual < 1e-7 and plan.cone_violation < 1e-7
             np.testing.assert_allclose(plan.fz, ref.fz, rtol=1e-4, atol=1e-6)
     assert {s for s, _ in verdicts} == {"optimal", "infeasible"} and {a for _, a in verdicts} == {0, 1}
+    # float32 iterations polished in float64: the same plans, none left to Clarabel.
+    plans32 = solve_robust_rows(reals, col("fg"), col("fm"), col("fmin"), None, heads, emap, elim,
+                                friction=col("friction"), precision="float32", fallback=False)
+    for plan, p32 in zip(plans, plans32):
+        assert p32.status == plan.status and p32.reason == plan.reason
+        if plan.status == "optimal":
+            assert p32.psi == pytest.approx(plan.psi, rel=2e-6, abs=2e-6)
+            assert p32.residual < 1e-6 and p32.cone_violation < 1e-6
 
 
 def test_shared_normal_forces_hold_at_every_realisation():

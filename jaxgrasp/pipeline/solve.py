@@ -293,7 +293,7 @@ def _grasp_matrices(scenarios: Scenario, lat, lon, shape: str):
 
 def certificate_mode(certificate) -> str:
     """``True``/``None``/``"auto"`` → ``"jax"`` on an accelerator and ``"clarabel"`` on CPU (where the
-    interior point's compilation, 16–43 s, outweighs its solves for a run's few hundred rows),
+    interior point's compilation, 15–19 s in float64, outweighs its solves for a run's few hundred rows),
     ``False`` → ``"off"``, else one of :data:`CERTIFICATES`."""
     if certificate is None or certificate is True or certificate == "auto":
         return "clarabel" if jax.default_backend() == "cpu" else "jax"

@@ -16,8 +16,10 @@ scenarios still running, gathered into a sub-batch (converged ones are frozen); 
 alone, each scenario stopping at its proven optimum or its first Farkas certificate, and
 :func:`certify_rows` solves the few left unconverged again with phase I first. A scenario converges
 once its iterate is primal feasible and its dual bound proves its objective to :data:`GAP_TOL`. The
-dtype follows the inputs (float64 needs ``jax_enable_x64``). The method's products with ``A`` and
-``G`` and its KKT solves are a problem's ``operators()`` (:class:`Dense` here; the robust program's
+dtype follows the inputs (float64 needs ``jax_enable_x64``); float32 iterates are polished in float64
+(:func:`polish`, a few float64 iterations from each), since where many constraints are active a
+float32 point can meet every cone to 1e-5 N yet lie 1e-3 N from the optimum. The method's products
+with ``A`` and ``G`` and its KKT solves are a problem's ``operators()`` (:class:`Dense` here; the robust program's
 block-arrow form in :mod:`.robust_ipm`).
 
 Every answer carries its own proof, not a comparison with another program:
@@ -689,9 +691,10 @@ def _epilogue(pr: Problem, pre: _Pre, it1, s2, farkas, fz_l, fz_q) -> Solution:
                     x[:3 * k].reshape(k, 3), res, viol, shares, pre.range_res, it1 + s2.it)
 
 
-def _solve(pr: Problem, iterations: int, tol, phase_one: bool, rolled: bool, vm, run) -> Solution:
+def _solve(pr: Problem, iterations: int, tol, phase_one: bool, rolled: bool, vm, run, polish: bool = False) -> Solution:
     """The two phases on one scenario (``vm`` the identity, ``run`` :func:`_run_lane`) or on a batch
-    (``vm = jax.vmap``, ``run`` :func:`_run_compacted`): one program for both."""
+    (``vm = jax.vmap``, ``run`` :func:`_run_compacted`): one program for both. ``polish``: phase II's
+    float32 iterates continued in float64 (:func:`polish`); the answer is float64's."""
     dt = pr.G.dtype
     tol = TOL[str(jnp.dtype(dt))] if tol is None else tol
     pre = vm(lambda p: _prelude(p, tol, rolled))(pr)
@@ -705,6 +708,13 @@ def _solve(pr: Problem, iterations: int, tol, phase_one: bool, rolled: bool, vm,
         skip, it1 = pre.outside, jnp.zeros_like(pre.outside, dtype=jnp.int32)
     st0 = vm(_start)(pr, pre.x_ls, skip)
     s2 = run((pr, pre), lambda lane: _phase_two_step(*lane, tol, rolled, phase_one), st0, iterations)
+    if polish:
+        if phase_one or dt != jnp.float32 or not jax.config.jax_enable_x64:
+            raise ValueError("polish: float32 problems, phase II alone, and jax_enable_x64 on")
+        it1, pr, tol = s2.it, to_float64(pr), TOL["float64"]
+        pre = vm(lambda p: _prelude(p, tol, rolled))(pr)
+        st0 = vm(polish_start)(s2, pre.outside)
+        s2 = run((pr, pre), lambda lane: _phase_two_step(*lane, tol, rolled, False), st0, POLISH_ITERATIONS)
     if not phase_one:
         farkas, (fz_l, fz_q) = vm(_normalised_farkas)(pr, s2)
     return vm(_epilogue)(pr, pre, it1, s2, farkas, fz_l, fz_q)
@@ -756,6 +766,12 @@ def _run_compacted(lane, make_step, st, iterations):
     return jax.lax.while_loop(lambda s: jnp.any(running(s)), round_, st)
 
 
+def _phase_two(problems, st0, farkas_margin, iterations: int, tol: float):
+    return _run_compacted((problems, farkas_margin),
+                          lambda lane: _stepper(lane[0], lane[0].c, tol, proven=True, farkas_margin=lane[1]), st0,
+                          iterations)
+
+
 def iterate(problems, x0, farkas_margin, iterations: int, tol: float | None = None) -> _State:
     """Phase II of a batch of problems of any structure (each with its ``operators()``; the leading axis
     is the batch) from ``x0``: each scenario stops once its iterate is primal feasible and proven by
@@ -763,10 +779,40 @@ def iterate(problems, x0, farkas_margin, iterations: int, tol: float | None = No
     compacted (:func:`_run_compacted`). Returns the final states (``x, y, s, z, done, it``); their
     :func:`certificates` and :func:`proves` make the verdicts. Call it inside ``jit``."""
     tol = TOL[str(jnp.dtype(problems.w.dtype))] if tol is None else tol
-    st0 = jax.vmap(_start)(problems, x0)
-    return _run_compacted((problems, farkas_margin),
-                          lambda lane: _stepper(lane[0], lane[0].c, tol, proven=True, farkas_margin=lane[1]), st0,
-                          iterations)
+    return _phase_two(problems, jax.vmap(_start)(problems, x0), farkas_margin, iterations, tol)
+
+
+# The float64 polish of float32 iterates: at most this many float64 iterations (on benchmarks/
+# ipm_certificates.py's 1,024 five-contact scenarios, 1.9 on average, 5 at most) ...
+POLISH_ITERATIONS = 10
+# ... from each cone's s and z pulled inside to det(u) ≥ (POLISH_INSET u₀)², since a float32 point at a
+# cone's boundary can lie just outside it in exact arithmetic (the Nesterov–Todd scaling needs det > 0).
+POLISH_INSET = 1e-3
+
+
+def to_float64(tree):
+    """A problem or state with its floating arrays in float64 (needs ``jax_enable_x64``)."""
+    return jax.tree.map(lambda a: a.astype(jnp.float64) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
+
+
+def _inset(u_q):
+    n1 = jnp.linalg.norm(u_q[..., 1:], axis=-1)
+    return u_q.at[..., 0].set(jnp.maximum(u_q[..., 0], jnp.sqrt(n1 * n1 + (POLISH_INSET * u_q[..., 0]) ** 2)))
+
+
+def polish_start(st: _State, skip) -> _State:
+    """A float32 iterate (one scenario) as the start of float64 iterations: cast, each cone's slack and
+    multiplier pulled strictly inside (:data:`POLISH_INSET`), its counter reset; ``skip``: frozen."""
+    st = to_float64(st)
+    return st._replace(s_q=_inset(st.s_q), z_q=_inset(st.z_q), done=jnp.asarray(skip), it=jnp.zeros_like(st.it))
+
+
+def polish(problems, st, farkas_margin, skip, iterations: int = POLISH_ITERATIONS) -> _State:
+    """Phase II of a batch of float64 problems of any structure from their float32 iterates ``st``
+    (:func:`iterate`'s, converged or not): the verdicts and optima of float64 at a fraction of its
+    iterations. Needs ``jax_enable_x64``; call it inside ``jit``."""
+    st0 = jax.vmap(polish_start)(st, skip)
+    return _phase_two(problems, st0, farkas_margin, iterations, TOL["float64"])
 
 
 def solve(pr: Problem, iterations: int = ITERATIONS, tol: float | None = None, phase_one: bool = True,
@@ -782,17 +828,20 @@ def solve(pr: Problem, iterations: int = ITERATIONS, tol: float | None = None, p
     return _solve(pr, iterations, tol, phase_one, rolled, lambda f: f, _run_lane)
 
 
-@functools.partial(jax.jit, static_argnames=("iterations", "phase_one"))
-def solve_batch(problems: Problem, iterations: int = ITERATIONS, phase_one: bool = False) -> Solution:
+@functools.partial(jax.jit, static_argnames=("iterations", "phase_one", "polish"))
+def solve_batch(problems: Problem, iterations: int = ITERATIONS, phase_one: bool = False,
+                polish: bool = False) -> Solution:
     """:func:`solve` over a batch of problems (leading axis), compiled once per shape and dtype, every
     loop's stragglers compacted (:func:`_run_compacted`).
 
     By default phase II alone (``phase_one=False``: each scenario stopped at its proven optimum or at
     its first Farkas certificate); :func:`certify_rows` solves the few it leaves unconverged again
-    with ``phase_one=True``. Every product is in full precision (no TF32 on GPUs:
+    with ``phase_one=True``. ``polish`` (float32 problems, ``jax_enable_x64`` on): each scenario's
+    float32 iterate continued in float64 for at most :data:`POLISH_ITERATIONS` (:func:`polish`), the
+    answer in float64. Every product is in full precision (no TF32 on GPUs:
     :data:`jaxgrasp.numerics.HIGHEST`).
     """
-    return _solve(problems, iterations, None, phase_one, False, jax.vmap, _run_compacted)
+    return _solve(problems, iterations, None, phase_one, False, jax.vmap, _run_compacted, polish)
 
 
 def reason(sol_groups, outside: bool) -> str:
@@ -815,17 +864,20 @@ def _build_rows(G, wrench, radius, friction, fg, fm, fmin, weights, effort_map, 
     return jax.vmap(one)(G, wrench, radius, friction, fg, fm, fmin, weights, effort_map, effort_limit)
 
 
-def solve_rows(pr: Problem, n: int) -> Solution:
+def solve_rows(pr: Problem, n: int, polish: bool = False) -> Solution:
     """:func:`solve_batch` of a batch (NumPy out); of its first ``n`` scenarios, those it leaves
     unconverged in phase II alone are solved again with phase I, then phase II, in sub-batches of
-    one size per batch size (``B /`` :data:`COMPACT_SHARE`, at least 8: one more compilation)."""
-    sol = jax.tree.map(np.asarray, solve_batch(pr))
+    one size per batch size (``B /`` :data:`COMPACT_SHARE`, at least 8: one more compilation).
+    ``polish``: float32 problems polished in float64 (:func:`solve_batch`), the few left solved again
+    in float64."""
+    sol = jax.tree.map(np.asarray, solve_batch(pr, polish=polish))
     again = np.flatnonzero(sol.status[:n] == 2)
     m = max(8, sol.status.shape[0] // COMPACT_SHARE)
+    full = to_float64(pr) if polish and len(again) else pr
     for c0 in range(0, len(again), m):
         part = again[c0:c0 + m]
         sel = part[np.minimum(np.arange(m), len(part) - 1)]
-        redo = jax.tree.map(np.asarray, solve_batch(jax.tree.map(lambda a: a[sel], pr), phase_one=True))
+        redo = jax.tree.map(np.asarray, solve_batch(jax.tree.map(lambda a: a[sel], full), phase_one=True))
         sol = jax.tree.map(lambda a, b: _put(a, part, b[:len(part)]), sol, redo)
     return sol
 
@@ -849,7 +901,9 @@ def certify_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, m
     ``"infeasible"`` with a Farkas certificate and the reason (the relaxation chain of
     :func:`jaxgrasp.solvers.certificate.certify`: range(G), friction, bruise limits, f_min,
     actuator limits), or ``"error"`` when the method did not converge within :data:`ITERATIONS`.
-    ``precision``: ``"float64"`` (default on CPU) or ``"float32"`` (default on accelerators).
+    ``precision``: ``"float64"`` (default on CPU) or ``"float32"`` (default on accelerators:
+    float32 iterations, then a float64 polish of each, :func:`polish`, so that verdicts and Ψ* are
+    float64's).
     """
     precision = precision or ("float64" if jax.default_backend() == "cpu" else "float32")
     if precision not in ("float32", "float64"):
@@ -863,10 +917,10 @@ def certify_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, m
     actuators = bool(np.isfinite(elim).any())
     args = [np.asarray(a, float)[idx] for a in (G, wrench, radius, friction, grasp_limit, manipulation_limit,
                                                 min_normal, weights, effort_map, elim)]
-    with jax.enable_x64(precision == "float64"):
+    with jax.enable_x64(True):
         dt = jnp.float64 if precision == "float64" else jnp.float32
         cast = [jnp.asarray(a, dt) for a in args]
-        sol = solve_rows(_build_rows(*cast, actuators=actuators), S)
+        sol = solve_rows(_build_rows(*cast, actuators=actuators), S, polish=precision == "float32")
         status = ["optimal" if s == 0 else "infeasible" if s == 1 else "error" for s in sol.status[:S]]
         psi = [float(p) if st == "optimal" else float("nan") for p, st in zip(sol.psi[:S], status)]
         bad = [i for i in range(S) if status[i] == "infeasible"]
@@ -893,14 +947,14 @@ def _reasons(args, bad, sol, dt):
     def infeasible(fg_, fm_, fmin_, act):
         pr = _build_rows(*part[:4], jnp.asarray(fg_, dt), jnp.asarray(fm_, dt), jnp.asarray(fmin_, dt), part[7],
                          part[8], part[9], actuators=act)
-        return solve_rows(pr, n_bad).status[:n_bad] == 1
+        return solve_rows(pr, n_bad, polish=dt == jnp.float32).status[:n_bad] == 1
 
     no_friction_only = infeasible(loose, loose, -loose, False)
     bruise = infeasible(fg[sel], fm[sel], -loose, False)
     fmin_ = infeasible(fg[sel], fm[sel], fmin[sel], False)
     out = []
     for j, i in enumerate(bad):
-        if sol.range_residual[i] > (1e-6 if dt == jnp.float64 else 1e-4) * (1.0 + np.linalg.norm(w[i])):
+        if sol.range_residual[i] > 1e-6 * (1.0 + np.linalg.norm(w[i])):  # float64's test (float32 is polished)
             out.append("stage wrench outside range(G): no contact forces at this layout produce it "
                        f"(residual {sol.range_residual[i]:.3g})")
         elif no_friction_only[j]:

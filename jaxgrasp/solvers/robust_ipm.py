@@ -228,13 +228,23 @@ def _finish(pr: RobustProblem, st, margin):
     return RobustSolution(status, st.x, psi, jnp.where(infeasible, farkas, bound), st.it)
 
 
-@functools.partial(jax.jit, static_argnames=("iterations",))
-def solve_batch(problems: RobustProblem, iterations: int = ITERATIONS) -> RobustSolution:
+@functools.partial(jax.jit, static_argnames=("iterations", "polish"))
+def solve_batch(problems: RobustProblem, iterations: int = ITERATIONS, polish: bool = False) -> RobustSolution:
     """Solve and certify a batch of robust programs (leading axis), compiled once per shape and dtype,
-    the stragglers compacted as :func:`jaxgrasp.solvers.ipm.solve_batch`'s."""
+    the stragglers compacted as :func:`jaxgrasp.solvers.ipm.solve_batch`'s. ``polish`` (float32
+    problems, ``jax_enable_x64`` on): the float32 iterates continued in float64
+    (:func:`jaxgrasp.solvers.ipm.polish`), the answer in float64."""
     tol = ipm.TOL[str(jnp.dtype(problems.w.dtype))]
     margin = jax.vmap(lambda p: _margin_tol(p, tol))(problems)
     st = ipm.iterate(problems, jax.vmap(_start_point)(problems), margin, iterations, tol)
+    if polish:
+        if problems.w.dtype != jnp.float32 or not jax.config.jax_enable_x64:
+            raise ValueError("polish: float32 problems and jax_enable_x64 on")
+        problems = ipm.to_float64(problems)
+        margin = jax.vmap(lambda p: _margin_tol(p, ipm.TOL["float64"]))(problems)
+        it = st.it
+        st = ipm.polish(problems, st, margin, jnp.zeros_like(st.done))
+        st = st._replace(it=it + st.it)
     return jax.vmap(_finish)(problems, st, margin)
 
 
@@ -252,7 +262,8 @@ def solve_robust_rows(reals: list[Realisations], grasp_limit, manipulation_limit
     :func:`jaxgrasp.solvers.robust.solve_robust` gives them one by one: the interior point in one
     compiled call per realisation count, Clarabel for the rows it leaves unconverged and for the
     reason of an infeasible one (``diagnose``). ``dual`` is the interior point's bound.
-    ``fallback=False``: an unconverged row is returned as ``"error"`` instead."""
+    ``fallback=False``: an unconverged row is returned as ``"error"`` instead. ``precision="float32"``:
+    float32 iterations polished in float64 (:func:`solve_batch`'s ``polish``)."""
     if precision not in ("float32", "float64"):
         raise ValueError(f"precision = {precision!r}: allowed 'float32', 'float64'")
     S = len(reals)
@@ -272,12 +283,12 @@ def solve_robust_rows(reals: list[Realisations], grasp_limit, manipulation_limit
         actuators = effort_map is not None and bool(np.isfinite(np.asarray(effort_limit, float)[sel]).any())
         emap = np.asarray(effort_map, float)[sel] if actuators else np.zeros((B, k, 1, 3))
         elim = np.asarray(effort_limit, float)[sel] if actuators else np.full((B, k, 1), np.inf)
-        with jax.enable_x64(precision == "float64"):
+        with jax.enable_x64(True):
             dt = jnp.float64 if precision == "float64" else jnp.float32
             cols = [np.stack([reals[s].grasp for s in sel]), np.stack([reals[s].wrench for s in sel]),
                     np.array([reals[s].friction for s in sel]), fg[sel], fm[sel], fmin[sel], q[sel], hr[sel], emap, elim]
             pr = _build_rows(*[jnp.asarray(c, dt) for c in cols], actuators=actuators)
-            sol = jax.tree.map(np.asarray, solve_batch(pr))
+            sol = jax.tree.map(np.asarray, solve_batch(pr, polish=precision == "float32"))
         for j, s in enumerate(members):
             real = reals[s]
             args = (fg[s], fm[s], fmin[s], None if weights is None else q[s], hr[s],
