@@ -179,3 +179,13 @@ def test_float32_polished_in_float64_gives_float64s_answers_and_chunks_reuse_the
     order = np.random.default_rng(0).permutation(S)
     again, _, _ = ipm.certify_rows(*(a[order] for a in args), precision="float64")
     assert ipm.solve_batch._cache_size() == n and again == [st64[i] for i in order]
+
+
+def test_batches_are_padded_to_few_sizes_and_at_most_an_eighth_above_1024_rows():
+    n = np.arange(1, 70_000)
+    b = np.array([ipm.bucket(int(m)) for m in n])
+    assert np.all(b >= n) and np.all(np.diff(b) >= 0)
+    assert np.all(b[n <= 1024] == np.maximum(8, 2 ** np.ceil(np.log2(n[n <= 1024]))))
+    assert np.max((b - n)[n > 1024] / n[n > 1024]) <= 0.125
+    assert len(set(b[(n > 8192) & (n <= 16384)])) == 8  # eight sizes an octave
+    assert ipm.bucket(16_464) == 18_432

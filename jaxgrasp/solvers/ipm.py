@@ -889,8 +889,11 @@ def _put(a, idx, b):
 
 
 def bucket(n: int) -> int:
-    """Batch sizes are padded to powers of two (at least 8): few shapes, few compilations."""
-    return max(8, 1 << (max(n, 1) - 1).bit_length())
+    """The batch size ``n`` rows are padded to: a power of two up to 1,024 (at least 8), above it a
+    multiple of 1/16 of the power of two above ``n`` (eight sizes an octave, at most 12.5 % padding:
+    16,464 rows run as 18,432, not 32,768). Few shapes, few compilations."""
+    p = max(8, 1 << (max(n, 1) - 1).bit_length())
+    return p if p <= 1024 else -(-n // (p // 16)) * (p // 16)
 
 
 def certify_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, min_normal, weights,
