@@ -782,8 +782,8 @@ def iterate(problems, x0, farkas_margin, iterations: int, tol: float | None = No
     return _phase_two(problems, jax.vmap(_start)(problems, x0), farkas_margin, iterations, tol)
 
 
-# The float64 polish of float32 iterates: at most this many float64 iterations (on benchmarks/
-# ipm_certificates.py's 1,024 five-contact scenarios, 1.9 on average, 5 at most) ...
+# The float64 polish of float32 iterates: at most this many float64 iterations (on the first 1,024
+# scenarios of benchmarks/ipm_certificates.py, 1.2 on average with 3 contacts, 1.8 with 5, 5 at most) ...
 POLISH_ITERATIONS = 10
 # ... from each cone's s and z pulled inside to det(u) ≥ (POLISH_INSET u₀)², since a float32 point at a
 # cone's boundary can lie just outside it in exact arithmetic (the Nesterov–Todd scaling needs det > 0).
