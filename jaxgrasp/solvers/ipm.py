@@ -19,8 +19,8 @@ once its iterate is primal feasible and its dual bound proves its objective to :
 dtype follows the inputs (float64 needs ``jax_enable_x64``); float32 iterates are polished in float64
 (:func:`polish`, a few float64 iterations from each), since where many constraints are active a
 float32 point can meet every cone to 1e-5 N yet lie 1e-3 N from the optimum. The method's products
-with ``A`` and ``G`` and its KKT solves are a problem's ``operators()`` (:class:`Dense` here; the robust program's
-block-arrow form in :mod:`.robust_ipm`).
+with ``A`` and ``G`` and its KKT solves are a problem's ``operators()`` (:class:`Dense` here; the
+robust program's block-arrow form in :mod:`.robust_ipm`).
 
 Every answer carries its own proof, not a comparison with another program:
 
@@ -691,9 +691,10 @@ def _epilogue(pr: Problem, pre: _Pre, it1, s2, farkas, fz_l, fz_q) -> Solution:
                     x[:3 * k].reshape(k, 3), res, viol, shares, pre.range_res, it1 + s2.it)
 
 
-def _solve(pr: Problem, iterations: int, tol, phase_one: bool, rolled: bool, vm, run, polish: bool = False) -> Solution:
+def _solve(pr: Problem, iterations: int, tol, phase_one: bool, rolled: bool, vm, run,
+           polished: bool = False) -> Solution:
     """The two phases on one scenario (``vm`` the identity, ``run`` :func:`_run_lane`) or on a batch
-    (``vm = jax.vmap``, ``run`` :func:`_run_compacted`): one program for both. ``polish``: phase II's
+    (``vm = jax.vmap``, ``run`` :func:`_run_compacted`): one program for both. ``polished``: phase II's
     float32 iterates continued in float64 (:func:`polish`); the answer is float64's."""
     dt = pr.G.dtype
     tol = TOL[str(jnp.dtype(dt))] if tol is None else tol
@@ -708,13 +709,12 @@ def _solve(pr: Problem, iterations: int, tol, phase_one: bool, rolled: bool, vm,
         skip, it1 = pre.outside, jnp.zeros_like(pre.outside, dtype=jnp.int32)
     st0 = vm(_start)(pr, pre.x_ls, skip)
     s2 = run((pr, pre), lambda lane: _phase_two_step(*lane, tol, rolled, phase_one), st0, iterations)
-    if polish:
-        if phase_one or dt != jnp.float32 or not jax.config.jax_enable_x64:
-            raise ValueError("polish: float32 problems, phase II alone, and jax_enable_x64 on")
-        it1, pr, tol = s2.it, to_float64(pr), TOL["float64"]
-        pre = vm(lambda p: _prelude(p, tol, rolled))(pr)
-        st0 = vm(polish_start)(s2, pre.outside)
-        s2 = run((pr, pre), lambda lane: _phase_two_step(*lane, tol, rolled, False), st0, POLISH_ITERATIONS)
+    if polished:  # a batch only (solve_batch)
+        if phase_one:
+            raise ValueError("polish: phase II alone")
+        it1, pr = s2.it, to_float64(pr)
+        pre = vm(lambda p: _prelude(p, TOL["float64"], rolled))(pr)
+        s2 = polish(pr, s2, pre.margin_tol, pre.outside)
     if not phase_one:
         farkas, (fz_l, fz_q) = vm(_normalised_farkas)(pr, s2)
     return vm(_epilogue)(pr, pre, it1, s2, farkas, fz_l, fz_q)
@@ -811,8 +811,11 @@ def polish(problems, st, farkas_margin, skip, iterations: int = POLISH_ITERATION
     """Phase II of a batch of float64 problems of any structure from their float32 iterates ``st``
     (:func:`iterate`'s, converged or not): the verdicts and optima of float64 at a fraction of its
     iterations. Needs ``jax_enable_x64``; call it inside ``jit``."""
+    if st.x.dtype != jnp.float32 or not jax.config.jax_enable_x64:
+        raise ValueError("polish: float32 iterates, and jax_enable_x64 on")
     st0 = jax.vmap(polish_start)(st, skip)
     return _phase_two(problems, st0, farkas_margin, iterations, TOL["float64"])
+
 
 
 def solve(pr: Problem, iterations: int = ITERATIONS, tol: float | None = None, phase_one: bool = True,

@@ -238,8 +238,6 @@ def solve_batch(problems: RobustProblem, iterations: int = ITERATIONS, polish: b
     margin = jax.vmap(lambda p: _margin_tol(p, tol))(problems)
     st = ipm.iterate(problems, jax.vmap(_start_point)(problems), margin, iterations, tol)
     if polish:
-        if problems.w.dtype != jnp.float32 or not jax.config.jax_enable_x64:
-            raise ValueError("polish: float32 problems and jax_enable_x64 on")
         problems = ipm.to_float64(problems)
         margin = jax.vmap(lambda p: _margin_tol(p, ipm.TOL["float64"]))(problems)
         it = st.it
