@@ -52,23 +52,47 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", required=True, help="force table JSON to write")
     e.add_argument("--fingers", help="comma-separated finger per contact (default: the config's [hand] fingers, "
                                      "else thumb,index,middle,…)")
+    e.add_argument("--allow-unvalidated", action="store_true",
+                   help="export a run that `jaxgrasp validate` has not checked (recorded in the table; the driver "
+                        "then needs --allow-unvalidated too)")
+    e.add_argument("--allow-non-robust", action="store_true",
+                   help="export min-Ψ plans of a config without [robust] (recorded in the table; the driver then "
+                        "needs --allow-non-robust too)")
+    e.add_argument("--force", action="store_true", help="replace a table exported from another run")
     e.add_argument("--quiet", action="store_true", help="print nothing but errors")
     return p
 
 
+def _config(path):
+    """The checked config, before JAX is imported (bad input fails fast); its errors are config errors."""
+    from .pipeline.config import ConfigError, load_config
+
+    try:
+        return load_config(path)
+    except ConfigError as e:
+        raise _ConfigFileError(str(e)) from None
+
+
+class _ConfigFileError(Exception):
+    pass
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    from .pipeline.config import ConfigError, load_config
+    from .pipeline.config import ConfigError
 
     log = (lambda *a, **k: None) if args.quiet else print
     try:
         if args.command == "solve":
-            cfg = load_config(args.config)  # validate before importing JAX: bad input fails fast
+            cfg = _config(args.config)
+            if "sweep" in cfg.source:
+                log(f"jaxgrasp solve: {args.config} has a [sweep] section, which solve ignores: it plans the [fruit] "
+                    "as given (run `jaxgrasp sweep` for the sweep)")
             from .pipeline.solve import run_solve
 
             run_solve(cfg, args.out, certificate=False if args.no_certificate else None, force=args.force, log=log)
         elif args.command == "sweep":
-            cfg = load_config(args.config)
+            cfg = _config(args.config)
             from .pipeline.distributed import initialize
             from .pipeline.sweep import run_sweep
 
@@ -80,7 +104,7 @@ def main(argv=None) -> int:
 
             run_validate(args.run_dir, batch=args.batch, fingertips=args.fingertips, log=log)
         elif args.command == "trial":
-            cfg = load_config(args.config)
+            cfg = _config(args.config)
             from .sim.trial import run_trial
 
             run_trial(cfg, args.out, trials=args.trials, force=args.force, log=log)
@@ -88,10 +112,17 @@ def main(argv=None) -> int:
             from .pipeline.export import export_table
 
             fingers = args.fingers.split(",") if args.fingers else None
-            t = export_table(args.run_dir, args.out, fingers)
-            log(f"wrote {args.out}: {len(t['rows'])} rows, channels {t['channels']}")
-    except ConfigError as e:
+            t = export_table(args.run_dir, args.out, fingers, allow_unvalidated=args.allow_unvalidated,
+                             allow_non_robust=args.allow_non_robust, force=args.force)
+            usable = sum(r["status"] == "feasible" and r["validation"] in ("held", "unvalidated") for r in t["rows"])
+            flags = [f"{k.replace('_', '-')} (flagged)" for k, v in t["allowed"].items() if v]
+            log(f"wrote {args.out}: {len(t['rows'])} rows ({usable} the driver may use), channels {t['channels']}, "
+                f"keys {t['keys']}" + (f"; {', '.join(flags)}" if flags else ""))
+    except _ConfigFileError as e:
         print(f"jaxgrasp: config error: {e}", file=sys.stderr)
+        return 2
+    except ConfigError as e:  # inputs other than the config file: directories, run files, options
+        print(f"jaxgrasp: error: {e}", file=sys.stderr)
         return 2
     except ValueError as e:  # other input validation (hand files, ...)
         print(f"jaxgrasp: error: {e}", file=sys.stderr)

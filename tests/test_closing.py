@@ -196,14 +196,10 @@ def test_the_driver_refuses_to_close_faster_than_the_table_was_planned_for(tmp_p
     import sys
     from pathlib import Path
 
-    from jaxgrasp_hand.table import rows_digest
+    from tables import write_table
 
-    rows = [{"radius": r, "stage": "picking", "status": "feasible", "normal_force_N": [2.0, 1.5, 1.5],
-             "closing_speed": 100} for r in (0.03, 0.04)]
-    t = {"format": "jaxgrasp-force-table/1", "provenance": {"rows_sha256": rows_digest(rows)},
-         "fingers": ["thumb", "index", "middle"], "channels": ["thumb_bend", "index", "middle"],
-         "limits": {"grasp_limit": 7.5, "manipulation_limit": 3.5}, "rows": rows}
-    (tmp_path / "t.json").write_text(json.dumps(t))
+    write_table(tmp_path / "t.json", [{"radius": r, "stage": "picking", "normal_force_N": [2.0, 1.5, 1.5],
+                                       "closing_speed": 100} for r in (0.03, 0.04)])
     cal = Path(__file__).resolve().parents[1] / "hardware" / "jaxgrasp_hand" / "examples" / "calibration_public_fit.json"
 
     def grasp(speed):

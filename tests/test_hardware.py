@@ -1,6 +1,7 @@
 """The RH56 driver against the emulated hand on a pseudo-terminal (NumPy + pyserial only)."""
 
 import json
+import re
 import os
 import subprocess
 import sys
@@ -12,6 +13,7 @@ from jaxgrasp_hand.driver import RH56, CommError, GraspError
 from jaxgrasp_hand.emulator import EmulatedHand, Faults
 from jaxgrasp_hand.safety import Calibration, SafetyError, check_forces
 from jaxgrasp_hand.table import ForceTable
+from tables import make_table, write_table
 
 CAL = Calibration.from_dict({"channels": {
     "index": {"newton_per_unit": 0.00748, "offset_N": -0.41, "min_units": 60},
@@ -181,15 +183,10 @@ def test_dry_run_prints_exact_bytes_and_decodes_them(capsys):
 
 
 def table_file(tmp_path):
-    t = {"format": "jaxgrasp-force-table/1", "provenance": {"config_sha256": "x"}, "fingers": ["thumb", "index", "middle"],
-         "channels": ["thumb_bend", "index", "middle"], "limits": {"grasp_limit": 7.5, "manipulation_limit": 3.5},
-         "rows": [{"radius": 0.03, "stage": "picking", "status": "feasible", "normal_force_N": [2.0, 1.0, 1.0]},
-                  {"radius": 0.05, "stage": "picking", "status": "feasible", "normal_force_N": [3.0, 2.0, 1.0]},
-                  {"radius": 0.07, "stage": "picking", "status": "infeasible", "reason": "bruise limits",
-                   "normal_force_N": [0, 0, 0]}]}
-    p = tmp_path / "table.json"
-    p.write_text(json.dumps(t))
-    return p
+    return write_table(tmp_path / "table.json", [
+        {"radius": 0.03, "stage": "picking", "normal_force_N": [2.0, 1.0, 1.0]},
+        {"radius": 0.05, "stage": "picking", "normal_force_N": [3.0, 2.0, 1.0]},
+        {"radius": 0.07, "stage": "picking", "status": "infeasible", "reason": "bruise limits"}])
 
 
 def test_force_table_rows_by_radius(tmp_path):
@@ -369,16 +366,10 @@ def test_the_ceiling_can_only_be_lowered_and_zero_is_an_error(tmp_path):
     assert r.returncode == 2 and "--ceiling 0" in r.stderr and "Traceback" not in r.stderr
 
 
-def swept_table(tmp_path, **edit):
-    rows = [{"radius": r, "friction": mu, "mass": 0.1, "stage": "picking", "status": "feasible",
-             "normal_force_N": [f, f, f]} for r, f0 in ((0.03, 2.0), (0.05, 3.0)) for mu, f in ((0.41, f0 + 1), (0.61, f0))]
-    t = {"format": "jaxgrasp-force-table/1", "provenance": {}, "fingers": ["thumb", "index", "middle"],
-         "channels": ["thumb_bend", "index", "middle"], "limits": {"grasp_limit": 7.5, "manipulation_limit": 3.5},
-         "keys": ["radius", "friction"], "rows": rows}
-    t.update(edit)
-    p = tmp_path / "swept.json"
-    p.write_text(json.dumps(t))
-    return p
+def swept_table(tmp_path, rows=None, **edit):
+    rows = rows or [{"radius": r, "friction": mu, "mass": 0.1, "stage": "picking", "normal_force_N": [f, f, f]}
+                    for r, f0 in ((0.03, 2.0), (0.05, 3.0)) for mu, f in ((0.41, f0 + 1), (0.61, f0))]
+    return write_table(tmp_path / "swept.json", rows, **({"keys": ["radius", "friction"]} | edit))
 
 
 def test_a_table_swept_over_friction_needs_the_measured_friction_and_never_blends_it(tmp_path):
@@ -387,7 +378,7 @@ def test_a_table_swept_over_friction_needs_the_measured_friction_and_never_blend
         t.forces_for(0.04, "picking")
     assert t.forces_for(0.04, "picking", friction=0.41)["index"] == pytest.approx(3.5)
     assert t.forces_for(0.04, "picking", friction=0.61)["index"] == pytest.approx(2.5)
-    with pytest.raises(ValueError, match="does not blend"):
+    with pytest.raises(ValueError, match="neither blends nor extrapolates"):
         t.forces_for(0.04, "picking", friction=0.51)
     r = hand_cli("grasp", swept_table(tmp_path), "--radius", 0.04, "--stage", "picking", "--calibration", PUBLIC_CAL,
                  "--dry-run", "--friction", 0.61)
@@ -395,41 +386,171 @@ def test_a_table_swept_over_friction_needs_the_measured_friction_and_never_blend
     assert "index 2.500" in r.stdout
 
 
-def test_a_table_swept_over_an_ellipsoids_shape_needs_its_measured_aspect_ratio(tmp_path):
+def test_a_table_swept_over_an_ellipsoids_shape_needs_its_measured_shape(tmp_path):
     rows = [{"radius": r, "friction": 0.6, "mass": 0.1, "aspect_ratio": q, "equatorial_ratio": 1.0, "stage": "picking",
-             "status": "feasible", "normal_force_N": [f * q] * 3} for r, f in ((0.03, 2.0), (0.05, 3.0)) for q in (0.8, 1.25)]
-    t = ForceTable.load(swept_table(tmp_path, rows=rows, keys=["radius", "aspect_ratio"]))
+             "normal_force_N": [f * q] * 3} for r, f in ((0.03, 2.0), (0.05, 3.0)) for q in (0.8, 1.25)]
+    path = swept_table(tmp_path, rows=rows, keys=["radius", "aspect_ratio"], shape="ellipsoid")
+    t = ForceTable.load(path)
     with pytest.raises(ValueError, match=r"--aspect-ratio: the table varies aspect_ratio \(0.8, 1.25\)"):
         t.forces_for(0.04, "picking")
     assert t.forces_for(0.04, "picking", aspect_ratio=1.25)["index"] == pytest.approx(2.5 * 1.25)
-    with pytest.raises(ValueError, match="does not blend"):
+    assert t.forces_for(0.04, "picking", aspect_ratio=1.26)["index"] == pytest.approx(2.5 * 1.25)  # within 2 %
+    with pytest.raises(ValueError, match="neither blends nor extrapolates"):
         t.forces_for(0.04, "picking", aspect_ratio=1.0)
-    r = hand_cli("grasp", swept_table(tmp_path, rows=rows, keys=["radius", "aspect_ratio"]), "--radius", 0.04,
-                 "--stage", "picking", "--calibration", PUBLIC_CAL, "--dry-run", "--aspect-ratio", 0.8)
+    # What a caliper gives: the equatorial and stem-axis half-widths; the table maps them to its keys.
+    a, c = 0.04 / 1.25 ** (1 / 3), 0.04 * 1.25 ** (2 / 3)  # a spheroid of c / a = 1.25 and equal-volume radius 4 cm
+    r = hand_cli("grasp", path, "--semi-axes", f"{a},{c}", "--stage", "picking", "--calibration", PUBLIC_CAL,
+                 "--dry-run")
     assert r.returncode == 0, r.stderr
-    assert "index 2.000" in r.stdout
+    assert f"index {2.5 * 1.25:.3f}" in r.stdout
+    r = hand_cli("grasp", path, "--radius", 0.04, "--stage", "picking", "--calibration", PUBLIC_CAL, "--dry-run",
+                 "--aspect-ratio", 1.25)
+    assert r.returncode == 2 and "give --semi-axes" in r.stderr
+    r = hand_cli("grasp", path, "--semi-axes", "4.1,3.7", "--stage", "picking", "--calibration", PUBLIC_CAL,
+                 "--dry-run")
+    assert r.returncode == 2 and "centimetres" in r.stderr
 
 
 @pytest.mark.parametrize("edit,message", [
     (dict(channels=["index", "index", "middle"]), r"channels \['index'\] appear more than once"),
-    (dict(limits=None), "limits must be an object"),
+    (dict(limits="none"), "limits must be an object"),
     (dict(limits={"grasp_limit": 7.5}), "limits needs 'manipulation_limit'"),
-    (dict(rows=[{"radius": 0.03, "stage": "picking", "status": "feasible", "normal_force_N": ["2", 1, 1]}]),
-     r"normal_force_N\[0\] = '2': must be a finite number"),
-    (dict(provenance={"rows_sha256": "0" * 64}), "do not match their digest"),
+    (dict(limits={"grasp_limit": 10.0, "manipulation_limit": 3.5}), "disagrees with its rows' strictest grasp_limit"),
+    (dict(stage=["picking"]), "stage = \\['picking'\\]: not one of stages"),
+    (dict(friction=None), "friction = None: must be a finite number"),
+    (dict(friction=[0.5]), "friction = \\[0.5\\]: must be a finite number"),
+    (dict(normal_force_N=["2", 1, 1]), r"normal_force_N\[0\] = '2': must be a finite number"),
+    (dict(validation="unvalidated"), "not exported with --allow-unvalidated"),
+    (dict(robust=False), "not exported with --allow-non-robust"),
+    (dict(keys=["friction"]), "'radius' first"),
 ])
 def test_damaged_tables_are_one_line_errors(tmp_path, edit, message):
-    d = json.loads(swept_table(tmp_path).read_text())
-    d.update(edit)
-    if d.get("limits") is None:
-        d["limits"] = "none"
-    p = tmp_path / "bad.json"
-    p.write_text(json.dumps(d))
+    rows = [{"radius": r, "friction": mu, "mass": 0.1, "stage": "picking", "normal_force_N": [2.0, 1.0, 1.0]}
+            for r in (0.03, 0.05) for mu in (0.41, 0.61)]
+    table = {k: v for k, v in edit.items() if k in ("channels", "limits", "keys")}
+    row = {k: v for k, v in edit.items() if k not in table}
+    rows[0].update(row)
+    p = write_table(tmp_path / "bad.json", rows, **({"keys": ["radius", "friction"]} | table))
     with pytest.raises(ValueError, match=message):
         ForceTable.load(p)
     r = hand_cli("grasp", p, "--radius", 0.04, "--stage", "picking", "--calibration", PUBLIC_CAL, "--dry-run",
                  "--friction", 0.61)
     assert r.returncode == 2 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_a_table_changed_after_export_is_refused_whatever_the_field(tmp_path):
+    """The digest covers the whole table: raising its limit, renaming a channel, a finger or a key is refused."""
+    good = make_table([{"radius": r, "stage": "picking", "normal_force_N": [2.0, 1.0, 1.0]} for r in (0.03, 0.05)])
+    for edit in (lambda t: t["limits"].update(grasp_limit=10.0), lambda t: t["channels"].reverse(),
+                 lambda t: t["fingers"].reverse(), lambda t: t["keys"].append("friction"),
+                 lambda t: t["rows"][0].update(psi_star=0.0), lambda t: t["allowed"].update(non_robust=True),
+                 lambda t: t["provenance"].update(config_sha256="y")):
+        t = json.loads(json.dumps(good))
+        edit(t)
+        p = tmp_path / "t.json"
+        p.write_text(json.dumps(t))
+        with pytest.raises(ValueError, match="do not match its digest"):
+            ForceTable.load(p)
+    old = dict(good, format="jaxgrasp-force-table/1")
+    with pytest.raises(ValueError, match="an older table.*re-export"):
+        ForceTable.from_dict(old)
+
+
+def test_a_random_sweeps_table_is_used_only_at_its_own_rows(tmp_path):
+    """Radius and friction both random: no two rows share a friction, so nothing is blended across μ, and a
+    friction no row has (or none at all) is refused."""
+    rows = [{"radius": 0.03, "friction": 0.723, "stage": "picking", "normal_force_N": [2.0, 1.0, 1.0]},
+            {"radius": 0.05, "friction": 0.861, "stage": "picking", "normal_force_N": [3.0, 2.0, 1.0]}]
+    t = ForceTable.load(write_table(tmp_path / "t.json", rows, keys=["radius", "friction"]))
+    with pytest.raises(ValueError, match="--friction: the table varies friction"):
+        t.forces_for(0.04, "picking")
+    for mu in (0.45, 5.0):
+        with pytest.raises(ValueError, match="neither blends nor extrapolates"):
+            t.forces_for(0.04, "picking", friction=mu)
+    with pytest.raises(ValueError, match="outside the table's range"):
+        t.forces_for(0.04, "picking", friction=0.723)  # one row at μ 0.723: its radius only
+    assert t.forces_for(0.03, "picking", friction=0.723)["thumb_bend"] == 2.0
+
+
+def test_inputs_the_table_does_not_vary_are_checked_against_its_range(tmp_path):
+    rows = [{"radius": r, "mass": m, "stage": "picking", "normal_force_N": [2.0, 1.0, 1.0]}
+            for r, m in ((0.03, 0.10), (0.05, 0.46))]  # mass set from the radius by a density
+    t = ForceTable.load(write_table(tmp_path / "t.json", rows))
+    assert t.forces_for(0.04, "picking", mass=0.2)["index"] == 1.0
+    with pytest.raises(ValueError, match=r"--mass 0.6: outside the table's mass \(\[0.1, 0.46\]\)"):
+        t.forces_for(0.04, "picking", mass=0.6)
+    with pytest.raises(ValueError, match="--friction: the table does not record friction"):
+        t.forces_for(0.04, "picking", friction=0.5)
+    with pytest.raises(ValueError, match="above 0.3 m.*--radius 0.04"):
+        t.forces_for(4.0, "picking")
+
+
+@pytest.mark.parametrize("row,flag,message", [
+    ({"validation": "dropped", "validation_failure": "slip 503 mm ≥ 2 mm"}, None, "did not hold the fruit.*slip 503"),
+    ({"validation": "not simulated"}, None, "could not be simulated"),
+    ({"validation": "unvalidated"}, "--allow-unvalidated", "not validated in simulation"),
+    ({"robust": False}, "--allow-non-robust", "not a robust one"),
+])
+def test_only_validated_robust_rows_reach_the_hand_unless_both_sides_allow_it(tmp_path, row, flag, message):
+    allowed = {"unvalidated": flag == "--allow-unvalidated", "non_robust": flag == "--allow-non-robust"}
+    rows = [{"radius": 0.03, "stage": "picking", "normal_force_N": [2.0, 1.0, 1.0], **row},
+            {"radius": 0.05, "stage": "picking", "normal_force_N": [3.0, 2.0, 1.0]}]
+    p = write_table(tmp_path / "t.json", rows, allowed=allowed)
+    args = ["grasp", p, "--radius", 0.04, "--stage", "picking", "--calibration", PUBLIC_CAL, "--dry-run"]
+    r = hand_cli(*args)
+    assert r.returncode == 2 and re.search(message, r.stderr) and "would send" not in r.stdout
+    if flag:
+        r = hand_cli(*args, flag)
+        assert r.returncode == 0 and "would send" in r.stdout, r.stderr
+    assert hand_cli(*args[:2], "--radius", 0.05, *args[4:]).returncode == 0  # the other row is fine
+
+
+def pick_table(tmp_path, hold=1.5, pull=3.0, carry=2.0):
+    stages = (("hold", hold), ("twist_and_pull", pull), ("carry", carry))
+    rows = [{"radius": r, "stage": name, "normal_force_N": [f + 0.5, f, f]} for r in (0.03, 0.05) for name, f in stages]
+    return write_table(tmp_path / "pick.json", rows)
+
+
+def test_a_whole_pick_applies_every_stage_in_order_without_letting_go(tmp_path, emulated):
+    """hold → twist-and-pull → carry on the emulator: each stage's thresholds reached from the grip of the one
+    before (the fingers never open), every stage checked, the true peak within the limit throughout."""
+    t = ForceTable.load(pick_table(tmp_path))
+    sels = [t.select(0.04, s) for s in t.stages()]
+    assert [s.stage for s in sels] == ["hold", "twist_and_pull", "carry"]
+    seen = []
+    cal = Calibration.load(PUBLIC_CAL)
+    with RH56(emulated.port, timeout=0.2) as hand:
+        def between(done, nxt):
+            seen.append((done, nxt, list(emulated.fingers[i].angle for i in range(6)),
+                         [f.force for f in emulated.fingers]))
+
+        measured = hand.pick([(s.stage, s.forces, s.grasp_limit) for s in sels], cal, speed=25, between=between)
+    assert [(d, n) for d, n, *_ in seen] == [("hold", "twist_and_pull"), ("twist_and_pull", "carry")]
+    idx = [P.CHANNELS.index(ch) for ch in t.channels]
+    for stage_sel, m in zip(sels, measured):
+        for ch, f in stage_sel.forces.items():  # each stage's checks held: at least its plan, within the limit
+            assert m[ch] >= f - 31 * cal.channels[ch].newton_per_unit and m[ch] <= 7.5
+    # the pull's grip is kept into the carry: no finger opened (angles never rose) and none pressed less
+    (_, _, a_hold, f_hold), (_, _, a_pull, f_pull) = seen
+    assert all(a_pull[i] <= a_hold[i] for i in idx) and all(f_pull[i] >= f_hold[i] for i in idx)
+    assert all(emulated.fingers[i].angle <= a_pull[i] + 1e-9 for i in idx)
+    # the true peak, through the calibration, within the limit at every stage
+    for i in idx:
+        ch = P.CHANNELS[i]
+        assert cal.channels[ch].to_newton(emulated.peak[i]) <= 7.5
+
+
+def test_a_pick_with_a_stage_the_gate_refuses_sends_nothing(tmp_path, emulated):
+    path = pick_table(tmp_path, pull=7.4)  # the thumb's 7.9 N at the pull is above the limit
+    r = hand_cli("pick", path, "--radius", 0.04, "--calibration", PUBLIC_CAL, "--port", emulated.port)
+    assert r.returncode == 2 and "stage 'twist_and_pull'" in r.stderr and "nothing was sent" in r.stderr
+    assert emulated.requests == 0
+    r = hand_cli("pick", pick_table(tmp_path), "--radius", 0.04, "--calibration", PUBLIC_CAL, "--port", emulated.port,
+                 "--release")
+    assert r.returncode == 0, r.stderr
+    assert [line.split(":")[0] for line in r.stdout.splitlines() if "measured" in line] == [
+        "stage hold", "stage twist_and_pull", "stage carry"]
+    assert all(f.angle == 1000 for f in emulated.fingers) or all(f.target == 1000 for f in emulated.fingers)
 
 
 def test_a_radius_just_above_the_top_row_and_a_missing_port_are_one_line_errors(tmp_path):

@@ -387,6 +387,47 @@ class RH56:
         return measured
 
 
+    def pick(self, stages, calibration: Calibration, *, hard_ceiling_n: float = HARD_CEILING_N, speed: int = 25,
+             between=None, timeout_s: float = 10.0, poll_s: float = 0.02):
+        """A whole pick: :meth:`grasp` for each stage in order, without opening the hand between them.
+
+        ``stages``: ``(name, forces_n, grasp_limit_n)`` per stage, in the order of the pick. Every stage's
+        forces pass the gate at ``speed`` *before anything is sent*, so a pick that could not finish
+        never starts. Then each stage's thresholds are applied to the fingers as they hold the fruit:
+        a finger whose new threshold is above what it presses closes further until it reads it; one
+        already pressing at least its new threshold stays where it is (the RH56 stops on a threshold,
+        it does not back off), so a finger never presses less than the stage needs. Each stage ends with
+        ``grasp``'s checks (force reached for this command, then over and under force); the first failure
+        stops the pick with the stage named, and nothing more is sent (over force opens the hand, as in
+        ``grasp``). ``between(done, next)`` is called between stages (the robot's motion: the twist, the
+        pull); it may raise to stop the pick with the grip kept.
+
+        Returns the measured forces of every stage (None per stage in a dry run).
+        """
+        stages = list(stages)
+        if not stages:
+            raise SafetyError("pick: no stage to apply")
+        for name, forces, limit in stages:
+            try:
+                gate(forces, calibration, limit, hard_ceiling_n, speed=speed)
+            except SafetyError as e:
+                raise SafetyError(f"stage {name!r}: {e}; nothing was sent") from None
+        measured = []
+        for i, (name, forces, limit) in enumerate(stages):
+            try:
+                measured.append(self.grasp(forces, calibration, limit, hard_ceiling_n=hard_ceiling_n, speed=speed,
+                                           timeout_s=timeout_s, poll_s=poll_s))
+            except (GraspError, SafetyError) as e:
+                raise type(e)(f"stage {name!r} ({i + 1} of {len(stages)}): {e}") from None
+            if between is not None and i + 1 < len(stages):
+                between(name, stages[i + 1][0])
+        return measured
+
+    def release(self):
+        """Open every finger (ANGLE_SET 1000): always allowed, it presses nothing."""
+        self.set_angles([1000] * 6)
+
+
 def under_tolerance(cal: ChannelCalibration) -> float:
     """How far below its plan a finger's reading may be (N): the sensor's drift and one unit of rounding."""
     return (closing.SENSOR_NOISE_UNITS + 1) * cal.newton_per_unit

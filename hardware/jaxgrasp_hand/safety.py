@@ -94,7 +94,7 @@ class Calibration:
 
     @classmethod
     def from_dict(cls, data: dict, origin: str = "calibration") -> "Calibration":
-        chans = data.get("channels")
+        chans = data.get("channels") if isinstance(data, dict) else None
         if not isinstance(chans, dict) or not chans:
             raise ValueError(f"{origin}: needs a 'channels' object mapping channel names to fits")
         out = {}

@@ -39,7 +39,10 @@ def number(section, key, value, *, lo=None, hi=None, lo_open=False, integer=Fals
     if lo is not None and (value <= lo if lo_open else value < lo):
         raise ConfigError(f"{where}: must be {'>' if lo_open else '>='} {lo}{' ' + unit if unit else ''}")
     if hi is not None and value > hi:
-        raise ConfigError(f"{where}: must be <= {hi}{' ' + unit if unit else ''}")
+        hint = ""
+        if unit == "m" and value > 0.3:  # a fruit's size in cm or mm
+            hint = f" (lengths are in metres: {value:g} cm is {value / 100:g}, {value:g} mm is {value / 1000:g})"
+        raise ConfigError(f"{where}: must be <= {hi}{' ' + unit if unit else ''}{hint}")
     return int(value) if integer else float(value)
 
 
@@ -253,11 +256,15 @@ def parse_config(data: dict, base=None) -> Config:
         raise ConfigError("[[stages]]: must be one or more [[stages]] tables")
     stages, names = [], set()
     for i, s in enumerate(st):
-        sec = f"stages[{i}]"
+        # a stage is named by its name (its number, from 1, until the name is known)
+        sec = f"stages number {i + 1}"
+        if isinstance(s, dict) and isinstance(s.get("name"), str) and s["name"]:
+            sec = f"stages {s['name']!r}"
         _check_keys(sec, s, {"name", "wrench", "include_gravity"})
         name = s.get("name", f"stage{i + 1}")
         if not isinstance(name, str) or not name or name in names:
-            raise ConfigError(f"[{sec}] name = {name!r}: must be a non-empty string, unique among stages")
+            raise ConfigError(f"[[stages]] number {i + 1}: name = {name!r}: must be a non-empty string, unique among "
+                              "stages")
         names.add(name)
         if "wrench" not in s:
             raise ConfigError(f"[{sec}] wrench: missing; 6 numbers (fx, fy, fz in N, tx, ty, tz in N·m), fruit frame")

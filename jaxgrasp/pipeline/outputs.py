@@ -7,6 +7,7 @@ run) never sees half a file. ``solve``, ``sweep``, ``validate`` and ``trial`` wr
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
 import platform
@@ -55,8 +56,12 @@ def claim_output_dir(out: Path, command: str, digest: str, *, force: bool = Fals
             mark = {}
         same = isinstance(mark, dict) and mark.get("command") == command and mark.get("config_sha256") == digest
         if force or not same:
-            what = (f"the results of a `jaxgrasp {mark.get('command')}` of another config" if isinstance(mark, dict)
-                    and mark.get("command") else "a sweep" if "manifest.json" in entries else "other files")
+            if isinstance(mark, dict) and mark.get("command") == command:
+                what = f"the results of a `jaxgrasp {command}` of another config"
+            elif isinstance(mark, dict) and mark.get("command"):
+                what = f"the results of a `jaxgrasp {mark['command']}` (this is a `jaxgrasp {command}`)"
+            else:
+                what = "a sweep" if "manifest.json" in entries else "other files"
             unknown = [e for e in entries if not _known(e)]
             if not force:
                 raise ConfigError(f"--out {str(out)!r} holds {what} ({', '.join(entries[:4])}"
@@ -76,6 +81,11 @@ def claim_output_dir(out: Path, command: str, digest: str, *, force: bool = Fals
     return out
 
 
+def file_sha256(path: Path) -> str:
+    """SHA-256 of a file's bytes: validation.json names the forces.csv it validated, and export checks it."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
 def atomic_write(path: Path, write) -> None:
     """``write(tmp)`` to ``path.tmp``, then rename it to ``path``."""
     path = Path(path)
@@ -88,8 +98,24 @@ def write_text(path: Path, text: str) -> None:
     atomic_write(path, lambda tmp: tmp.write_text(text))
 
 
+def json_safe(data):
+    """``data`` with every non-finite float (NaN, ±inf) as None: JSON has no NaN, and strict parsers reject it."""
+    if isinstance(data, dict):
+        return {k: json_safe(v) for k, v in data.items()}
+    if isinstance(data, (list, tuple)):
+        return [json_safe(v) for v in data]
+    if isinstance(data, (float, np.floating)):
+        return float(data) if math.isfinite(data) else None
+    if isinstance(data, np.integer):
+        return int(data)
+    if isinstance(data, np.ndarray):
+        return json_safe(data.tolist())
+    return data
+
+
 def write_json(path: Path, data, indent: int = 1) -> None:
-    write_text(path, json.dumps(data, indent=indent, default=float))
+    """Strict JSON (no NaN: a missing number is null)."""
+    write_text(path, json.dumps(json_safe(data), indent=indent, default=float, allow_nan=False))
 
 
 def write_csv(path: Path, table) -> None:

@@ -160,7 +160,14 @@ def _save_chunk(ck_dir: Path, c: int, res: BatchResult, rows):
     ckpt.wait_until_finished()
     # The sidecar is written last: it commits the chunk, with the digest of what was saved.
     info = ck_dir / f"chunk_{c:06d}.json"
-    atomic_write(info, lambda tmp: tmp.write_text(json.dumps({"rows": rows, "arrays_sha256": arrays_digest(arrays)})))
+    atomic_write(info, lambda tmp: tmp.write_text(json.dumps(sealed({"rows": rows, "arrays_sha256": arrays_digest(arrays)}))))
+
+
+def sealed(record: dict) -> dict:
+    """A chunk's sidecar with ``sha256``: the digest of every other field (its rows' status, Ψ*, gap and
+    reason included), checked on load."""
+    body = {k: v for k, v in record.items() if k != "sha256"}
+    return {**body, "sha256": hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()}
 
 
 class ChunkDamaged(Exception):
@@ -179,6 +186,8 @@ def _load_chunk(ck_dir: Path, c: int, rounds: dict | None = None):
         raise ChunkDamaged(f"{side.name} cannot be read ({e})") from None
     if not (isinstance(info, dict) and isinstance(info.get("rows"), list) and isinstance(info.get("arrays_sha256"), str)):
         raise ChunkDamaged(f"{side.name} is not a chunk record (rows and arrays_sha256)")
+    if info.get("sha256") != sealed(info)["sha256"]:
+        raise ChunkDamaged(f"{side.name}: its rows do not match the digest written with them (sha256)")
     try:
         if "round" in info:  # saved by a multi-process run: one slot of a round checkpoint
             path = (ck_dir / info["round"]).resolve()
@@ -248,9 +257,14 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
     S = len(cfg.stages)
     n = len(combos) * S
     sw = cfg.source["sweep"]
-    chunk = int(chunk or sw.get("chunk", 0) or default_chunk())
-    if chunk < 1:
-        raise ConfigError(f"[sweep] chunk = {chunk}: must be >= 1")
+    where, given = ("--chunk", chunk) if chunk is not None else ("[sweep] chunk", sw.get("chunk"))
+    if given is None:
+        chunk = default_chunk()
+    elif isinstance(given, bool) or not isinstance(given, int) or given < 1:
+        raise ConfigError(f"{where} = {given!r}: must be an integer >= 1 (rows per compiled call; leave it out for "
+                          f"the device's default, {default_chunk()})")
+    else:
+        chunk = given
     fits = rows_that_fit(settings, spec, chunk)
     if fits < chunk and not (resume or merge):
         log(f"  chunk {chunk} needs about {memory_estimate(settings, spec, chunk) / 2**30:.1f} GiB, more than the "
@@ -262,7 +276,9 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
     nproc, pid = jax.process_count(), jax.process_index()
     if merge and nproc > 1:
         raise ConfigError("--merge: run it as one process (without --coordinator/--distributed)")
-    manifest = _manifest(cfg, n, chunk, settings, spec) | {"seed": seed, "certificate": cert_on}
+    # As JSON reads it back (tuples as lists), so that a resume compares like with like.
+    manifest = json.loads(json.dumps(_manifest(cfg, n, chunk, settings, spec) | {"seed": seed, "certificate": cert_on},
+                                     default=float))
     if force and (resume or merge):
         raise ConfigError("--force replaces the directory; it cannot be combined with --resume or --merge")
     ck_dir = out / "checkpoints"
@@ -402,7 +418,7 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
             if c is not None:  # the round is committed: now this chunk counts as done
                 digest = arrays_digest({key: v[: len(rows)] for key, v in arrays.items()})
                 atomic_write(ck_dir / f"chunk_{c:06d}.json", lambda tmp: tmp.write_text(json.dumps(
-                    {"round": name, "slot": pid, "rows": rows, "arrays_sha256": digest})))
+                    sealed({"round": name, "slot": pid, "rows": rows, "arrays_sha256": digest}))))
                 rows_new += k
             progress(f"round {r + 1}/{rounds}")
         _sync(nproc, "jaxgrasp_sweep_end")
@@ -416,7 +432,7 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
     summary["device"] = device_info() | {"devices_used": len(devs)}
     summary["resumed"] = bool(done) and not merge
     summary["merged"] = merge
-    atomic_write(out / "summary.json", lambda tmp: tmp.write_text(json.dumps(summary, indent=2, default=float)))
+    outputs.write_json(out / "summary.json", summary, indent=2)
     log(f"  {summary['counts']}; wrote {out}/forces.csv, forces.parquet, fronts.npz, summary.json, plots "
         f"({_fmt(summary['seconds']['total_this_run'])})")
     return summary

@@ -33,6 +33,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import import_mjx
+
 MIN_CONTROL_N = 1e-3  # planned normal forces below this are simulated as a resting finger (see validate_rows)
 
 
@@ -146,7 +148,7 @@ def batch_models(rows, opt: SimOptions, xml=None):
     only in values, not in structure.
     """
     import mujoco
-    from mujoco import mjx
+    mjx = import_mjx()
 
     xml = xml or (lambda r: scene_xml(r["radius"], r["mass"], r["friction"], r["normals"], opt, centre=r.get("centre"),
                                       semi_axes=r.get("semi_axes"), points=r.get("points"), mesh=r.get("mesh"),
@@ -188,7 +190,7 @@ def rollout_fn(opt: SimOptions, k: int):
 
     One compiled function per timing, shared by calls and batches.
     """
-    from mujoco import mjx
+    mjx = import_mjx()
 
     steps = opt.steps
     n_settle = int(round(opt.settle_s / opt.timestep))

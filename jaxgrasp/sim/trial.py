@@ -57,6 +57,7 @@ from jaxgrasp_hand.safety import Calibration, SafetyError, gate
 
 from ..pipeline import outputs
 from ..pipeline.config import Config, ConfigError, number
+from . import import_mjx
 from .scene import SimOptions, batch_models, rotation_deg
 
 MODES = ("robust", "optimised", "constant", "position")
@@ -279,7 +280,7 @@ def closing_args(speed: int, sim: SimOptions):
 
 @functools.lru_cache(maxsize=4)
 def _rollout(sim, k, closes, ends, n_ramp, gap, indent):
-    from mujoco import mjx
+    mjx = import_mjx()
 
     n_lat = int(round(closing.COMMAND_LATENCY_S / sim.timestep))
     steps = ends[-1]

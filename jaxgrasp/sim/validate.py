@@ -120,6 +120,8 @@ def run_validate(run_dir, *, batch: int = 256, opt: SimOptions | None = None, fi
     ``DIR/validation.png``.
     """
     run = Path(run_dir)
+    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+        raise ConfigError(f"--batch {batch!r}: must be an integer >= 1 (rows per vmapped MJX call; default 256)")
     table, k = read_forces(run / "forces.csv")
     opt = opt or SimOptions()
     setup = None
@@ -168,7 +170,8 @@ def run_validate(run_dir, *, batch: int = 256, opt: SimOptions | None = None, fi
     failed = [row for row in out if row["held"] is False]
     # Planned vs simulated normal force over the rows that held (a dropped fruit has no contact force).
     err = np.array([[row[f"fz_error_{j + 1}"] for j in range(k)] for row in held])
-    summary = {"rows": len(table), "simulated": len(sims), "held": len(held),
+    summary = {"forces_sha256": outputs.file_sha256(run / "forces.csv"), "rows": len(table), "simulated": len(sims),
+               "held": len(held),
                "held_percent": 100.0 * len(held) / len(sims) if sims else math.nan,
                "failed": [{c: row[c] for c in ("scenario", "stage", "radius", "mass", "friction", "failure")}
                           for row in failed],

@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..model.kinematics import rpy_matrix
+from . import import_mjx
 from .scene import SimOptions, batch_models, row_outcome
 
 
@@ -172,7 +173,7 @@ def rollout_fn(opt: SimOptions, setup: HandSetup, k: int):
 
 @functools.lru_cache(maxsize=8)
 def _rollout_fn(opt: SimOptions, geom_owner: tuple, fruit: int, k: int):
-    from mujoco import mjx
+    mjx = import_mjx()
 
     steps = opt.steps
     # Efforts and load ramp in together over settle + ramp: G f = w is linear, so at every
