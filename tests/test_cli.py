@@ -86,23 +86,106 @@ def test_unreachable_hand_layout_is_a_clear_error(tmp_path):
     assert r.returncode == 2 and "unreachable layout" in r.stderr and "Traceback" not in r.stderr
 
 
-def test_export_table_feeds_the_driver_dry_run(tmp_path):
-    from jaxgrasp_hand.driver import RH56
-    from jaxgrasp_hand.safety import Calibration
+def test_export_refuses_unvalidated_min_psi_plans_unless_flagged_and_the_driver_too(tmp_path, capsys):
     from jaxgrasp_hand.table import ForceTable
 
     cfg = write(tmp_path, small(generations=30))
     assert main(["solve", str(cfg), "--out", str(tmp_path / "run"), "--quiet", "--no-certificate"]) == 0
-    assert main(["export", str(tmp_path / "run"), "--out", str(tmp_path / "t.json"), "--quiet"]) == 0
+    export = ["export", str(tmp_path / "run"), "--out", str(tmp_path / "t.json"), "--quiet"]
+    assert main(export) == 2
+    assert "holds min-Ψ plans" in capsys.readouterr().err and not (tmp_path / "t.json").exists()
+    assert main(export + ["--allow-non-robust"]) == 2
+    assert "is not validated (it has no validation.json)" in capsys.readouterr().err
+    assert main(export + ["--allow-non-robust", "--allow-unvalidated"]) == 0
     table = ForceTable.load(tmp_path / "t.json")
     assert table.channels == ("thumb_bend", "index", "middle") and table.grasp_limit == 7.5
-    assert len(table.provenance["config_sha256"]) == 64
-    forces = table.forces_for(0.031, "post_picking")
-    cal = Calibration.load(ROOT / "hardware" / "jaxgrasp_hand" / "examples" / "calibration_public_fit.json")
-    # Post-picking forces are small (≈0.7 N): the index channel's calibrated range starts at 0.04 N.
-    hand = RH56(dry_run=True)
-    hand.grasp({k: max(v, 0.1) for k, v in forces.items()}, cal, table.grasp_limit)
-    assert len(hand.sent) == 5  # thresholds and speeds (each read back), then the closing command
+    assert set(table.allowed) == {"unvalidated", "non_robust"} and len(table.provenance["config_sha256"]) == 64
+    assert table.stages() == ["pre_picking", "picking", "post_picking"]
+    assert all(not r["robust"] and r["validation"] == "unvalidated" for r in table.rows)
+    cal = ROOT / "hardware" / "jaxgrasp_hand" / "examples" / "calibration_public_fit.json"
+    grasp = [sys.executable, "-m", "jaxgrasp_hand.cli", "grasp", str(tmp_path / "t.json"), "--radius", "0.031",
+             "--stage", "picking", "--calibration", str(cal), "--dry-run"]
+    r = subprocess.run(grasp, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--allow-unvalidated" in r.stderr and "would send" not in r.stdout
+    r = subprocess.run(grasp + ["--allow-unvalidated", "--allow-non-robust"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.count("would send") == 5  # thresholds and speeds (each read back), then the closing command
+
+
+def test_export_takes_the_validation_of_its_own_forces_only(tmp_path, capsys):
+    """A validation.json of another forces.csv (the digests differ) does not validate this one."""
+    cfg = write(tmp_path, small(generations=20))
+    run = tmp_path / "run"
+    assert main(["solve", str(cfg), "--out", str(run), "--quiet", "--no-certificate"]) == 0
+    (run / "validation.json").write_text(json.dumps({"forces_sha256": "0" * 64, "simulated": 3, "held": 3}))
+    assert main(["export", str(run), "--out", str(tmp_path / "t.json"), "--allow-non-robust"]) == 2
+    assert "validation.json is of another forces.csv" in capsys.readouterr().err
+
+
+def test_export_writes_nothing_into_another_runs_directory(tmp_path, capsys):
+    cfg = write(tmp_path, small(generations=20))
+    run, other = tmp_path / "run", tmp_path / "other"
+    for d in (run, other):
+        assert main(["solve", str(cfg), "--out", str(d), "--quiet", "--no-certificate"]) == 0
+    before = {f.name: f.read_bytes() for f in other.iterdir() if f.is_file()}
+    flags = ["--allow-non-robust", "--allow-unvalidated"]
+    for target, why in ((other / "forces.csv", "names a run's own file"), (other / "manifest.json", "names a run's own"),
+                        (other / "t.json", "another run's directory"), (run, "names a run's own file or a directory")):
+        assert main(["export", str(run), "--out", str(target), *flags]) == 2
+        assert why in capsys.readouterr().err
+    assert {f.name: f.read_bytes() for f in other.iterdir() if f.is_file()} == before
+    (tmp_path / "notes.json").write_text('{"mine": 1}')
+    assert main(["export", str(run), "--out", str(tmp_path / "notes.json"), *flags]) == 2
+    assert "is not a force table" in capsys.readouterr().err and "mine" in (tmp_path / "notes.json").read_text()
+    assert main(["export", str(run), "--out", str(tmp_path / "t.json"), *flags, "--quiet"]) == 0
+    assert main(["export", str(run), "--out", str(tmp_path / "t.json"), *flags, "--quiet"]) == 0  # its own: replaced
+    assert main(["export", str(other), "--out", str(tmp_path / "t.json"), *flags]) == 2
+    assert "pass --force" in capsys.readouterr().err
+    assert main(["export", str(run), "--out", str(run / "table.json"), *flags, "--quiet"]) == 0  # beside its run
+
+
+def test_every_swept_input_is_a_key_of_the_table(tmp_path):
+    """A sweep over the load scale and the layout's latitude at one radius: four plans per stage, told apart
+    only by those keys, which the driver then requires."""
+    from jaxgrasp_hand.table import ForceTable
+
+    text = small(generations=20) + "\n[sweep]\nwrench_scale = [0.3, 1.0]\nlat_offset_deg = [0.0, 5.0]\n"
+    cfg = write(tmp_path, text)
+    run = tmp_path / "run"
+    assert main(["sweep", str(cfg), "--out", str(run), "--quiet", "--no-certificate"]) == 0
+    assert main(["export", str(run), "--out", str(tmp_path / "t.json"), "--allow-non-robust", "--allow-unvalidated",
+                 "--quiet"]) == 0
+    t = ForceTable.load(tmp_path / "t.json")
+    assert t.keys == ("radius", "wrench_scale", "lat_offset_deg")
+    with pytest.raises(ValueError, match="--wrench-scale: the table varies wrench_scale"):
+        t.select(0.031, "picking", allow_unvalidated=True, allow_non_robust=True, lat_offset_deg=0.0)
+    rows = list(csv.DictReader(open(run / "forces.csv")))
+    pick = [r for r in rows if r["stage"] == "picking" and r["status"] == "feasible"]
+    scale = {0.3: [r for r in pick if abs(float(r["wz"]) + 0.3 * 5.2) < 1e-4]}
+    row = scale[0.3][0]
+    lat = 5.0 if abs(float(row["lat_deg_1"]) - 5.0) < 1e-3 else 0.0
+    sel = t.select(0.031, "picking", allow_unvalidated=True, allow_non_robust=True, wrench_scale=0.3, lat_offset_deg=lat)
+    assert list(sel.forces.values()) == pytest.approx([float(row[f"fz_{i}"]) for i in (1, 2, 3)])
+
+
+def test_exported_tables_carry_every_input_and_their_digest(tmp_path):
+    from jaxgrasp_hand.table import ForceTable, table_digest
+
+    cfg = write(tmp_path, small(generations=20))
+    assert main(["solve", str(cfg), "--out", str(tmp_path / "run"), "--quiet", "--no-certificate"]) == 0
+    assert main(["export", str(tmp_path / "run"), "--out", str(tmp_path / "t.json"), "--quiet", "--allow-non-robust",
+                 "--allow-unvalidated"]) == 0
+    data = json.loads((tmp_path / "t.json").read_text())
+    assert data["sha256"] == table_digest(data)
+    assert data["hand"] == "fingertips" and data["keys"] == ["radius"]
+    assert {"radius", "friction", "mass", "grasp_limit", "manipulation_limit", "min_normal"} <= set(data["rows"][0])
+    ForceTable.load(tmp_path / "t.json")
+    data["rows"][0]["normal_force_N"][0] += 1.0  # a hand edit after export
+    (tmp_path / "t.json").write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="do not match its digest"):
+        ForceTable.load(tmp_path / "t.json")
+    assert main(["export", str(tmp_path / "run"), "--out", str(tmp_path / "t2.json"), "--fingers", "thumb,thumb,index",
+                 "--quiet", "--allow-non-robust", "--allow-unvalidated"]) == 2
 
 
 def test_an_output_directory_of_another_run_is_refused_and_replaced_only_with_force(tmp_path, capsys):
@@ -134,27 +217,6 @@ def test_export_refuses_a_directory_whose_files_come_from_different_runs(tmp_pat
     (out / "config.json").write_text(json.dumps(src))
     assert main(["export", str(out), "--out", str(tmp_path / "t.json")]) == 2
     assert "come from different runs" in capsys.readouterr().err and not (tmp_path / "t.json").exists()
-
-
-def test_exported_tables_carry_every_input_and_their_rows_digest(tmp_path):
-    from jaxgrasp_hand.table import ForceTable, rows_digest
-
-    from jaxgrasp.pipeline.export import rows_digest as export_digest
-
-    cfg = write(tmp_path, small(generations=20))
-    assert main(["solve", str(cfg), "--out", str(tmp_path / "run"), "--quiet", "--no-certificate"]) == 0
-    assert main(["export", str(tmp_path / "run"), "--out", str(tmp_path / "t.json"), "--quiet"]) == 0
-    data = json.loads((tmp_path / "t.json").read_text())
-    assert data["provenance"]["rows_sha256"] == rows_digest(data["rows"]) == export_digest(data["rows"])
-    assert data["hand"] == "fingertips" and data["keys"] == ["radius"]
-    assert {"radius", "friction", "mass", "grasp_limit", "manipulation_limit", "min_normal"} <= set(data["rows"][0])
-    ForceTable.load(tmp_path / "t.json")
-    data["rows"][0]["normal_force_N"][0] += 1.0  # a hand edit after export
-    (tmp_path / "t.json").write_text(json.dumps(data))
-    with pytest.raises(ValueError, match="do not match their digest"):
-        ForceTable.load(tmp_path / "t.json")
-    assert main(["export", str(tmp_path / "run"), "--out", str(tmp_path / "t2.json"), "--fingers", "thumb,thumb,index",
-                 "--quiet"]) == 2
 
 
 def test_a_population_the_device_cannot_hold_is_refused_up_front(tmp_path, capsys):

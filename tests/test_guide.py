@@ -21,7 +21,7 @@ def test_the_apple_goes_from_the_guide_to_a_validated_robust_table_and_the_emula
     cmds = guide_commands()
     assert [c.split()[:2] for c in cmds] == [["jaxgrasp", "sweep"], ["jaxgrasp", "validate"], ["jaxgrasp", "export"],
                                              ["jaxgrasp-hand", "grasp"], ["jaxgrasp-hand", "emulate"],
-                                             ["jaxgrasp-hand", "grasp"]]
+                                             ["jaxgrasp-hand", "pick"]]
     runs = tmp_path / "runs"
     with EmulatedHand(contact_angle=[600] * 6) as hand:
         outputs = []
@@ -44,5 +44,8 @@ def test_the_apple_goes_from_the_guide_to_a_validated_robust_table_and_the_emula
     t = json.loads((runs / "apple_table.json").read_text())
     assert t["channels"] == ["thumb_bend", "index", "middle"] and t["limits"]["grasp_limit"] == 10.0
     assert "write FORCE_SET" in outputs[3] and "would send" in outputs[3]
-    measured = re.search(r"measured forces \(N\): (.*)", outputs[4]).group(1)
-    assert all(float(x.split()[1]) <= 10.0 for x in measured.split(", "))
+    # the whole pick on the emulator: every stage in the table's order, each measured within the limit
+    stages = re.findall(r"stage (\w+): measured forces \(N\): (.*)", outputs[4])
+    assert [name for name, _ in stages] == ["hold", "twist_and_pull", "carry"]
+    assert all(0 < float(x.split()[1]) <= 10.0 for _, m in stages for x in m.split(", "))
+    assert t["keys"] == ["radius"] and all(r["robust"] and r["validation"] == "held" for r in t["rows"])

@@ -203,17 +203,21 @@ def test_random_ellipsoids_are_solved_to_the_independent_convex_optimum(ellipsoi
 def test_an_ellipsoids_table_carries_its_shape_to_the_driver(ellipsoid_sweep, tmp_path):
     from jaxgrasp.pipeline.export import export_table
 
-    table = export_table(ellipsoid_sweep, tmp_path / "t.json")
+    table = export_table(ellipsoid_sweep, tmp_path / "t.json", allow_unvalidated=True, allow_non_robust=True)
     rows = list(csv.DictReader(open(ellipsoid_sweep / "forces.csv")))
-    assert table["provenance"]["shape"] == "ellipsoid"
+    assert table["shape"] == "ellipsoid"
     for t, r in zip(table["rows"], rows):
         assert t["aspect_ratio"] == pytest.approx(float(r["semi_axis_c"]) / float(r["semi_axis_a"]), rel=1e-6)
         assert t["equatorial_ratio"] == pytest.approx(1.0, rel=1e-6)  # the sweep's spheroids: a = b
     from jaxgrasp_hand.table import ForceTable
 
     feasible = next(r for r in table["rows"] if r["status"] == "feasible")
-    forces = ForceTable.load(tmp_path / "t.json").forces_for(feasible["radius"], "pull")
-    assert list(forces.values()) == pytest.approx(feasible["normal_force_N"])
+    # a random sweep: every row its own size, shape and friction, each a key the driver requires
+    assert table["keys"] == ["radius", "friction", "aspect_ratio"] and table["shape"] == "ellipsoid"
+    sel = ForceTable.load(tmp_path / "t.json").select(feasible["radius"], "pull", aspect_ratio=feasible["aspect_ratio"],
+                                                      friction=feasible["friction"], allow_unvalidated=True,
+                                                      allow_non_robust=True)
+    assert list(sel.forces.values()) == pytest.approx(feasible["normal_force_N"])
 
 
 def test_an_ellipsoids_robust_plan_holds_in_mjx_and_the_same_at_30_percent_drops(tmp_path):
