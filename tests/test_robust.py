@@ -239,3 +239,22 @@ samples = 30
         assert r["status"] == e["status"] == "feasible"
         exact_psi = x["robust_cost"] * x["psi_nominal"]
         assert exact_psi * (1 - 1e-4) <= psi <= exact_psi * 1.01, (psi, exact_psi)
+
+
+def test_a_robust_plan_is_called_feasible_only_once_it_holds_on_its_realisations():
+    """robust_check on a solved plan passes; the same plan with its normals lowered by 40 % (the tangential
+    witnesses then leave the cones) or raised past the cap is caught, and the reason names which."""
+    from jaxgrasp.pipeline.solve import robust_check
+
+    lat, lon = np.zeros(3), np.deg2rad([0, 120, 240])
+    spec = R.RobustSpec(friction_rel_error=0.2, placement_error=0.0015, force_headroom=0.1, samples=30)
+    real = R.realisations(0.04, lat, lon, np.array([0, -1.0, -1.5, 0, 0, -0.02]), 0.6, spec)
+    plan = R.solve_robust(real, 7.5, 3.5, 0.2, None, 0.1)
+    assert plan.status == "optimal"
+    why, margin = robust_check(plan, 7.5, 0.2, 0.1)
+    assert why == "" and margin >= -1e-6
+    low = R.plan_at(real, plan.fz * 0.6, plan.tangential, None, 3.5, plan.dual)
+    assert "friction or shear violated" in robust_check(low, 7.5, 0.2, 0.1)[0]
+    high = R.plan_at(real, np.full(3, 7.0), plan.tangential, None, 3.5, plan.dual)
+    assert "above its cap 6.75 N" in robust_check(high, 7.5, 0.2, 0.1)[0]
+    assert "below min_normal" in robust_check(plan, 7.5, float(plan.fz.min()) + 0.1, 0.1)[0]

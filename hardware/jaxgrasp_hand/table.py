@@ -214,8 +214,8 @@ class ForceTable:
             raise ValueError(f"{name}: row {i}: radius and grasp_limit must be positive")
         if r["stage"] not in stages:
             raise ValueError(f"{name}: row {i} stage = {r['stage']!r}: not one of stages {stages}")
-        if r["status"] not in ("feasible", "infeasible", "failed"):
-            raise ValueError(f"{name}: row {i} status = {r['status']!r}; allowed: feasible, infeasible, failed")
+        if r["status"] not in ("feasible", "infeasible", "unsolved"):
+            raise ValueError(f"{name}: row {i} status = {r['status']!r}; allowed: feasible, infeasible, unsolved")
         f = r["normal_force_N"]
         if r["status"] == "feasible":
             if not isinstance(f, list) or len(f) != k:

@@ -366,7 +366,28 @@ def classify(result: BatchResult, scenarios: Scenario, spec: Spec, certificate="
 ROBUST_COLUMNS = ("friction_rel_error", "placement_error_mm", "margin_wx", "margin_wy", "margin_wz", "margin_tx",
                   "margin_ty", "margin_tz", "force_headroom", "closing_speed", "load_headroom_N", "samples",
                   "violation_epsilon", "confidence",
-                  "psi_nominal", "robust_cost", "robust_dual_gap")
+                  "psi_nominal", "robust_cost", "robust_dual_gap", "robust_residual_N", "robust_cone_violation_N",
+                  "robust_cap_margin_N")
+
+
+def robust_check(plan, cap_limit: float, min_normal: float, headroom: float, tol: float = FEASIBILITY_TOL):
+    """Why a robust plan fails on its own realisations ("" when it holds): the worst equilibrium residual, the
+    worst friction-cone or shear violation (both over every realisation, :func:`~jaxgrasp.solvers.robust.plan_at`),
+    and the commanded normal forces against ``[min_normal, cap_limit (1 − headroom)]``, each to ``tol`` (N);
+    and the margin to that cap (N, ≥ 0 when it holds)."""
+    cap = cap_limit * (1.0 - headroom)
+    fz = np.asarray(plan.fz, float)
+    margin = float(cap - fz.max())
+    why = []
+    if not plan.residual <= tol:
+        why.append(f"equilibrium residual {plan.residual:.3g} N > {tol:g}")
+    if not plan.cone_violation <= tol:
+        why.append(f"friction or shear violated by {plan.cone_violation:.3g} N")
+    if not margin >= -tol:
+        why.append(f"a normal force {fz.max():.4g} N above its cap {cap:.4g} N")
+    if not fz.min() >= min_normal - tol:
+        why.append(f"a normal force {fz.min():.4g} N below min_normal {min_normal:g} N")
+    return "; ".join(why), margin
 
 
 def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust, log=None, certificate="auto"):
@@ -427,7 +448,11 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
             emap, elim = (sc.effort_map, sc.effort_limit) if s in limited else (None, None)
             plan = solve_robust(reals[s], cap_limit[s], sc.manipulation_limit, sc.min_normal, sc.weights,
                                 robust.force_headroom, emap, elim, friction=sc.friction)
+        failed = ""
         if plan is not None and plan.status == "optimal":
+            # checked on its own realisations before it is called feasible
+            failed, cap_margin = robust_check(plan, cap_limit[s], float(sc.min_normal), robust.force_headroom)
+        if plan is not None and plan.status == "optimal" and not failed:
             f = np.concatenate([plan.tangential[0], plan.fz[:, None]], -1)
             fc[s] = f
             _, frame = surface_layout(sc.radius, sc.axis_scale, jnp.asarray(ev.lat[s]), jnp.asarray(ev.lon[s]), spec.surface)
@@ -436,6 +461,8 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
             cv[s] = 0.0 if plan.cone_violation <= FEASIBILITY_TOL else plan.cone_violation
             resid[s] = plan.residual
             rows[s].update(status="feasible", reason="", gap=math.nan)
+        elif failed:
+            rows[s].update(status="unsolved", reason=f"robust plan fails its check: {failed}", gap=math.nan)
         elif rows[s]["status"] != "infeasible":
             why = plan.reason if plan is not None else "no plan"
             rows[s].update(status="infeasible", reason=f"robust plan: {why}", gap=math.nan)
@@ -448,7 +475,10 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
             "load_headroom_N": rise.get(s, math.nan), "samples": robust.samples, "violation_epsilon": eps,
             "confidence": robust.confidence, "psi_nominal": psi_nom,
             "robust_cost": plan.psi / psi_nom if ok and psi_nom > 0 else math.nan,
-            "robust_dual_gap": plan.psi - plan.dual if ok else math.nan})
+            "robust_dual_gap": plan.psi - plan.dual if ok else math.nan,
+            "robust_residual_N": plan.residual if ok else math.nan,
+            "robust_cone_violation_N": plan.cone_violation if ok else math.nan,
+            "robust_cap_margin_N": cap_margin if ok else math.nan})
         if log and (s + 1) % 50 == 0:
             log(f"  robust plans {s + 1}/{len(rows)}")
     ev = ev._replace(force_contact=fc, force_fruit=ff, objectives=obj, cv=cv, residual=resid)
