@@ -318,6 +318,15 @@ def test_meshes_that_are_no_fruit_surface_are_refused(tmp_path):
     trimesh.creation.torus(0.03, 0.01).export(tmp_path / "ring.stl")
     with pytest.raises(MeshError, match="not star-shaped"):
         load_mesh(tmp_path / "ring.stl")
+    # two nested shells: each closed and star-shaped about the centroid, together no fruit surface
+    outer, inner = trimesh.creation.icosphere(2, 0.04), trimesh.creation.icosphere(2, 0.03)
+    inner.invert()
+    trimesh.util.concatenate([outer, inner]).export(tmp_path / "nested.stl")
+    with pytest.raises(MeshError, match="2 separate shells"):
+        load_mesh(tmp_path / "nested.stl")
+    trimesh.creation.icosphere(6, 0.04).export(tmp_path / "fine.stl")  # 81,920 faces
+    with pytest.raises(MeshError, match="81,920 faces, above the 50,000"):
+        load_mesh(tmp_path / "fine.stl")
     (tmp_path / "x.stl").write_text("solid nothing\nendsolid nothing\n")
     with pytest.raises(MeshError):
         load_mesh(tmp_path / "x.stl")

@@ -1,7 +1,7 @@
 """Scanned fruit: a closed triangle mesh, star-shaped about its volume centroid (SPEC §12).
 
-:func:`load_mesh` reads an STL/OBJ/PLY file with trimesh, refuses meshes that are not closed or
-not star-shaped about their centroid, moves the centroid to the origin of the fruit frame and
+:func:`load_mesh` reads an STL/OBJ/PLY file with trimesh, refuses meshes that are not one closed
+shell, have more than :data:`MAX_FACES` faces, or are not star-shaped about their centroid, moves the centroid to the origin of the fruit frame and
 scales the mesh to the unit sphere's volume, so that ``radius`` (the radius of the sphere of equal
 volume) sizes it as it sizes a sphere. :func:`mesh_contacts` maps contact coordinates (lat, lon)
 to the surface along the ray from the centroid, with normals interpolated from the vertex normals
@@ -21,6 +21,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
+MAX_FACES = 50_000  # every contact tests every face: beyond this a mesh costs more than it resolves
 STAR_MARGIN = 1e-6  # the centroid's least distance from a face plane, relative to the mesh's size
 
 
@@ -77,6 +78,13 @@ def load_mesh(path, scale: float = 1.0) -> FruitMesh:
         raise MeshError(f"{str(path)!r}: not a readable mesh ({type(e).__name__}: {e})") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) < 4:
         raise MeshError(f"{str(path)!r}: no triangles to read")
+    if len(mesh.faces) > MAX_FACES:
+        raise MeshError(f"{str(path)!r}: {len(mesh.faces):,} faces, above the {MAX_FACES:,} a fruit mesh may have "
+                        "(every contact tests every face); decimate it first (e.g. trimesh's "
+                        "simplify_quadric_decimation)")
+    shells = mesh.body_count  # connected pieces (by shared vertices)
+    if shells != 1:
+        raise MeshError(f"{str(path)!r}: {shells} separate shells; a fruit surface is one closed shell")
     if not mesh.is_watertight:
         raise MeshError(f"{str(path)!r}: not closed (it has holes or open edges); a fruit surface must be watertight")
     if not mesh.is_winding_consistent:
