@@ -47,6 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--trials", type=int, default=None, help="number of peaches (default: [trial] trials, 200)")
     t.add_argument("--force", action="store_true", help="replace --out if it holds another run's results")
     t.add_argument("--quiet", action="store_true")
+    for cmd in (s, w, v, t):
+        cmd.add_argument("--no-compile-cache", action="store_true",
+                         help="do not use JAX's persistent compilation cache (default: on, in ~/.cache/jaxgrasp/jax)")
     e = sub.add_parser("export", help="turn a solve/sweep output into the hand driver's force table")
     e.add_argument("run_dir", help="a directory written by `jaxgrasp solve` or `jaxgrasp sweep`")
     e.add_argument("--out", required=True, help="force table JSON to write")
@@ -61,6 +64,28 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--force", action="store_true", help="replace a table exported from another run")
     e.add_argument("--quiet", action="store_true", help="print nothing but errors")
     return p
+
+
+def compile_cache(enabled: bool = True):
+    """JAX's persistent compilation cache for this process, so that a re-run, a resume and the next chunk
+    reuse compiled programs: ``$JAX_COMPILATION_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/jaxgrasp/jax``
+    (``~/.cache/jaxgrasp/jax``). ``--no-compile-cache`` or ``JAXGRASP_COMPILE_CACHE=0`` turns it off.
+    Returns the directory used, or None."""
+    import os
+
+    if not enabled or os.environ.get("JAXGRASP_COMPILE_CACHE", "1") == "0":
+        return None
+    path = os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "jaxgrasp", "jax")
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError:
+        return None  # an unwritable cache only costs time
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    return path
 
 
 def _config(path):
@@ -82,6 +107,8 @@ def main(argv=None) -> int:
     from .pipeline.config import ConfigError
 
     log = (lambda *a, **k: None) if args.quiet else print
+    if args.command in ("solve", "sweep", "validate", "trial"):
+        compile_cache(not args.no_compile_cache)
     try:
         if args.command == "solve":
             cfg = _config(args.config)

@@ -145,6 +145,9 @@ from jaxgrasp.pipeline.config import parse_config
 from jaxgrasp.pipeline.sweep import run_sweep
 
 src = tomllib.loads((ROOT / "experiments" / "peach_sweep.toml").read_text())
+# This notebook studies the min-Ψ optimum itself: the main job's [robust] section is left out.
+src.pop("robust", None)
+src["fruit"]["min_normal"] = 0.0
 src["solver"].update(population=POPULATION, generations=GENERATIONS)
 src["sweep"].update(radius={"start": 0.026, "stop": 0.08, "num": RADII}, friction=FRICTIONS, chunk=32)
 out = Path(tempfile.mkdtemp()) / "sweep"
@@ -213,7 +216,8 @@ Sweep around your own fruit: the sizes you meet in the field, at the frictions y
 # Measured values for an apple (docs/your_fruit.md says how to measure each); replace them with yours.
 MY_FRUIT = dict(radius=0.04, mass=0.18, friction=0.6, grasp_limit=10.0, manipulation_limit=4.0)
 mine = tomllib.loads((ROOT / "experiments" / "peach_sweep.toml").read_text())
-mine["fruit"].update(MY_FRUIT)
+mine.pop("robust", None)  # the min-Ψ plans, as above (docs/your_fruit.md plans robust ones for the hand)
+mine["fruit"].update(MY_FRUIT, min_normal=0.0)
 r0 = MY_FRUIT["radius"]
 mine["sweep"] = {"radius": {"start": 0.85 * r0, "stop": 1.15 * r0, "num": 3 if SMALL else 7},
                  "friction": [MY_FRUIT["friction"]], "chunk": 32,
@@ -337,7 +341,7 @@ force scaled to 30 % must drop the fruit."""),
 rows = list(csv.DictReader(open(work / "solve" / "forces.csv")))
 for r in rows:
     for c in r:
-        if c.split("_")[0] in ("fx", "fy", "fz", "Fx", "Fy", "Fz") and c[-1].isdigit():
+        if c.rsplit("_", 1)[0] in ("fx", "fy", "fz", "fruit_fx", "fruit_fy", "fruit_fz"):
             r[c] = str(0.3 * float(r[c]))
 with open(work / "low" / "forces.csv", "w", newline="") as fh:
     w = csv.DictWriter(fh, fieldnames=list(rows[0])); w.writeheader(); w.writerows(rows)

@@ -33,13 +33,13 @@ def test_solve_writes_documented_outputs(tmp_path):
     assert [r["stage"] for r in rows] == ["pre_picking", "picking", "post_picking"]
     need = ["stage", "radius", "mass", "friction", "status", "psi", "phi", "cv", "equilibrium_residual", "psi_star", "gap"]
     for i in (1, 2, 3):
-        need += [f"{c}_{i}" for c in ("lat_deg", "lon_deg", "fx", "fy", "fz", "Fx", "Fy", "Fz")]
+        need += [f"{c}_{i}" for c in ("lat_deg", "lon_deg", "fx", "fy", "fz", "fruit_fx", "fruit_fy", "fruit_fz")]
     assert all(c in rows[0] for c in need)
     assert all(r["status"] == "feasible" for r in rows)
     pick = rows[1]
     assert abs(float(pick["gap"])) < 0.005
     # The fruit-frame forces balance the stage wrench.
-    F = np.array([[float(pick[f"{c}_{i}"]) for c in ("Fx", "Fy", "Fz")] for i in (1, 2, 3)])
+    F = np.array([[float(pick[f"{c}_{i}"]) for c in ("fruit_fx", "fruit_fy", "fruit_fz")] for i in (1, 2, 3)])
     assert np.allclose(F.sum(0), [0, -3, -5.2], atol=1e-4)
     fronts = np.load(out / "fronts.npz")
     assert fronts["objectives"].shape[:2] == (3, 40) and fronts["mask"].any(axis=1).all()

@@ -1,6 +1,7 @@
 """Sweeps: expansion, determinism across chunkings, kill -9 and resume bit for bit, refusals."""
 
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -125,6 +126,12 @@ def test_sweep_outputs(reference):
 
     t = pq.read_table(d / "ref" / "forces.parquet")
     assert t.num_rows == 16 and "fz_3" in t.column_names
+    units = json.loads(t.schema.metadata[b"units"])
+    assert units["radius"] == "m" and units["fz_3"] == units["fruit_fx_1"] == "N" and units["lat_deg_2"] == "deg"
+    # rows without a plan carry no forces; every JSON output is strict JSON (no NaN)
+    assert all(r[f"fz_{i}"] == "nan" for r in rows if r["status"] != "feasible" for i in (1, 2, 3))
+    assert any(r["status"] != "feasible" for r in rows) and any(r["status"] == "feasible" for r in rows)
+    json.loads((d / "ref" / "summary.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
     for png in ("sweep_maps.png", "sweep_fronts.png", "sweep_convergence.png"):
         assert (d / "ref" / png).stat().st_size > 1000
 
@@ -232,7 +239,7 @@ def test_damaged_checkpoints_are_recomputed_and_say_so(reference, tmp_path):
     info["rows"][bad[0]]["status"] = "feasible"
     side.write_text(json.dumps(info))
     for out, chunk, why in ((out, 2, ("corrupt",)), (flip, 3, ("digest", "corrupt")), (silent, 1, ("digest",)),
-                            (cut, 2, ("corrupt", "digest")), (edit, 4, ("marked feasible",))):
+                            (cut, 2, ("corrupt", "digest")), (edit, 4, ("do not match the digest",))):
         r = run([str(cfg), "--out", str(out), "--resume"])
         assert r.returncode == 0, r.stderr
         lines = [ln for ln in r.stdout.splitlines() if f"chunk {chunk}: damaged checkpoint" in ln]
@@ -403,3 +410,22 @@ def test_sweep_plots_read_right(reference):
     fig = convergence_figure(table, fronts, stages)
     labels = [ln.get_label() for ln in fig.axes[0].get_lines()]
     assert labels and all(lab.startswith("r ") and " cm, μ " in lab for lab in labels)
+
+
+def test_a_robust_sweep_resumes_with_its_unchanged_config_and_chunk_0_is_refused(tmp_path):
+    """The manifest compares as JSON reads it back (the robust margins a list, not a tuple)."""
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(CONFIG.replace("CHUNK", "8").replace("num = 4", "num = 2") + "[robust]\nfriction_rel_error = 0.1\n"
+                   "wrench_margin = [0.1, 0.1, 0, 0, 0, 0]\nsamples = 12\n")
+    out = tmp_path / "out"
+    assert run([str(cfg), "--out", str(out), "--quiet"]).returncode == 0
+    before = read(out)
+    r = run([str(cfg), "--out", str(out), "--resume", "--quiet"])
+    assert r.returncode == 0, r.stderr
+    assert read(out) == before
+    for flag, where in ((["--chunk", "0"], "--chunk = 0"), ([], "[sweep] chunk = 0")):
+        bad = tmp_path / "bad.toml"
+        bad.write_text(cfg.read_text().replace("chunk = 8", "chunk = 8" if flag else "chunk = 0"))
+        r = run([str(bad), "--out", str(tmp_path / "new"), *flag])
+        assert r.returncode == 2 and where in r.stderr and "must be an integer >= 1" in r.stderr
+        assert not (tmp_path / "new").exists()

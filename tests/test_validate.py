@@ -45,7 +45,7 @@ def scaled_copy(run, out, factor):
     rows = list(csv.DictReader(open(run / "forces.csv")))
     for r in rows:
         for c in list(r):
-            if c.split("_")[0] in ("fx", "fy", "fz", "Fx", "Fy", "Fz") and c[-1].isdigit():
+            if c.rsplit("_", 1)[0] in ("fx", "fy", "fz", "fruit_fx", "fruit_fy", "fruit_fz"):
                 r[c] = str(float(r[c]) * factor)
     with open(out / "forces.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
@@ -115,13 +115,13 @@ def test_malformed_rows_get_per_row_errors_and_the_rest_is_simulated(tmp_path):
     from jaxgrasp.sim.validate import run_validate
 
     cols = ["scenario", "stage", "radius", "mass", "friction", "status", "wx", "wy", "wz", "tx", "ty", "tz"] + [
-        f"{c}_{i}" for i in (1, 2) for c in ("lat_deg", "lon_deg", "fz", "Fx", "Fy", "Fz")]
+        f"{c}_{i}" for i in (1, 2) for c in ("lat_deg", "lon_deg", "fz", "fruit_fx", "fruit_fy", "fruit_fz")]
 
     def row(**kw):
         r = dict(scenario=0, stage="s", radius=0.03, mass=0.1, friction=0.5, status="feasible", wx=0, wy=0, wz=0.5,
                  tx=0, ty=0, tz=0, lat_deg_1=0,
-                 lon_deg_1=0, fz_1=2.0, Fx_1=-2.0, Fy_1=0, Fz_1=0.25, lat_deg_2=0, lon_deg_2=180, fz_2=2.0, Fx_2=2.0,
-                 Fy_2=0, Fz_2=0.25)
+                 lon_deg_1=0, fz_1=2.0, fruit_fx_1=-2.0, fruit_fy_1=0, fruit_fz_1=0.25, lat_deg_2=0, lon_deg_2=180, fz_2=2.0, fruit_fx_2=2.0,
+                 fruit_fy_2=0, fruit_fz_2=0.25)
         r.update(kw)
         return r
 

@@ -129,11 +129,33 @@ def write_csv(path: Path, table) -> None:
     atomic_write(path, w)
 
 
+# The unit of each forces.csv column (docs/outputs.md), by name or by name before its contact index.
+UNITS = {"radius": "m", "semi_axis_a": "m", "semi_axis_b": "m", "semi_axis_c": "m", "mass": "kg", "friction": "1",
+         "grasp_limit": "N", "manipulation_limit": "N", "min_normal": "N", "wx": "N", "wy": "N", "wz": "N",
+         "tx": "N m", "ty": "N m", "tz": "N m", "psi": "N^2", "psi_star": "N^2", "psi_evolution": "N^2", "phi": "1",
+         "cv": "N", "equilibrium_residual": "N", "gap": "1", "lat_deg": "deg", "lon_deg": "deg", "fx": "N", "fy": "N",
+         "fz": "N", "fruit_fx": "N", "fruit_fy": "N", "fruit_fz": "N", "placement_error_mm": "mm",
+         "load_headroom_N": "N", "psi_nominal": "N^2", "robust_dual_gap": "N^2", "robust_residual_N": "N",
+         "robust_cone_violation_N": "N", "robust_cap_margin_N": "N", "force_headroom": "1", "robust_cost": "1"}
+
+
+def column_unit(name: str) -> str:
+    """``name``'s unit ("" where it has none: names, statuses, counts)."""
+    if name in UNITS:
+        return UNITS[name]
+    head, _, tail = name.rpartition("_")
+    return UNITS.get(head, "") if tail.isdigit() else ""
+
+
 def write_parquet(path: Path, table) -> None:
+    """The rows as Parquet; the schema's metadata ``units`` maps each column to its unit (JSON)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    atomic_write(path, lambda tmp: pq.write_table(pa.Table.from_pylist(table), tmp))
+    t = pa.Table.from_pylist(table)
+    units = {c: column_unit(c) for c in t.column_names if column_unit(c)}
+    t = t.replace_schema_metadata({**(t.schema.metadata or {}), b"units": json.dumps(units).encode()})
+    atomic_write(path, lambda tmp: pq.write_table(t, tmp))
 
 
 def write_npz(path: Path, **arrays) -> None:
@@ -194,6 +216,10 @@ def force_table(scenarios, res, rows, stage_names, k: int, scenario_index=None, 
             row[f"lat_deg_{j}"] = math.degrees(float(ev.lat[s, i]))
             row[f"lon_deg_{j}"] = math.degrees(float(ev.lon[s, i]))
             row[f"fx_{j}"], row[f"fy_{j}"], row[f"fz_{j}"] = (float(v) for v in ev.force_contact[s, i])
-            row[f"Fx_{j}"], row[f"Fy_{j}"], row[f"Fz_{j}"] = (float(v) for v in ev.force_fruit[s, i])
+            row[f"fruit_fx_{j}"], row[f"fruit_fy_{j}"], row[f"fruit_fz_{j}"] = (float(v) for v in ev.force_fruit[s, i])
+        if info["status"] != "feasible":  # the search's best violation is no plan: no forces are written
+            for c in ("fx", "fy", "fz", "fruit_fx", "fruit_fy", "fruit_fz"):
+                for j in range(1, k + 1):
+                    row[f"{c}_{j}"] = math.nan
         out.append(row)
     return out

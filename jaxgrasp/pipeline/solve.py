@@ -140,8 +140,10 @@ def build_scenarios(cfg: Config):
             lon_bounds=lonb, min_separation=np.deg2rad(ct.min_separation_deg) if ct.search else 0.0,
             effort_map=emap, effort_limit=elim, axis_scale=fr.axis_scale))
     batch = jax.tree.map(lambda *a: jnp.stack(a), *scs)
+    # The search carries the robust constraints only where it chooses a layout for them; at a fixed layout the
+    # robust plan is the exact convex program (robust_plans), whatever the search found.
     spec = Spec(num_contacts=k, num_actuators=num_act, search_layout=ct.search, formulation=cfg.solver.formulation,
-                robust=cfg.robust, shape=fr.shape, mesh=fr.mesh)
+                robust=cfg.robust if ct.search else None, shape=fr.shape, mesh=fr.mesh)
     return batch, spec
 
 

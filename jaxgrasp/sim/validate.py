@@ -38,7 +38,7 @@ def rows_from_table(table, k, mesh=None):
     lat = np.radians(np.stack([col(f"lat_deg_{i}") for i in idx], 1))
     lon = np.radians(np.stack([col(f"lon_deg_{i}") for i in idx], 1))
     normals = np.stack([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)], -1)  # SPEC §3
-    F = np.stack([np.stack([col(f"F{c}_{i}") for c in "xyz"], -1) for i in idx], 1)
+    F = np.stack([np.stack([col(f"fruit_f{c}_{i}") for c in "xyz"], -1) for i in idx], 1)
     fz = np.maximum(np.stack([col(f"fz_{i}") for i in idx], 1), 0.0)
     wrench = np.stack([col(c) for c in WRENCH_COLUMNS], 1)
     radius, mass, friction = col("radius"), col("mass"), col("friction")
@@ -84,7 +84,7 @@ def read_forces(path: Path) -> tuple[list[dict], int]:
         raise ConfigError(f"validate: {str(path)!r} has no rows")
     k = sum(1 for c in table[0] if c.startswith("fz_"))
     need = ["scenario", "stage", "radius", "mass", "friction", "status", *WRENCH_COLUMNS] + [
-        f"{c}_{i}" for i in range(1, k + 1) for c in ("lat_deg", "lon_deg", "fz", "Fx", "Fy", "Fz")]
+        f"{c}_{i}" for i in range(1, k + 1) for c in ("lat_deg", "lon_deg", "fz", "fruit_fx", "fruit_fy", "fruit_fz")]
     missing = [c for c in need if c not in table[0]]
     if k < 2 or missing:
         hint = ("; tables without the stage wrench come from an older jaxgrasp: rerun `jaxgrasp solve` or `sweep`"
@@ -207,7 +207,7 @@ def row_error(r, k, opt: SimOptions) -> str:
     try:
         vals = {c: float(r[c]) for c in ("radius", "mass", "friction", *SEMI_AXIS_COLUMNS) if c in r}
         for i in range(1, k + 1):
-            for c in ("lat_deg", "lon_deg", "fz", "Fx", "Fy", "Fz"):
+            for c in ("lat_deg", "lon_deg", "fz", "fruit_fx", "fruit_fy", "fruit_fz"):
                 vals[f"{c}_{i}"] = float(r[f"{c}_{i}"])
     except (TypeError, ValueError) as e:
         return f"not a number: {e}"
