@@ -34,6 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxgrasp.pipeline import outputs
+
 HERE = Path(__file__).resolve().parent
 SEED = {"optimised": dict(peak_N=6.10, non_destructive=97.8, success=92.0),
         "constant": dict(peak_N=7.72, non_destructive=70.4, success=90.0),
@@ -137,7 +139,7 @@ def main(argv=None):
         result["fit"] = dict(stiffness_n_per_mm=k_fit, spread=w_fit, closing_speed=s_fit)
         print(f"fitted: stiffness {k_fit:g} N/mm ± {w_fit * 100:g} %, closing speed {s_fit}", flush=True)
         if args.only_fit:
-            (out / "orchard_fit.json").write_text(json.dumps(result, indent=1))
+            outputs.write_json(out / "orchard_fit.json", result)
             return
     # 3. everything at the fitted values; robust plans made for the fitted speed
     result["table3"] = trial("table3", s_fit, k_fit, w_fit, ["robust", "optimised", "constant", "position"],
@@ -149,7 +151,7 @@ def main(argv=None):
         curve.append(dict(closing_speed=s, **rec["modes"]["robust"]))
     result["robust_curve"] = curve
     result["seconds"] = time.perf_counter() - t0
-    (out / "orchard.json").write_text(json.dumps(result, indent=1))
+    outputs.write_json(out / "orchard.json", result)
     (out / "orchard.md").write_text(report(result))
     plot_curve(out / "orchard.png", result)
     print(report(result))

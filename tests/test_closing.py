@@ -191,7 +191,6 @@ def test_the_closing_model_and_its_headroom():
 
 
 def test_the_driver_refuses_to_close_faster_than_the_table_was_planned_for(tmp_path):
-    import json
     import subprocess
     import sys
     from pathlib import Path

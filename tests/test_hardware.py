@@ -1,8 +1,8 @@
 """The RH56 driver against the emulated hand on a pseudo-terminal (NumPy + pyserial only)."""
 
 import json
-import re
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
