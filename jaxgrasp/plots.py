@@ -25,14 +25,34 @@ INPUTS = {"radius": ("fruit radius [cm]", 100.0, "r {:.3g} cm"), "friction": ("f
           "aspect_ratio": ("aspect ratio c / a (same volume)", 1.0, "c/a {:.3g}")}
 FORCE_RESOLUTION_N = 1e-3  # forces below this are drawn as 0 (the plan's solver tolerance is 1e-6 N)
 PHI_RESOLUTION = 1e-3  # Φ within this of the cone edge is drawn as 0
+ANNOTATE_CELLS = 64  # heat maps with at most this many cells print each cell's value
 
 
 def _peak_normal(row, k):
     return max(row[f"fz_{i}"] for i in range(1, k + 1))
 
 
-def _varying(table):
-    return [key for key in INPUTS if table and key in table[0] and len({round(float(r[key]), 12) for r in table}) > 1]
+def _varying(table, derived=()):
+    """The swept inputs, in :data:`INPUTS` order; ``derived``: inputs set from another (a mass from the radius by
+    ``[sweep] density``), left out."""
+    return [key for key in INPUTS if key not in derived and table and key in table[0]
+            and len({round(float(r[key]), 12) for r in table}) > 1]
+
+
+def _loaded(rows) -> bool:
+    """Whether a stage's rows have a load (a non-zero stage wrench, gravity included)."""
+    return any(abs(float(r.get(c, 0.0) or 0.0)) > 0 for r in rows for c in ("wx", "wy", "wz", "tx", "ty", "tz"))
+
+
+def loaded_stages(table, stages):
+    """The stages with a load; a stage without one (the fruit held still, nothing to resist) is left out of the
+    force plots: its forces are ``min_normal`` everywhere. All stages where none has a load."""
+    shown = [s for s in stages if _loaded([r for r in table if r["stage"] == s])]
+    return shown or list(stages)
+
+
+def _is_grid(rows, keys) -> bool:
+    return len(keys) >= 2 and len({float(r[keys[0]]) for r in rows}) * len({float(r[keys[1]]) for r in rows}) == len(rows)
 
 
 def _describe(row, keys):
@@ -59,6 +79,13 @@ def _grid_panel(fig, ax, rows, keys, value, vmin, vmax, cmap, unit, resolution):
                 Z[ys.index(float(r[yk])), xs.index(float(r[xk]))] = shown(r)
             im = ax.pcolormesh(_edges(np.array(xs) * fx), _edges(np.array(ys) * fy), Z, shading="flat", cmap=cmap,
                                vmin=vmin, vmax=vmax)
+            if len(xs) * len(ys) <= ANNOTATE_CELLS:  # a small grid: the value in each cell
+                for iy, y in enumerate(ys):
+                    for ix, x in enumerate(xs):
+                        if np.isfinite(Z[iy, ix]):
+                            dark = (Z[iy, ix] - vmin) / (vmax - vmin) < 0.6
+                            ax.text(x * fx, y * fy, f"{Z[iy, ix]:.2g}" if abs(Z[iy, ix]) < 10 else f"{Z[iy, ix]:.0f}",
+                                    ha="center", va="center", fontsize=6, color="white" if dark else "black")
         else:  # random samples: a scatter
             im = ax.scatter([float(r[xk]) * fx for r in ok], [float(r[yk]) * fy for r in ok],
                             c=[shown(r) for r in ok], s=12, cmap=cmap, vmin=vmin, vmax=vmax)
@@ -86,46 +113,121 @@ def _grid_panel(fig, ax, rows, keys, value, vmin, vmax, cmap, unit, resolution):
         ax.ticklabel_format(axis="y", useOffset=False)
 
 
-def maps_figure(table, stages, k, grasp_limit):
-    """``sweep_maps.png``: per stage, the largest commanded normal force and Φ over the swept inputs.
+def maps_figure(table, stages, k, grasp_limit, keys=None):
+    """``sweep_maps.png``, for a grid over two swept inputs: per stage with a load, the largest commanded normal
+    force and, where it varies, Φ, as heat maps (values printed in the cells of a small grid; cells without a
+    feasible plan as red crosses, counted in the legend). None where fewer than two inputs are swept on a grid.
 
     Forces are coloured on 0 … f_g (N) and Φ on its physical range −1 … 0, so colours compare across
     panels and stages; values below the stated resolutions are drawn as 0.
     """
-    keys = _varying(table)
-    fig = Figure(figsize=(4.4 * len(stages), 7.4))
-    axes = fig.subplots(2, len(stages), squeeze=False)
+    keys = _varying(table) if keys is None else list(keys)
+    stages = loaded_stages(table, stages)
+    if not all(_is_grid([r for r in table if r["stage"] == name], keys) for name in stages):
+        return None
+
+    def phi(r):
+        return float(r["phi"]) if _peak_normal(r, k) >= FORCE_RESOLUTION_N else float("nan")
+
+    def varies(name):
+        v = [phi(r) for r in table if r["stage"] == name and r["status"] == "feasible"]
+        v = [x for x in v if np.isfinite(x)]
+        return bool(v) and max(v) - min(v) > PHI_RESOLUTION
+
+    phis = [name for name in stages if varies(name)]
+    fig = Figure(figsize=(4.4 * len(stages), 3.7 * (2 if phis else 1)))
+    axes = fig.subplots(2 if phis else 1, len(stages), squeeze=False)
     for s, name in enumerate(stages):
         rows = [r for r in table if r["stage"] == name]
         _grid_panel(fig, axes[0, s], rows, keys, lambda r: _peak_normal(r, k), 0.0, grasp_limit, "viridis",
                     "largest normal force [N]", FORCE_RESOLUTION_N)
         axes[0, s].set_title(f"{name}: largest normal force [N] (0 … f_g)", fontsize=8)
-        # Φ of forces below the force resolution is the direction of noise: not drawn.
-        _grid_panel(fig, axes[1, s], rows, keys,
-                    lambda r: r["phi"] if _peak_normal(r, k) >= FORCE_RESOLUTION_N else float("nan"), -1.0, 0.0,
-                    "magma", "Φ (−1 along the normals, 0 on the cone edge)", PHI_RESOLUTION)
-        if rows and all(_peak_normal(r, k) < FORCE_RESOLUTION_N for r in rows if r["status"] == "feasible"):
-            axes[1, s].text(0.5, 0.5, f"no force above {FORCE_RESOLUTION_N:g} N:\nΦ undefined", ha="center",
-                            va="center", transform=axes[1, s].transAxes, fontsize=8)
-        axes[1, s].set_title(f"{name}: Φ; |Φ| < {PHI_RESOLUTION:g} shown as 0 (on the cone edge)", fontsize=8)
+        if not phis:
+            continue
+        if name in phis:
+            # Φ of forces below the force resolution is the direction of noise: not drawn.
+            _grid_panel(fig, axes[1, s], rows, keys, phi, -1.0, 0.0, "magma",
+                        "Φ (−1 along the normals, 0 on the cone edge)", PHI_RESOLUTION)
+            axes[1, s].set_title(f"{name}: Φ; |Φ| < {PHI_RESOLUTION:g} shown as 0 (on the cone edge)", fontsize=8)
+        else:
+            axes[1, s].axis("off")
+            axes[1, s].text(0.5, 0.5, f"{name}: Φ the same in every cell", ha="center", va="center",
+                            transform=axes[1, s].transAxes, fontsize=8)
     fig.tight_layout()
     return fig
 
 
-def fingers_figure(table, stages, k, grasp_limit, fingers=None):
-    """``sweep_fingers.png``: what the hand is told, each finger's normal force per stage over the swept inputs."""
-    keys = _varying(table)
+FINGER_STYLES = ("-", "--", ":", "-.", (0, (5, 1, 1, 1)))
+MARKERS = ("o", "s", "^", "v", "D")
+
+
+def fingers_figure(table, stages, k, grasp_limit, fingers=None, keys=None):
+    """``sweep_fingers.png``: what the hand is told. One panel per stage with a load: each finger's normal
+    force (N, 0 … f_g) against the first swept input (the radius), a line style per finger and a colour per
+    value of the other swept inputs (friction, …); rows without a feasible plan as red crosses on the axis."""
+    from matplotlib.lines import Line2D
+
+    keys = _varying(table) if keys is None else list(keys)
     names = list(fingers) if fingers else [f"contact {i}" for i in range(1, k + 1)]
-    fig = Figure(figsize=(3.6 * k, 3.2 * len(stages)))
-    axes = fig.subplots(len(stages), k, squeeze=False)
-    for s, name in enumerate(stages):
-        rows = [r for r in table if r["stage"] == name]
-        for i in range(k):
-            _grid_panel(fig, axes[s, i], rows, keys, lambda r, i=i: r[f"fz_{i + 1}"], 0.0, grasp_limit, "viridis",
-                        "normal force [N]", FORCE_RESOLUTION_N)
-            axes[s, i].set_title(f"{name}: {names[i]} normal force [N]", fontsize=8)
-    fig.tight_layout()
+    stages = loaded_stages(table, stages)
+    fig = Figure(figsize=(4.6 * len(stages), 4.0))
+    axes = fig.subplots(1, len(stages), squeeze=False)[0]
+    xk = keys[0] if keys else None
+    others = keys[1:]
+    combos = sorted({tuple(round(float(r[c]), 9) for c in others) for r in table})
+    many = len(combos) > 8  # random samples: the other input as a colour scale, points only
+    cmap = _cmap("viridis" if many else "tab10")
+    for ax, name in zip(axes, stages):
+        rows = sorted([r for r in table if r["stage"] == name], key=lambda r: float(r[xk]) if xk else 0.0)
+        fx = INPUTS[xk][1] if xk else 1.0
+        x_of = (lambda r: float(r[xk]) * fx) if xk else (lambda r: 0.0)
+        for ci, combo in enumerate(combos):
+            rs = [r for r in rows if tuple(round(float(r[c]), 9) for c in others) == combo]
+            ok = [r for r in rs if r["status"] == "feasible"]
+            if many:
+                lo, hi = min(c[0] for c in combos), max(c[0] for c in combos)
+                colour = cmap((combo[0] - lo) / ((hi - lo) or 1.0))
+            else:
+                colour = cmap(ci % 10)
+            for i in range(k):
+                y = [float(r[f"fz_{i + 1}"]) for r in ok]
+                ax.plot([x_of(r) for r in ok], y, ls="none" if many else FINGER_STYLES[i % 5],
+                        marker=MARKERS[i % 5], ms=3, lw=1.1, color=colour)
+        bad = [r for r in rows if r["status"] != "feasible"]
+        if bad:
+            ax.plot([x_of(r) for r in bad], [0.0] * len(bad), "x", color="red", ms=6, clip_on=False)
+        ax.axhline(grasp_limit, color="0.4", lw=0.8, ls=(0, (2, 2)))
+        ax.set_ylim(0.0, 1.05 * grasp_limit)
+        ax.set_xlabel(INPUTS[xk][0] if xk else "")
+        ax.set_ylabel("normal force [N]")
+        ax.set_title(f"{name}: each finger's normal force [N]", fontsize=8)
+        ax.grid(alpha=0.3)
+        handles = [Line2D([], [], color="k", ls=FINGER_STYLES[i % 5], marker=MARKERS[i % 5], ms=3, label=names[i])
+                   for i in range(k)]
+        if others and not many:
+            handles += [Line2D([], [], color=cmap(ci % 10), lw=3, label=_describe(dict(zip(others, combo)), others))
+                        for ci, combo in enumerate(combos)]
+        if bad:
+            handles.append(Line2D([], [], ls="none", marker="x", color="red", label=f"no feasible plan ({len(bad)})"))
+        handles.append(Line2D([], [], color="0.4", lw=0.8, ls=(0, (2, 2)), label=f"f_g = {grasp_limit:g} N"))
+        ax.legend(handles=handles, fontsize=6, loc="upper left", framealpha=0.85)
+    if others and many:
+        import matplotlib as mpl
+
+        lo, hi = min(c[0] for c in combos), max(c[0] for c in combos)
+        sm = mpl.cm.ScalarMappable(norm=mpl.colors.Normalize(lo * INPUTS[others[0]][1], hi * INPUTS[others[0]][1]),
+                                   cmap=cmap)
+        cb = fig.colorbar(sm, ax=list(axes), shrink=0.85)
+        cb.set_label(INPUTS[others[0]][0], fontsize=7)
+    else:
+        fig.tight_layout()
     return fig
+
+
+def _cmap(name):
+    import matplotlib as mpl
+
+    return mpl.colormaps[name]
 
 
 def _default_picks(n_sc):
@@ -210,8 +312,8 @@ def with_shape(table):
 
 
 def sweep_plots(out: Path, table, res, cfg) -> list[Path]:
-    """Write ``sweep_maps.png``, ``sweep_fingers.png``, ``sweep_fronts.png`` and ``sweep_convergence.png``,
-    and ``sweep_shape.png`` where the fruit's aspect ratio was swept."""
+    """Write ``sweep_fingers.png``, ``sweep_fronts.png`` and ``sweep_convergence.png``; ``sweep_maps.png`` where
+    two inputs are swept on a grid, and ``sweep_shape.png`` where the fruit's aspect ratio was swept."""
     table = with_shape(table)
     k = cfg.contacts.count
     stages = [s.name for s in cfg.stages]
@@ -219,12 +321,15 @@ def sweep_plots(out: Path, table, res, cfg) -> list[Path]:
     fronts = {"objectives": res.front_objectives, "mask": res.front_mask, "best_psi": res.best_psi}
     hand = getattr(cfg, "hand", None)
     fingers = hand.fingers if hand is not None else None
-    figs = {"sweep_maps.png": maps_figure(table, stages, k, fg),
-            "sweep_fingers.png": fingers_figure(table, stages, k, fg, fingers),
+    sw = getattr(cfg, "source", {}).get("sweep", {}) if isinstance(getattr(cfg, "source", None), dict) else {}
+    keys = _varying(table, derived=("mass",) if "density" in sw else ())
+    figs = {"sweep_maps.png": maps_figure(table, stages, k, fg, keys),
+            "sweep_fingers.png": fingers_figure(table, stages, k, fg, fingers, keys),
             "sweep_fronts.png": fronts_figure(table, fronts, stages),
             "sweep_convergence.png": convergence_figure(table, fronts, stages)}
-    if "aspect_ratio" in _varying(table):
+    if "aspect_ratio" in keys:
         figs["sweep_shape.png"] = shape_figure(table, stages)
+    figs = {name: fig for name, fig in figs.items() if fig is not None}
     written = []
     for name, fig in figs.items():
         save_figure(out / name, fig, dpi=100)

@@ -351,8 +351,7 @@ def test_plots_without_certificate_draw_no_empty_legend(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         written = sweep_plots(tmp_path, table, res, cfg)
-    assert [p.name for p in written] == ["sweep_maps.png", "sweep_fingers.png", "sweep_fronts.png",
-                                         "sweep_convergence.png"]
+    assert [p.name for p in written] == ["sweep_fingers.png", "sweep_fronts.png", "sweep_convergence.png"]  # one input
     assert all(p.stat().st_size > 1000 for p in written)
 
 
@@ -380,8 +379,8 @@ def test_sweep_plots_read_right(reference):
     FigureCanvasAgg(fig).draw()
     panels = [a for a in fig.axes if a.get_label() != "<colorbar>"]
     assert {a.get_xlabel() for a in panels} == {"fruit radius [cm]"} and {a.get_ylabel() for a in panels} == {"friction μ"}
-    lims = {tuple(round(v, 9) for v in a.collections[0].get_clim()) for a in panels}
-    assert lims == {(-1.0, 0.0), (0.0, 7.5)}  # forces 0 … f_g, Φ on its physical range
+    lims = {tuple(round(v, 9) for v in a.collections[0].get_clim()) for a in panels if a.collections}
+    assert (0.0, 7.5) in lims and lims <= {(-1.0, 0.0), (0.0, 7.5)}  # forces 0 … f_g, Φ on its physical range
     for cb in colorbars(fig):
         assert cb.yaxis.get_offset_text().get_text() == ""  # no hidden multiplier
         assert cb.get_ylabel() in ("largest normal force [N]", "Φ (−1 along the normals, 0 on the cone edge)")
@@ -390,12 +389,14 @@ def test_sweep_plots_read_right(reference):
     legends = [t.get_text() for a in panels if a.get_legend() for t in a.get_legend().get_texts()]
     assert any(t.startswith("no feasible plan") for t in legends)
 
-    fig = fingers_figure(table, stages, 3, 7.5, ["thumb", "index", "middle"])
+    fig = fingers_figure(table, stages, 3, 7.5, ["thumb", "index", "middle"], keys=["radius", "friction"])
     FigureCanvasAgg(fig).draw()
-    titles = [a.get_title() for a in fig.axes if a.get_label() != "<colorbar>"]
-    assert "picking: index normal force [N]" in titles and len(titles) == 6
-    for cb in colorbars(fig):
-        assert cb.yaxis.get_offset_text().get_text() == "" and cb.get_ylabel() == "normal force [N]"
+    assert [a.get_title() for a in fig.axes] == ["picking: each finger's normal force [N]",
+                                                 "post_picking: each finger's normal force [N]"]
+    for ax in fig.axes:
+        texts = [t.get_text() for t in ax.get_legend().get_texts()]
+        assert texts[:5] == ["thumb", "index", "middle", "μ 0.41", "μ 0.61"] and texts[-1] == "f_g = 7.5 N"
+        assert ax.get_ylabel() == "normal force [N]" and ax.get_ylim() == (0.0, 7.875)
 
     n_sc = len(table) // 2
     picks = list(range(n_sc))
@@ -429,3 +430,66 @@ def test_a_robust_sweep_resumes_with_its_unchanged_config_and_chunk_0_is_refused
         r = run([str(bad), "--out", str(tmp_path / "new"), *flag])
         assert r.returncode == 2 and where in r.stderr and "must be an integer >= 1" in r.stderr
         assert not (tmp_path / "new").exists()
+
+
+def _synthetic(radii, frictions, stages=("hold", "pull", "carry"), loads=(0.0, -5.0, 1.0)):
+    """A forces table without a solver: forces grow with the radius; the pull is infeasible below μ 0.5."""
+    rows = []
+    for r in radii:
+        for mu in frictions:
+            for name, load in zip(stages, loads):
+                ok = name != "pull" or mu >= 0.5
+                rows.append({"radius": r, "friction": mu, "mass": 900 * 4.19 * r ** 3, "grasp_limit": 7.5,
+                             "manipulation_limit": 3.5, "min_normal": 1.0, "stage": name,
+                             "status": "feasible" if ok else "infeasible", "wx": 0.0, "wy": 0.0, "wz": load, "tx": 0.0,
+                             "ty": 0.0, "tz": 0.0, "phi": -1.0 if load == 0 else -0.2 - mu * r,
+                             **{f"fz_{i}": (1.0 + 50 * r * i if load else 1.0) if ok else float("nan")
+                                for i in (1, 2, 3)}})
+    return rows
+
+
+def test_every_sweep_figure_answers_what_forces_for_which_fruit():
+    """The figures of a 2-D grid, a 1-D sweep and a random sample: panels, labels, legends and scales."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from jaxgrasp.plots import _varying, fingers_figure, maps_figure
+
+    stages = ["hold", "pull", "carry"]
+    grid = _synthetic([0.03, 0.04, 0.05], [0.41, 0.61])
+    keys = _varying(grid, derived=("mass",))
+    assert keys == ["radius", "friction"]
+    fig = maps_figure(grid, stages, 3, 7.5, keys)
+    FigureCanvasAgg(fig).draw()
+    panels = [a for a in fig.axes if a.get_label() != "<colorbar>"]
+    titles = [a.get_title() for a in panels]
+    # the hold has no load: left out; Φ varies in both loaded stages: a second row
+    assert titles == ["pull: largest normal force [N] (0 … f_g)", "carry: largest normal force [N] (0 … f_g)",
+                      "pull: Φ; |Φ| < 0.001 shown as 0 (on the cone edge)",
+                      "carry: Φ; |Φ| < 0.001 shown as 0 (on the cone edge)"]
+    values = [t.get_text() for t in panels[1].texts]
+    assert values == ["5.5", "7", "8.5"] * 2  # each cell's largest normal force, 1 + 150 r, per friction
+    assert len(panels[0].texts) == 3  # the pull's three feasible cells; the rest crossed, counted
+    legend = [t.get_text() for t in panels[0].get_legend().get_texts()]
+    assert legend == ["no feasible plan (3)"]
+    flat = [dict(r, phi=-0.3) for r in grid]
+    fig = maps_figure(flat, stages, 3, 7.5, keys)
+    assert len([a for a in fig.axes if a.get_label() != "<colorbar>"]) == 2  # Φ the same everywhere: no Φ row
+
+    line = _synthetic([0.03, 0.04, 0.05, 0.06], [0.61])
+    keys = _varying(line, derived=("mass",))
+    assert keys == ["radius"] and maps_figure(line, stages, 3, 7.5, keys) is None  # one input: no heat map
+    fig = fingers_figure(line, stages, 3, 7.5, ["thumb", "index", "middle"], keys)
+    assert len(fig.axes) == 2 and all(a.get_xlabel() == "fruit radius [cm]" for a in fig.axes)
+    assert [len(a.get_lines()) for a in fig.axes] == [3 + 1, 3 + 1]  # a line per finger, and f_g
+    x = fig.axes[0].get_lines()[0].get_xdata()
+    assert list(x) == pytest.approx([3.0, 4.0, 5.0, 6.0])  # centimetres, in order
+
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    rand = [r for i in range(30) for r in _synthetic([rng.uniform(0.03, 0.06)], [rng.uniform(0.4, 0.8)])]
+    keys = _varying(rand, derived=("mass",))
+    assert maps_figure(rand, stages, 3, 7.5, keys) is None  # not a grid
+    fig = fingers_figure(rand, stages, 3, 7.5, None, keys)
+    bars = [a for a in fig.axes if a.get_label() == "<colorbar>"]
+    assert len(bars) == 1 and bars[0].get_ylabel() == "friction μ"
