@@ -171,3 +171,30 @@ def test_a_stage_load_raises_the_held_fingers_forces_by_at_most_the_robust_plans
         rise = after - before
         assert np.corrcoef(rise, pred)[0, 1] > 0.9, (rise, pred)
         assert rise.max() > 0.05 and rise.max() <= load_increase(real) + 0.05, (rise, load_increase(real))
+
+
+def test_the_trial_figure_has_legends_and_apart_lines_and_seed1_only_for_its_peach():
+    import tomllib
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from jaxgrasp.pipeline.config import parse_config
+    from jaxgrasp.sim.trial import seed1_peach, trial_figure
+
+    rng = __import__("numpy").random.default_rng(1)
+    recs = [dict(mode=m, radius=float(rng.uniform(0.034, 0.046)), peak_normal_N=float(rng.uniform(2, 9)),
+                 success=bool(rng.uniform() < 0.8)) for m in ("robust", "constant", "position") for _ in range(40)]
+    fig = trial_figure(recs, SimpleNamespace(fruit=SimpleNamespace(grasp_limit=10.0)))
+    FigureCanvasAgg(fig).draw()
+    peak, success = fig.axes
+    assert [t.get_text() for t in peak.get_legend().get_texts()] == ["robust", "constant", "position", "f_g = 10 N"]
+    assert [t.get_text() for t in success.get_legend().get_texts()] == ["robust", "constant", "position"]
+    lines = success.get_lines()
+    assert len({(ln.get_linestyle(), ln.get_marker()) for ln in lines}) == 3  # coinciding lines stay apart
+    x = [v for ln in lines for v in ln.get_xdata()]
+    assert 3.4 <= min(x) and max(x) <= 4.6  # the bins are the trial's own radii (an apple's), in cm
+    root = Path(__file__).resolve().parents[1] / "experiments"
+    assert seed1_peach(parse_config(tomllib.loads((root / "peach_trial.toml").read_text())))
+    assert not seed1_peach(parse_config(tomllib.loads((root / "apple.toml").read_text())))

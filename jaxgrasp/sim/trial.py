@@ -37,7 +37,7 @@ Per trial and mode, the outputs are:
 * ``peak_sensor_N``: the peak grasp force as seed 1's fingertip sensors (FSR402) read it, the
   figure its Table 3 reports; ``peak_normal_N``, the true one.
 
-The report puts the rates beside seed 1's Table 3; ``experiments/seed1_orchard.py`` fits the
+The report puts the rates beside seed 1's Table 3 where the fruit is seed 1's peach (:func:`seed1_peach`); ``experiments/seed1_orchard.py`` fits the
 closing speed and the stiffness to it.
 """
 
@@ -576,6 +576,7 @@ def _report(cfg, to, s) -> str:
               f"({rb.samples} samples), wrench margin {list(rb.wrench_margin)}, headroom {rb.force_headroom:.3g} (closing speed "
               f"{rb.closing_speed}).")
     bands = _bands(to)
+    peach = seed1_peach(cfg)
     L = [f"# Simulated field trials ({to.trials} {_fruit_name(cfg)}, {len(to.modes)} modes)", "",
          f"MuJoCo MJX, {s['steps_per_pick']} steps of 0.5 ms per pick ({', '.join(st.name for st in cfg.stages)}: per "
          f"stage {to.close_s:g} s, the first {to.first_close_s:g} s, for the hand to close on its thresholds, then "
@@ -594,16 +595,16 @@ def _report(cfg, to, s) -> str:
          f"{cfg.fruit.manipulation_limit:g} N on every finger.",
          "",
          "| mode | trials | refused (%) | peak grasp force (N) | non-destructive (%) | success (%) | success by radius "
-         + " / ".join(f"{a:g}–{b:g}" for a, b in bands) + " cm (%) | seed 1: trials | peak (N) | non-destructive (%) | "
-         "success (%) |",
-         "|---|---|---|---|---|---|---|---|---|---|---|"]
+         + " / ".join(f"{a:g}–{b:g}" for a, b in bands) + " cm (%) |"
+         + (" seed 1: trials | peak (N) | non-destructive (%) | success (%) |" if peach else ""),
+         "|---|---|---|---|---|---|---|" + ("---|---|---|---|" if peach else "")]
     for m in to.modes:
         r, p = s["modes"][m], PAPER[m]
         paper = (f"{p['trials']} | {p['peak_N']:.2f} | {p['non_destructive']:.1f} | {p['success']:.1f}"
                  if m != "robust" else "– | – | – | –")
         L.append(f"| {m} | {to.trials} | {r['refused']:.1f} | {r['peak_N']:.2f} | {r['non_destructive']:.1f} | "
                  f"{r['success']:.1f} | " + " / ".join(f"{r[f'success_{a:g}_{b:g}cm']:.0f}" for a, b in bands)
-                 + f" | {paper} |")
+                 + (f" | {paper} |" if peach else " |"))
     feas = ", ".join(f"{m} {v:.1f} %" for m, v in s["plan_feasible_percent"].items())
     ratio = (f" The robust plans' Ψ is {s['robust_psi_ratio_median']:.2f} × the min-Ψ plans' (median over the "
              f"stages of trials with a robust plan)." if "robust_psi_ratio_median" in s else "")
@@ -630,6 +631,12 @@ def _report(cfg, to, s) -> str:
 
 
 def _plot(path, records, cfg):
+    outputs.save_figure(path, trial_figure(records, cfg), dpi=100)
+
+
+def trial_figure(records, cfg):
+    """``trials.png``: each pick's true peak normal force against radius (f_g dashed), and each mode's success
+    rate in six radius bins of the trial's own radii; a marker and line style per mode, both panels with legends."""
     from ..plots import Figure
 
     fig = Figure(figsize=(10, 3.8))
@@ -658,4 +665,12 @@ def _plot(path, records, cfg):
     axes[1].set_ylim(-5, 105)
     axes[1].legend(fontsize=8)
     fig.tight_layout()
-    outputs.save_figure(path, fig, dpi=100)
+    return fig
+
+
+def seed1_peach(cfg) -> bool:
+    """Whether the trial's fruit is seed 1's peach (its friction and limits), whose Table 3 the report sets beside
+    the rates; for another fruit those columns would compare nothing."""
+    fr = cfg.fruit
+    return (fr.shape == "sphere" and abs(fr.friction - 0.51) < 1e-9 and abs(fr.grasp_limit - 7.5) < 1e-9
+            and abs(fr.manipulation_limit - 3.5) < 1e-9)
