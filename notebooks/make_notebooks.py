@@ -94,7 +94,11 @@ for i in range(len(p)):
         d = Rf @ np.array([mu * np.cos(a), mu * np.sin(a), 1.0])  # an allowed force direction (pointing in)
         ax.plot(*np.stack([p[i], p[i] - 1.5 * scale * d / np.linalg.norm(d)]).T, color="tab:blue", lw=0.5)
 ax.set_title("picking: the fingers' forces (red) inside their friction cones (blue)")
-ax.set_box_aspect((1, 1, 1))'''),
+# equal axes, so that the sphere is drawn round: one range for x, y and z, and a cubic box
+lim = max(abs(v) for get in (ax.get_xlim, ax.get_ylim, ax.get_zlim) for v in get())
+ax.set_xlim(-lim, lim); ax.set_ylim(-lim, lim); ax.set_zlim(-lim, lim)
+ax.set_box_aspect((1, 1, 1))
+ax.set_xlabel("x [m]"); ax.set_ylabel("y [m]"); ax.set_zlabel("z [m]")'''),
     ("md", """## The certificate
 
 `jaxgrasp.certificate.certify` solves the same stage as a convex SOCP (minimise Ψ subject to equilibrium,
