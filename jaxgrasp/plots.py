@@ -346,8 +346,11 @@ def _edges(v):
     return np.concatenate([[v[0] - (mid[0] - v[0])], mid, [v[-1] + (v[-1] - mid[-1])]])
 
 
-def plot_fronts(path: Path, res, rows, stage_names):
-    """``fronts.png``: each stage's first front (Ψ, Φ), the selected point and Ψ*."""
+def plot_fronts(path: Path, res, rows, stage_names, table=None):
+    """``fronts.png``: each stage's first front (Ψ, Φ) of the search, the selected point (the forces written:
+    with ``[robust]`` the robust plan's Ψ and Φ) and Ψ*, the certified min-Ψ optimum at the row's layout (a
+    robust plan costs more: its point lies right of the line). ``table``: the forces.csv rows, whose grasp
+    quality (σ_min(G), Ferrari–Canny ε) goes in each title."""
     S = len(stage_names)
     fig = Figure(figsize=(4.2 * S, 3.6))
     axes = fig.subplots(1, S, squeeze=False)
@@ -360,8 +363,11 @@ def plot_fronts(path: Path, res, rows, stage_names):
         sel = res.evaluation.objectives[s]
         ax.plot(sel[0], sel[1], "r*", ms=11, label="selected")
         if math.isfinite(rows[s]["psi_star"]):
-            ax.axvline(rows[s]["psi_star"], color="k", ls="--", lw=0.8, label="Ψ* (SOCP)")
-        ax.set_title(f"{stage_names[s]} — {rows[s]['status']}")
+            ax.axvline(rows[s]["psi_star"], color="k", ls="--", lw=0.8, label="Ψ* (min-Ψ optimum, SOCP)")
+        q = ""
+        if table is not None and "sigma_min_G" in table[s]:
+            q = f"\nσ_min(G) {table[s]['sigma_min_G']:.3g}, ε {table[s]['ferrari_canny_eps']:.3g}"
+        ax.set_title(f"{stage_names[s]} — {rows[s]['status']}{q}", fontsize=9)
         ax.set_xlabel("Ψ = Σ Q f_z²  [N²]")
         ax.set_ylabel("Φ (−1 along normals, 0 cone edge)")
         ax.grid(alpha=0.3)

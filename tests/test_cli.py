@@ -41,6 +41,17 @@ def test_solve_writes_documented_outputs(tmp_path):
     # The fruit-frame forces balance the stage wrench.
     F = np.array([[float(pick[f"{c}_{i}"]) for c in ("fruit_fx", "fruit_fy", "fruit_fz")] for i in (1, 2, 3)])
     assert np.allclose(F.sum(0), [0, -3, -5.2], atol=1e-4)
+    # grasp quality at the row's layout, as seed 2 reports it: recomputed from the row's own contacts
+    from jaxgrasp.model.grasp import sphere_grasp_matrix
+    from jaxgrasp.model.quality import ferrari_canny
+
+    r = float(pick["radius"])
+    G = np.asarray(sphere_grasp_matrix(r, *(np.radians([float(pick[f"{c}_{i}"]) for i in (1, 2, 3)])
+                                            for c in ("lat_deg", "lon_deg"))), float)
+    G[3:] /= r
+    assert float(pick["sigma_min_G"]) == pytest.approx(np.linalg.svd(G, compute_uv=False)[-1], rel=1e-5)
+    assert float(pick["ferrari_canny_eps"]) == pytest.approx(ferrari_canny(G, float(pick["friction"])), rel=1e-4)
+    assert float(pick["ferrari_canny_eps"]) > 0  # three equatorial contacts at μ 0.51: force closure
     fronts = np.load(out / "fronts.npz")
     assert fronts["objectives"].shape[:2] == (3, 40) and fronts["mask"].any(axis=1).all()
     summary = json.loads((out / "summary.json").read_text())

@@ -69,3 +69,33 @@ def ferrari_canny(G, friction, num_edges: int = 8, length_scale: float = 1.0) ->
 def force_closure(G, friction, num_edges: int = 8, length_scale: float = 1.0, tol: float = 1e-9) -> bool:
     """True when the linearised cones' wrenches positively span R⁶ (ε > tol)."""
     return ferrari_canny(G, friction, num_edges, length_scale) > tol
+
+
+MAX_HULLS = 2000  # Ferrari–Canny ε takes one Qhull per distinct layout and friction (8–20 ms each on a CPU core)
+
+
+def layout_quality(radius, axis_scale, lat, lon, friction, surface="sphere", num_edges: int = 8,
+                   max_hulls: int = MAX_HULLS):
+    """σ_min(G) and the Ferrari–Canny ε of each row's layout, torque rows over the row's radius (seed 2's
+    measures): ``(S,), (S,)`` NumPy. ε is computed once per distinct torque-scaled grasp matrix and friction
+    (a sweep at a fixed layout has one per friction), and left NaN when there are more than ``max_hulls``
+    of them (a random sweep of frictions): compute those with :func:`ferrari_canny`."""
+    from .grasp import grasp_matrix
+    from .problem import surface_layout
+
+    radius = jnp.asarray(radius)
+    pos, frame = surface_layout(radius, jnp.asarray(axis_scale), jnp.asarray(lat), jnp.asarray(lon), surface)
+    G = grasp_matrix(pos, frame)
+    sig = np.asarray(sigma_min(G, radius), float)
+    Gs = np.asarray(scale_torque_rows(G, radius), float)
+    mu = np.asarray(friction, float)
+    keys = [np.round(g, 7).tobytes() + np.float64(round(float(m), 7)).tobytes() for g, m in zip(Gs, mu)]
+    distinct = dict.fromkeys(keys)
+    eps = np.full(len(keys), np.nan)
+    if len(distinct) <= max_hulls:
+        first = {}
+        for i, key in enumerate(keys):
+            if key not in first:
+                first[key] = ferrari_canny(Gs[i], float(mu[i]), num_edges, 1.0)
+            eps[i] = first[key]
+    return sig, eps

@@ -136,7 +136,8 @@ UNITS = {"radius": "m", "semi_axis_a": "m", "semi_axis_b": "m", "semi_axis_c": "
          "cv": "N", "equilibrium_residual": "N", "gap": "1", "lat_deg": "deg", "lon_deg": "deg", "fx": "N", "fy": "N",
          "fz": "N", "fruit_fx": "N", "fruit_fy": "N", "fruit_fz": "N", "placement_error_mm": "mm",
          "load_headroom_N": "N", "psi_nominal": "N^2", "robust_dual_gap": "N^2", "robust_residual_N": "N",
-         "robust_cone_violation_N": "N", "robust_cap_margin_N": "N", "force_headroom": "1", "robust_cost": "1"}
+         "robust_cone_violation_N": "N", "robust_cap_margin_N": "N", "force_headroom": "1", "robust_cost": "1", "sigma_min_G": "1",
+         "ferrari_canny_eps": "1"}
 
 
 def column_unit(name: str) -> str:
@@ -183,13 +184,21 @@ def f32(v) -> float:
 SEMI_AXIS_COLUMNS = ("semi_axis_a", "semi_axis_b", "semi_axis_c")  # an ellipsoid's, m, after the radius
 
 
-def force_table(scenarios, res, rows, stage_names, k: int, scenario_index=None, extra=None, shape="sphere"):
+def force_table(scenarios, res, rows, stage_names, k: int, scenario_index=None, extra=None, shape="sphere",
+                surface=None):
     """The rows of ``forces.csv`` (list of dicts, column order fixed; docs/outputs.md).
 
     ``extra``: per row, a dict of further columns (robust plans) placed before the forces.
     ``shape = "ellipsoid"``: the semi-axes follow the radius (of the sphere of equal volume).
+    ``surface``: the fruit's surface (:attr:`Spec.surface`); given, each row's grasp quality at its layout
+    (σ_min(G) and the Ferrari–Canny ε, :func:`jaxgrasp.model.quality.layout_quality`) is written.
     """
     ev = res.evaluation
+    quality = None
+    if surface is not None:
+        from ..model.quality import layout_quality
+
+        quality = layout_quality(scenarios.radius, scenarios.axis_scale, ev.lat, ev.lon, scenarios.friction, surface)
     out = []
     for s, info in enumerate(rows):
         row = {
@@ -209,6 +218,8 @@ def force_table(scenarios, res, rows, stage_names, k: int, scenario_index=None, 
             "psi_evolution": float(res.psi_evolution[s]), "refined": bool(res.refined[s]),
             "reason": info["reason"],
         }
+        if quality is not None:
+            row["sigma_min_G"], row["ferrari_canny_eps"] = float(quality[0][s]), float(quality[1][s])
         if extra is not None:
             row.update(extra[s])
         for i in range(k):

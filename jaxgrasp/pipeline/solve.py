@@ -531,11 +531,11 @@ def run_solve(cfg: Config, out_dir: str | Path, *, certificate=None, force: bool
             f"wrench margin {list(rb.wrench_margin)}, headroom {rb.force_headroom:g}")
         res, rows, extra = robust_plans(res, rows, scenarios, spec, rb, certificate=cert_on)
     table = force_table(scenarios, res, rows, names, spec.num_contacts, scenario_index=[0] * len(names), extra=extra,
-                        shape=spec.shape)
+                        shape=spec.shape, surface=spec.surface)
     outputs.write_csv(out / "forces.csv", table)
     outputs.write_npz(out / "fronts.npz", stage=np.array(names), objectives=res.front_objectives, mask=res.front_mask,
                       force_contact=res.front_forces, lat=res.front_lat, lon=res.front_lon, best_psi=res.best_psi)
-    plot_fronts(out / "fronts.png", res, rows, names)
+    plot_fronts(out / "fronts.png", res, rows, names, table)
     summary = {
         "config_sha256": cfg.digest(), "stages": names,
         "counts": {st: sum(r["status"] == st for r in rows) for st in ("feasible", "infeasible", "unsolved")},

@@ -465,7 +465,7 @@ def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks,
     names = [cfg.stages[i % S].name for i in range(n)]
     extra = [r["robust"] for r in rows] if cfg.robust is not None else None
     table = force_table(scenarios, res, rows, names, spec.num_contacts, scenario_index=[i // S for i in range(n)],
-                        extra=extra, shape=spec.shape)
+                        extra=extra, shape=spec.shape, surface=spec.surface)
     write_csv(out / "forces.csv", table)
     outputs.write_parquet(out / "forces.parquet", table)
     outputs.write_npz(out / "fronts.npz", stage=np.array(names), scenario=np.arange(n) // S,
