@@ -307,7 +307,7 @@ def shape_figure(table, stages):
 
 def with_shape(table):
     """Rows of an ellipsoid's table with their ``aspect_ratio`` c / a (a sphere's rows unchanged)."""
-    return [dict(r, aspect_ratio=float(f"{float(r['semi_axis_c']) / float(r['semi_axis_a']):.6g}"))  # float32 inputs
+    return [dict(r, aspect_ratio=float(f"{float(r['semi_axis_c']) / float(r['semi_axis_a']):.5g}"))  # float32 inputs
             if "semi_axis_a" in r else r for r in table]
 
 

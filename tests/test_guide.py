@@ -21,7 +21,8 @@ def test_the_apple_goes_from_the_guide_to_a_validated_robust_table_and_the_emula
     cmds = guide_commands()
     assert [c.split()[:2] for c in cmds] == [["jaxgrasp", "sweep"], ["jaxgrasp", "validate"], ["jaxgrasp", "export"],
                                              ["jaxgrasp-hand", "grasp"], ["jaxgrasp-hand", "emulate"],
-                                             ["jaxgrasp-hand", "pick"]]
+                                             ["jaxgrasp-hand", "pick"], ["jaxgrasp", "sweep"], ["jaxgrasp", "validate"],
+                                             ["jaxgrasp", "export"], ["jaxgrasp-hand", "pick"]]
     runs = tmp_path / "runs"
     with EmulatedHand(contact_angle=[600] * 6) as hand:
         outputs = []
@@ -49,3 +50,10 @@ def test_the_apple_goes_from_the_guide_to_a_validated_robust_table_and_the_emula
     assert [name for name, _ in stages] == ["hold", "twist_and_pull", "carry"]
     assert all(0 < float(x.split()[1]) <= 10.0 for _, m in stages for x in m.split(", "))
     assert t["keys"] == ["radius"] and all(r["robust"] and r["validation"] == "held" for r in t["rows"])
+    # the ellipsoid apple: its table keyed by the radius of equal volume, picked from the caliper's half-widths
+    e = json.loads((runs / "apple_ellipsoid_table.json").read_text())
+    assert e["shape"] == "ellipsoid" and e["keys"] == ["radius"]
+    assert all(r["status"] == "feasible" and r["validation"] == "held" for r in e["rows"])
+    stages = re.findall(r"stage (\w+): measured forces \(N\): (.*)", outputs[8])
+    assert [name for name, _ in stages] == ["hold", "twist_and_pull", "carry"]
+    assert all(0 < float(x.split()[1]) <= 10.0 for _, m in stages for x in m.split(", "))

@@ -33,12 +33,23 @@ DEFAULT_FINGERS = ("thumb", "index", "middle", "ring", "little")
 SCENARIO_INPUTS = ("wrench_scale", "lat_offset_deg", "lon_offset_deg")
 
 
-def _shape_inputs(r: dict) -> dict:
-    """An ellipsoid row's ``aspect_ratio = c / a`` and ``equatorial_ratio = b / a`` (none for a sphere)."""
-    if "semi_axis_a" not in r:
-        return {}
-    a, b, c = (float(r[f"semi_axis_{x}"]) for x in "abc")
-    return {"aspect_ratio": float(f"{c / a:.7g}"), "equatorial_ratio": float(f"{b / a:.7g}")}
+def _shape_inputs(cfg: dict, rows) -> list[dict]:
+    """Each ellipsoid row's ``aspect_ratio = c / a`` and ``equatorial_ratio = b / a`` (none for another shape),
+    from the config: the swept spheroid's c / a (a = b), else ``[fruit] semi_axes``. (The float32 semi-axes of
+    forces.csv would give ratios that differ in their 7th digit.)"""
+    fr = cfg.get("fruit", {})
+    if fr.get("shape") != "ellipsoid" or "semi_axis_a" not in rows[0]:
+        return [{} for _ in rows]
+    sw = cfg.get("sweep") if isinstance(cfg.get("sweep"), dict) else {}
+    if "aspect_ratio" in sw:
+        from .config import expand_sweep, parse_config
+
+        combos = expand_sweep(parse_config(cfg))
+        return [{"aspect_ratio": float(f"{combos[int(r['scenario'])]['aspect_ratio']:.7g}"), "equatorial_ratio": 1.0}
+                for r in rows]
+    a, b, c = (float(v) for v in fr["semi_axes"])
+    shape = {"aspect_ratio": float(f"{c / a:.7g}"), "equatorial_ratio": float(f"{b / a:.7g}")}
+    return [dict(shape) for _ in rows]
 
 
 def _read_json(path: Path) -> dict:
@@ -165,6 +176,7 @@ def export_table(run_dir, out_path, fingers=None, *, allow_unvalidated: bool = F
     # and the driver refuses to close faster.
     speed = int(robust.get("closing_speed", 25)) if isinstance(robust, dict) else None
     extra = _scenario_inputs(cfg, rows)
+    shapes = _shape_inputs(cfg, rows)
     table_rows = []
     for i, r in enumerate(rows):
         feasible = r["status"] == "feasible"
@@ -172,7 +184,7 @@ def export_table(run_dir, out_path, fingers=None, *, allow_unvalidated: bool = F
         table_rows.append({
             "scenario": int(r["scenario"]), "radius": float(r["radius"]), "stage": r["stage"], "status": r["status"],
             "reason": r.get("reason", ""),
-            **{key: float(r[key]) for key in INPUTS[1:] if key in r}, **_shape_inputs(r), **extra[i],
+            **{key: float(r[key]) for key in INPUTS[1:] if key in r}, **shapes[i], **extra[i],
             "robust": isinstance(robust, dict), "closing_speed": speed,
             "validation": verdict, "validation_failure": failure,
             # an infeasible row's forces are the search's best violation, not a plan: none is written
