@@ -228,7 +228,11 @@ samples = 30
 """)
     cfg = parse_config(src)
     sc, spec = S.build_scenarios(cfg)
-    assert spec.robust == cfg.robust and spec.num_constraints == dataclasses.replace(spec, robust=None).num_constraints + 10
+    # A fixed layout's search runs without them (the exact program makes the plan); a searched layout's carries
+    # them, and they are tested here at the fixed layout, where the exact program's optimum is known.
+    assert spec.robust is None and not spec.search_layout
+    spec = dataclasses.replace(spec, robust=cfg.robust)
+    assert spec.num_constraints == dataclasses.replace(spec, robust=None).num_constraints + 10
     res, rows, _ = S.solve_batch(sc, spec, S.Settings.from_config(cfg))
     _, exact, extra = S.robust_plans(res, rows, sc, spec, cfg.robust, certificate="clarabel")
     _, exact_jax, extra_jax = S.robust_plans(res, rows, sc, spec, cfg.robust, certificate="jax")
