@@ -347,6 +347,10 @@ def _edges(v):
 
 
 def plot_fronts(path: Path, res, rows, stage_names, table=None):
+    save_figure(path, solve_fronts_figure(res, rows, stage_names, table))
+
+
+def solve_fronts_figure(res, rows, stage_names, table=None):
     """``fronts.png``: each stage's first front (Ψ, Φ) of the search, the selected point (the forces written:
     with ``[robust]`` the robust plan's Ψ and Φ) and Ψ*, the certified min-Ψ optimum at the row's layout (a
     robust plan costs more: its point lies right of the line). ``table``: the forces.csv rows, whose grasp
@@ -373,4 +377,4 @@ def plot_fronts(path: Path, res, rows, stage_names, table=None):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    save_figure(path, fig)
+    return fig

@@ -40,7 +40,7 @@ def number(section, key, value, *, lo=None, hi=None, lo_open=False, integer=Fals
         raise ConfigError(f"{where}: must be {'>' if lo_open else '>='} {lo}{' ' + unit if unit else ''}")
     if hi is not None and value > hi:
         hint = ""
-        if unit == "m" and value > 0.3:  # a fruit's size in cm or mm
+        if unit == "m":  # a fruit's size in cm or mm
             hint = f" (lengths are in metres: {value:g} cm is {value / 100:g}, {value:g} mm is {value / 1000:g})"
         raise ConfigError(f"{where}: must be <= {hi}{' ' + unit if unit else ''}{hint}")
     return int(value) if integer else float(value)
@@ -146,6 +146,7 @@ class Config:
         return hashlib.sha256((json.dumps(self.source, sort_keys=True) + mesh).encode()).hexdigest()
 
 
+MAX_RADIUS_M = 0.3  # no fruit a hand picks is larger: a bigger number is a size in cm or mm
 SECTIONS = {"fruit", "contacts", "stages", "objective", "solver", "hand", "sweep", "trial", "output", "robust"}
 
 
@@ -153,7 +154,8 @@ def _ellipsoid(semi_axes):
     """``(radius of equal volume, semi-axes over it)`` of ``[fruit] semi_axes = [a, b, c]`` (m)."""
     if not (isinstance(semi_axes, list) and len(semi_axes) == 3):
         raise ConfigError(f"[fruit] semi_axes = {semi_axes!r}: three lengths [a, b, c] in m (x, y, z of the fruit frame)")
-    ax = [number("fruit", f"semi_axes[{i}]", v, lo=0, lo_open=True, hi=1.0, unit="m") for i, v in enumerate(semi_axes)]
+    ax = [number("fruit", f"semi_axes[{i}]", v, lo=0, lo_open=True, hi=MAX_RADIUS_M, unit="m")
+          for i, v in enumerate(semi_axes)]
     if max(ax) > 4 * min(ax):
         raise ConfigError(f"[fruit] semi_axes = {ax}: the longest may be at most 4x the shortest")
     r = float(np.prod(ax)) ** (1.0 / 3.0)
@@ -212,7 +214,8 @@ def parse_config(data: dict, base=None) -> Config:
     else:
         radius, scale = (fr["radius"], (1.0, 1.0, 1.0)) if shape == "sphere" else _ellipsoid(fr["semi_axes"])
     fruit = Fruit(
-        radius=number("fruit", "radius", radius, lo=0, lo_open=True, hi=1.0, unit="m"),
+        radius=number("fruit", "radius" if shape == "sphere" else f"radius (of the {shape} of equal volume)", radius,
+                      lo=0, lo_open=True, hi=MAX_RADIUS_M, unit="m"),
         mass=(number("fruit", "mass", fr["mass"], lo=0, lo_open=True, unit="kg") if "mass" in fr else
               number("fruit", "density", fr["density"], lo=0, lo_open=True, unit="kg/m³")
               * 4.0 / 3.0 * math.pi * float(radius) ** 3),
@@ -415,7 +418,7 @@ FRUIT_KEYS = ("radius", "mass", "friction", "grasp_limit", "manipulation_limit",
 GRID_KEYS = FRUIT_KEYS + ("aspect_ratio", "wrench_scale", "lat_offset_deg", "lon_offset_deg")
 SWEEP_KEYS = set(GRID_KEYS) | {"mode", "samples", "chunk", "seed", "density", "confirm_large"}
 MAX_ROWS = 10**6  # more rows than this need [sweep] confirm_large = true
-RANGES = {"radius": (0, 1.0, True), "mass": (0, None, True), "friction": (0, 10.0, True),
+RANGES = {"radius": (0, MAX_RADIUS_M, True), "mass": (0, None, True), "friction": (0, 10.0, True),
           "grasp_limit": (0, None, True), "manipulation_limit": (0, None, True), "min_normal": (0, None, False),
           "aspect_ratio": (0.25, 4.0, False), "wrench_scale": (None, None, False), "lat_offset_deg": (-90, 90, False), "lon_offset_deg": (-360, 360, False)}
 

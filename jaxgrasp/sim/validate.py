@@ -228,6 +228,10 @@ def row_error(r, k, opt: SimOptions) -> str:
 
 
 def _plot(path, out, k, slip_tol_mm: float = 2.0):
+    outputs.save_figure(path, validation_figure(out, k, slip_tol_mm), dpi=100)
+
+
+def validation_figure(out, k, slip_tol_mm: float = 2.0):
     """``validation.png``: simulated against planned normal force, and fruit displacement against radius,
     each stage in its own colour; dropped rows as red crosses, the slip tolerance as a line."""
     from ..plots import Figure
@@ -262,4 +266,4 @@ def _plot(path, out, k, slip_tol_mm: float = 2.0):
     axes[1].set_ylabel("fruit displacement over the hold [mm]")
     axes[1].legend(fontsize=7)
     fig.tight_layout()
-    outputs.save_figure(path, fig, dpi=100)
+    return fig
