@@ -97,6 +97,7 @@ def test_rows_certified_in_batch_give_clarabels_verdicts_optima_and_reasons():
     got = certificates(G, batch_sc, "jax")
     ref = certificates(G, batch_sc, "clarabel")
     assert got[0] == ref[0], (got[0], ref[0])
+    assert set(got[3]) == {"jax interior point"} and set(ref[3]) == {"clarabel"}  # which prover answered
     assert got[2] == ref[2]
     for a, b, st in zip(got[1], ref[1], got[0]):
         if st == "optimal":
@@ -189,3 +190,4 @@ def test_batches_are_padded_to_few_sizes_and_at_most_an_eighth_above_1024_rows()
     assert np.max((b - n)[n > 1024] / n[n > 1024]) <= 0.125
     assert len(set(b[(n > 8192) & (n <= 16384)])) == 8  # eight sizes an octave
     assert ipm.bucket(16_464) == 18_432
+

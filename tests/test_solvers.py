@@ -385,3 +385,27 @@ def test_solver_compile_options_per_backend():
     for layout in (True, False):  # no autotuning on GPU for every solver
         assert solver_compiler_options(layout, backend="gpu") == {"xla_gpu_autotune_level": 0}
     assert solver_compiler_options(backend="tpu") == {}
+
+
+def test_forces_that_meet_every_constraint_beside_an_infeasibility_proof_are_a_contradiction_not_feasible():
+    """The search's answer and the certificate disagree (here: the certificate is given a bruise limit the search
+    never saw): the row is not written feasible, and its reason says which prover disagreed."""
+    import tomllib
+    from pathlib import Path
+
+    import jax.numpy as jnp
+
+    import jaxgrasp.pipeline.solve as S
+    from jaxgrasp.pipeline.config import parse_config
+
+    text = (Path(__file__).resolve().parents[1] / "experiments" / "peach_fixed.toml").read_text()
+    cfg = parse_config(tomllib.loads(text.replace("population = 120", "population = 24")
+                                     .replace("generations = 2000", "generations = 20")))
+    sc, spec = S.build_scenarios(cfg)
+    res, rows, _ = S.solve_batch(sc, spec, S.Settings.from_config(cfg), certificate="clarabel")
+    assert rows[1]["status"] == "feasible" and rows[1]["prover"] == "clarabel"
+    other = sc._replace(grasp_limit=jnp.asarray(sc.grasp_limit).at[1].set(1.0))  # the picking stage cannot be held
+    again = S.classify(res, other, spec, "clarabel")
+    assert again[1]["status"] == "unsolved" and again[1]["reason"].startswith("contradiction:")
+    assert "(clarabel)" in again[1]["reason"] and "bruise limits" in again[1]["reason"]
+    assert again[0]["status"] == again[2]["status"] == "feasible"

@@ -215,6 +215,7 @@ def force_table(scenarios, res, rows, stage_names, k: int, scenario_index=None, 
             "psi": float(ev.objectives[s, 0]), "phi": float(ev.objectives[s, 1]), "cv": float(ev.cv[s]),
             "equilibrium_residual": float(ev.residual[s]),
             "psi_star": info["psi_star"], "gap": info["gap"],
+            "certificate": info.get("certificate", "off"), "prover": info.get("prover", ""),
             "psi_evolution": float(res.psi_evolution[s]), "refined": bool(res.refined[s]),
             "reason": info["reason"],
         }

@@ -307,23 +307,29 @@ def certificate_mode(certificate) -> str:
     return certificate
 
 
+PROVER_IPM = "jax interior point"
+
+
 def certificates(Gs, scenarios: Scenario, mode: str):
-    """``(status, psi_star, reason)`` per row: the batched JAX interior point (:mod:`..solvers.ipm`) or
-    cvxpy + Clarabel row by row. Rows the interior point leaves unconverged go to Clarabel."""
+    """``(status, psi_star, reason, prover)`` per row: the batched JAX interior point (:mod:`..solvers.ipm`) or
+    cvxpy + Clarabel row by row. Rows the interior point leaves unconverged go to Clarabel. ``prover``
+    names what answered each row (:data:`PROVER_IPM`, ``"clarabel"``, ``"clarabel (inaccurate)"``); an
+    inaccurate answer has status ``"inaccurate"``: it proves nothing."""
     S = Gs.shape[0]
     sc = jax.tree.map(lambda a: np.asarray(a, dtype=np.float64), scenarios)
     if mode == "jax":
         status, psi, reason = ipm.certify_rows(Gs, sc.wrench, sc.radius, sc.friction, sc.grasp_limit,
                                                sc.manipulation_limit, sc.min_normal, sc.weights, sc.effort_map,
                                                sc.effort_limit)
+        prover = [PROVER_IPM] * S
     else:
-        status, psi, reason = ["error"] * S, [float("nan")] * S, [""] * S
+        status, psi, reason, prover = ["error"] * S, [float("nan")] * S, [""] * S, [""] * S
     for s in range(S):
         if status[s] == "error":
             cert = certify(Gs[s], sc.wrench[s], sc.friction[s], sc.grasp_limit[s], sc.manipulation_limit[s],
                            sc.min_normal[s], sc.weights[s], sc.effort_map[s], sc.effort_limit[s])
-            status[s], psi[s], reason[s] = cert.status, cert.psi_star, cert.reason
-    return status, psi, reason
+            status[s], psi[s], reason[s], prover[s] = cert.status, cert.psi_star, cert.reason, cert.prover
+    return status, psi, reason, prover
 
 
 def classify(result: BatchResult, scenarios: Scenario, spec: Spec, certificate="auto"):
@@ -340,14 +346,19 @@ def classify(result: BatchResult, scenarios: Scenario, spec: Spec, certificate="
         with jax.enable_x64(True):  # the certificate's G in float64 from the rows' inputs, as the solver held them
             f64 = lambda a: jnp.asarray(np.asarray(a, np.float64))  # noqa: E731
             Gs = np.asarray(_grasp_matrices(jax.tree.map(f64, scenarios), f64(ev.lat), f64(ev.lon), spec.surface))
-        cert_status_all, cert_psi, cert_reason = certificates(Gs, scenarios, mode)
+        cert_status_all, cert_psi, cert_reason, cert_prover = certificates(Gs, scenarios, mode)
     for s in range(S):
         g = np.asarray(ev.constraints[s])
         ok = bool(np.all(g <= FEASIBILITY_TOL))
-        psi_star, cert_status, reason = float("nan"), "off", ""
+        psi_star, cert_status, reason, prover = float("nan"), "off", "", ""
         if mode != "off":
-            cert_status, psi_star, reason = cert_status_all[s], cert_psi[s], cert_reason[s]
-        if ok:
+            cert_status, psi_star, reason, prover = cert_status_all[s], cert_psi[s], cert_reason[s], cert_prover[s]
+        if ok and cert_status == "infeasible" and not spec.search_layout:
+            # the search's forces meet every constraint, yet the certificate proves none can: one of them is wrong
+            status = "unsolved"
+            reason = (f"contradiction: the forces found meet every constraint to {FEASIBILITY_TOL:g} N, but the "
+                      f"certificate ({prover}) says the stage is infeasible: {reason}")
+        elif ok:
             status, reason = "feasible", ""
         elif cert_status == "infeasible" and not spec.search_layout:
             status = "infeasible"
@@ -360,7 +371,8 @@ def classify(result: BatchResult, scenarios: Scenario, spec: Spec, certificate="
                       + (f"; the SOCP optimum at this layout is {psi_star:.6g} N²" if cert_status == "optimal" else
                          " (not certified: certificate off)"))
         psi = float(ev.objectives[s, 0])
-        rows.append(dict(status=status, reason=reason, psi_star=psi_star, certificate=cert_status,
+        rows.append(dict(status=status, reason=reason, psi_star=psi_star if cert_status == "optimal" else float("nan"),
+                         certificate=cert_status, prover=prover,
                          gap=float(relative_gap(psi, psi_star)) if cert_status == "optimal" and ok else float("nan")))
     return rows
 

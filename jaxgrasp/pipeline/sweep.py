@@ -475,4 +475,6 @@ def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks,
 
     sweep_plots(out, table, res, cfg)
     return {"config_sha256": cfg.digest(), "scenarios": len(combos), "stages": [s.name for s in cfg.stages],
-            "rows": n, "chunk": chunk, "counts": {st: sum(r["status"] == st for r in rows) for st in _STATUS}}
+            "rows": n, "chunk": chunk, "counts": {st: sum(r["status"] == st for r in rows) for st in _STATUS},
+            "provers": {p: sum(r.get("prover", "") == p for r in rows)
+                        for p in sorted({r.get("prover", "") for r in rows}) if p}}

@@ -27,10 +27,11 @@ _BIG = 1e6  # stands for "no limit" in a relaxation (N, N·m)
 
 
 class Certificate(NamedTuple):
-    status: str  # "optimal" | "infeasible" | "error"
-    psi_star: float  # nan unless optimal
+    status: str  # "optimal" | "infeasible" | "inaccurate" (Clarabel's *_INACCURATE: no proof) | "error"
+    psi_star: float  # nan unless optimal (inaccurate: Clarabel's inaccurate objective)
     force_contact: np.ndarray  # (k, 3) optimal forces (nan unless optimal)
     reason: str  # why infeasible ("" when optimal)
+    prover: str = "clarabel"  # what answered: "clarabel" or "clarabel (inaccurate)"
 
 
 @functools.lru_cache(maxsize=16)
@@ -107,8 +108,13 @@ def certify(G, wrench, friction, grasp_limit, manipulation_limit, min_normal=0.0
         return prob.status
 
     status = solve(float(grasp_limit), float(manipulation_limit), float(min_normal), elim)
-    if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+    if status == cp.OPTIMAL:
         return Certificate("optimal", float(prob.value), np.asarray(p["f"].value), "")
+    if status in (cp.OPTIMAL_INACCURATE, cp.INFEASIBLE_INACCURATE):  # an answer, not a proof
+        what = "optimal" if status == cp.OPTIMAL_INACCURATE else "infeasible"
+        return Certificate("inaccurate", float(prob.value) if what == "optimal" else float("nan"),
+                           np.full((k, 3), np.nan), f"Clarabel found it {what} only inaccurately: not proven",
+                           "clarabel (inaccurate)")
     if status not in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
         return Certificate("error", float("nan"), np.full((k, 3), np.nan), f"solver status {status}")
     reason = "infeasible"
