@@ -377,7 +377,7 @@ def test_sweep_plots_read_right(reference):
 
     fig = maps_figure(table, stages, 3, 7.5)
     FigureCanvasAgg(fig).draw()
-    panels = [a for a in fig.axes if a.get_label() != "<colorbar>"]
+    panels = [a for a in fig.axes if a.get_label() != "<colorbar>" and a.axison]  # (a constant Φ's panel is a note)
     assert {a.get_xlabel() for a in panels} == {"fruit radius [cm]"} and {a.get_ylabel() for a in panels} == {"friction μ"}
     lims = {tuple(round(v, 9) for v in a.collections[0].get_clim()) for a in panels if a.collections}
     assert (0.0, 7.5) in lims and lims <= {(-1.0, 0.0), (0.0, 7.5)}  # forces 0 … f_g, Φ on its physical range

@@ -669,8 +669,7 @@ def trial_figure(records, cfg):
 
 
 def seed1_peach(cfg) -> bool:
-    """Whether the trial's fruit is seed 1's peach (its friction and limits), whose Table 3 the report sets beside
-    the rates; for another fruit those columns would compare nothing."""
+    """Whether the trial's fruit is seed 1's peach (a sphere with its bruise limits, 7.5 N and 3.5 N), whose
+    Table 3 the report sets beside the rates; for another fruit those columns would compare nothing."""
     fr = cfg.fruit
-    return (fr.shape == "sphere" and abs(fr.friction - 0.51) < 1e-9 and abs(fr.grasp_limit - 7.5) < 1e-9
-            and abs(fr.manipulation_limit - 3.5) < 1e-9)
+    return fr.shape == "sphere" and abs(fr.grasp_limit - 7.5) < 1e-9 and abs(fr.manipulation_limit - 3.5) < 1e-9
