@@ -3,7 +3,7 @@
     python -m benchmarks.ab_variants --batch 4096 --generations 100 [--variants packed_peel,lexsort] [--runs 3]
 
 For the GPU, where ``benchmarks.ab_nsga2``'s two checkouts would cost a compile each in two more
-processes. Each variant replaces functions of ``jaxgrasp.nsga2`` while the batch solver is traced
+processes. Each variant replaces functions of ``jaxgrasp.solvers.nsga2`` while the batch solver is traced
 (the library itself is untouched), is compiled with the library's options, and is run ``--runs``
 times, alternating with the library's program on the same inputs. Prints one JSON line per variant:
 compile time, the runs, the median ratio (library / variant: above 1 means the variant is faster),
@@ -23,7 +23,7 @@ Variants:
   8 tiles of (32, 256) unrolled at 16 warps; ``_rn``: the crowding's
   division correctly rounded, ``div.rn.f32``, rather than XLA's and Triton's ``div.full.f32``): the
   whole environmental selection (ranks, crowding, survivors) as one Pallas kernel a scenario, with
-  the merged population on chip (``jaxgrasp.selection_kernel``, which the library itself runs on an
+  the merged population on chip (``jaxgrasp.solvers.selection_kernel``, which the library itself runs on an
   NVIDIA GPU). For the GPU; on a CPU it runs in Pallas' interpreter.
 * ``count_f32``, ``count_split``: the pairwise counts (ordinals, violations' order) summed in float32,
   or as two uint8 sums of 8 × 30 so that XLA:CPU's tree-reduction rewrite (a reduce-window of 32, after
@@ -144,7 +144,7 @@ VARIANTS = {
 
 @contextlib.contextmanager
 def patched(patch):
-    """``jaxgrasp.nsga2`` with the functions of ``patch`` (a name → function dict) replaced, inside.
+    """``jaxgrasp.solvers.nsga2`` with the functions of ``patch`` (a name → function dict) replaced, inside.
 
     Leaving the block raises if a replacement was never called: a rewrite the library's code never
     reached would be "bit-identical" by running the library twice."""

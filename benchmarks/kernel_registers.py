@@ -3,7 +3,7 @@
     pip install triton          # a separate environment will do; it is not one of jaxgrasp's dependencies
     python -m benchmarks.kernel_registers [--forms looped:16:8,looped:32:8,unrolled:32:16] [--keep DIR]
 
-Pallas lowers ``jaxgrasp.selection_kernel`` to Triton IR here (no GPU needed); the standalone ``triton``
+Pallas lowers ``jaxgrasp.solvers.selection_kernel`` to Triton IR here (no GPU needed); the standalone ``triton``
 package compiles that IR for sm_90a, and its bundled ``ptxas -v`` reports the registers a thread uses
 and the bytes it spills to local memory. XLA compiles the same IR with the Triton it embeds, whose
 version differs, so these are a proxy for the kernel that runs, not its measurement: they choose which

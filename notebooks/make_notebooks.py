@@ -101,7 +101,7 @@ ax.set_box_aspect((1, 1, 1))
 ax.set_xlabel("x [m]"); ax.set_ylabel("y [m]"); ax.set_zlabel("z [m]")'''),
     ("md", """## The certificate
 
-`jaxgrasp.certificate.certify` solves the same stage as a convex SOCP (minimise Ψ subject to equilibrium,
+`jaxgrasp.solvers.certificate.certify` solves the same stage as a convex SOCP (minimise Ψ subject to equilibrium,
 the cones and the limits). It returns Ψ*, or a diagnosis when the stage is infeasible."""),
     ("code", '''from jaxgrasp.solvers.certificate import certify
 from jaxgrasp.model.problem import layout_grasp

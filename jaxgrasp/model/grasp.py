@@ -46,7 +46,7 @@ def grasp_matrix(contact_pos: jnp.ndarray, contact_frame: jnp.ndarray) -> jnp.nd
 
 def _sphere_rows(r, axes):
     """The six rows of a sphere grasp matrix, each the (f_x, f_y, f_z) coefficients of every
-    contact, from the contact frame's axes (:func:`jaxgrasp.contact.frame_axes`)."""
+    contact, from the contact frame's axes (:func:`jaxgrasp.model.contact.frame_axes`)."""
     x, y, z = axes
     zero = x[2]
     return [(x[a], y[a], z[a]) for a in range(3)] + [(-r * y[a], r * x[a], zero) for a in range(3)]
@@ -198,7 +198,7 @@ def continuous_equilibrium(G: jnp.ndarray, wrench: jnp.ndarray, rank_tol: float 
        ``G⁺ w = Q R⁻ᵀ w'`` by forward substitution;
     3. continuing Gram–Schmidt on the columns of a fixed generic E gives the null basis
        ``N``, the unique positive-diagonal QR factor of ``(I − Q Qᵀ) E``: the same basis as
-       :func:`jaxgrasp.problem.continuous_null_basis` builds from the SVD.
+       :func:`jaxgrasp.model.problem.continuous_null_basis` builds from the SVD.
 
     A layout is ``degenerate`` when a diagonal entry of R falls below ``rank_tol`` times the
     largest (the rows of G' are unit vectors, so R's diagonal says how far each lies from
@@ -213,7 +213,7 @@ def continuous_equilibrium(G: jnp.ndarray, wrench: jnp.ndarray, rank_tol: float 
     Shapes: ``(*, 6, 3k), (*, 6) -> (particular (*, 3k), basis (*, 3k, 3k − 6), residual (*),
     degenerate (*))``; with ``batch_last`` every batch axis is trailing instead,
     ``(6, 3k, *), (6, *) -> ((3k, *), (3k, 3k − 6, *), (*), (*))``, the layout in which a
-    population's vectors are contiguous (what :func:`jaxgrasp.problem.evaluate_population` uses).
+    population's vectors are contiguous (what :func:`jaxgrasp.model.problem.evaluate_population` uses).
     """
     if not batch_last:
         nb = G.ndim - 2

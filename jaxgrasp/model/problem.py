@@ -20,8 +20,8 @@ With ``Spec.search_layout`` the vector starts with the contact coordinates
 space and the separation constraints are computed per individual.
 
 Objectives ``(Ψ, Φ)`` and constraints ``g ≤ 0`` follow SPEC §4–§5 (see
-:mod:`jaxgrasp.objectives`); actuator limits ``|A_i f_i| ≤ e_max`` enter through
-the effort maps that :func:`jaxgrasp.hand.layout_effort_maps` computes from the hand's IK
+:mod:`jaxgrasp.model.objectives`); actuator limits ``|A_i f_i| ≤ e_max`` enter through
+the effort maps that :func:`jaxgrasp.model.hand.layout_effort_maps` computes from the hand's IK
 and Jacobians at a fixed layout.
 """
 

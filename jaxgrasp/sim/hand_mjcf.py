@@ -15,7 +15,7 @@ configuration, home pose M) map onto a MuJoCo body chain with no further paramet
   actuator's range.
 
 ``tests/test_hand.py`` checks that MuJoCo's forward kinematics of the generated model
-match :func:`jaxgrasp.kinematics.fk_space` at random actuator values.
+match :func:`jaxgrasp.model.kinematics.fk_space` at random actuator values.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ def hand_mjcf(hand: Hand, T_world_hand: np.ndarray | None = None, *, link_radius
     is not a sphere, :func:`jaxgrasp.sim.scene.fruit_xml`) adds the fruit as a free body at
     the world origin (the first body, so ``qpos[:7]`` is the fruit's); the hand's geoms then
     take the fruit's friction, since MuJoCo uses the larger of two geoms' coefficients.
-    ``sim`` (a :class:`jaxgrasp.validate.SimOptions`) sets timestep, cone, impratio,
+    ``sim`` (a :class:`jaxgrasp.sim.validate.SimOptions`) sets timestep, cone, impratio,
     solref and solimp; without it the defaults below. Joint ``{finger}_j{k}``, tip site
     ``{finger}_tip``, pad geom ``{finger}_pad``, links ``{finger}_link{k}``, tendon/actuator
     ``{finger}_{actuator}``.

@@ -144,7 +144,7 @@ def batch_models(rows, opt: SimOptions, xml=None):
     Each row: ``radius``, ``mass``, ``friction``, ``normals (k, 3)`` and optionally ``centre``
     (the fruit's offset from where the fingers aim, see :func:`scene_xml`), or ``semi_axes`` and
     the contact ``points (k, 3)`` of an ellipsoid. ``xml(row)`` builds
-    another scene instead (the hand's, :mod:`jaxgrasp.validate_hand`); its models must differ
+    another scene instead (the hand's, :mod:`jaxgrasp.sim.validate_hand`); its models must differ
     only in values, not in structure.
     """
     import mujoco

@@ -2,14 +2,14 @@
 
 When the run's configuration has a ``[hand]``, ``jaxgrasp validate`` simulates the hand
 rather than free fingertips: one hand description drives the POE model that planned the
-forces and the simulator that checks them (:func:`jaxgrasp.hand_mjcf.hand_mjcf`).
+forces and the simulator that checks them (:func:`jaxgrasp.sim.hand_mjcf.hand_mjcf`).
 
 Per row of ``forces.csv``:
 
 1. the fruit (radius, mass, friction of the row; its shape, :func:`jaxgrasp.sim.scene.fruit_xml`)
    is a free body at the origin and the hand sits at the configuration's pose ``T_OH``;
 2. each contact finger is posed by the same IK that built the effort maps
-   (:func:`jaxgrasp.hand.layout_postures`): its pad touches the fruit at the planned
+   (:func:`jaxgrasp.model.hand.layout_postures`): its pad touches the fruit at the planned
    point. Fingers that hold no contact stay at the bottom of their actuator ranges;
 3. each actuator's tendon motor is driven by the planned effort ``e_i = A_i f_i``, with
    ``A_i`` the effort map at that posture and ``f_i`` the planned force in its contact
@@ -120,7 +120,7 @@ def prepare_rows(setup: HandSetup, rows, opt: SimOptions):
         if fi not in setup.index:
             th = np.asarray(hand.joint_angles(fi, jnp.asarray(hand.act_lower[fi])))
             qpos[:, setup.qadr[fi]] = th[: len(setup.qadr[fi])]
-    # The planner's own IK (jaxgrasp.hand.layout_postures), over every row at once.
+    # The planner's own IK (jaxgrasp.model.hand.layout_postures), over every row at once.
     acts, errs, oks, rots = (np.asarray(v) for v in jax.vmap(
         lambda r_, a_, b_, p_, R_: layout_postures(hand, setup.fingers, setup.pose, r_, a_, b_,
                                                    (p_, R_) if surface else None))(

@@ -14,7 +14,7 @@ replaced parents, per-individual ``F_i ~ Cauchy(μ_F, 0.1)`` and
 ``CR_i ~ N(μ_CR, 0.1)``, with ``μ_CR ← (1−c) μ_CR + c·mean(S_CR)`` and
 ``μ_F ← (1−c) μ_F + c·Lehmer mean(S_F)`` over the successful values.
 
-Constraints enter through the fitness: :func:`jaxgrasp.problem.scalar_fitness`
+Constraints enter through the fitness: :func:`jaxgrasp.model.problem.scalar_fitness`
 encodes Deb's (2000) feasibility rules exactly as one scalar, so selection here (and
 in any evosax algorithm) follows them.
 """

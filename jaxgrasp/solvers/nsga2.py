@@ -283,7 +283,7 @@ def _selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
     """:func:`xla_selection`, or on an NVIDIA GPU with two objectives (``JAXGRASP_SELECTION=auto``, the
     default) the same outputs from one kernel a scenario.
 
-    The kernel (:mod:`jaxgrasp.selection_kernel`) keeps the merged population on chip for the whole
+    The kernel (:mod:`jaxgrasp.solvers.selection_kernel`) keeps the merged population on chip for the whole
     selection. Its ranks, crowding and survivors are bit-identical to the XLA form's in Pallas'
     interpreter and, with the crowding divided as XLA divides (``div.full.f32``), on an H200 too
     (docs/performance.md). Which one runs is fixed when the program is lowered
