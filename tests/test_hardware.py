@@ -638,3 +638,11 @@ def test_arbitrary_replies_never_lead_to_a_second_closing_command(status, force,
         assert len(closing) <= 1
         for _, v in frames_to(hand, P.FORCE_SET):
             assert all(0 <= u <= UNIT_CAP[ch] for u, ch in zip(v, P.CHANNELS))
+
+
+def test_a_calibration_that_is_not_an_object_is_a_one_line_error(tmp_path):
+    (tmp_path / "cal.json").write_text("[1, 2, 3]")
+    r = hand_cli("grasp", table_file(tmp_path), "--radius", 0.04, "--stage", "picking", "--calibration",
+                 tmp_path / "cal.json", "--dry-run")
+    assert r.returncode == 2 and "needs a 'channels' object" in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
