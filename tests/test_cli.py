@@ -239,3 +239,19 @@ def test_a_population_the_device_cannot_hold_is_refused_up_front(tmp_path, capsy
     err = capsys.readouterr().err
     assert "population = 100000" in err and "GiB per scenario" in err and "fits" in err
     assert not (tmp_path / "run").exists()
+
+
+def test_solve_says_it_ignores_sweep_and_a_directory_of_another_command_is_named_as_such(tmp_path, capsys):
+    from jaxgrasp.pipeline.config import ConfigError
+    from jaxgrasp.pipeline.outputs import claim_output_dir
+
+    cfg = write(tmp_path, small(generations=10) + "\n[sweep]\nfriction = [0.4, 0.6]\n")
+    assert main(["solve", str(cfg), "--out", str(tmp_path / "run"), "--no-certificate"]) == 0
+    assert "has a [sweep] section, which solve ignores" in capsys.readouterr().out
+    d = tmp_path / "swept"
+    d.mkdir()
+    (d / "run.json").write_text(json.dumps({"command": "sweep", "config_sha256": "abc"}))
+    with pytest.raises(ConfigError, match=r"holds the results of a `jaxgrasp sweep` \(this is a `jaxgrasp solve`\)"):
+        claim_output_dir(d, "solve", "abc")
+    assert main(["solve", str(cfg), "--out", str(d)]) == 2
+    assert capsys.readouterr().err.startswith("jaxgrasp: error: --out")  # a directory problem, not a config error
