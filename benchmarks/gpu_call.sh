@@ -16,6 +16,9 @@
 #                                          # without certificates, end to end (at most 570 s; wheels: cvxpy, Clarabel)
 #   bash benchmarks/gpu_call.sh OUTDIR i2  # i's 16,384 run, i's sweeps, then the robust program's interior point
 #                                          # at 1,024 rows (3 and 5 contacts, float64) (at most 560 s)
+#   bash benchmarks/gpu_call.sh OUTDIR e   # benchmarks.end_to_end at the configs' own budgets: the main job cold and
+#                                          # warm, its validation, the 16,464-row sweep with the certificate off and
+#                                          # jax (at most 560 s)
 #   bash benchmarks/gpu_call.sh OUTDIR r   # the roofline on the GPU (its measured ceilings, NSGA-II, JADE,
 #                                          # MJX), then a profile at 4,096 with the kernel (at most 290 s)
 set -u
@@ -119,5 +122,8 @@ case "$PART" in
   c) sweep 1
      sweep 8
      cmp /tmp/sw_cpu_1/forces.csv /tmp/sw_cpu_8/forces.csv && echo "cpu 1 vs 8 devices: forces.csv identical" ;;
-  *) echo "part must be k, k0, a, a0, a2, b, c or r" >&2; exit 2 ;;
+  e) export PYTHONPATH=$PYTHONPATH:$PWD/hardware  # jaxgrasp imports the driver's model of the closing hand
+     timeout 560 python3 -m benchmarks.end_to_end --budget seed --certificates off,jax \
+       --out "$OUT/end_to_end_gpu.json" ;;
+  *) echo "part must be k, k0, a, a0, a2, b, c, e, i, i2 or r" >&2; exit 2 ;;
 esac
