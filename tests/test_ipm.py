@@ -73,6 +73,15 @@ def test_a_wrench_outside_range_g_gets_a_ray():
                                       fmin=0.0)]))
     assert int(sol.status[0]) == 1 and float(sol.bound[0]) > 0 and float(sol.range_residual[0]) > 1e-3
     assert "range(G)" in ipm.reason(np.asarray(sol.groups[0]), True)
+    # The ray's margin, recomputed here from G and w alone (torque rows over the radius, the box of every feasible
+    # force |f_x|, |f_y| ≤ f_m, 0 ≤ f_z ≤ f_g): min over the box of yᵀ(w − G x) > 0, so no force can produce w.
+    s = np.r_[np.ones(3), np.full(3, 1 / 0.03)]
+    Gs, ws = G * s[:, None], np.array([0, 0, 0, 0.05, 0, 0]) * s
+    y = ws - Gs @ np.linalg.lstsq(Gs, ws, rcond=None)[0]
+    c = Gs.T @ y
+    lo, hi = np.tile([-3.5, -3.5, 0.0], k), np.tile([3.5, 3.5, 7.5], k)
+    margin = y @ ws - np.sum(np.maximum(c * lo, c * hi))
+    assert margin > 0 and float(sol.bound[0]) == pytest.approx(margin, rel=1e-6)
 
 
 def test_rows_certified_in_batch_give_clarabels_verdicts_optima_and_reasons():

@@ -621,14 +621,18 @@ class _Pre(NamedTuple):
 
 
 def _prelude(pr: Problem, tol: float, rolled: bool) -> _Pre:
-    """Range test: a wrench outside range(G) has the Farkas ray y = w − G G⁺ w."""
+    """Range test: a wrench outside range(G) has the Farkas ray y = w − G G⁺ w. It is declared infeasible only
+    when the ray checks: its margin ``min_{x ∈ B} yᵀ(w − G x) = yᵀw − Σ_i max(c_i lo_i, c_i hi_i)``, ``c = Gᵀy``
+    (exact over the box B that holds every feasible force), is above the margin tolerance; otherwise the
+    phases decide."""
     dt = pr.G.dtype
     x_ls = _least_norm(pr.G, pr.w, rolled)
     y_ray = pr.w - _mv(pr.G, x_ls)
     range_res = jnp.linalg.norm(y_ray)
-    outside = range_res > (1e-6 if dt == jnp.float64 else 1e-4) * (1.0 + jnp.linalg.norm(pr.w))
-    ray_margin = range_res**2 - jnp.max(jnp.abs(_mtv(pr.G, y_ray))) * jnp.sum(jnp.maximum(jnp.abs(pr.lo), jnp.abs(pr.hi)))
+    c = _mtv(pr.G, y_ray)
+    ray_margin = jnp.dot(y_ray, pr.w) - jnp.sum(jnp.maximum(c * pr.lo, c * pr.hi))
     margin_tol = tol * (1.0 + jnp.max(jnp.abs(pr.w)) + jnp.max(jnp.abs(pr.h_l), initial=0.0))
+    outside = (range_res > (1e-6 if dt == jnp.float64 else 1e-4) * (1.0 + jnp.linalg.norm(pr.w))) & (ray_margin > margin_tol)
     return _Pre(x_ls, outside, range_res, ray_margin, margin_tol)
 
 
