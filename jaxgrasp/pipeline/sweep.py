@@ -39,7 +39,7 @@ import numpy as np
 
 from .. import __version__
 from ..model.kinematics import rpy_matrix
-from ..model.problem import Evaluation, Scenario, Spec, stage_wrench
+from ..model.problem import GRAVITY, Evaluation, Scenario, Spec
 from ..numerics import solver_compiler_options
 from . import distributed, outputs
 from .config import Config, ConfigError, expand_sweep
@@ -62,28 +62,30 @@ FRUIT_KEYS = ("radius", "mass", "friction", "grasp_limit", "manipulation_limit",
 
 
 def build_rows(cfg: Config, combos: list[dict]):
-    """Scenario arrays for every row (fruit scenario × stage) and the problem Spec (NumPy)."""
+    """Scenario arrays for every row (fruit scenario × stage; row ``j S + s``) and the problem Spec (NumPy),
+    built as columns: each base stage tiled over the combinations, then the swept inputs written in."""
     base, spec = build_scenarios(_without_unholdable(cfg))
     base = jax.tree.map(np.asarray, base)  # (S, …)
-    S = len(cfg.stages)
-    n = len(combos) * S
-    cols = {f: np.empty((n,) + np.shape(getattr(base, f))[1:], np.float32) for f in Scenario._fields}
+    S, C = len(cfg.stages), len(combos)
+    cols = {f: np.tile(np.asarray(getattr(base, f), np.float32), (C,) + (1,) * (np.ndim(getattr(base, f)) - 1))
+            for f in Scenario._fields}
     fruit = cfg.fruit
-    for j, c in enumerate(combos):
-        vals = {k: c.get(k, getattr(fruit, k)) for k in FRUIT_KEYS}
-        for s, st in enumerate(cfg.stages):
-            i = j * S + s
-            for f in Scenario._fields:
-                cols[f][i] = getattr(base, f)[s]
-            for k in FRUIT_KEYS:
-                cols[k][i] = vals[k]
-            cols["wrench"][i] = np.asarray(stage_wrench(np.asarray(st.wrench, float) * c.get("wrench_scale", 1.0),
-                                                        vals["mass"], st.include_gravity))
-            if "aspect_ratio" in c:  # a spheroid of the same volume: c / a = s, a = b
-                q = c["aspect_ratio"]
-                cols["axis_scale"][i] = (q ** (-1.0 / 3.0), q ** (-1.0 / 3.0), q ** (2.0 / 3.0))
-            cols["lat"][i] = base.lat[s] + np.deg2rad(c.get("lat_offset_deg", 0.0))
-            cols["lon"][i] = base.lon[s] + np.deg2rad(c.get("lon_offset_deg", 0.0))
+    vals = {k: np.array([c.get(k, getattr(fruit, k)) for c in combos], np.float64) for k in FRUIT_KEYS}
+    for k in FRUIT_KEYS:
+        cols[k] = np.repeat(vals[k], S).astype(np.float32)
+    # stage_wrench's float32 arithmetic, every row at once: w (scaled) + (0, 0, m g, 0, 0, 0) with gravity
+    scale = np.array([c.get("wrench_scale", 1.0) for c in combos], np.float64)
+    w = (np.asarray([st.wrench for st in cfg.stages], np.float64)[None] * scale[:, None, None]).astype(np.float32)
+    grav = np.asarray([st.include_gravity for st in cfg.stages], np.float32)
+    w[..., 2] += grav[None, :] * vals["mass"].astype(np.float32)[:, None] * np.float32(GRAVITY)
+    cols["wrench"] = w.reshape(C * S, 6)
+    if combos and "aspect_ratio" in combos[0]:  # a spheroid of the same volume: c / a = s, a = b
+        q = np.array([c["aspect_ratio"] for c in combos], np.float64)
+        cols["axis_scale"] = np.repeat(np.stack([q ** (-1.0 / 3.0), q ** (-1.0 / 3.0), q ** (2.0 / 3.0)], 1), S,
+                                       axis=0).astype(np.float32)
+    for key, name in (("lat", "lat_offset_deg"), ("lon", "lon_offset_deg")):
+        off = np.repeat(np.deg2rad(np.array([c.get(name, 0.0) for c in combos], np.float64)), S)
+        cols[key] = (cols[key].astype(np.float64) + off[:, None]).astype(np.float32)
     if cfg.hand is not None and any(k in c for c in combos
                                     for k in ("radius", "aspect_ratio", "lat_offset_deg", "lon_offset_deg")):
         _hand_maps(cfg, cols, combos, S)
