@@ -89,7 +89,8 @@ def layout_quality(radius, axis_scale, lat, lon, friction, surface="sphere", num
     sig = np.asarray(sigma_min(G, radius), float)
     Gs = np.asarray(scale_torque_rows(G, radius), float)
     mu = np.asarray(friction, float)
-    keys = [np.round(g, 7).tobytes() + np.float64(round(float(m), 7)).tobytes() for g, m in zip(Gs, mu)]
+    # to 5 decimals: a sphere's torque-scaled G is the same at every radius but for float32 rounding
+    keys = [np.round(g, 5).tobytes() + np.float64(round(float(m), 7)).tobytes() for g, m in zip(Gs, mu)]
     distinct = dict.fromkeys(keys)
     eps = np.full(len(keys), np.nan)
     if len(distinct) <= max_hulls:
