@@ -247,6 +247,9 @@ def fronts_figure(table, fronts, stages, picks=None):
         for j in picks:
             i = j * S + s
             lab = _describe(table[i], keys[:2]) or f"scenario {j}"
+            q = table[i].get("ferrari_canny_eps")
+            if q is not None and np.isfinite(float(q)):  # the layout's grasp quality, as seed 2 reports it
+                lab += f" (σ_min(G) {float(table[i]['sigma_min_G']):.3g}, ε {float(q):.3g})"
             F = np.asarray(fronts["objectives"][i])[np.asarray(fronts["mask"][i], bool)]
             if table[i]["status"] == "feasible" and len(F):
                 o = np.argsort(F[:, 0])

@@ -405,6 +405,7 @@ def test_sweep_plots_read_right(reference):
         texts = [t.get_text() for t in ax.get_legend().get_texts()]
         assert len(texts) == n_sc  # every scenario accounted for, an infeasible one included
         assert all(t.startswith("r ") and " cm, μ " in t for t in texts)
+        assert all("σ_min(G) " in t and ", ε " in t for t in texts)  # each layout's grasp quality
         rows = table[s::2]
         assert sum("no front" in t for t in texts) == sum(r["status"] != "feasible" for r in rows)
 
