@@ -86,12 +86,6 @@ def _measured(table, args) -> tuple[float, dict]:
     return shape["radius"], given
 
 
-def _select(table, args, stage):
-    radius, given = _measured(table, args)
-    return table.select(radius, stage, args.mode, allow_unvalidated=args.allow_unvalidated,
-                        allow_non_robust=args.allow_non_robust, **given)
-
-
 def _check_speed(table, speed):
     from .safety import SafetyError
 
@@ -149,7 +143,10 @@ def main(argv=None) -> int:
             _check_speed(table, args.speed)
             names = [args.stage] if args.command == "grasp" else (
                 args.stages.split(",") if args.stages else table.stages())
-            sels = [_select(table, args, name) for name in names]  # every stage chosen before anything is sent
+            radius, given = _measured(table, args)
+            sels = [table.select(radius, name, args.mode, allow_unvalidated=args.allow_unvalidated,
+                                 allow_non_robust=args.allow_non_robust, **given)
+                    for name in names]  # every stage chosen before anything is sent
             for sel in sels:
                 print(_describe(sel))
             ceiling = HARD_CEILING_N if args.ceiling is None else args.ceiling

@@ -43,7 +43,6 @@ FORMAT = "jaxgrasp-force-table/2"
 # wrench_scale and the layout offsets: sweep inputs that choose between plans for one fruit.
 INPUTS = ("radius", "friction", "mass", "grasp_limit", "manipulation_limit", "min_normal", "aspect_ratio",
           "equatorial_ratio", "wrench_scale", "lat_offset_deg", "lon_offset_deg")
-ROW_KEYS = INPUTS  # the name older callers use
 SHAPES = ("sphere", "ellipsoid", "mesh")
 VALIDATIONS = ("held", "dropped", "not simulated", "unvalidated")
 # Radii and the other inputs travel through float32 in jaxgrasp.
@@ -68,6 +67,12 @@ def _number(v, what):
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         raise ValueError(f"{what} = {v!r}: must be a finite number")
     return float(v)
+
+
+def _tol(key: str, v: float) -> float:
+    """How far a measured ``key`` may lie from a table's value: :data:`SHAPE_TOL` for a shape's ratio, else float32
+    rounding (:data:`REL_TOL`)."""
+    return SHAPE_TOL * abs(v) if key in RATIOS else REL_TOL * max(abs(v), 1.0)
 
 
 def _flag(key: str) -> str:
@@ -247,10 +252,6 @@ class ForceTable:
         speeds = [r["closing_speed"] for r in self.rows if r.get("closing_speed") is not None]
         return min(speeds) if speeds else None
 
-    def free_keys(self, stage: str = None) -> list:
-        """The keys other than the radius: each must be given as measured."""
-        return list(self.keys[1:])
-
     def measured_from_semi_axes(self, semi_axes) -> dict:
         """:func:`semi_axes_inputs`, refused for a table that is not an ellipsoid's."""
         if self.shape != "ellipsoid":
@@ -294,9 +295,8 @@ class ForceTable:
             if key not in given:
                 raise ValueError(f"{_flag(key)}: the table varies {key} ({listed}); give the measured value")
             v = given[key]
-            tol = SHAPE_TOL * abs(v) if key in RATIOS else REL_TOL * max(abs(v), 1.0)
             near = min(values, key=lambda x: abs(x - v))
-            if abs(near - v) > tol:
+            if abs(near - v) > _tol(key, v):
                 raise ValueError(f"{_flag(key)} {v:g}: the table has rows at {listed} only; it neither blends nor "
                                  f"extrapolates forces planned for another {key}")
             rows = [r for r in rows if float(r[key]) == near]
@@ -307,7 +307,7 @@ class ForceTable:
             if len(have) < len(rows):
                 raise ValueError(f"{_flag(key)}: the table does not record {key}; leave it out")
             lo, hi = min(have), max(have)
-            tol = SHAPE_TOL * abs(v) if key in RATIOS else REL_TOL * max(abs(v), 1.0)
+            tol = _tol(key, v)
             if not lo - tol <= v <= hi + tol:
                 span = f"{lo:g}" if lo == hi else f"[{lo:g}, {hi:g}]"
                 raise ValueError(f"{_flag(key)} {v:g}: outside the table's {key} ({span}) for stage {stage!r}: "

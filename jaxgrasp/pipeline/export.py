@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import datetime
+import functools
 import hashlib
 import json
 import math
@@ -33,7 +34,14 @@ DEFAULT_FINGERS = ("thumb", "index", "middle", "ring", "little")
 SCENARIO_INPUTS = ("wrench_scale", "lat_offset_deg", "lon_offset_deg")
 
 
-def _shape_inputs(cfg: dict, rows) -> list[dict]:
+def _combos(cfg: dict) -> list[dict]:
+    """The sweep's scenarios, as the sweep expanded them (its config parsed again; random modes are seeded)."""
+    from .config import expand_sweep, parse_config
+
+    return expand_sweep(parse_config(cfg))
+
+
+def _shape_inputs(cfg: dict, rows, get_combos) -> list[dict]:
     """Each ellipsoid row's ``aspect_ratio = c / a`` and ``equatorial_ratio = b / a`` (none for another shape),
     from the config: the swept spheroid's c / a (a = b), else ``[fruit] semi_axes``. (The float32 semi-axes of
     forces.csv would give ratios that differ in their 7th digit.)"""
@@ -42,9 +50,7 @@ def _shape_inputs(cfg: dict, rows) -> list[dict]:
         return [{} for _ in rows]
     sw = cfg.get("sweep") if isinstance(cfg.get("sweep"), dict) else {}
     if "aspect_ratio" in sw:
-        from .config import expand_sweep, parse_config
-
-        combos = expand_sweep(parse_config(cfg))
+        combos = get_combos()
         return [{"aspect_ratio": float(f"{combos[int(r['scenario'])]['aspect_ratio']:.7g}"), "equatorial_ratio": 1.0}
                 for r in rows]
     a, b, c = (float(v) for v in fr["semi_axes"])
@@ -104,13 +110,13 @@ def _check_out(out: Path, run: Path, force: bool) -> None:
                               "replace it, or choose another name")
 
 
-def _validation(run: Path, rows) -> tuple[list, dict | None]:
+def _validation(run: Path, rows, forces_sha256: str) -> tuple[list, dict | None]:
     """Each row's verdict (``held``, ``dropped``, ``not simulated``) and its failure, from ``validation.csv``
-    when ``validation.json`` names this ``forces.csv`` by digest; ``(None, why)`` otherwise."""
+    when ``validation.json`` names this ``forces.csv`` by its digest; ``(None, why)`` otherwise."""
     summary = _read_json(run / "validation.json")
     if not summary:
         return None, "it has no validation.json"
-    if summary.get("forces_sha256") != file_sha256(run / "forces.csv"):
+    if summary.get("forces_sha256") != forces_sha256:
         return None, "its validation.json is of another forces.csv (the digests differ)"
     try:
         vrows = list(csv.DictReader(open(run / "validation.csv", newline="")))
@@ -127,15 +133,14 @@ def _validation(run: Path, rows) -> tuple[list, dict | None]:
     return out, {k: summary.get(k) for k in ("simulated", "held", "scene", "steps")}
 
 
-def _scenario_inputs(cfg: dict, rows) -> list[dict]:
-    """Per row, the sweep inputs that are not columns of forces.csv (wrench scale, layout offsets)."""
+def _scenario_inputs(cfg: dict, rows, get_combos) -> list[dict]:
+    """Per row, the sweep inputs that are not columns of forces.csv (wrench scale, layout offsets); ``get_combos``:
+    a function giving the sweep's scenarios (:func:`_combos`, called only where needed)."""
     sw = cfg.get("sweep") if isinstance(cfg.get("sweep"), dict) else {}
     swept = [k for k in SCENARIO_INPUTS if k in sw]
     if not swept:
         return [{} for _ in rows]
-    from .config import expand_sweep, parse_config
-
-    combos = expand_sweep(parse_config(cfg))
+    combos = get_combos()
     return [{k: float(f"{combos[int(r['scenario'])][k]:.7g}") for k in swept} for r in rows]
 
 
@@ -168,15 +173,17 @@ def export_table(run_dir, out_path, fingers=None, *, allow_unvalidated: bool = F
         raise ConfigError(f"export: {str(run)!r} holds min-Ψ plans (its config has no [robust]): they sit on the "
                           "friction cones' edge and slip at the first error in μ or placement. Plan with [robust] "
                           "(docs/config.md), or pass --allow-non-robust to export them marked as such")
-    verdicts, vinfo = _validation(run, rows)
+    forces_sha256 = file_sha256(csv_path)
+    verdicts, vinfo = _validation(run, rows, forces_sha256)
     if verdicts is None and not allow_unvalidated:
         raise ConfigError(f"export: {str(run)!r} is not validated ({vinfo}); run `jaxgrasp validate {run}` first, "
                           "or pass --allow-unvalidated to export it marked as such")
     # Robust plans are made for a closing speed (their headroom covers its overshoot): each row carries it,
     # and the driver refuses to close faster.
     speed = int(robust.get("closing_speed", 25)) if isinstance(robust, dict) else None
-    extra = _scenario_inputs(cfg, rows)
-    shapes = _shape_inputs(cfg, rows)
+    get_combos = functools.cache(lambda: _combos(cfg))  # parsed once, where a swept input needs it
+    extra = _scenario_inputs(cfg, rows, get_combos)
+    shapes = _shape_inputs(cfg, rows, get_combos)
     table_rows = []
     for i, r in enumerate(rows):
         feasible = r["status"] == "feasible"
@@ -203,7 +210,7 @@ def export_table(run_dir, out_path, fingers=None, *, allow_unvalidated: bool = F
     table = {
         "format": FORMAT,
         "provenance": {"config_sha256": summary.get("config_sha256") or mark.get("config_sha256"),
-                       "forces_sha256": file_sha256(csv_path), "validation": vinfo if verdicts is not None else None,
+                       "forces_sha256": forces_sha256, "validation": vinfo if verdicts is not None else None,
                        "jaxgrasp": __version__, "source": str(run.resolve()),
                        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(),
                        **({"mesh": cfg["fruit"]["mesh"]} if "mesh" in cfg.get("fruit", {}) else {})},

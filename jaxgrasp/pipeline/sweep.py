@@ -39,7 +39,7 @@ import numpy as np
 
 from .. import __version__
 from ..model.kinematics import rpy_matrix
-from ..model.problem import GRAVITY, Evaluation, Scenario, Spec
+from ..model.problem import Evaluation, Scenario, Spec, stage_wrench
 from ..numerics import solver_compiler_options
 from . import distributed, outputs
 from .config import Config, ConfigError, expand_sweep
@@ -73,12 +73,11 @@ def build_rows(cfg: Config, combos: list[dict]):
     vals = {k: np.array([c.get(k, getattr(fruit, k)) for c in combos], np.float64) for k in FRUIT_KEYS}
     for k in FRUIT_KEYS:
         cols[k] = np.repeat(vals[k], S).astype(np.float32)
-    # stage_wrench's float32 arithmetic, every row at once: w (scaled) + (0, 0, m g, 0, 0, 0) with gravity
+    # every row's stage wrench in one call: (C, S, 6) scaled wrenches, each combination's mass, each stage's gravity
     scale = np.array([c.get("wrench_scale", 1.0) for c in combos], np.float64)
-    w = (np.asarray([st.wrench for st in cfg.stages], np.float64)[None] * scale[:, None, None]).astype(np.float32)
-    grav = np.asarray([st.include_gravity for st in cfg.stages], np.float32)
-    w[..., 2] += grav[None, :] * vals["mass"].astype(np.float32)[:, None] * np.float32(GRAVITY)
-    cols["wrench"] = w.reshape(C * S, 6)
+    w = np.asarray([st.wrench for st in cfg.stages], np.float64)[None] * scale[:, None, None]
+    w = stage_wrench(w, vals["mass"][:, None], np.asarray([st.include_gravity for st in cfg.stages]))
+    cols["wrench"] = np.asarray(w, np.float32).reshape(C * S, 6)
     if combos and "aspect_ratio" in combos[0]:  # a spheroid of the same volume: c / a = s, a = b
         q = np.array([c["aspect_ratio"] for c in combos], np.float64)
         cols["axis_scale"] = np.repeat(np.stack([q ** (-1.0 / 3.0), q ** (-1.0 / 3.0), q ** (2.0 / 3.0)], 1), S,
