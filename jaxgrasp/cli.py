@@ -1,4 +1,4 @@
-"""Command line: ``jaxgrasp solve CONFIG.toml --out DIR``, ``jaxgrasp export DIR --out TABLE.json``.
+"""Command line: ``jaxgrasp solve CONFIG.toml --out DIR``, ``jaxgrasp verify DIR``, ``jaxgrasp export DIR --out TABLE.json``.
 
 Errors in the input end with a one-line message on stderr and exit code 2 (no
 traceback); an infeasible scenario is a row of the output, not an error.
@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -50,6 +51,10 @@ def build_parser() -> argparse.ArgumentParser:
     for cmd in (s, w, v, t):
         cmd.add_argument("--no-compile-cache", action="store_true",
                          help="do not use JAX's persistent compilation cache (default: on, in ~/.cache/jaxgrasp/jax)")
+    c = sub.add_parser("verify", help="check every certificate of a solve/sweep output with an independent checker")
+    c.add_argument("run_dir", help="a directory written by `jaxgrasp solve` or `jaxgrasp sweep` (with certificates.npz)")
+    c.add_argument("--json", help="also write the report to this JSON file")
+    c.add_argument("--quiet", action="store_true")
     e = sub.add_parser("export", help="turn a solve/sweep output into the hand driver's force table")
     e.add_argument("run_dir", help="a directory written by `jaxgrasp solve` or `jaxgrasp sweep`")
     e.add_argument("--out", required=True, help="force table JSON to write")
@@ -135,6 +140,16 @@ def main(argv=None) -> int:
             from .sim.trial import run_trial
 
             run_trial(cfg, args.out, trials=args.trials, force=args.force, log=log)
+        elif args.command == "verify":
+            from .verify import verify_run
+
+            report = verify_run(args.run_dir, log=log)
+            if args.json:
+                from .pipeline.outputs import write_json
+
+                write_json(Path(args.json), report, indent=1)
+            if not report["ok"]:
+                return 1
         elif args.command == "export":
             from .pipeline.export import export_table
 

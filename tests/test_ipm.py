@@ -168,8 +168,8 @@ def test_float32_polished_in_float64_gives_float64s_answers_and_chunks_reuse_the
     S = len(cs)
     args = (cols["G"], cols["w"], cols["r"], cols["mu"], cols["fg"], cols["fm"], cols["fmin"], np.ones((S, 3)),
             np.zeros((S, 3, 1, 3)), np.full((S, 3, 1), np.inf))
-    st64, psi64, why64 = ipm.certify_rows(*args, precision="float64")
-    st32, psi32, why32 = ipm.certify_rows(*args, precision="float32")
+    st64, psi64, why64, _ = ipm.certify_rows(*args, precision="float64")
+    st32, psi32, why32, _ = ipm.certify_rows(*args, precision="float32")
     assert set(st64) == {"optimal", "infeasible"}
     assert st32 == st64 and why32 == why64
     for i in range(S):
@@ -187,7 +187,7 @@ def test_float32_polished_in_float64_gives_float64s_answers_and_chunks_reuse_the
     # Another chunk of rows (here the same rows, reordered: the same buckets): no new compilation.
     n = ipm.solve_batch._cache_size()
     order = np.random.default_rng(0).permutation(S)
-    again, _, _ = ipm.certify_rows(*(a[order] for a in args), precision="float64")
+    again, _, _, _ = ipm.certify_rows(*(a[order] for a in args), precision="float64")
     assert ipm.solve_batch._cache_size() == n and again == [st64[i] for i in order]
 
 

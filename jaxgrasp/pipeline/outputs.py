@@ -23,7 +23,7 @@ WRENCH_COLUMNS = ("wx", "wy", "wz", "tx", "ty", "tz")  # the stage wrench in the
 
 RUN_MARK = "run.json"
 # Everything a jaxgrasp command writes into an output directory (--force deletes only these).
-KNOWN_OUTPUTS = ("forces.csv", "forces.parquet", "fronts.npz", "fronts.png", "summary.json", "config.json",
+KNOWN_OUTPUTS = ("forces.csv", "forces.parquet", "certificates.npz", "fronts.npz", "fronts.png", "summary.json", "config.json",
                  "manifest.json", "checkpoints", "validation.csv", "validation.json", "validation.md",
                  "validation.png", "trials.csv", "trials.json", "trials.md", "trials.png", RUN_MARK)
 
@@ -164,6 +164,32 @@ def write_npz(path: Path, **arrays) -> None:
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, **arrays)
     atomic_write(path, w)
+
+
+def write_certificates(path: Path, scenarios, lat, lon, rows, proof, spec) -> None:
+    """``certificates.npz``: every row's certificate and the inputs it was computed from (float64), what
+    ``jaxgrasp verify`` checks (:mod:`jaxgrasp.verify`; docs/outputs.md gives the layout). ``kind``: 1 the
+    dual point of a proven optimum, 2 a Farkas ray, 0 none (certificate inaccurate, error or off)."""
+    f64 = lambda a: np.asarray(a, np.float64)  # noqa: E731
+    kind = np.array([{"optimal": 1, "infeasible": 2}.get(r.get("certificate"), 0) for r in rows], np.int8)
+    keep = lambda a: np.where((kind > 0).reshape((-1,) + (1,) * (a.ndim - 1)), a, 0.0)  # noqa: E731
+    arrays = {"row": np.arange(len(rows)), "kind": kind, "psi_star": f64([r["psi_star"] for r in rows]),
+              "prover": np.array([r.get("prover", "") for r in rows], dtype=str),
+              **{key: keep(f64(proof[key])) for key in ("x", "y", "z_l", "z_q")},
+              "lat": f64(lat), "lon": f64(lon),
+              **{key: f64(getattr(scenarios, key)) for key in ("radius", "wrench", "friction", "grasp_limit",
+                                                                "manipulation_limit", "min_normal", "weights",
+                                                                "effort_map", "effort_limit")}}
+    if spec.shape == "ellipsoid":
+        arrays["semi_axes"] = arrays["radius"][:, None] * f64(scenarios.axis_scale)
+    elif spec.shape != "sphere":  # a mesh: the contacts as the solver placed them on its surface
+        from ..model.problem import surface_layout
+
+        with jax.enable_x64(True):
+            pos, frame = surface_layout(arrays["radius"], f64(scenarios.axis_scale), arrays["lat"], arrays["lon"],
+                                        spec.surface)
+        arrays["contact_pos"], arrays["contact_frame"] = f64(pos), f64(frame)
+    write_npz(path, **arrays)
 
 
 def save_figure(path: Path, fig, dpi: int = 110) -> None:

@@ -49,7 +49,7 @@ from ..model.problem import (
 from ..numerics import solver_compiler_options
 from ..plots import plot_fronts
 from ..solvers import ade, base, bilevel, ipm, nsga2
-from ..solvers.certificate import certify, relative_gap
+from ..solvers.certificate import certify, clarabel_proof, relative_gap
 from ..solvers.refine import refine as refine_one
 from . import outputs
 from .config import CERTIFICATES, Config, ConfigError
@@ -311,29 +311,61 @@ PROVER_IPM = "jax interior point"
 
 
 def certificates(Gs, scenarios: Scenario, mode: str):
-    """``(status, psi_star, reason, prover)`` per row: the batched JAX interior point (:mod:`..solvers.ipm`) or
-    cvxpy + Clarabel row by row. Rows the interior point leaves unconverged go to Clarabel. ``prover``
-    names what answered each row (:data:`PROVER_IPM`, ``"clarabel"``, ``"clarabel (inaccurate)"``); an
-    inaccurate answer has status ``"inaccurate"``: it proves nothing."""
+    """``(status, psi_star, reason, prover, proof)`` per row: the batched JAX interior point
+    (:mod:`..solvers.ipm`) or Clarabel row by row (:func:`~jaxgrasp.solvers.certificate.clarabel_proof`;
+    an infeasible row's reason from cvxpy + Clarabel's relaxations). Rows the interior point leaves
+    unconverged go to Clarabel. ``prover`` names what answered each row (:data:`PROVER_IPM`,
+    ``"clarabel"``, ``"clarabel (inaccurate)"``); an inaccurate answer has status ``"inaccurate"``: it
+    proves nothing. ``proof``: every row's certificate (:data:`~jaxgrasp.solvers.ipm.PROOF_FIELDS`,
+    NumPy float64, leading axis S; zeros where there is none), what :mod:`jaxgrasp.verify` checks."""
     S = Gs.shape[0]
     sc = jax.tree.map(lambda a: np.asarray(a, dtype=np.float64), scenarios)
+    inputs = (Gs, sc.wrench, sc.radius, sc.friction, sc.grasp_limit, sc.manipulation_limit, sc.min_normal, sc.weights,
+              sc.effort_map, sc.effort_limit)
     if mode == "jax":
-        status, psi, reason = ipm.certify_rows(Gs, sc.wrench, sc.radius, sc.friction, sc.grasp_limit,
-                                               sc.manipulation_limit, sc.min_normal, sc.weights, sc.effort_map,
-                                               sc.effort_limit)
+        status, psi, reason, proof = ipm.certify_rows(*inputs)
         prover = [PROVER_IPM] * S
     else:
-        status, psi, reason, prover = ["error"] * S, [float("nan")] * S, [""] * S, [""] * S
-    for s in range(S):
-        if status[s] == "error":
-            cert = certify(Gs[s], sc.wrench[s], sc.friction[s], sc.grasp_limit[s], sc.manipulation_limit[s],
-                           sc.min_normal[s], sc.weights[s], sc.effort_map[s], sc.effort_limit[s])
-            status[s], psi[s], reason[s], prover[s] = cert.status, cert.psi_star, cert.reason, cert.prover
-    return status, psi, reason, prover
+        status, psi, reason, prover, proof = ["error"] * S, [float("nan")] * S, [""] * S, [""] * S, None
+    # Every row's z_l over all the nonnegative rows (2k, then 2ka actuator rows), zeros where a batch had none.
+    k, a = sc.effort_limit.shape[1:]
+    nl = 2 * k + 2 * k * a
+    pad = lambda z: np.concatenate([z, np.zeros(z.shape[:-1] + (nl - z.shape[-1],))], -1)  # noqa: E731
+    if proof is None:
+        proof = {"x": np.zeros((S, 3 * k)), "y": np.zeros((S, 6)), "z_l": np.zeros((S, nl)),
+                 "z_q": np.zeros((S, 2 * k, 3))}
+    else:
+        proof["z_l"] = pad(proof["z_l"])
+    redo = [s for s in range(S) if status[s] == "error"]
+    if redo:
+        data = ipm.problem_rows(*(a[redo] for a in inputs))
+        for j, s in enumerate(redo):
+            row = jax.tree.map(lambda a: a[j], data)
+            st, p_star, *cert = clarabel_proof(row.P, row.c, row.G, row.w, row.A_l, row.h_l, row.A_q, row.h_q)
+            status[s], psi[s] = st, p_star
+            prover[s] = "clarabel (inaccurate)" if st == "inaccurate" else "clarabel"
+            for key, v in zip(ipm.PROOF_FIELDS, cert):
+                proof[key][s] = pad(v) if key == "z_l" else v
+            if st == "infeasible":
+                why = certify(Gs[s], sc.wrench[s], sc.friction[s], sc.grasp_limit[s], sc.manipulation_limit[s],
+                              sc.min_normal[s], sc.weights[s], sc.effort_map[s], sc.effort_limit[s])
+                reason[s] = why.reason if why.status == "infeasible" else \
+                    "infeasible (Clarabel's Farkas certificate; its relaxations name no single reason)"
+            elif st == "inaccurate":
+                reason[s] = "Clarabel found it only inaccurately: not proven"
+            elif st == "error":
+                reason[s] = "Clarabel failed on this row"
+    return status, psi, reason, prover, proof
 
 
 def classify(result: BatchResult, scenarios: Scenario, spec: Spec, certificate="auto"):
-    """Certificates, gaps and statuses per scenario, as NumPy records.
+    """Certificates, gaps and statuses per scenario, as NumPy records (:func:`classify_with_proofs`'s rows)."""
+    return classify_with_proofs(result, scenarios, spec, certificate)[0]
+
+
+def classify_with_proofs(result: BatchResult, scenarios: Scenario, spec: Spec, certificate="auto"):
+    """``(rows, proof)``: certificates, gaps and statuses per scenario, as NumPy records, and the rows'
+    certificates (:func:`certificates`' ``proof``, None with the certificate off).
 
     ``certificate``: ``"auto"`` (default; ``True`` too: see :func:`certificate_mode`), ``"jax"``,
     ``"clarabel"`` or ``"off"`` (``False``).
@@ -341,12 +373,12 @@ def classify(result: BatchResult, scenarios: Scenario, spec: Spec, certificate="
     mode = certificate_mode(certificate)
     ev = result.evaluation
     S = ev.cv.shape[0]
-    rows = []
+    rows, proof = [], None
     if mode != "off":  # every row's grasp matrix in one compiled call, then every certificate
         with jax.enable_x64(True):  # the certificate's G in float64 from the rows' inputs, as the solver held them
             f64 = lambda a: jnp.asarray(np.asarray(a, np.float64))  # noqa: E731
             Gs = np.asarray(_grasp_matrices(jax.tree.map(f64, scenarios), f64(ev.lat), f64(ev.lon), spec.surface))
-        cert_status_all, cert_psi, cert_reason, cert_prover = certificates(Gs, scenarios, mode)
+        cert_status_all, cert_psi, cert_reason, cert_prover, proof = certificates(Gs, scenarios, mode)
     for s in range(S):
         g = np.asarray(ev.constraints[s])
         ok = bool(np.all(g <= FEASIBILITY_TOL))
@@ -374,7 +406,7 @@ def classify(result: BatchResult, scenarios: Scenario, spec: Spec, certificate="
         rows.append(dict(status=status, reason=reason, psi_star=psi_star if cert_status == "optimal" else float("nan"),
                          certificate=cert_status, prover=prover,
                          gap=float(relative_gap(psi, psi_star)) if cert_status == "optimal" and ok else float("nan")))
-    return rows
+    return rows, proof
 
 
 ROBUST_COLUMNS = ("friction_rel_error", "placement_error_mm", "margin_wx", "margin_wy", "margin_wz", "margin_tx",
@@ -501,7 +533,13 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
 
 def solve_batch(scenarios: Scenario, spec: Spec, settings: Settings, seed: int = 0, indices=None,
                 certificate="auto"):
-    """Solve a batch; returns ``(BatchResult as NumPy, rows, seconds)``."""
+    """Solve a batch; returns ``(BatchResult as NumPy, rows, seconds)`` (:func:`solve_batch_with_proofs`)."""
+    return solve_batch_with_proofs(scenarios, spec, settings, seed, indices, certificate)[:3]
+
+
+def solve_batch_with_proofs(scenarios: Scenario, spec: Spec, settings: Settings, seed: int = 0, indices=None,
+                            certificate="auto"):
+    """Solve a batch; returns ``(BatchResult as NumPy, rows, seconds, proof)`` (:func:`classify_with_proofs`)."""
     S = scenarios.radius.shape[0]
     idx = np.arange(S) if indices is None else np.asarray(indices)
     fn = batch_solver(spec, settings)
@@ -509,8 +547,8 @@ def solve_batch(scenarios: Scenario, spec: Spec, settings: Settings, seed: int =
     res = jax.block_until_ready(fn(scenario_keys(seed, idx), scenarios))
     t_solve = time.perf_counter() - t0
     res = jax.tree.map(np.asarray, res)
-    rows = classify(res, scenarios, spec, certificate)
-    return res, rows, t_solve
+    rows, proof = classify_with_proofs(res, scenarios, spec, certificate)
+    return res, rows, t_solve, proof
 
 
 def run_solve(cfg: Config, out_dir: str | Path, *, certificate=None, force: bool = False,
@@ -533,8 +571,8 @@ def run_solve(cfg: Config, out_dir: str | Path, *, certificate=None, force: bool
     log(f"jaxgrasp solve: {len(names)} stage(s), {cfg.contacts.count} contacts"
         f"{' (layout searched)' if spec.search_layout else ''}, {settings.algorithm} population {settings.population} "
         f"× {settings.generations} generations on {jax.devices()[0].platform}")
-    log(f"  writing {out}/forces.csv, fronts.npz, fronts.png, summary.json, config.json")
-    res, rows, t_solve = solve_batch(scenarios, spec, settings, cfg.solver.seed, certificate=cert_on)
+    log(f"  writing {out}/forces.csv, certificates.npz, fronts.npz, fronts.png, summary.json, config.json")
+    res, rows, t_solve, proof = solve_batch_with_proofs(scenarios, spec, settings, cfg.solver.seed, certificate=cert_on)
     extra = None
     if cfg.robust is not None:
         rb = cfg.robust
@@ -545,6 +583,9 @@ def run_solve(cfg: Config, out_dir: str | Path, *, certificate=None, force: bool
     table = force_table(scenarios, res, rows, names, spec.num_contacts, scenario_index=[0] * len(names), extra=extra,
                         shape=spec.shape, surface=spec.surface)
     outputs.write_csv(out / "forces.csv", table)
+    if proof is not None:
+        outputs.write_certificates(out / "certificates.npz", scenarios, res.evaluation.lat, res.evaluation.lon, rows,
+                                   proof, spec)
     outputs.write_npz(out / "fronts.npz", stage=np.array(names), objectives=res.front_objectives, mask=res.front_mask,
                       force_contact=res.front_forces, lat=res.front_lat, lon=res.front_lon, best_psi=res.best_psi)
     plot_fronts(out / "fronts.png", res, rows, names, table)

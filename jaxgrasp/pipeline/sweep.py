@@ -51,7 +51,7 @@ from .solve import (
     batch_solver,
     build_scenarios,
     certificate_mode,
-    classify,
+    classify_with_proofs,
     memory_estimate,
     robust_plans,
     rows_that_fit,
@@ -151,10 +151,10 @@ def arrays_digest(arrays: dict) -> str:
     return h.hexdigest()
 
 
-def _save_chunk(ck_dir: Path, c: int, res: BatchResult, rows):
+def _save_chunk(ck_dir: Path, c: int, res: BatchResult, rows, proof=None):
     import orbax.checkpoint as ocp
 
-    arrays = _arrays(res)
+    arrays = _arrays(res, proof)
     path = (ck_dir / f"chunk_{c:06d}").resolve()
     ckpt = ocp.StandardCheckpointer()
     ckpt.save(path, arrays)
@@ -176,7 +176,8 @@ class ChunkDamaged(Exception):
 
 
 def _load_chunk(ck_dir: Path, c: int, rounds: dict | None = None):
-    """``(BatchResult, rows)`` of a saved chunk; :class:`ChunkDamaged` when it cannot be trusted."""
+    """``(BatchResult, rows, proof)`` of a saved chunk (``proof``: the rows' certificates, None with the
+    certificate off); :class:`ChunkDamaged` when it cannot be trusted."""
     import orbax.checkpoint as ocp
 
     side = ck_dir / f"chunk_{c:06d}.json"
@@ -216,7 +217,8 @@ def _load_chunk(ck_dir: Path, c: int, rounds: dict | None = None):
                                f"{float(cv[i]):.3g} N")
     ev = Evaluation(**{k: arrays[f"evaluation_{k}"] for k in Evaluation._fields})
     res = BatchResult(evaluation=ev, **{k: arrays[k] for k in BatchResult._fields if k != "evaluation"})
-    return res, rows
+    proof = {k[len(PROOF):]: v for k, v in arrays.items() if k.startswith(PROOF)} or None
+    return res, rows, proof
 
 
 def _done_chunks(ck_dir: Path):
@@ -235,9 +237,13 @@ def _done_chunks(ck_dir: Path):
     return done
 
 
-def _arrays(res: BatchResult) -> dict:
+PROOF = "proof_"  # a chunk's certificates are saved under these names
+
+
+def _arrays(res: BatchResult, proof=None) -> dict:
     arrays = {k: np.asarray(v) for k, v in res._asdict().items() if k != "evaluation"}
     arrays.update({f"evaluation_{k}": np.asarray(v) for k, v in res.evaluation._asdict().items()})
+    arrays.update({PROOF + k: np.asarray(v) for k, v in (proof or {}).items()})
     return arrays
 
 
@@ -368,13 +374,15 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
         tc = time.perf_counter()
         res_k = jax.tree.map(lambda a: a[: hi - lo], res)
         part_k = jax.tree.map(lambda a: np.asarray(a)[: hi - lo], part)
-        rows = classify(res_k, part_k, spec, cert_on)
+        rows, proof = classify_with_proofs(res_k, part_k, spec, cert_on)
         if cfg.robust is not None:  # the rows' commanded forces become their robust plans (saved as such)
             res_k, rows, extra = robust_plans(res_k, rows, part_k, spec, cfg.robust, certificate=cert_on)
             rows = [dict(r, robust=e) for r, e in zip(rows, extra)]
             res = jax.tree.map(lambda full, part_: np.concatenate([part_, full[hi - lo:]]), res, res_k)
         t_cert += time.perf_counter() - tc
-        return res, rows, hi - lo
+        if proof is not None:  # padded as the results are, so that every chunk's arrays have one shape
+            proof = {key: v[np.minimum(np.arange(chunk), hi - lo - 1)] for key, v in proof.items()}
+        return res, rows, hi - lo, proof
 
     t0 = time.perf_counter()
     rows_new = 0
@@ -390,8 +398,9 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
         log(f"  compiling the solver for chunks of {chunk} rows (included in the first chunk's time)")
     if nproc == 1:
         for c in todo:
-            res, rows, k = solve_chunk(c)
-            _save_chunk(ck_dir, c, jax.tree.map(lambda a: a[:k], res), rows)
+            res, rows, k, proof = solve_chunk(c)
+            _save_chunk(ck_dir, c, jax.tree.map(lambda a: a[:k], res), rows,
+                        None if proof is None else {key: v[:k] for key, v in proof.items()})
             rows_new += k
             progress(f"chunk {c + 1}/{num_chunks}")
     else:
@@ -404,15 +413,19 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
             mine = todo[r * nproc: (r + 1) * nproc]
             c = mine[pid] if pid < len(mine) else None
             if c is not None:
-                res, rows, k = solve_chunk(c)
-                arrays = _arrays(res)
+                res, rows, k, proof = solve_chunk(c)
+                arrays = _arrays(res, proof)
                 shapes = {key: (v.shape, v.dtype) for key, v in arrays.items()}
             else:  # no chunk left for this process in the last round: an empty slot of the same shapes
                 if shapes is None:
                     part = jax.tree.map(lambda a: jnp.asarray(a[:chunk]), scenarios)
                     sds = jax.eval_shape(fn, scenario_keys(seed, np.arange(chunk)), part)
+                    k_, a_ = scenarios.effort_limit.shape[1:]
+                    proof0 = None if cert_on == "off" else {  # as classify_with_proofs gives them
+                        "x": np.zeros((chunk, 3 * k_)), "y": np.zeros((chunk, 6)),
+                        "z_l": np.zeros((chunk, 2 * k_ + 2 * k_ * a_)), "z_q": np.zeros((chunk, 2 * k_, 3))}
                     shapes = {key: (v.shape, v.dtype) for key, v in _arrays(jax.tree.map(
-                        lambda s: np.zeros(s.shape, s.dtype), sds)).items()}
+                        lambda s: np.zeros(s.shape, s.dtype), sds), proof0).items()}
                 arrays = {key: np.zeros(*sv) for key, sv in shapes.items()}
             name = f"round_{mine[0]:06d}_{token:010d}"
             distributed.save_round((ck_dir / name).resolve(), arrays)
@@ -462,6 +475,7 @@ def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks,
                           "to recompute it") from None
     res = jax.tree.map(lambda *a: np.concatenate(a), *[p[0] for p in parts])
     rows = [r for p in parts for r in p[1]]
+    proofs = [p[2] for p in parts]
     S = len(cfg.stages)
     names = [cfg.stages[i % S].name for i in range(n)]
     extra = [r["robust"] for r in rows] if cfg.robust is not None else None
@@ -469,6 +483,10 @@ def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks,
                         extra=extra, shape=spec.shape, surface=spec.surface)
     write_csv(out / "forces.csv", table)
     outputs.write_parquet(out / "forces.parquet", table)
+    if all(p is not None for p in proofs):
+        proof = {k: np.concatenate([p[k] for p in proofs]) for k in proofs[0]}
+        outputs.write_certificates(out / "certificates.npz", scenarios, res.evaluation.lat, res.evaluation.lon, rows,
+                                   proof, spec)
     outputs.write_npz(out / "fronts.npz", stage=np.array(names), scenario=np.arange(n) // S,
                       objectives=res.front_objectives, mask=res.front_mask, best_psi=res.best_psi)
     outputs.write_json(out / "config.json", cfg.source)

@@ -135,6 +135,36 @@ def certify(G, wrench, friction, grasp_limit, manipulation_limit, min_normal=0.0
     return Certificate("infeasible", float("nan"), np.full((k, 3), np.nan), reason)
 
 
+def clarabel_proof(P, c, G, w, A_l, h_l, A_q, h_q):
+    """One cone program as :func:`jaxgrasp.solvers.ipm.build` writes it (NumPy, float64), solved by
+    Clarabel directly, with its certificate in the same Lagrangian (``½xᵀPx + cᵀx + yᵀ(Gx − w) +
+    zᵀ(Ax − h)``, Clarabel's ``A x + s = b`` with ``A = (G; A_l; A_q)``): ``(status, psi_star, x, y,
+    z_l, z_q)``. ``status``: ``"optimal"`` (z the dual point), ``"infeasible"`` (z the Farkas ray:
+    ``Aᵀz = 0``, ``bᵀz < 0``), ``"inaccurate"`` (Clarabel's ``AlmostSolved`` or
+    ``AlmostPrimalInfeasible``: no proof, zeros) or ``"error"``."""
+    import clarabel
+    import scipy.sparse as sp
+
+    n, nl, nc = P.shape[0], A_l.shape[0], A_q.shape[0]
+    A = sp.csc_matrix(np.concatenate([G, A_l, A_q.reshape(-1, n)]))
+    b = np.concatenate([w, h_l, h_q.ravel()])
+    cones = [clarabel.ZeroConeT(G.shape[0]), clarabel.NonnegativeConeT(nl)] + [clarabel.SecondOrderConeT(3)] * nc
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    sol = clarabel.DefaultSolver(sp.csc_matrix(np.diag(P)), np.asarray(c, float), A, b, cones, settings).solve()
+    S = clarabel.SolverStatus
+    zeros = (np.zeros(n), np.zeros(G.shape[0]), np.zeros(nl), np.zeros((nc, 3)))
+    if sol.status in (S.Solved, S.PrimalInfeasible):
+        z = np.asarray(sol.z, float)
+        m = G.shape[0]
+        proof = (np.asarray(sol.x, float) if sol.status == S.Solved else np.zeros(n), z[:m], z[m:m + nl],
+                 z[m + nl:].reshape(nc, 3))
+        return ("optimal", float(sol.obj_val), *proof) if sol.status == S.Solved else ("infeasible", float("nan"), *proof)
+    if sol.status in (S.AlmostSolved, S.AlmostPrimalInfeasible):
+        return ("inaccurate", float(sol.obj_val) if sol.status == S.AlmostSolved else float("nan"), *zeros)
+    return ("error", float("nan"), *zeros)
+
+
 def relative_gap(psi, psi_star):
     """``(Ψ − Ψ*) / max(Ψ*, PSI_FLOOR)``."""
     psi, psi_star = np.asarray(psi, dtype=float), np.asarray(psi_star, dtype=float)

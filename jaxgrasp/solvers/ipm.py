@@ -90,6 +90,13 @@ class Solution(NamedTuple):
     groups: jnp.ndarray  # (len(GROUPS),) share of an infeasibility certificate's multipliers per group
     range_residual: jnp.ndarray  # ‖G G⁺ w − w‖ (> tolerance: the wrench is outside range(G))
     iterations: jnp.ndarray  # phase I and phase II together
+    # The certificate itself, in the Lagrangian ``½xᵀPx + cᵀx + yᵀ(Gx − w) + zᵀ(Ax − h)`` of the problem as
+    # :func:`build` writes it (z in K*, projected): the dual point when optimal, the Farkas ray (y, z)
+    # when infeasible (a wrench outside range(G): y = G G⁺ w − w, z = 0), zeros otherwise.
+    x: jnp.ndarray  # (n,) the primal point
+    y: jnp.ndarray  # (6,)
+    z_l: jnp.ndarray  # (l,)
+    z_q: jnp.ndarray  # (c, 3)
 
 
 def build(G, wrench, radius, friction, grasp_limit, manipulation_limit, min_normal=0.0, weights=None,
@@ -605,15 +612,18 @@ def certificates(pr, st):
 
 def _normalised_farkas(pr, st):
     """The Farkas margin of an iterate's multipliers scaled to unit size (positively homogeneous, so any
-    positive value proves infeasibility; the scale makes it comparable with a tolerance)."""
+    positive value proves infeasibility; the scale makes it comparable with a tolerance), and the ray
+    ``(y, z_l, z_q)`` (z projected into K*)."""
     size = _size(st)
-    return _lagrangian_bound(pr, st.y / size, st.z_l / size, st.z_q / size, quadratic=False)
+    margin, z = _lagrangian_bound(pr, st.y / size, st.z_l / size, st.z_q / size, quadratic=False)
+    return margin, (st.y / size,) + z
 
 
 class _Pre(NamedTuple):
     """Per scenario, what the phases share: the least-norm start and the range test."""
 
     x_ls: jnp.ndarray
+    ray: jnp.ndarray  # G G⁺ w − w: the Farkas ray y of a wrench outside range(G) (with z = 0)
     outside: jnp.ndarray
     range_res: jnp.ndarray
     ray_margin: jnp.ndarray
@@ -633,12 +643,13 @@ def _prelude(pr: Problem, tol: float, rolled: bool) -> _Pre:
     ray_margin = jnp.dot(y_ray, pr.w) - jnp.sum(jnp.maximum(c * pr.lo, c * pr.hi))
     margin_tol = tol * (1.0 + jnp.max(jnp.abs(pr.w)) + jnp.max(jnp.abs(pr.h_l), initial=0.0))
     outside = (range_res > (1e-6 if dt == jnp.float64 else 1e-4) * (1.0 + jnp.linalg.norm(pr.w))) & (ray_margin > margin_tol)
-    return _Pre(x_ls, outside, range_res, ray_margin, margin_tol)
+    return _Pre(x_ls, -y_ray, outside, range_res, ray_margin, margin_tol)
 
 
 def _phase_one_farkas(pr: Problem, st):
-    """The Farkas margin of a phase-I iterate's multipliers for the original problem."""
-    return _lagrangian_bound(pr, st.y, st.z_l[:-1], st.z_q, quadratic=False)
+    """The Farkas margin of a phase-I iterate's multipliers for the original problem, and the ray."""
+    margin, z = _lagrangian_bound(pr, st.y, st.z_l[:-1], st.z_q, quadratic=False)
+    return margin, (st.y,) + z
 
 
 def _phase_one_step(pr: Problem, pre: _Pre, tol: float, rolled: bool):
@@ -675,11 +686,12 @@ def primal_standing(pr, x):
     return psi, res, viol, accurate
 
 
-def _epilogue(pr: Problem, pre: _Pre, it1, s2, farkas, fz_l, fz_q) -> Solution:
+def _epilogue(pr: Problem, pre: _Pre, it1, s2, farkas, ray) -> Solution:
     dt = pr.G.dtype
     k = pr.G.shape[1] // 3
+    fy, fz_l, fz_q = ray
     infeasible = pre.outside | (farkas > pre.margin_tol)
-    bound, _ = _lagrangian_bound(pr, s2.y, s2.z_l, s2.z_q, quadratic=True)
+    bound, (dz_l, dz_q) = _lagrangian_bound(pr, s2.y, s2.z_l, s2.z_q, quadratic=True)
     x = s2.x
     psi, res, viol, accurate = primal_standing(pr, x)
     optimal = ~infeasible & s2.done & accurate & proves(psi, bound, dt)
@@ -689,10 +701,13 @@ def _epilogue(pr: Problem, pre: _Pre, it1, s2, farkas, fz_l, fz_q) -> Solution:
     share_q = jnp.stack([jnp.sum(fz_q[:k, 0]), jnp.sum(fz_q[k:, 0])])
     shares = share_l.at[3].add(share_q[0]).at[4].add(share_q[1])
     shares = shares / jnp.maximum(jnp.sum(shares), 1e-30)
+    pick = lambda outside, farkas_, dual: jnp.where(  # noqa: E731
+        infeasible, jnp.where(pre.outside, outside, farkas_), jnp.where(optimal, dual, 0.0))
     return Solution(status, jnp.where(optimal, psi, jnp.nan),
                     jnp.where(infeasible, jnp.where(pre.outside, pre.ray_margin, farkas),
                               jnp.where(optimal, bound, jnp.nan)),
-                    x[:3 * k].reshape(k, 3), res, viol, shares, pre.range_res, it1 + s2.it)
+                    x[:3 * k].reshape(k, 3), res, viol, shares, pre.range_res, it1 + s2.it,
+                    x, pick(pre.ray, fy, s2.y), pick(0.0, fz_l, dz_l), pick(0.0, fz_q, dz_q))
 
 
 def _solve(pr: Problem, iterations: int, tol, phase_one: bool, rolled: bool, vm, run,
@@ -706,7 +721,7 @@ def _solve(pr: Problem, iterations: int, tol, phase_one: bool, rolled: bool, vm,
     if phase_one:
         st0 = vm(lambda p, q: _start(_phase_one(p), jnp.append(q.x_ls, 0.0), q.outside))(pr, pre)
         s1 = run((pr, pre), lambda lane: _phase_one_step(*lane, tol, rolled), st0, iterations)
-        farkas, (fz_l, fz_q) = vm(_phase_one_farkas)(pr, s1)
+        farkas, ray = vm(_phase_one_farkas)(pr, s1)
         skip = pre.outside | (farkas > pre.margin_tol)
         it1 = s1.it
     else:
@@ -720,8 +735,8 @@ def _solve(pr: Problem, iterations: int, tol, phase_one: bool, rolled: bool, vm,
         pre = vm(lambda p: _prelude(p, TOL["float64"], rolled))(pr)
         s2 = polish(pr, s2, pre.margin_tol, pre.outside)
     if not phase_one:
-        farkas, (fz_l, fz_q) = vm(_normalised_farkas)(pr, s2)
-    return vm(_epilogue)(pr, pre, it1, s2, farkas, fz_l, fz_q)
+        farkas, ray = vm(_normalised_farkas)(pr, s2)
+    return vm(_epilogue)(pr, pre, it1, s2, farkas, ray)
 
 
 def _run_lane(lane, make_step, st, iterations):
@@ -903,11 +918,36 @@ def bucket(n: int) -> int:
     return p if p <= 1024 else -(-n // (p // 16)) * (p // 16)
 
 
+def _row_args(G, wrench, radius, friction, grasp_limit, manipulation_limit, min_normal, weights, effort_map,
+              effort_limit):
+    """The rows' inputs (float64), padded to :func:`bucket`'s size, and whether any actuator limit is finite."""
+    S = G.shape[0]
+    idx = np.minimum(np.arange(bucket(S)), S - 1)
+    elim = np.asarray(effort_limit, float)
+    return ([np.asarray(a, float)[idx] for a in (G, wrench, radius, friction, grasp_limit, manipulation_limit,
+                                                 min_normal, weights, effort_map, elim)],
+            bool(np.isfinite(elim).any()))
+
+
+def problem_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, min_normal, weights, effort_map,
+                 effort_limit) -> Problem:
+    """The cone-program data of a batch of rows (NumPy in, a :class:`Problem` of NumPy float64 arrays out,
+    leading axis S), as :func:`certify_rows` solves them."""
+    S = G.shape[0]
+    args, actuators = _row_args(G, wrench, radius, friction, grasp_limit, manipulation_limit, min_normal, weights,
+                                effort_map, effort_limit)
+    with jax.enable_x64(True):
+        pr = _build_rows(*[jnp.asarray(a, jnp.float64) for a in args], actuators=actuators)
+        return jax.tree.map(lambda a: np.asarray(a)[:S], pr)
+
+
 def certify_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, min_normal, weights,
                  effort_map, effort_limit, precision: str | None = None):
     """Certify a batch of fixed-layout rows (NumPy inputs, leading axis S) with the interior point.
 
-    Returns ``(status, psi_star, reason)`` lists: ``"optimal"`` with Ψ* proven by the dual bound,
+    Returns ``(status, psi_star, reason, proof)``: lists, and the rows' certificates (NumPy, float64:
+    :class:`Solution`'s ``x, y, z_l, z_q``, the dual point of an optimal row, the Farkas ray of an
+    infeasible one): ``"optimal"`` with Ψ* proven by the dual bound,
     ``"infeasible"`` with a Farkas certificate and the reason (the relaxation chain of
     :func:`jaxgrasp.solvers.certificate.certify`: range(G), friction, bruise limits, f_min,
     actuator limits), or ``"error"`` when the method did not converge within :data:`ITERATIONS`.
@@ -920,13 +960,9 @@ def certify_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, m
         raise ValueError(f"precision = {precision!r}: allowed 'float32', 'float64'")
     S = G.shape[0]
     if S == 0:
-        return [], [], []
-    B = bucket(S)
-    idx = np.minimum(np.arange(B), S - 1)
-    elim = np.asarray(effort_limit, float)
-    actuators = bool(np.isfinite(elim).any())
-    args = [np.asarray(a, float)[idx] for a in (G, wrench, radius, friction, grasp_limit, manipulation_limit,
-                                                min_normal, weights, effort_map, elim)]
+        return [], [], [], {}
+    args, actuators = _row_args(G, wrench, radius, friction, grasp_limit, manipulation_limit, min_normal, weights,
+                                effort_map, effort_limit)
     with jax.enable_x64(True):
         dt = jnp.float64 if precision == "float64" else jnp.float32
         cast = [jnp.asarray(a, dt) for a in args]
@@ -942,7 +978,11 @@ def certify_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, m
     for i in range(S):
         if status[i] == "error":
             reasons[i] = f"the interior point did not converge in {ITERATIONS} iterations"
-    return status, psi, reasons
+    proof = {k: np.asarray(getattr(sol, k)[:S], np.float64) for k in PROOF_FIELDS}
+    return status, psi, reasons, proof
+
+
+PROOF_FIELDS = ("x", "y", "z_l", "z_q")  # a row's certificate, as :class:`Solution` holds it
 
 
 def _reasons(args, bad, sol, dt):
