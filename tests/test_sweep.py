@@ -107,6 +107,15 @@ def read(path):
     return Path(path, "forces.csv").read_text()
 
 
+def same_certificates(a, b):
+    import numpy as np
+
+    from jaxgrasp.verify import load_certificates
+
+    x, y = load_certificates(Path(a, "certificates.npz")), load_certificates(Path(b, "certificates.npz"))
+    return x.keys() == y.keys() and all(np.array_equal(x[k], y[k], equal_nan=x[k].dtype.kind == "f") for k in x)
+
+
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     d = tmp_path_factory.mktemp("sweep")
@@ -134,6 +143,12 @@ def test_sweep_outputs(reference):
     json.loads((d / "ref" / "summary.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
     for png in ("sweep_maps.png", "sweep_fronts.png", "sweep_convergence.png"):
         assert (d / "ref" / png).stat().st_size > 1000
+    # every certificate Clarabel gave (CPU's default prover) checks by the independent checker
+    from jaxgrasp.verify import verify_run
+
+    rep = verify_run(d / "ref", log=lambda *a: None)
+    assert rep["ok"] and rep["optimal_checked"] + rep["infeasible_checked"] == 16, rep["failures"]
+    assert {r["prover"] for r in rows} == {"clarabel"} and rep["infeasible_checked"] > 0
 
 
 def test_same_table_whatever_the_chunk_size(reference, tmp_path):
@@ -142,7 +157,7 @@ def test_same_table_whatever_the_chunk_size(reference, tmp_path):
     other.write_text(CONFIG.replace("CHUNK", "6"))
     r = run([str(other), "--out", str(tmp_path / "o"), "--quiet"])
     assert r.returncode == 0, r.stderr
-    assert read(tmp_path / "o") == read(d / "ref")
+    assert read(tmp_path / "o") == read(d / "ref") and same_certificates(tmp_path / "o", d / "ref")
 
 
 def _kill_when(proc, predicate, timeout=300):
@@ -306,7 +321,7 @@ def test_two_processes_then_merge_identical_and_lost_chunks_redone(reference, tm
     assert len(list(ck.glob("round_*"))) == 2 and len(list(ck.glob("chunk_*.json"))) == 4
     r = run([str(cfg), "--out", str(out), "--merge"])
     assert r.returncode == 0, r.stderr
-    assert read(out) == read(d / "ref")  # bit for bit
+    assert read(out) == read(d / "ref") and same_certificates(out, d / "ref")  # bit for bit
     # a process lost before it recorded its chunk: --merge names what is missing, --resume redoes it
     (ck / "chunk_000003.json").unlink()
     (out / "forces.csv").unlink()

@@ -108,11 +108,12 @@ def save_round(path, arrays: dict) -> None:
 
     sh = process_mesh()
     Pn = jax.process_count()
-    glob = {k: jax.make_array_from_process_local_data(sh, np.asarray(v)[None], (Pn,) + np.shape(v))
-            for k, v in arrays.items()}
-    ck = ocp.StandardCheckpointer()
-    ck.save(path, glob, force=True)
-    ck.wait_until_finished()
+    with jax.enable_x64(True):  # float64 arrays (the certificates) stay float64
+        glob = {k: jax.make_array_from_process_local_data(sh, np.asarray(v)[None], (Pn,) + np.shape(v))
+                for k, v in arrays.items()}
+        ck = ocp.StandardCheckpointer()
+        ck.save(path, glob, force=True)
+        ck.wait_until_finished()
 
 
 def load_round(path) -> dict:
@@ -123,4 +124,5 @@ def load_round(path) -> dict:
     meta = ck.metadata(path)
     tree = getattr(meta, "item_metadata", meta)
     target = {k: np.zeros(v.shape, v.dtype) for k, v in tree.items()}
-    return {k: np.asarray(v) for k, v in ck.restore(path, target).items()}
+    with jax.enable_x64(True):
+        return {k: np.asarray(v) for k, v in ck.restore(path, target).items()}

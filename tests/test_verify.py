@@ -1,0 +1,168 @@
+"""``jaxgrasp verify``: the independent checker passes every certificate a run writes, and fails bent ones."""
+
+import csv
+import shutil
+import subprocess
+import sys
+import tomllib
+
+import numpy as np
+import pytest
+
+from jaxgrasp import verify
+from jaxgrasp.pipeline.config import parse_config
+
+CONFIG = """
+[fruit]
+radius = 0.031
+mass = 0.112
+friction = 0.51
+grasp_limit = 7.5
+manipulation_limit = 3.5
+[contacts]
+count = 3
+lat_deg = [0.0, 0.0, 0.0]
+lon_deg = [0.0, 120.0, 240.0]
+[[stages]]
+name = "picking"
+wrench = [0, -3, -5.2, 0, -0.1, -0.17]
+[[stages]]
+name = "post_picking"
+wrench = [0, 0, 0, 0, 0, 0]
+include_gravity = true
+[solver]
+population = 8
+generations = 5
+certificate = "jax"
+[sweep]
+radius = {start = 0.026, stop = 0.08, num = 4}
+friction = [0.3, 0.45, 0.61]
+density = 900.0
+chunk = 24
+"""
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    from jaxgrasp.pipeline.sweep import run_sweep
+
+    out = tmp_path_factory.mktemp("verify") / "jax"
+    run_sweep(parse_config(tomllib.loads(CONFIG)), out, log=lambda *a: None)
+    return out
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "jaxgrasp.cli", "verify", *map(str, args)], capture_output=True,
+                          text=True, timeout=300)
+
+
+def rows(run_dir):
+    return list(csv.DictReader(open(run_dir / "forces.csv")))
+
+
+def test_every_certificate_of_the_interior_point_checks(run):
+    table = rows(run)
+    rep = verify.verify_run(run, log=lambda *a: None)
+    assert rep["ok"], rep["failures"]
+    assert {r["prover"] for r in table} == {"jax interior point"}
+    assert rep["optimal_checked"] == sum(r["certificate"] == "optimal" for r in table) > 0
+    assert rep["infeasible_checked"] == sum(r["certificate"] == "infeasible" for r in table) > 0
+    assert rep["uncertified"] == 0 and rep["max_forces_residual"] < verify.FORCE_TOL
+    r = cli(run)
+    assert r.returncode == 0 and "every certificate checks" in r.stdout, r.stdout + r.stderr
+
+
+def _bent(run, tmp_path, edit_npz=None, edit_csv=None):
+    bent = tmp_path / "bent"
+    shutil.copytree(run, bent)
+    d = verify.load_certificates(bent / "certificates.npz")
+    table = rows(bent)
+    if edit_npz:
+        edit_npz(d, table)
+        np.savez(bent / "certificates.npz", **d)
+    if edit_csv:
+        edit_csv(table)
+        with open(bent / "forces.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(table[0]))
+            w.writeheader()
+            w.writerows(table)
+    return verify.verify_run(bent, log=lambda *a: None), d, table
+
+
+def _first(d, kind):
+    return int(np.flatnonzero(d["kind"] == kind)[0])
+
+
+def test_a_claimed_optimum_off_its_proof_fails(run, tmp_path):
+    def raise_psi(d, table):  # Ψ* 1 % higher in both files: above the primal point's Ψ
+        s = _first(d, 1)
+        d["psi_star"][s] *= 1.01
+        table[s]["psi_star"] = f"{d['psi_star'][s]:.9g}"
+
+    rep, d, table = _bent(run, tmp_path, raise_psi, lambda t: None)
+    assert not rep["ok"] and "outside the proven" in rep["failures"][0]["why"]
+
+
+def test_forces_csv_disagreeing_with_its_certificates_fails(run, tmp_path):
+    def edit(table):
+        s = next(i for i, r in enumerate(table) if r["certificate"] == "optimal")
+        table[s]["psi_star"] = str(float(table[s]["psi_star"]) * 0.99)
+        table[s]["friction"] = "0.9"
+
+    rep, _, _ = _bent(run, tmp_path, edit_csv=edit)
+    assert not rep["ok"] and "disagree on friction, psi_star" in rep["failures"][0]["why"]
+
+
+def test_a_weakened_dual_point_or_a_moved_primal_point_fails(run, tmp_path):
+    def weaken(d, table):
+        first, second = np.flatnonzero(d["kind"] == 1)[:2]
+        d["y"][first] *= 1.5  # a valid dual point still, but its bound far below Ψ*
+        d["x"][second] += 1e-3  # the primal point 1 mN off
+
+    rep, d, _ = _bent(run, tmp_path, weaken)
+    whys = [f["why"] for f in rep["failures"]]
+    assert not rep["ok"] and any("below the primal" in w for w in whys) and any("equilibrium" in w for w in whys)
+
+
+def test_a_feasible_row_claimed_infeasible_has_no_ray_that_checks(run, tmp_path):
+    """A row with a feasible force admits no Farkas ray: its dual point, any scaling of it, or a random ray."""
+    def claim(d, table):
+        opt = np.flatnonzero(d["kind"] == 1)[:3]
+        rng = np.random.default_rng(0)
+        for j, s in enumerate(opt):
+            d["kind"][s] = 2
+            table[s]["certificate"] = "infeasible"
+            if j == 2:
+                d["y"][s], d["z_l"][s], d["z_q"][s] = (rng.normal(size=d[k][s].shape) for k in ("y", "z_l", "z_q"))
+
+    rep, _, _ = _bent(run, tmp_path, claim, lambda t: None)
+    assert len(rep["failures"]) == 3 and all("Farkas margin" in f["why"] for f in rep["failures"])
+
+
+def test_verify_refuses_what_is_not_a_certified_run(tmp_path):
+    (tmp_path / "forces.csv").write_text("scenario\n0\n")
+    r = cli(tmp_path)
+    assert r.returncode == 2 and "no certificates.npz" in r.stderr and "Traceback" not in r.stderr
+    r = cli(tmp_path / "nowhere")
+    assert r.returncode == 2 and "no forces.csv" in r.stderr
+
+
+def test_the_checkers_grasp_matrix_is_the_models():
+    """Its own frames and G (sphere and ellipsoid) against jaxgrasp.model's, and SPEC §3's facts."""
+    import jax.numpy as jnp
+
+    from jaxgrasp.model.contact import ellipsoid_contacts
+    from jaxgrasp.model.grasp import grasp_matrix
+
+    rng = np.random.default_rng(1)
+    lat, lon = rng.uniform(-1, 1, (5, 3)), rng.uniform(-3, 3, (5, 3))
+    semi = rng.uniform(0.02, 0.05, (5, 3))
+    r = np.cbrt(np.prod(semi, -1))
+    p, R = verify._frames(lat, lon, semi)
+    assert np.allclose(np.sum((p / semi[:, None]) ** 2, -1), 1.0)  # on the surface
+    assert np.allclose(R @ np.swapaxes(R, -1, -2), np.eye(3)) and np.allclose(np.linalg.det(R), 1.0)
+    mp, mR = ellipsoid_contacts(jnp.asarray(semi), jnp.asarray(lat), jnp.asarray(lon))
+    G = verify.grasp_matrices(p, R, r)
+    Gm = np.array(grasp_matrix(mp, mR))
+    Gm[:, 3:] /= r[:, None, None]  # the torque rows divided by the radius
+    assert np.allclose(G, Gm, atol=1e-6)
