@@ -166,3 +166,38 @@ def test_the_checkers_grasp_matrix_is_the_models():
     Gm = np.array(grasp_matrix(mp, mR))
     Gm[:, 3:] /= r[:, None, None]  # the torque rows divided by the radius
     assert np.allclose(G, Gm, atol=1e-6)
+
+
+def test_a_wrench_outside_range_G_is_infeasible_by_a_ray_that_checks():
+    """Two antipodal contacts cannot resist a torque about the line joining them: the interior point's
+    range ray (y = G G⁺ w − w) proves it, and the checker, with its own G, agrees; a wrench in range is optimal."""
+    import jax
+
+    from jaxgrasp.model.grasp import sphere_grasp_matrix
+    from jaxgrasp.model.problem import make_scenario
+    from jaxgrasp.pipeline.outputs import write_certificates
+    from jaxgrasp.pipeline.solve import certificates
+
+    with jax.enable_x64(True):  # G in float64, as the pipeline computes it for certificates
+        scs = [make_scenario(radius=0.03, mass=0.1, friction=0.8, grasp_limit=7.5, manipulation_limit=3.5,
+                             lat=[0.0, 0.0], lon=[0.0, np.pi], wrench=w)
+               for w in ([0, 0, 0, 0.05, 0, 0], [0, 0, 1.0, 0, 0, 0])]
+        sc = jax.tree.map(lambda *a: np.stack([np.asarray(x, np.float64) for x in a]), *scs)
+        Gs = np.asarray(sphere_grasp_matrix(sc.radius[:, None], sc.lat, sc.lon), np.float64)
+    status, _, reason, _, proof = certificates(Gs, sc, "jax")
+    assert status == ["infeasible", "optimal"] and "range(G)" in reason[0]
+    assert np.abs(proof["z_l"][0]).max() == 0 and np.abs(proof["z_q"][0]).max() == 0  # the ray is y alone
+
+    class _Spec:
+        shape = "sphere"
+
+    rows = [{"certificate": s, "psi_star": np.nan, "prover": "jax interior point"} for s in status]
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        write_certificates(Path(tmp) / "c.npz", sc, sc.lat, sc.lon, rows, proof, _Spec())
+        d = verify.load_certificates(Path(tmp) / "c.npz")
+    d["psi_star"][1] = float(np.sum(0.5 * verify.Rows(d).P[1] * d["x"][1] ** 2))
+    chk = verify.check_certificates(d)
+    assert list(chk["ok"]) == [True, True] and chk["margin"][0] > 1e-6, chk["why"]

@@ -419,8 +419,7 @@ def _solve(real, grasp_limit, manipulation_limit, min_normal, weights, headroom,
     return str(sol.status), sol, cols_t
 
 
-_SOLVED = ("Solved", "AlmostSolved")
-_INFEASIBLE = ("PrimalInfeasible", "AlmostPrimalInfeasible")
+_SOLVED = ("Solved", "AlmostSolved")  # a relaxation that words a reason, not a proof
 
 
 def solve_robust(real: Realisations, grasp_limit, manipulation_limit, min_normal=0.0, weights=None, headroom=0.0,
@@ -433,8 +432,10 @@ def solve_robust(real: Realisations, grasp_limit, manipulation_limit, min_normal
     k = k3 // 3
     status, sol, cols_t = _solve(real, grasp_limit, manipulation_limit, min_normal, weights, headroom,
                                  effort_map, effort_limit)
-    if status not in _SOLVED:
-        if status not in _INFEASIBLE:
+    if status != "Solved":  # an inaccurate answer proves neither a plan's optimality nor its absence
+        if status in ("AlmostSolved", "AlmostPrimalInfeasible"):
+            return no_plan(real, "inaccurate", f"Clarabel answered only inaccurately ({status}): not proven")
+        if status != "PrimalInfeasible":
             return no_plan(real, "error", f"Clarabel status {status}")
         return no_plan(real, "infeasible", infeasibility_reason(
             real, grasp_limit, manipulation_limit, min_normal, weights, headroom, effort_map, effort_limit, friction)
@@ -444,7 +445,8 @@ def solve_robust(real: Realisations, grasp_limit, manipulation_limit, min_normal
 
 
 def no_plan(real: Realisations, status: str, reason: str) -> RobustPlan:
-    """The :class:`RobustPlan` of a program without one (``"infeasible"`` or ``"error"``): NaN forces."""
+    """The :class:`RobustPlan` of a program without one (``"infeasible"``, ``"inaccurate"`` or ``"error"``):
+    NaN forces."""
     R, _, k3 = real.grasp.shape
     k = k3 // 3
     return RobustPlan(status, np.full(k, np.nan), np.full((R, k, 2), np.nan), math.nan, math.nan, math.nan, math.nan,
