@@ -60,7 +60,7 @@ def main(argv=None):
     import jax
     import jax.numpy as jnp
 
-    from jaxgrasp.solvers import ipm
+    from jaxgrasp.solvers import ipm, ipm_rows
 
     device = jax.devices()[0]
     results = dict(date=datetime.date.today().isoformat(), device=f"{device.platform}: {device.device_kind}",
@@ -94,9 +94,9 @@ def main(argv=None):
                         r["compile_s"] = time.perf_counter() - t0
                     # What certify_rows runs: the batch, then phase I for any it leaves unconverged
                     # (a first call compiles that for the sub-batch's size; the second is timed).
-                    ipm.solve_rows(pr, keep, polish)
+                    ipm_rows.solve_rows(pr, keep, polish)
                     t0 = time.perf_counter()
-                    sol = ipm.solve_rows(pr, keep, polish)
+                    sol = ipm_rows.solve_rows(pr, keep, polish)
                     r["t"].append((time.perf_counter() - t0) / args.batch)
                     r["status"] += list(np.asarray(sol.status)[:keep])
                     r["psi"] += list(np.asarray(sol.psi, float)[:keep])

@@ -8,7 +8,7 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as hst
 
 from jaxgrasp.model.problem import layout_grasp
-from jaxgrasp.solvers import ipm
+from jaxgrasp.solvers import ipm, ipm_rows
 from jaxgrasp.solvers.certificate import certify
 
 pytestmark = pytest.mark.usefixtures("x64")
@@ -168,8 +168,8 @@ def test_float32_polished_in_float64_gives_float64s_answers_and_chunks_reuse_the
     S = len(cs)
     args = (cols["G"], cols["w"], cols["r"], cols["mu"], cols["fg"], cols["fm"], cols["fmin"], np.ones((S, 3)),
             np.zeros((S, 3, 1, 3)), np.full((S, 3, 1), np.inf))
-    st64, psi64, why64, _ = ipm.certify_rows(*args, precision="float64")
-    st32, psi32, why32, _ = ipm.certify_rows(*args, precision="float32")
+    st64, psi64, why64, _ = ipm_rows.certify_rows(*args, precision="float64")
+    st32, psi32, why32, _ = ipm_rows.certify_rows(*args, precision="float32")
     assert set(st64) == {"optimal", "infeasible"}
     assert st32 == st64 and why32 == why64
     for i in range(S):
@@ -177,7 +177,7 @@ def test_float32_polished_in_float64_gives_float64s_answers_and_chunks_reuse_the
             assert psi32[i] == pytest.approx(psi64[i], rel=2e-6, abs=2e-6)  # both proven to GAP_TOL
     # Polished, each answer is a float64 one: its residuals below what float32 resolves at forces of
     # ~10 N (1e-6 N). The batch of 32 that certify_rows compiled (no new compilation).
-    pad = np.minimum(np.arange(ipm.bucket(S)), S - 1)
+    pad = np.minimum(np.arange(ipm_rows.bucket(S)), S - 1)
     with jax.enable_x64(True):
         pr32 = jax.vmap(ipm.build)(*[jnp.asarray(a[pad], jnp.float32) for a in args[:7]])
         pol = ipm.solve_batch(pr32, polish=True)
@@ -187,16 +187,16 @@ def test_float32_polished_in_float64_gives_float64s_answers_and_chunks_reuse_the
     # Another chunk of rows (here the same rows, reordered: the same buckets): no new compilation.
     n = ipm.solve_batch._cache_size()
     order = np.random.default_rng(0).permutation(S)
-    again, _, _, _ = ipm.certify_rows(*(a[order] for a in args), precision="float64")
+    again, _, _, _ = ipm_rows.certify_rows(*(a[order] for a in args), precision="float64")
     assert ipm.solve_batch._cache_size() == n and again == [st64[i] for i in order]
 
 
 def test_batches_are_padded_to_few_sizes_and_at_most_an_eighth_above_1024_rows():
     n = np.arange(1, 70_000)
-    b = np.array([ipm.bucket(int(m)) for m in n])
+    b = np.array([ipm_rows.bucket(int(m)) for m in n])
     assert np.all(b >= n) and np.all(np.diff(b) >= 0)
     assert np.all(b[n <= 1024] == np.maximum(8, 2 ** np.ceil(np.log2(n[n <= 1024]))))
     assert np.max((b - n)[n > 1024] / n[n > 1024]) <= 0.125
     assert len(set(b[(n > 8192) & (n <= 16384)])) == 8  # eight sizes an octave
-    assert ipm.bucket(16_464) == 18_432
+    assert ipm_rows.bucket(16_464) == 18_432
 

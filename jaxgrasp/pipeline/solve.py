@@ -48,7 +48,7 @@ from ..model.problem import (
 )
 from ..numerics import solver_compiler_options
 from ..plots import plot_fronts
-from ..solvers import ade, base, bilevel, ipm, nsga2
+from ..solvers import ade, base, bilevel, ipm_rows, nsga2
 from ..solvers.certificate import certify, clarabel_proof, relative_gap
 from ..solvers.refine import refine as refine_one
 from . import outputs
@@ -316,14 +316,14 @@ def certificates(Gs, scenarios: Scenario, mode: str):
     an infeasible row's reason from cvxpy + Clarabel's relaxations). Rows the interior point leaves
     unconverged go to Clarabel. ``prover`` names what answered each row (:data:`PROVER_IPM`,
     ``"clarabel"``, ``"clarabel (inaccurate)"``); an inaccurate answer has status ``"inaccurate"``: it
-    proves nothing. ``proof``: every row's certificate (:data:`~jaxgrasp.solvers.ipm.PROOF_FIELDS`,
+    proves nothing. ``proof``: every row's certificate (:data:`~jaxgrasp.solvers.ipm_rows.PROOF_FIELDS`,
     NumPy float64, leading axis S; zeros where there is none), what :mod:`jaxgrasp.verify` checks."""
     S = Gs.shape[0]
     sc = jax.tree.map(lambda a: np.asarray(a, dtype=np.float64), scenarios)
     inputs = (Gs, sc.wrench, sc.radius, sc.friction, sc.grasp_limit, sc.manipulation_limit, sc.min_normal, sc.weights,
               sc.effort_map, sc.effort_limit)
     if mode == "jax":
-        status, psi, reason, proof = ipm.certify_rows(*inputs)
+        status, psi, reason, proof = ipm_rows.certify_rows(*inputs)
         prover = [PROVER_IPM] * S
     else:
         status, psi, reason, prover, proof = ["error"] * S, [float("nan")] * S, [""] * S, [""] * S, None
@@ -338,13 +338,13 @@ def certificates(Gs, scenarios: Scenario, mode: str):
         proof["z_l"] = pad(proof["z_l"])
     redo = [s for s in range(S) if status[s] == "error"]
     if redo:
-        data = ipm.problem_rows(*(a[redo] for a in inputs))
+        data = ipm_rows.problem_rows(*(a[redo] for a in inputs))
         for j, s in enumerate(redo):
             row = jax.tree.map(lambda a: a[j], data)
             st, p_star, *cert = clarabel_proof(row.P, row.c, row.G, row.w, row.A_l, row.h_l, row.A_q, row.h_q)
             status[s], psi[s] = st, p_star
             prover[s] = "clarabel (inaccurate)" if st == "inaccurate" else "clarabel"
-            for key, v in zip(ipm.PROOF_FIELDS, cert):
+            for key, v in zip(ipm_rows.PROOF_FIELDS, cert):
                 proof[key][s] = pad(v) if key == "z_l" else v
             if st == "infeasible":
                 why = certify(Gs[s], sc.wrench[s], sc.friction[s], sc.grasp_limit[s], sc.manipulation_limit[s],
@@ -509,9 +509,10 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
             rows[s].update(status="feasible", reason="", gap=math.nan)
         elif failed:
             rows[s].update(status="unsolved", reason=f"robust plan fails its check: {failed}", gap=math.nan)
-        elif rows[s]["status"] != "infeasible":
+        elif rows[s]["status"] != "infeasible":  # infeasible only where the robust program is proven so
             why = plan.reason if plan is not None else "no plan"
-            rows[s].update(status="infeasible", reason=f"robust plan: {why}", gap=math.nan)
+            proven = plan is not None and plan.status == "infeasible"
+            rows[s].update(status="infeasible" if proven else "unsolved", reason=f"robust plan: {why}", gap=math.nan)
         psi_nom = rows[s]["psi_star"]
         ok = plan is not None and plan.status == "optimal"
         extra.append({

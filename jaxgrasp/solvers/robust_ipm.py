@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..numerics import HIGHEST, lu_small, lu_solve_small
-from . import ipm
+from . import conic, ipm, ipm_rows
 from .robust import Realisations, RobustPlan, infeasibility_reason, no_plan, plan_at, solve_robust
 
 ITERATIONS = 60
@@ -160,7 +160,7 @@ class RobustOps:
         return jnp.concatenate([u, sol[:, :2 * k].reshape(-1)]), sol[:, 2 * k:].reshape(-1)
 
     def scaled(self, fact, wl, Wq_inv):
-        return ipm.scaled_rows(self, wl, Wq_inv)
+        return conic.scaled_rows(self, wl, Wq_inv)
 
 
 def build(G, wrench, friction_low, grasp_limit, manipulation_limit, min_normal, weights, headroom,
@@ -220,10 +220,10 @@ def _margin_tol(pr, tol):
 
 
 def _finish(pr: RobustProblem, st, margin):
-    bound, farkas = ipm.certificates(pr, st)
-    psi, _, _, accurate = ipm.primal_standing(pr, st.x)
+    bound, farkas = conic.certificates(pr, st)
+    psi, _, _, accurate = conic.primal_standing(pr, st.x)
     infeasible = farkas > margin
-    optimal = ~infeasible & st.done & accurate & ipm.proves(psi, bound, pr.w.dtype)
+    optimal = ~infeasible & st.done & accurate & conic.proves(psi, bound, pr.w.dtype)
     status = jnp.where(infeasible, 1, jnp.where(optimal, 0, 2))
     return RobustSolution(status, st.x, psi, jnp.where(infeasible, farkas, bound), st.it)
 
@@ -233,15 +233,15 @@ def solve_batch(problems: RobustProblem, iterations: int = ITERATIONS, polish: b
     """Solve and certify a batch of robust programs (leading axis), compiled once per shape and dtype,
     the stragglers compacted as :func:`jaxgrasp.solvers.ipm.solve_batch`'s. ``polish`` (float32
     problems, ``jax_enable_x64`` on): the float32 iterates continued in float64
-    (:func:`jaxgrasp.solvers.ipm.polish`), the answer in float64."""
-    tol = ipm.TOL[str(jnp.dtype(problems.w.dtype))]
+    (:func:`jaxgrasp.solvers.conic.polish`), the answer in float64."""
+    tol = conic.TOL[str(jnp.dtype(problems.w.dtype))]
     margin = jax.vmap(lambda p: _margin_tol(p, tol))(problems)
-    st = ipm.iterate(problems, jax.vmap(_start_point)(problems), margin, iterations, tol)
+    st = conic.iterate(problems, jax.vmap(_start_point)(problems), margin, iterations, tol)
     if polish:
-        problems = ipm.to_float64(problems)
-        margin = jax.vmap(lambda p: _margin_tol(p, ipm.TOL["float64"]))(problems)
+        problems = conic.to_float64(problems)
+        margin = jax.vmap(lambda p: _margin_tol(p, conic.TOL["float64"]))(problems)
         it = st.it
-        st = ipm.polish(problems, st, margin, jnp.zeros_like(st.done))
+        st = conic.polish(problems, st, margin, jnp.zeros_like(st.done))
         st = st._replace(it=it + st.it)
     return jax.vmap(_finish)(problems, st, margin)
 
@@ -275,7 +275,7 @@ def solve_robust_rows(reals: list[Realisations], grasp_limit, manipulation_limit
     for shape, members in groups.items():
         R, _, k3 = shape
         k = k3 // 3
-        B = ipm.bucket(len(members))
+        B = ipm_rows.bucket(len(members))
         sel = np.asarray(members)[np.minimum(np.arange(B), len(members) - 1)]
         q = np.ones((S, k)) if weights is None else np.broadcast_to(np.asarray(weights, float), (S, k))
         actuators = effort_map is not None and bool(np.isfinite(np.asarray(effort_limit, float)[sel]).any())
