@@ -33,7 +33,7 @@ def scenarios(k: int, n: int, seed: int):
     import jax
     import jax.numpy as jnp
 
-    from jaxgrasp.model.problem import layout_grasp
+    from jaxgrasp.model.layout import layout_grasp
 
     rng = np.random.default_rng(seed)
     lat = rng.uniform(-0.5, 0.5, (n, k))

@@ -6,7 +6,7 @@ Clarabel (``jaxgrasp.solvers.robust.solve_robust``), side by side.
 
 Random robust programs: contacts at random latitudes and longitudes on spheres of 2–5 cm, μ 0.4–0.9,
 friction error 0–30 %, placement σ 0–2 mm with the default sample count for the contact count
-(:func:`jaxgrasp.solvers.robust.default_samples`), a wrench box on two components, headroom 0–20 %
+(:func:`jaxgrasp.model.uncertainty.default_samples`), a wrench box on two components, headroom 0–20 %
 (about a third feasible). Per contact count: the same verdict, Ψ* relative error and the interior
 point's own dual gap; seconds per row of Clarabel (row by row, as ``certificate = "clarabel"``
 runs it) and of the interior point (every row in one call, compiled once, timed on a second call).
@@ -24,7 +24,7 @@ import numpy as np
 
 
 def cases(k: int, n: int, seed: int):
-    from jaxgrasp.solvers import robust as R
+    from jaxgrasp.model import uncertainty as U
 
     rng = np.random.default_rng(seed)
     out = []
@@ -32,13 +32,13 @@ def cases(k: int, n: int, seed: int):
         lat = rng.uniform(-0.4, 0.4, k)
         lon = np.sort(rng.uniform(0, 2 * np.pi, k)) + np.arange(k) * 0.3
         w = np.concatenate([rng.normal(0, 1.0, 3), rng.normal(0, 0.02, 3)])
-        spec = R.RobustSpec(friction_rel_error=rng.uniform(0, 0.3), placement_error=rng.uniform(0.0002, 0.002),
+        spec = U.RobustSpec(friction_rel_error=rng.uniform(0, 0.3), placement_error=rng.uniform(0.0002, 0.002),
                             wrench_margin=(rng.uniform(0, 0.3), 0, 0, 0, 0, rng.uniform(0, 0.01)),
-                            force_headroom=rng.uniform(0, 0.2), samples=R.default_samples(k),
+                            force_headroom=rng.uniform(0, 0.2), samples=U.default_samples(k),
                             seed=int(rng.integers(1000)))
         c = dict(radius=rng.uniform(0.02, 0.05), friction=rng.uniform(0.4, 0.9), fg=rng.uniform(5, 10),
                  fm=rng.uniform(2, 5), fmin=rng.uniform(0, 0.3), headroom=spec.force_headroom)
-        c["real"] = R.realisations(c["radius"], lat, lon, w, c["friction"], spec)
+        c["real"] = U.realisations(c["radius"], lat, lon, w, c["friction"], spec)
         out.append(c)
     return out
 

@@ -104,7 +104,7 @@ ax.set_xlabel("x [m]"); ax.set_ylabel("y [m]"); ax.set_zlabel("z [m]")'''),
 `jaxgrasp.solvers.certificate.certify` solves the same stage as a convex SOCP (minimise Ψ subject to equilibrium,
 the cones and the limits). It returns Ψ*, or a diagnosis when the stage is infeasible."""),
     ("code", '''from jaxgrasp.solvers.certificate import certify
-from jaxgrasp.model.problem import layout_grasp
+from jaxgrasp.model.layout import layout_grasp
 _, _, G = layout_grasp(scen.radius[s], lat, lon)
 fg, fm = float(scen.grasp_limit[s]), float(scen.manipulation_limit[s])  # the config's bruise limits
 c = certify(np.asarray(G, float), np.asarray(scen.wrench[s], float), mu, fg, fm)
@@ -179,7 +179,7 @@ for r in rows:
 For the picking stage we scale the wrench and re-solve one peach (r = 3.1 cm) with the convex
 certificate alone, which is exact and fast for a fixed layout."""),
     ("code", '''from jaxgrasp.solvers.certificate import certify
-from jaxgrasp.model.problem import layout_grasp
+from jaxgrasp.model.layout import layout_grasp
 lat = np.zeros(3); lon = np.deg2rad([0, 120, 240])
 _, _, G = layout_grasp(0.031, jnp.asarray(lat), jnp.asarray(lon))
 G = np.asarray(G, float)

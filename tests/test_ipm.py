@@ -7,7 +7,7 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as hst
 
-from jaxgrasp.model.problem import layout_grasp
+from jaxgrasp.model.layout import layout_grasp
 from jaxgrasp.solvers import ipm, ipm_rows
 from jaxgrasp.solvers.certificate import certify
 

@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 
+from jaxgrasp.model import uncertainty as U
 from jaxgrasp.pipeline.config import ConfigError, parse_config
 from jaxgrasp.solvers import robust as R
 
@@ -15,7 +16,7 @@ def random_case(rng, k):
     lon = np.sort(rng.uniform(0, 2 * np.pi, k))
     lon += np.arange(k) * 0.3  # keep contacts apart
     w = np.concatenate([rng.normal(0, 1.0, 3), rng.normal(0, 0.02, 3)])
-    spec = R.RobustSpec(friction_rel_error=rng.uniform(0, 0.3), placement_error=rng.uniform(0, 0.002),
+    spec = U.RobustSpec(friction_rel_error=rng.uniform(0, 0.3), placement_error=rng.uniform(0, 0.002),
                         wrench_margin=(rng.uniform(0, 0.3), 0, 0, 0, 0, rng.uniform(0, 0.01)),
                         force_headroom=rng.uniform(0, 0.2), samples=8, seed=int(rng.integers(1000)))
     return dict(radius=rng.uniform(0.02, 0.05), lat=lat, lon=lon, wrench=w, friction=rng.uniform(0.4, 0.9),
@@ -45,7 +46,7 @@ def test_robust_program_matches_an_independent_cvxpy_formulation(seed):
 
     rng = np.random.default_rng(seed)
     c = random_case(rng, 3 + seed % 2)
-    real = R.realisations(c["radius"], c["lat"], c["lon"], c["wrench"], c["friction"], c["spec"])
+    real = U.realisations(c["radius"], c["lat"], c["lon"], c["wrench"], c["friction"], c["spec"])
     assert real.grasp.shape[0] == 1 + 2 * 2 + 8  # nominal, the box's 4 vertices, 8 samples
     plan = R.solve_robust(real, c["fg"], c["fm"], c["fmin"], None, c["spec"].force_headroom)
     status, value = cvxpy_robust(real, c["fg"], c["fm"], c["fmin"], c["spec"].force_headroom)
@@ -63,7 +64,7 @@ def test_the_batched_interior_point_gives_clarabels_robust_plans_with_its_own_pr
 
     rng = np.random.default_rng(7)
     cases = [random_case(rng, 3) for _ in range(12)]
-    reals = [R.realisations(c["radius"], c["lat"], c["lon"], c["wrench"], c["friction"], c["spec"]) for c in cases]
+    reals = [U.realisations(c["radius"], c["lat"], c["lon"], c["wrench"], c["friction"], c["spec"]) for c in cases]
     emap = rng.normal(0, 0.02, (12, 3, 2, 3))
     elim = np.where(np.arange(12)[:, None, None] % 2 == 0, rng.uniform(0.01, 0.06, (12, 3, 2)), np.inf)
     col = lambda key: np.array([c[key] for c in cases])  # noqa: E731
@@ -96,9 +97,9 @@ def test_shared_normal_forces_hold_at_every_realisation():
     import cvxpy as cp
 
     lat, lon = np.zeros(3), np.deg2rad([0, 120, 240])
-    spec = R.RobustSpec(friction_rel_error=0.2, placement_error=0.0015, wrench_margin=(0.2, 0.2, 0, 0, 0, 0.005),
+    spec = U.RobustSpec(friction_rel_error=0.2, placement_error=0.0015, wrench_margin=(0.2, 0.2, 0, 0, 0, 0.005),
                         force_headroom=0.05, samples=40)
-    real = R.realisations(0.04, lat, lon, np.array([0, -1.0, -1.5, 0, 0, -0.02]), 0.6, spec)
+    real = U.realisations(0.04, lat, lon, np.array([0, -1.0, -1.5, 0, 0, -0.02]), 0.6, spec)
     plan = R.solve_robust(real, 7.5, 3.5, 0.0, None, 0.05)
     assert plan.status == "optimal" and np.all(plan.fz <= 7.5 * 0.95 + 1e-7)
     for G, w in zip(real.grasp, real.wrench):
@@ -117,32 +118,32 @@ def test_shared_normal_forces_hold_at_every_realisation():
 def test_infeasible_plans_name_the_uncertainty_that_breaks_them():
     lat, lon = np.zeros(3), np.deg2rad([0, 120, 240])
     w = np.array([0, -3, -5.2, 0, -0.1, -0.17])  # seed 1's twist-and-pull on a 3.5 cm peach
-    for spec, word in ((R.RobustSpec(friction_rel_error=0.3), "friction_rel_error"),
-                       (R.RobustSpec(force_headroom=0.5), "force_headroom")):
-        real = R.realisations(0.05, lat, lon, w, 0.51, spec)
+    for spec, word in ((U.RobustSpec(friction_rel_error=0.3), "friction_rel_error"),
+                       (U.RobustSpec(force_headroom=0.5), "force_headroom")):
+        real = U.realisations(0.05, lat, lon, w, 0.51, spec)
         plan = R.solve_robust(real, 7.5, 3.5, 0.0, None, spec.force_headroom, friction=0.51)
         assert plan.status == "infeasible" and word in plan.reason, plan.reason
 
 
 def test_scenario_guarantee():
     # d = 1: the bound is (1 − ε)^N exactly
-    assert R.scenario_bound(100, 1, 0.05) == pytest.approx(0.95**100)
-    n = R.default_samples(5)
-    assert R.scenario_bound(n, 5, R.DEFAULT_EPSILON) <= 1 - R.DEFAULT_CONFIDENCE
-    assert R.scenario_bound(n - 1, 5, R.DEFAULT_EPSILON) > 1 - R.DEFAULT_CONFIDENCE
-    eps = R.scenario_epsilon(n, 5, 0.99)
-    assert eps <= R.DEFAULT_EPSILON and R.scenario_epsilon(4 * n, 5, 0.99) < eps
-    assert math.isnan(R.RobustSpec().epsilon(3))
+    assert U.scenario_bound(100, 1, 0.05) == pytest.approx(0.95**100)
+    n = U.default_samples(5)
+    assert U.scenario_bound(n, 5, U.DEFAULT_EPSILON) <= 1 - U.DEFAULT_CONFIDENCE
+    assert U.scenario_bound(n - 1, 5, U.DEFAULT_EPSILON) > 1 - U.DEFAULT_CONFIDENCE
+    eps = U.scenario_epsilon(n, 5, 0.99)
+    assert eps <= U.DEFAULT_EPSILON and U.scenario_epsilon(4 * n, 5, 0.99) < eps
+    assert math.isnan(U.RobustSpec().epsilon(3))
 
 
 def test_displaced_fingers_touch_the_fruit_where_they_move():
     axes = np.array([[1.0, 0, 0], [0, 1.0, 0], [-1.0, 0, 0]])
     c = np.array([0.001, -0.002, 0.0005])
-    n = R.displaced_normals(axes, c, 0.03, 0.005)
+    n = U.displaced_normals(axes, c, 0.03, 0.005)
     tip = c + 0.035 * n
     assert np.allclose(np.linalg.norm(n, axis=-1), 1)
     assert np.allclose(np.cross(tip, axes), 0, atol=1e-12)  # each pad still on its finger's axis
-    assert np.allclose(R.displaced_normals(axes, np.zeros(3), 0.03, 0.005), axes)
+    assert np.allclose(U.displaced_normals(axes, np.zeros(3), 0.03, 0.005), axes)
 
 
 BASE = """
@@ -167,7 +168,7 @@ def test_robust_config_defaults_and_errors():
     import tomllib
 
     cfg = parse_config(tomllib.loads(BASE + "[robust]\nplacement_error_mm = 1.5\n"))
-    assert cfg.robust.samples == R.default_samples(3) and cfg.robust.placement_error == pytest.approx(0.0015)
+    assert cfg.robust.samples == U.default_samples(3) and cfg.robust.placement_error == pytest.approx(0.0015)
     assert parse_config(tomllib.loads(BASE + "[robust]\nfriction_rel_error = 0.1\n")).robust.samples == 0
     assert parse_config(tomllib.loads(BASE)).robust is None
     for bad, msg in (("friction_rel_error = 1.5", "friction_rel_error"), ("wrench_margin = [1, 2]", "wrench_margin"),
@@ -189,7 +190,7 @@ def test_robust_constraints_are_the_exact_program_for_three_contacts(seed):
     rng = np.random.default_rng(100 + seed)
     for _ in range(20):
         c = random_case(rng, 3)
-        real = R.realisations(c["radius"], c["lat"], c["lon"], c["wrench"], c["friction"], c["spec"])
+        real = U.realisations(c["radius"], c["lat"], c["lon"], c["wrench"], c["friction"], c["spec"])
         plan = R.solve_robust(real, c["fg"], c["fm"], c["fmin"], None, c["spec"].force_headroom)
         if plan.status == "optimal" and plan.psi > 1e-3:
             break
@@ -197,7 +198,7 @@ def test_robust_constraints_are_the_exact_program_for_three_contacts(seed):
         pytest.skip("no feasible random case")
 
     def g(fz):
-        return np.asarray(R.robust_constraints(jnp.asarray(fz), c["radius"], jnp.asarray(c["lat"]), jnp.asarray(c["lon"]),
+        return np.asarray(U.robust_constraints(jnp.asarray(fz), c["radius"], jnp.asarray(c["lat"]), jnp.asarray(c["lon"]),
                                                jnp.asarray(c["wrench"]), c["friction"], c["fm"], c["fg"], c["spec"]))
 
     assert g(plan.fz).shape == (3 * 3 + 1,)
@@ -251,8 +252,8 @@ def test_a_robust_plan_is_called_feasible_only_once_it_holds_on_its_realisations
     from jaxgrasp.pipeline.solve import robust_check
 
     lat, lon = np.zeros(3), np.deg2rad([0, 120, 240])
-    spec = R.RobustSpec(friction_rel_error=0.2, placement_error=0.0015, force_headroom=0.1, samples=30)
-    real = R.realisations(0.04, lat, lon, np.array([0, -1.0, -1.5, 0, 0, -0.02]), 0.6, spec)
+    spec = U.RobustSpec(friction_rel_error=0.2, placement_error=0.0015, force_headroom=0.1, samples=30)
+    real = U.realisations(0.04, lat, lon, np.array([0, -1.0, -1.5, 0, 0, -0.02]), 0.6, spec)
     plan = R.solve_robust(real, 7.5, 3.5, 0.2, None, 0.1)
     assert plan.status == "optimal"
     why, margin = robust_check(plan, 7.5, 0.2, 0.1)

@@ -441,8 +441,8 @@ def test_where_displaced_fingers_touch_a_sphere_an_ellipsoid_and_the_pear(x64):
 
     from jaxgrasp.model.contact import displaced_contacts
     from jaxgrasp.model.mesh import load_mesh
-    from jaxgrasp.model.problem import surface_layout
-    from jaxgrasp.solvers.robust import displaced_normals
+    from jaxgrasp.model.layout import surface_layout
+    from jaxgrasp.model.uncertainty import displaced_normals
 
     pad, rng = 0.005, np.random.default_rng(11)
     lat, lon = np.radians([-20.0, 10.0, 35.0]), np.radians([0.0, 120.0, 250.0])
@@ -488,7 +488,8 @@ def test_where_displaced_fingers_touch_a_sphere_an_ellipsoid_and_the_pear(x64):
 
 
 def test_a_sphere_given_as_an_ellipsoid_has_the_spheres_robust_plan_under_placement_error():
-    from jaxgrasp.solvers.robust import RobustSpec, realisations, solve_robust
+    from jaxgrasp.model.uncertainty import RobustSpec, realisations
+    from jaxgrasp.solvers.robust import solve_robust
 
     spec = RobustSpec(friction_rel_error=0.2, placement_error=0.0015, wrench_margin=(0.2,) * 3 + (0.005,) * 3,
                       force_headroom=0.05, samples=120, seed=1)
@@ -593,7 +594,7 @@ def test_meshes_of_several_sizes_are_simulated_in_one_batch_as_each_alone():
     """MJX models of the pear at two sizes stack (their hulls share one structure) and each row's
     outcome in the batch is its outcome alone."""
     from jaxgrasp.model.mesh import load_mesh
-    from jaxgrasp.model.problem import surface_layout
+    from jaxgrasp.model.layout import surface_layout
     from jaxgrasp.sim.scene import validate_rows
 
     mesh = load_mesh(PEAR.parent / "meshes" / "pear.stl", 0.001)

@@ -134,11 +134,11 @@ def test_a_stage_load_raises_the_held_fingers_forces_by_at_most_the_robust_plans
     import jax.numpy as jnp
     import numpy as np
 
+    from jaxgrasp.model.uncertainty import RobustSpec, load_increase, realisations
     from jaxgrasp.pipeline.config import parse_config
     from jaxgrasp.pipeline.sweep import build_rows
     from jaxgrasp.sim import trial as T
     from jaxgrasp.sim.scene import SimOptions, batch_models
-    from jaxgrasp.solvers.robust import RobustSpec, load_increase, realisations
 
     src = tomllib.loads((Path(__file__).resolve().parents[1] / "experiments" / "peach_trial.toml").read_text())
     src["trial"].update(trials=2, placement_error_mm=0.0, friction_rel_error=0.0, radius=[0.03, 0.035],

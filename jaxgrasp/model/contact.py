@@ -99,7 +99,7 @@ def displaced_contacts(surface, lat, lon, centre, pad_radius, iterations: int = 
     surface point ``P(u)`` of ray direction u where ``centre + P(u) + ρ N(u) = q_i − t n_i``, three
     equations in u (two tangent coordinates about the planned ray) and t, solved by Newton's method
     from the planned contact (``t = 0``, exact at ``centre = 0``). On a sphere of radius r this is
-    the closed form ``t = r + ρ − s`` of :func:`jaxgrasp.solvers.robust.displaced_normals`.
+    the closed form ``t = r + ρ − s`` of :func:`jaxgrasp.model.uncertainty.displaced_normals`.
 
     ``lat, lon (k,)``; returns ``lat, lon (*, k)`` of the touched points in the fruit frame, the pad
     centres ``(*, k, 3)`` in the aim frame (where the finger stops on first touch) and

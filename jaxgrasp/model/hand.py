@@ -29,9 +29,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..numerics import HIGHEST, mm, solve_small
+from .contact import contact_frame, contact_normal
 from .kinematics import (
     actuator_efforts,
     fk_space,
+    inverse_transform,
     joint_torques,
     make_transform,
     point_jacobian,
@@ -381,12 +383,9 @@ def layout_postures(hand: Hand, fingers, hand_pose, radius, lat, lon, layout=Non
     Batched: ``radius (*)``, ``lat, lon (*, k)``. Returns ``(act (*, k, a), ik_error (*, k),
     reachable (*, k), rot_base_fruit (k, 3, 3))``: finger i's actuator values that put its pad
     centre at ``p_i + ρ_i n_i``, and ``R_BO``. ``layout``: the points and frames ``(pos (*, k, 3),
-    R_OC (*, k, 3, 3))`` of a fruit that is not a sphere (:func:`jaxgrasp.model.problem.surface_layout`;
+    R_OC (*, k, 3, 3))`` of a fruit that is not a sphere (:func:`jaxgrasp.model.layout.surface_layout`;
     default the sphere of ``radius``).
     """
-    from .contact import contact_normal
-    from .kinematics import inverse_transform
-
     idx = [hand.finger_index(f) for f in fingers]
     if layout is None:
         n = contact_normal(jnp.asarray(lat, dtype=float), jnp.asarray(lon, dtype=float))  # (*, k, 3)
@@ -421,10 +420,8 @@ def layout_effort_maps(hand: Hand, fingers, hand_pose, radius, lat, lon, layout=
     (*, k, a), ik_error (*, k), reachable (*, k))`` with ``e = effort_map[i] @ f_i`` for a
     contact force in contact frame i. ``layout``: as for :func:`layout_postures`.
     """
-    from .contact import contact_frame as _frame
-
     idx = [hand.finger_index(f) for f in fingers]
-    frames = (_frame(jnp.asarray(lat, dtype=float), jnp.asarray(lon, dtype=float)) if layout is None
+    frames = (contact_frame(jnp.asarray(lat, dtype=float), jnp.asarray(lon, dtype=float)) if layout is None
               else jnp.asarray(layout[1], dtype=float))  # (*, k, 3, 3)
     act, errs, oks, rots = layout_postures(hand, fingers, hand_pose, radius, lat, lon, layout, **ik_kwargs)
     batch = errs.shape[:-1]

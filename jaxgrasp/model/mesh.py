@@ -21,6 +21,8 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
+from .contact import contact_normal, surface_frame
+
 MAX_FACES = 50_000  # every contact tests every face: beyond this a mesh costs more than it resolves
 STAR_MARGIN = 1e-6  # the centroid's least distance from a face plane, relative to the mesh's size
 
@@ -121,8 +123,6 @@ def mesh_contacts(mesh: FruitMesh, semi_axes, lat, lon):
     The normal is the barycentric mean of the (scaled) vertex normals; the frame is the ellipsoid's
     construction (:func:`jaxgrasp.model.contact.ellipsoid_contacts`) with that normal.
     """
-    from .contact import contact_normal, surface_frame
-
     lat, lon = jnp.broadcast_arrays(jnp.asarray(lat, dtype=float), jnp.asarray(lon, dtype=float))
     s = jnp.asarray(semi_axes, dtype=lat.dtype)[..., None, None, :]  # (*, 1, 1, 3) against (*, k, F, 3)
     tri = jnp.asarray(mesh.triangles, lat.dtype)  # (F, 3, 3)

@@ -27,7 +27,6 @@ and Jacobians at a fixed layout.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -38,11 +37,7 @@ from ..numerics import HIGHEST, mm
 from . import objectives as obj
 from .contact import (
     angular_separation,
-    contact_frame,
     contact_normal,
-    contact_pos,
-    displaced_contacts,
-    ellipsoid_contacts,
 )
 from .grasp import (
     Equilibrium,
@@ -52,9 +47,10 @@ from .grasp import (
     generic_rank,
     grasp_matrix,
     internal_forces,
-    sphere_grasp_matrix,
     sphere_layouts_batch_last,
 )
+from .layout import layout_grasp, surface_layout
+from .uncertainty import SEARCH_SAMPLES, robust_constraints
 
 GRAVITY = 9.81
 SHAPES = ("sphere", "ellipsoid", "mesh")  # the fruit surfaces the model holds (SPEC §3, §12)
@@ -71,9 +67,9 @@ class Spec:
       formulation: ``"nullspace"`` or ``"penalty"``.
       equilibrium_tol: per-component tolerance of the penalty formulation (N, N·m).
       range_tol: allowed ``‖G G⁺ w − w‖`` before a wrench counts as outside range(G).
-      robust: a :class:`jaxgrasp.solvers.robust.RobustSpec`, or None: the commanded normal forces
+      robust: a :class:`jaxgrasp.model.uncertainty.RobustSpec`, or None: the commanded normal forces
         must also hold every realisation of its uncertainty
-        (:func:`jaxgrasp.solvers.robust.robust_constraints`, 3k + 1 more constraints).
+        (:func:`jaxgrasp.model.uncertainty.robust_constraints`, 3k + 1 more constraints).
       shape: ``"sphere"`` (the radius alone), ``"ellipsoid"`` (semi-axes ``radius · axis_scale``) or
         ``"mesh"`` (``mesh`` scaled by ``radius · axis_scale``): :func:`fruit_layout`.
     """
@@ -201,35 +197,6 @@ def continuous_null_basis(basis: jnp.ndarray) -> jnp.ndarray:
     return Q * sign[..., None, :]
 
 
-def layout_grasp(radius, lat, lon):
-    """Contact positions, frames and grasp matrix of a layout: ``(k,) -> G (6, 3k)``."""
-    pos = contact_pos(radius, lat, lon)
-    frame = contact_frame(lat, lon)
-    return pos, frame, sphere_grasp_matrix(radius, lat, lon)  # = grasp_matrix(pos, frame)
-
-
-def surface_layout(radius, axis_scale, lat, lon, shape="sphere"):
-    """Contact positions ``(*, k, 3)`` and frames ``R_OC (*, k, 3, 3)`` on a fruit (SPEC §12): the sphere
-    of ``radius (*)``; with ``shape = "ellipsoid"`` the ellipsoid of semi-axes ``radius · axis_scale``;
-    with a :class:`~jaxgrasp.model.mesh.FruitMesh` (:attr:`Spec.surface`) that mesh scaled by them."""
-    if isinstance(shape, str) and shape == "sphere":
-        return contact_pos(jnp.asarray(radius)[..., None], lat, lon), contact_frame(lat, lon)
-    semi = jnp.asarray(radius)[..., None] * jnp.asarray(axis_scale)
-    if isinstance(shape, str) and shape == "ellipsoid":
-        return ellipsoid_contacts(semi, lat, lon)
-    from .mesh import mesh_contacts
-
-    return mesh_contacts(shape, semi, lat, lon)
-
-
-@functools.partial(jax.jit, static_argnames=("shape", "pad_radius"))
-def displaced_layout(radius, axis_scale, lat, lon, centre, shape, pad_radius):
-    """:func:`jaxgrasp.model.contact.displaced_contacts` on the fruit of :func:`surface_layout`
-    (compiled once per shape, layout size and sample count)."""
-    return displaced_contacts(lambda la, lo: surface_layout(radius, axis_scale, la, lo, shape), lat, lon, centre,
-                              pad_radius)
-
-
 def fruit_layout(sc: Scenario, lat, lon, shape="sphere"):
     """:func:`layout_grasp` on the scenario's fruit: :func:`surface_layout` of ``sc.radius`` and
     ``sc.axis_scale``."""
@@ -336,8 +303,6 @@ def evaluate(x: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec, layout_e
         iu = jnp.triu_indices(k, 1)
         parts.append(sc.min_separation - sep[iu])
     if spec.robust is not None:
-        from ..solvers.robust import SEARCH_SAMPLES, robust_constraints
-
         parts.append(robust_constraints(fc[:, 2], sc.radius, lat, lon, sc.wrench, sc.friction, sc.manipulation_limit,
                                         sc.grasp_limit, spec.robust, spec.range_tol,
                                         SEARCH_SAMPLES if spec.search_layout else None,

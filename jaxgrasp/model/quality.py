@@ -12,6 +12,9 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from .grasp import grasp_matrix
+from .layout import surface_layout
+
 
 def scale_torque_rows(G: jnp.ndarray, length_scale) -> jnp.ndarray:
     """Divide the torque rows (3:6) of ``G (*, 6, m)`` by ``length_scale (*)``."""
@@ -80,9 +83,6 @@ def layout_quality(radius, axis_scale, lat, lon, friction, surface="sphere", num
     measures): ``(S,), (S,)`` NumPy. ε is computed once per distinct torque-scaled grasp matrix and friction
     (a sweep at a fixed layout has one per friction), and left NaN when there are more than ``max_hulls``
     of them (a random sweep of frictions): compute those with :func:`ferrari_canny`."""
-    from .grasp import grasp_matrix
-    from .problem import surface_layout
-
     radius = jnp.asarray(radius)
     pos, frame = surface_layout(radius, jnp.asarray(axis_scale), jnp.asarray(lat), jnp.asarray(lon), surface)
     G = grasp_matrix(pos, frame)

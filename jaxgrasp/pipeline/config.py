@@ -80,7 +80,7 @@ class Fruit:
 
     @property
     def surface(self):
-        """The shape as :func:`jaxgrasp.model.problem.surface_layout` takes it: a name, or the mesh."""
+        """The shape as :func:`jaxgrasp.model.layout.surface_layout` takes it: a name, or the mesh."""
         return self.mesh if self.shape == "mesh" else self.shape
 
 
@@ -137,7 +137,7 @@ class Config:
     weights: tuple
     solver: Solver
     hand: HandConfig | None = None
-    robust: object | None = None  # jaxgrasp.solvers.robust.RobustSpec of the [robust] section
+    robust: object | None = None  # jaxgrasp.model.uncertainty.RobustSpec of the [robust] section
     source: dict = field(default_factory=dict, compare=False, hash=False)
 
     def digest(self) -> str:
@@ -349,7 +349,7 @@ ROBUST_KEYS = {"friction_rel_error", "placement_error_mm", "wrench_margin", "for
 
 
 def parse_robust(rb: dict, k: int, seed: int, search: bool, grasp_limit: float = 7.5):
-    """The ``[robust]`` section as a :class:`~jaxgrasp.solvers.robust.RobustSpec` (docs/config.md).
+    """The ``[robust]`` section as a :class:`~jaxgrasp.model.uncertainty.RobustSpec` (docs/config.md).
 
     ``force_headroom`` defaults to what ``closing_speed`` (default 25) needs at ``grasp_limit``: the
     overshoot of the closing hand and its sensor's drift (:func:`jaxgrasp_hand.closing.headroom`)."""
@@ -358,7 +358,7 @@ def parse_robust(rb: dict, k: int, seed: int, search: bool, grasp_limit: float =
     except ImportError:
         raise ConfigError("[robust]: needs the hand's closing model, jaxgrasp_hand.closing: pip install ./hardware") from None
 
-    from ..solvers.robust import DEFAULT_CONFIDENCE, DEFAULT_EPSILON, RobustSpec, default_samples
+    from ..model.uncertainty import DEFAULT_CONFIDENCE, DEFAULT_EPSILON, RobustSpec, default_samples
 
     _check_keys("robust", rb, ROBUST_KEYS)
     delta = number("robust", "friction_rel_error", rb.get("friction_rel_error", 0.0), lo=0, hi=0.9)

@@ -183,7 +183,7 @@ def write_certificates(path: Path, scenarios, lat, lon, rows, proof, spec) -> No
     if spec.shape == "ellipsoid":
         arrays["semi_axes"] = arrays["radius"][:, None] * f64(scenarios.axis_scale)
     elif spec.shape != "sphere":  # a mesh: the contacts as the solver placed them on its surface
-        from ..model.problem import surface_layout
+        from ..model.layout import surface_layout
 
         with jax.enable_x64(True):
             pos, frame = surface_layout(arrays["radius"], f64(scenarios.axis_scale), arrays["lat"], arrays["lon"],

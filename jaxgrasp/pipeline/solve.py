@@ -448,7 +448,8 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
     columns of every row (:data:`ROBUST_COLUMNS`).
     """
     from ..model.objectives import stability
-    from ..solvers.robust import load_increase, realisations, solve_robust
+    from ..model.uncertainty import load_increase, realisations
+    from ..solvers.robust import solve_robust
     from ..solvers.robust_ipm import solve_robust_rows
 
     if spec.search_layout:

@@ -101,7 +101,7 @@ def _without_unholdable(cfg: Config) -> Config:
 
 def _hand_maps(cfg, cols, combos, S):
     from ..model.hand import layout_effort_maps, load_hand
-    from ..model.problem import surface_layout
+    from ..model.layout import surface_layout
 
     hand = load_hand(cfg.hand.model, **dict(cfg.hand.parameters))
     T = np.eye(4)

@@ -96,7 +96,7 @@ def scene_xml(radius: float, mass: float, friction: float, contact_normals, opt:
     points as for an ellipsoid; MuJoCo collides a mesh's convex hull, so a contact in a concave
     part of the surface is simulated on the hull above it. An ellipsoid or a mesh off the aim
     point (``centre``) needs ``tips (k, 3)``: where each pad, closing along its planned axis, first
-    touches it (:func:`jaxgrasp.model.problem.displaced_layout`).
+    touches it (:func:`jaxgrasp.model.layout.displaced_layout`).
     """
     n = np.asarray(contact_normals, float)
     c = np.zeros(3) if centre is None else np.asarray(centre, float)

@@ -344,9 +344,9 @@ def _scenes(cfg: Config, fruits, lat, lon, pad_radius):
     """Per trial, what :func:`jaxgrasp.sim.scene.scene_xml` needs beyond size, mass, friction and
     centre: the planned normals (the fingers' axes) and, for a fruit that is not a sphere, its
     shape, the planned points and where each pad, closing along its axis, first touches the
-    fruit as it lies off the aim point (:func:`jaxgrasp.model.problem.displaced_layout`)."""
+    fruit as it lies off the aim point (:func:`jaxgrasp.model.layout.displaced_layout`)."""
     from ..model.contact import contact_normal
-    from ..model.problem import displaced_layout, surface_layout
+    from ..model.layout import displaced_layout, surface_layout
 
     fr = cfg.fruit
     if fr.shape == "sphere":

@@ -33,9 +33,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..model.uncertainty import Realisations
 from ..numerics import HIGHEST, lu_small, lu_solve_small
 from . import conic, ipm, ipm_rows
-from .robust import Realisations, RobustPlan, infeasibility_reason, no_plan, plan_at, solve_robust
+from .robust import RobustPlan, infeasibility_reason, no_plan, plan_at, solve_robust
 
 ITERATIONS = 60
 REGULARISATION = 1e-13  # the equilibrium block's −δ I, as in :mod:`.ipm`'s dense KKT factorisation
