@@ -9,8 +9,8 @@
 * ``large``: ``experiments/peach_sweep_1000.toml`` widened to ``--grid`` radii × frictions × 3 stages
   (112 × 49: 16,464 rows), once per ``--certificates`` mode, each against its own cold cache.
 
-Each run's wall time is measured around the command; its ``summary.json`` gives the solve and
-certificate seconds, and the rest (compilation, host work, writing) is the difference. Prints one
+Each run's wall time is measured around the command; its ``summary.json`` gives the compile, solve,
+certificate and write seconds, and the rest (start-up, building the rows) is the difference. Prints one
 line per run and writes every figure, the machine and the commands as JSON.
 """
 
@@ -76,9 +76,11 @@ def run(args, env) -> tuple[float, str]:
 def phases(out: Path, wall: float) -> dict:
     s = json.loads((out / "summary.json").read_text())
     sec = s["seconds"]
-    return {"wall_s": round(wall, 2), "solve_s": round(sec["solve_this_run"], 2),
-            "certificate_s": round(sec["certificate_this_run"], 2),
-            "rest_s": round(wall - sec["solve_this_run"] - sec["certificate_this_run"], 2),
+    return {"wall_s": round(wall, 2), "compile_s": round(sec.get("compile_this_run", 0.0), 2),
+            "solve_s": round(sec["solve_this_run"], 2), "certificate_s": round(sec["certificate_this_run"], 2),
+            "write_s": round(sec.get("write_this_run", 0.0), 2),
+            "rest_s": round(wall - sec["solve_this_run"] - sec["certificate_this_run"] - sec.get("compile_this_run", 0.0)
+                            - sec.get("write_this_run", 0.0), 2),
             "rows": s["rows"], "counts": s["counts"], "provers": s.get("provers", {})}
 
 

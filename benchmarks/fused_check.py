@@ -3,9 +3,8 @@
     python -m benchmarks.fused_check --out OUTDIR [--batch 4096] [--generations 100] [--quality-batch 4096]
     python -m benchmarks.fused_check --replay OUTDIR/fused_check.npz      # on a CPU, after a GPU's run
 
-``benchmarks.ab_variants`` compares whole compiled programs: a run whose selection is the kernel
-against one whose selection is XLA's. When the two differ, that does not yet say the kernel selects
-differently: the two programs also evaluate the population with their own compiled (fused, tuned)
+Whole compiled programs, a run whose selection is the kernel against one whose selection is XLA's,
+can differ without the kernel selecting differently: the two programs also evaluate the population with their own compiled (fused, tuned)
 arithmetic, which may round differently, and one ulp of a Ψ can change a survivor, and from then on
 the whole run. This separates the two:
 
@@ -15,7 +14,7 @@ the whole run. This separates the two:
    compared element by element. Printed: how many (scenario, generation) selections differ, in which
    output, for each division. The first differing merged population of each scenario (its F, CV and
    all three selections) goes to ``OUTDIR/fused_check.npz``.
-2. **Whole runs.** The library's solver with each selection (``JAXGRASP_SELECTION=xla`` / ``auto``,
+2. **Whole runs.** The library's solver with each selection (``[solver] selection = "xla"`` / ``"auto"``,
    the kernel in each division), and with the XLA one again under another seed as the yardstick of
    run-to-run spread, at
    ``--quality-batch`` scenarios and ``--quality-generations`` (2000): per scenario the chosen Ψ before the polish
@@ -31,7 +30,7 @@ Why two divisions: XLA's CUDA backend lowers an f32 division to PTX ``div.full.f
 ``-nvptx-prec-divf32=1``, set in XLA's NVPTX backend), which may be up to 2 ulp from the correctly
 rounded quotient. The kernel divided with the correctly rounded ``div.rn.f32`` until 2026-12-17; its
 default is now Triton's own ``a / b``, which is ``div.full.f32`` too. One ulp of a crowding distance
-can reorder two survivors (``benchmarks.ulp_sensitivity``).
+can reorder two survivors.
 """
 
 from __future__ import annotations
@@ -39,7 +38,6 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import os
 import time
 from pathlib import Path
 
@@ -47,7 +45,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.ab_variants import compiled_solver, timed
 from benchmarks.nsga2_throughput import hypervolume, scenarios
 from jaxgrasp.model import problem as P
 from jaxgrasp.pipeline import solve
@@ -134,14 +131,22 @@ def same_inputs(out: Path, batch: int, generations: int, on_gpu: bool):
     print(json.dumps(rec), flush=True)
 
 
+def timed(compiled, keys, scs):
+    t = time.perf_counter()
+    out = jax.block_until_ready(compiled(keys, scs))
+    return out, time.perf_counter() - t
+
+
 def _whole(scs, selection: str, seed: int, generations: int, ptx_div: bool):
-    os.environ["JAXGRASP_SELECTION"] = selection  # read while tracing: a fresh jit for each
     batch = scs.radius.shape[0]
     keys = solve.scenario_keys(seed, np.arange(batch))
+    st = solve.Settings(population=120, generations=generations, refine=False, selection=selection)
+    # The uncached builder: a fresh trace for each division (the cached one would reuse the first's).
+    fn = solve.batch_solver.__wrapped__(SPEC, st)
     select = selection_kernel.select
-    selection_kernel.select = functools.partial(select, ptx_div=ptx_div)  # nsga2._selection's, while tracing
+    selection_kernel.select = functools.partial(select, ptx_div=ptx_div)  # nsga2.selection's, while tracing
     try:
-        compiled, _ = compiled_solver(keys, scs, generations, {})
+        compiled = fn.lower(keys, scs).compile()
     finally:
         selection_kernel.select = select
     res, took = timed(compiled, keys, scs)

@@ -81,8 +81,7 @@ def call_estimate(last, b):
     return t0 * b / b0 if b0 >= 1024 else t0
 
 
-def nsga2_section(out, batches, generations, deadline, variant=None):
-    import contextlib
+def nsga2_section(out, batches, generations, deadline, selection="auto"):
 
     import jax
 
@@ -90,15 +89,9 @@ def nsga2_section(out, batches, generations, deadline, variant=None):
     from jaxgrasp.model import problem as P
     from jaxgrasp.pipeline.solve import Settings, batch_solver, scenario_keys
 
-    st = Settings(population=120, generations=generations, refine=False)
-    if variant is None:
-        fn, traced = batch_solver(P.Spec(num_contacts=3), st), contextlib.nullcontext
-    else:  # one of benchmarks.ab_variants' rewrites, applied while a fresh jit of the solver is traced
-        from benchmarks.ab_variants import VARIANTS, patched
-
-        # a fresh context for each batch: each new shape is traced anew
-        fn, traced = batch_solver.__wrapped__(P.Spec(num_contacts=3), st), lambda: patched(VARIANTS[variant])
-    tag = {} if variant is None else {"variant": variant}
+    st = Settings(population=120, generations=generations, refine=False, selection=selection)
+    fn = batch_solver(P.Spec(num_contacts=3), st)
+    tag = {"selection": selection}
     last = None  # (batch, seconds a call) of the last batch timed
     for b in batches:
         # Past 4,096 the first run is the measurement: compilation was timed apart, and more runs
@@ -111,8 +104,7 @@ def nsga2_section(out, batches, generations, deadline, variant=None):
         keys = scenario_keys(0, np.arange(b))
         # Compiled ahead of time, so that compilation and the first run are timed apart.
         t = time.perf_counter()
-        with traced():
-            lowered = fn.lower(keys, scs)
+        lowered = fn.lower(keys, scs)
         t_lower = time.perf_counter() - t
         compiled = lowered.compile()
         t_compile = time.perf_counter() - t - t_lower
@@ -368,7 +360,8 @@ def main():
     ap.add_argument("--small", action="store_true")
     ap.add_argument("--only", default="nsga2,cache,jade,mjx,evox")
     ap.add_argument("--nsga2-batches", help="comma-separated batch sizes (default 1 … 65536)")
-    ap.add_argument("--nsga2-variant", help="solve with one of benchmarks.ab_variants' rewrites (e.g. fused_tell)")
+    ap.add_argument("--selection", default="auto", choices=("auto", "xla"),
+                    help="NSGA-II's selection: the kernel on an NVIDIA GPU (auto) or the XLA form")
     ap.add_argument("--mjx-batches", help="comma-separated batch sizes (default 64 … 16384)")
     ap.add_argument("--jade-batches", help="comma-separated batch sizes (default 1 … 8192)")
     ap.add_argument("--fit-batches", help="comma-separated batch sizes for the 'fit' section (default 262144)")
@@ -391,7 +384,7 @@ def main():
     g = 50 if args.small else 2000
     if "nsga2" in only:
         nsga2_section(out, _batches(args.nsga2_batches, [1, 4] if args.small else [1, 64, 1024, 4096, 16384, 65536]), g,
-                      share(0.45), args.nsga2_variant)
+                      share(0.45), args.selection)
     if "mjx" in only:
         mjx_section(out, _batches(args.mjx_batches, [4, 8] if args.small else [64, 1024, 4096, 16384]), share(0.65))
     if "jade" in only:

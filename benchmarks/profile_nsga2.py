@@ -157,23 +157,18 @@ def op_times(xplane: str, counts: dict | None = None) -> tuple[dict, str]:
 
 
 def profile(batch: int, generations: int, top: int = 25, out_dir: str | None = None, hlo_path: str | None = None,
-            variant: str | None = None):
-    st = Settings(population=120, generations=generations, refine=False)
+            selection: str = "auto"):
+    st = Settings(population=120, generations=generations, refine=False, selection=selection)
     scs = scenarios(batch)
     keys = scenario_keys(0, np.arange(batch))
     # Compiled once, ahead of time: the runs, the HLO and the trace all use this one program.
     t = time.perf_counter()
-    if variant is None:
-        compiled = batch_solver(P.Spec(num_contacts=3), st).lower(keys, scs).compile()
-    else:  # one of benchmarks.ab_variants' rewrites
-        from benchmarks.ab_variants import VARIANTS, compiled_solver
-
-        compiled = compiled_solver(keys, scs, generations, VARIANTS[variant])[0]
+    compiled = batch_solver(P.Spec(num_contacts=3), st).lower(keys, scs).compile()
     t_compile = time.perf_counter() - t
     t = time.perf_counter()
     jax.block_until_ready(compiled(keys, scs))
     first = t_compile + time.perf_counter() - t
-    print(json.dumps({"batch": batch, "generations": generations, "variant": variant, "first_call_s": first,
+    print(json.dumps({"batch": batch, "generations": generations, "selection": selection, "first_call_s": first,
                       "compile_s": t_compile}),
           flush=True)
     t = time.perf_counter()
@@ -232,11 +227,12 @@ def main():
                     help="GPU: launch every kernel on its own rather than from XLA's command buffers (CUDA "
                          "graphs), so that the trace times each fusion apart (compare its ms_per_generation with a run "
                          "without this flag before reading its times as the program's)")
-    ap.add_argument("--variant", help="profile one of benchmarks.ab_variants' rewrites instead of the library")
+    ap.add_argument("--selection", default="auto", choices=("auto", "xla"),
+                    help="NSGA-II's selection: the kernel on an NVIDIA GPU (auto) or the XLA form")
     a = ap.parse_args()
     if a.no_command_buffers:  # read when the backend starts, which is after this
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_gpu_enable_command_buffer=").strip()
-    profile(a.batch, a.generations, a.top, a.out, a.hlo, a.variant)
+    profile(a.batch, a.generations, a.top, a.out, a.hlo, a.selection)
 
 
 if __name__ == "__main__":

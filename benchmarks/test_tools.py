@@ -1,4 +1,4 @@
-"""The benchmark tools' own helpers: the variants they time, the profiles and timers they read, their scenarios.
+"""The benchmark tools' own helpers: the profiles and timers they read, their scenarios.
 
 These test code under ``benchmarks/`` (not the library) and run with the default suite (pytest's
 ``testpaths``).
@@ -16,58 +16,6 @@ from jaxgrasp.solvers import nsga2
 
 SETTINGS = Settings(population=60, generations=200)
 SPEC = P.Spec(num_contacts=3)
-
-
-@pytest.mark.parametrize("n", [1, 33, 240])  # one word, a word and a bit, the population's 240
-def test_the_packed_dominance_variant_ranks_as_the_library_does(n):
-    from benchmarks.ab_variants import VARIANTS, patched
-
-    rng = np.random.default_rng(n)
-    F = jnp.asarray(rng.integers(0, 6, (n, 2)), jnp.float32)  # many ties and fronts
-    CV = jnp.asarray(np.where(rng.uniform(size=n) < 0.3, rng.uniform(size=n), 0.0), jnp.float32)
-    for needed in (None, max(1, n // 2)):
-        library = nsga2.rank_population(F, CV, needed)
-        with patched(VARIANTS["packed_peel"]):
-            packed = nsga2.rank_population(F, CV, needed)
-            assert nsga2.dominance_matrix(F, CV <= 0).dtype == jnp.uint32  # the packed matrix is the one used
-        assert np.array_equal(packed, library)
-
-
-def test_the_counting_order_variant_orders_as_the_library_does():
-    from benchmarks.ab_variants import order_by_counting
-
-    rng = np.random.default_rng(3)
-    rank = jnp.asarray(rng.integers(0, 5, 240), jnp.int32)
-    v = jnp.asarray(np.round(rng.normal(size=240), 1), jnp.float32)  # ties inside a rank
-    v = v.at[:10].set(jnp.inf).at[10:20].set(-jnp.inf)
-    assert np.array_equal(order_by_counting(rank, v), nsga2.order_by_rank_then(rank, v))
-
-
-def test_the_kernel_divides_as_xla_does_on_the_gpu_unless_asked_for_the_rounded_division():
-    """XLA's CUDA backend lowers an f32 division to div.full.f32 (-nvptx-prec-divf32=1), as Triton lowers
-    its own arith.divf; the kernel's crowding uses that by default, and div.rn.f32 only with ptx_div=True.
-    (The Triton IR as Pallas lowers it for CUDA, captured on this CPU.)"""
-    from benchmarks.kernel_registers import triton_ir
-
-    default, rounded = triton_ir(16, True, n=40, needed=20), triton_ir(16, True, n=40, needed=20, ptx_div=True)
-    assert "arith.divf" in default and "div.rn.f32" not in default
-    assert "div.rn.f32" in rounded and "arith.divf" not in rounded
-
-
-def test_the_ulp_sensitivity_moves_finite_positive_crowding_distances_by_one_ulp():
-    from benchmarks.ulp_sensitivity import one_ulp_up
-
-    odd = np.nextafter(np.float32(1.25), np.float32(2))  # low bits 001: k = 3 must leave it
-    crowd = jnp.asarray([0.0, 0.5, 1.25, jnp.inf, 3.0, odd], jnp.float32)
-    up = one_ulp_up(lambda F, rank, CV: crowd, 0)(None, None, None)
-    assert np.array_equal(up, [0.0, np.nextafter(np.float32(0.5), np.float32(1)),
-                               odd, np.inf, np.nextafter(np.float32(3.0), np.float32(4)),
-                               np.nextafter(odd, np.float32(2))])
-    some = np.asarray(one_ulp_up(lambda F, rank, CV: crowd, 3)(None, None, None))
-    bits = np.asarray(crowd).view(np.uint32)
-    moved = some != np.asarray(crowd)
-    assert np.array_equal(moved, (bits & 7 == 0) & np.isfinite(crowd) & (np.asarray(crowd) > 0))
-    assert moved.tolist() == [False, True, True, False, True, False]  # some moved, not all
 
 
 def test_profile_tool_names_the_source_lines_of_compiled_ops():

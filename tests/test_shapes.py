@@ -440,8 +440,8 @@ def test_where_displaced_fingers_touch_a_sphere_an_ellipsoid_and_the_pear(x64):
     import trimesh
 
     from jaxgrasp.model.contact import displaced_contacts
-    from jaxgrasp.model.mesh import load_mesh
     from jaxgrasp.model.layout import surface_layout
+    from jaxgrasp.model.mesh import load_mesh
     from jaxgrasp.model.uncertainty import displaced_normals
 
     pad, rng = 0.005, np.random.default_rng(11)
@@ -593,8 +593,8 @@ def test_the_hand_holds_its_robust_plan_on_an_ellipsoid_and_drops_it_scaled_down
 def test_meshes_of_several_sizes_are_simulated_in_one_batch_as_each_alone():
     """MJX models of the pear at two sizes stack (their hulls share one structure) and each row's
     outcome in the batch is its outcome alone."""
-    from jaxgrasp.model.mesh import load_mesh
     from jaxgrasp.model.layout import surface_layout
+    from jaxgrasp.model.mesh import load_mesh
     from jaxgrasp.sim.scene import validate_rows
 
     mesh = load_mesh(PEAR.parent / "meshes" / "pear.stl", 0.001)

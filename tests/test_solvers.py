@@ -175,36 +175,78 @@ def test_the_fused_selection_kernel_selects_as_the_library_does(n, needed, chunk
             assert got.dtype == want.dtype and np.array_equal(got, want, equal_nan=True)
 
 
-def test_the_selection_is_the_kernel_only_where_lowered_for_an_nvidia_gpu(monkeypatch):
-    """With JAXGRASP_SELECTION=auto (the default), on the CPU the XLA form is compiled (no kernel, the
-    same instructions as xla_selection); for CUDA the kernel and none of the sorts; JAXGRASP_SELECTION=xla
-    keeps the XLA form for CUDA too."""
-    monkeypatch.setenv("JAXGRASP_SELECTION", "auto")
+def test_the_selection_is_the_kernel_only_where_lowered_for_an_nvidia_gpu():
+    """With ``selection = "auto"`` (the default), on the CPU the XLA form is compiled (no kernel, the same
+    instructions as xla_selection); for CUDA the kernel and none of the sorts; ``"xla"`` keeps the XLA form
+    for CUDA too; the setting reaches it from [solver] through Settings."""
     F, CV = jnp.zeros((2, 40, 2)), jnp.zeros((2, 40))
 
-    def lowered(name, platform):  # a fresh function each time: jit's trace cache does not see the variable
-        f = jax.vmap(lambda F, CV: getattr(nsga2, name)(F, CV, 20))
+    def lowered(platform, **how):
+        f = jax.vmap(lambda F, CV: nsga2.selection(F, CV, 20, **how))
         return jax.jit(f).trace(F, CV).lower(lowering_platforms=(platform,))
 
-    def hlo(name, platform):
-        return lowered(name, platform).as_text()
+    def xla(platform):
+        return jax.jit(jax.vmap(lambda F, CV: nsga2.xla_selection(F, CV, 20))).trace(F, CV).lower(
+            lowering_platforms=(platform,))
 
-    def instructions(name):  # the CPU program as compiled, without its source-location metadata
-        text = re.sub(r", metadata=\{[^}]*\}", "", lowered(name, "cpu").compile().as_text())
+    def instructions(low):  # the CPU program as compiled, without its source-location metadata
+        text = re.sub(r", metadata=\{[^}]*\}", "", low.compile().as_text())
         return [line for line in text.splitlines() if " = " in line and not re.match(r"\s*\d+ ", line)]
 
-    assert "triton" not in hlo("_selection", "cpu").lower()
-    assert instructions("_selection") == instructions("xla_selection")
-    for_cuda = hlo("_selection", "cuda")
+    assert "triton" not in lowered("cpu").as_text().lower()
+    assert instructions(lowered("cpu")) == instructions(xla("cpu"))
+    for_cuda = lowered("cuda").as_text()
     assert "__gpu$xla.gpu.triton" in for_cuda and "sort" not in for_cuda
-    monkeypatch.setenv("JAXGRASP_SELECTION", "xla")
-    kept = hlo("_selection", "cuda")
-    assert "triton" not in kept.lower() and kept == hlo("xla_selection", "cuda")
-    monkeypatch.delenv("JAXGRASP_SELECTION")  # unset: the default, the kernel for CUDA
-    assert nsga2.DEFAULT_SELECTION == "auto" and hlo("_selection", "cuda") == for_cuda
-    monkeypatch.setenv("JAXGRASP_SELECTION", "fused")
-    with pytest.raises(ValueError, match="JAXGRASP_SELECTION.*allowed"):
-        hlo("_selection", "cpu")
+    kept = lowered("cuda", how="xla").as_text()
+    assert "triton" not in kept.lower() and kept == xla("cuda").as_text()
+    assert nsga2.DEFAULT_SELECTION == "auto" and lowered("cuda", how="auto").as_text() == for_cuda
+    with pytest.raises(ValueError, match="selection.*allowed"):
+        lowered("cpu", how="fused")
+    from jaxgrasp.pipeline.config import ConfigError, parse_config
+    from jaxgrasp.pipeline.solve import Settings
+
+    src = {"fruit": {"radius": 0.03, "mass": 0.1, "friction": 0.5, "grasp_limit": 7.5, "manipulation_limit": 3.5},
+           "contacts": {"count": 3, "lat_deg": [0, 0, 0], "lon_deg": [0, 120, 240]},
+           "stages": [{"name": "hold", "wrench": [0, 0, 0, 0, 0, 0]}]}
+    assert Settings.from_config(parse_config(src)).selection == "auto"
+    assert Settings.from_config(parse_config({**src, "solver": {"selection": "xla"}})).selection == "xla"
+    with pytest.raises(ConfigError, match=r"\[solver\] selection = 'fused': allowed 'auto'"):
+        parse_config({**src, "solver": {"selection": "fused"}})
+
+
+def _triton_ir(n: int = 40, needed: int = 20, ptx_div: bool = False) -> str:
+    """The selection kernel's Triton IR as Pallas lowers it for CUDA (text, without locations), on this CPU."""
+    import jax._src.pallas.triton.pallas_call_registration as registration
+
+    from jaxgrasp.solvers import selection_kernel
+
+    lower = registration.lowering.lower_jaxpr_to_triton_module
+    got = []
+
+    def capture(*args, **kwargs):
+        result = lower(*args, **kwargs)
+        got.append(result.module.operation.get_asm(enable_debug_info=False))
+        return result
+
+    registration.lowering.lower_jaxpr_to_triton_module = capture
+    try:
+        selection_kernel.pallas_call_for.cache_clear()
+        F, CV = jnp.zeros((8, n, 2)), jnp.zeros((8, n))
+        sel = jax.vmap(lambda F, CV: selection_kernel.select(F, CV, needed, chunk=16, looped=True, on_gpu=True,
+                                                                  ptx_div=ptx_div))
+        jax.jit(sel).trace(F, CV).lower(lowering_platforms=("cuda",))
+    finally:
+        registration.lowering.lower_jaxpr_to_triton_module = lower
+        selection_kernel.pallas_call_for.cache_clear()
+    return got[0]
+
+
+def test_the_kernel_divides_as_xla_does_on_the_gpu_unless_asked_for_the_rounded_division():
+    """XLA's CUDA backend lowers an f32 division to div.full.f32 (-nvptx-prec-divf32=1), as Triton lowers
+    its own arith.divf; the kernel's crowding uses that by default, and div.rn.f32 only with ptx_div=True."""
+    default, rounded = _triton_ir(), _triton_ir(ptx_div=True)
+    assert "arith.divf" in default and "div.rn.f32" not in default
+    assert "div.rn.f32" in rounded and "arith.divf" not in rounded
 
 
 def test_nsga2_partial_ranking_keeps_the_survivors_of_the_full_ranking():

@@ -140,7 +140,10 @@ def test_sweep_outputs(reference):
     # rows without a plan carry no forces; every JSON output is strict JSON (no NaN)
     assert all(r[f"fz_{i}"] == "nan" for r in rows if r["status"] != "feasible" for i in (1, 2, 3))
     assert any(r["status"] != "feasible" for r in rows) and any(r["status"] == "feasible" for r in rows)
-    json.loads((d / "ref" / "summary.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
+    summary = json.loads((d / "ref" / "summary.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
+    sec = summary["seconds"]  # the phases are measured apart (the solver compiled ahead of the chunks)
+    assert sec["compile_this_run"] > 0 and sec["solve_this_run"] > 0 and sec["write_this_run"] > 0
+    assert sum(v for key, v in sec.items() if key != "total_this_run") <= sec["total_this_run"]
     for png in ("sweep_maps.png", "sweep_fronts.png", "sweep_convergence.png"):
         assert (d / "ref" / png).stat().st_size > 1000
     # every certificate Clarabel gave (CPU's default prover) checks by the independent checker

@@ -115,9 +115,11 @@ class Solver:
     certificate: str = "auto"  # "auto" (jax on accelerators, clarabel on CPU), "jax", "clarabel" or "off"
     refine: bool = True
     layout_search: str = "joint"  # searched layouts: "joint" (coordinates and forces) or "bilevel" (forces exact)
+    selection: str = "auto"  # NSGA-II's selection: "auto" (one kernel a scenario on an NVIDIA GPU) or "xla"
 
 
 LAYOUT_SEARCHES = ("joint", "bilevel")
+SELECTIONS = ("auto", "xla")
 
 
 @dataclass(frozen=True)
@@ -307,6 +309,9 @@ def parse_config(data: dict, base=None) -> Config:
     if layout_search == "bilevel" and not search:
         raise ConfigError("[solver] layout_search = 'bilevel': needs [contacts] search = true (a fixed layout's "
                           "forces are the convex optimum already)")
+    selection = sv.get("selection", d.selection)
+    if selection not in SELECTIONS:
+        raise ConfigError(f"[solver] selection = {selection!r}: allowed 'auto' (the kernel on an NVIDIA GPU), 'xla'")
     solver = Solver(
         algorithm=algorithm,
         population=number("solver", "population", sv.get("population", d.population), lo=8, hi=100000, integer=True),
@@ -316,6 +321,7 @@ def parse_config(data: dict, base=None) -> Config:
         seed=number("solver", "seed", sv.get("seed", d.seed), lo=0, hi=2**31 - 1, integer=True),
         select=select, formulation=formulation,
         certificate=certificate, refine=sv.get("refine", True), layout_search=layout_search,
+        selection=selection,
     )
 
     hand = None

@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..model.kinematics import rpy_matrix
+from ..model.layout import surface_layout
 from ..model.problem import (
     Scenario,
     Spec,
@@ -44,7 +45,6 @@ from ..model.problem import (
     prepare,
     psi_upper_bound,
     stage_wrench,
-    surface_layout,
 )
 from ..numerics import solver_compiler_options
 from ..plots import plot_fronts
@@ -70,6 +70,7 @@ class Settings:
     select: str = "min_psi"
     refine: bool = True
     layout_search: str = "joint"
+    selection: str = "auto"  # NSGA-II's environmental selection (:func:`jaxgrasp.solvers.nsga2.selection`)
 
     @classmethod
     def from_config(cls, cfg: Config) -> "Settings":
@@ -164,7 +165,7 @@ class BatchResult(NamedTuple):
 
 # Each algorithm as (solver, params) for one scenario's bounds: the pipeline runs them all alike.
 SOLVERS = {
-    "nsga2": lambda st, lo, hi, sc: (nsga2.solver(lo, hi), nsga2.Params(st.crossover_prob, st.mutation_prob)),
+    "nsga2": lambda st, lo, hi, sc: (nsga2.solver(lo, hi, st.selection), nsga2.Params(st.crossover_prob, st.mutation_prob)),
     "ade": lambda st, lo, hi, sc: (ade.solver(st.population, lo.shape[0], psi_upper_bound(sc)),
                                    ade.AdaptiveDE(st.population, lo.shape[0]).default_params(lo, hi)),
 }

@@ -360,14 +360,17 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
         + (f"; resuming with {len(done)} chunks done" if done and not merge else "")
         + ("; merging" if merge else ""))
     fn = distributed.runner(batch_solver(spec, settings), devs, solver_compiler_options(spec.search_layout))
-    t_solve = t_cert = 0.0
+    t_compile = t_solve = t_cert = t_write = 0.0
     rows_before = sum(min(chunk, n - c * chunk) for c in done)
+
+    def chunk_inputs(c):
+        lo, hi = c * chunk, min(n, (c + 1) * chunk)
+        idx = np.minimum(np.arange(lo, lo + chunk), hi - 1)  # pad the last chunk: same shapes, one compilation
+        return lo, hi, idx, jax.tree.map(lambda a: jnp.asarray(a[idx]), scenarios)
 
     def solve_chunk(c):
         nonlocal t_solve, t_cert
-        lo, hi = c * chunk, min(n, (c + 1) * chunk)
-        idx = np.minimum(np.arange(lo, lo + chunk), hi - 1)  # pad the last chunk: same shapes, one compilation
-        part = jax.tree.map(lambda a: jnp.asarray(a[idx]), scenarios)
+        lo, hi, idx, part = chunk_inputs(c)
         ts = time.perf_counter()
         res = jax.tree.map(np.asarray, jax.block_until_ready(fn(scenario_keys(seed, idx), part)))
         t_solve += time.perf_counter() - ts
@@ -394,13 +397,23 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
         log(f"  {label}: {rows_before + rows_new * nproc}/{n} rows, {rate:.2f} rows/s"
             + (" in this process" if nproc > 1 else "") + f", ETA {_fmt(eta)}")
 
-    if todo:
+    if todo and nproc == 1 and hasattr(fn, "lower"):  # one device: compiled ahead of the chunks, timed on its own
+        log(f"  compiling the solver for chunks of {chunk} rows")
+        tc = time.perf_counter()
+        _, _, idx, part = chunk_inputs(todo[0])
+        fn = fn.lower(scenario_keys(seed, idx), part).compile()
+        t_compile = time.perf_counter() - tc
+        log(f"  compiled in {_fmt(t_compile)}")
+        t0 = time.perf_counter()
+    elif todo:
         log(f"  compiling the solver for chunks of {chunk} rows (included in the first chunk's time)")
     if nproc == 1:
         for c in todo:
             res, rows, k, proof = solve_chunk(c)
+            tw = time.perf_counter()
             _save_chunk(ck_dir, c, jax.tree.map(lambda a: a[:k], res), rows,
                         None if proof is None else {key: v[:k] for key, v in proof.items()})
+            t_write += time.perf_counter() - tw
             rows_new += k
             progress(f"chunk {c + 1}/{num_chunks}")
     else:
@@ -439,16 +452,21 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
         log(f"  process {pid}: {sum(1 for r in range(rounds) if pid < len(todo[r * nproc:(r + 1) * nproc]))} chunks "
             f"saved in {out}/checkpoints; write the tables with: jaxgrasp sweep CONFIG --out {out} --merge")
         return None
+    tw = time.perf_counter()
     summary = _assemble(cfg, out, ck_dir, scenarios, spec, combos, num_chunks, chunk, n)
-    summary["seconds"] = {"solve_this_run": t_solve, "certificate_this_run": t_cert,
-                          "total_this_run": time.perf_counter() - t_start}
+    t_write += time.perf_counter() - tw
+    summary["seconds"] = {"compile_this_run": t_compile, "solve_this_run": t_solve, "certificate_this_run": t_cert,
+                          "write_this_run": t_write, "total_this_run": time.perf_counter() - t_start}
     summary["rows_per_second_this_run"] = rows_new / max(t_solve, 1e-9) if rows_new else 0
     summary["device"] = device_info() | {"devices_used": len(devs)}
     summary["resumed"] = bool(done) and not merge
     summary["merged"] = merge
     outputs.write_json(out / "summary.json", summary, indent=2)
-    log(f"  {summary['counts']}; wrote {out}/forces.csv, forces.parquet, fronts.npz, summary.json, plots "
-        f"({_fmt(summary['seconds']['total_this_run'])})")
+    sec = summary["seconds"]
+    cert_file = ", certificates.npz" if (out / "certificates.npz").exists() else ""
+    log(f"  {summary['counts']}; wrote {out}/forces.csv, forces.parquet, fronts.npz{cert_file}, summary.json, "
+        f"plots ({_fmt(sec['total_this_run'])}: compile {_fmt(t_compile)}, solve {_fmt(t_solve)}, certificates and "
+        f"robust plans {_fmt(t_cert)}, writing {_fmt(t_write)})")
     return summary
 
 

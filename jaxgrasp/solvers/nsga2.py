@@ -20,7 +20,6 @@ infeasible individuals of smaller CV instead (SPEC §6).
 
 from __future__ import annotations
 
-import os
 from typing import Callable, NamedTuple
 
 import jax
@@ -272,28 +271,29 @@ def xla_selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
     return rank, crowd, survivors(rank, crowd, n)
 
 
-# Where the selection kernel runs unless JAXGRASP_SELECTION says: "auto" (wherever the program is
-# lowered for an NVIDIA GPU) or "xla" (nowhere). On an H200, benchmarks.fused_check found the kernel's
+# Where the selection kernel runs: "auto" (wherever the program is lowered for an NVIDIA GPU) or "xla"
+# (nowhere; ``[solver] selection``). On an H200, benchmarks.fused_check found the kernel's
 # selections identical to the XLA form's in all 409,600 of 4,096 scenarios × 100 generations, and whole
 # runs 8.8x faster (docs/performance.md).
 DEFAULT_SELECTION = "auto"
 
 
-def _selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
-    """:func:`xla_selection`, or on an NVIDIA GPU with two objectives (``JAXGRASP_SELECTION=auto``, the
-    default) the same outputs from one kernel a scenario.
+SELECTIONS = ("auto", "xla")
+
+
+def selection(F: jnp.ndarray, CV: jnp.ndarray, n: int, how: str = DEFAULT_SELECTION):
+    """:func:`xla_selection`, or on an NVIDIA GPU with two objectives (``how = "auto"``, the default) the
+    same outputs from one kernel a scenario.
 
     The kernel (:mod:`jaxgrasp.solvers.selection_kernel`) keeps the merged population on chip for the whole
     selection. Its ranks, crowding and survivors are bit-identical to the XLA form's in Pallas'
     interpreter and, with the crowding divided as XLA divides (``div.full.f32``), on an H200 too
     (docs/performance.md). Which one runs is fixed when the program is lowered
-    for its platform: never the kernel on a CPU. The variable is read while tracing;
-    :data:`DEFAULT_SELECTION` when it is unset. ``JAXGRASP_SELECTION=xla`` keeps the XLA form on a GPU.
+    for its platform: never the kernel on a CPU. ``how = "xla"`` keeps the XLA form on a GPU.
     """
     xla = lambda F, CV: xla_selection(F, CV, n)  # noqa: E731
-    how = os.environ.get("JAXGRASP_SELECTION", DEFAULT_SELECTION)
-    if how not in ("auto", "xla"):
-        raise ValueError(f"JAXGRASP_SELECTION = {how!r}; allowed: 'auto' (the kernel on an NVIDIA GPU) or 'xla'")
+    if how not in SELECTIONS:
+        raise ValueError(f"selection = {how!r}; allowed: 'auto' (the kernel on an NVIDIA GPU) or 'xla'")
     if F.shape[1] != 2 or how == "xla":
         return xla(F, CV)
     from . import selection_kernel
@@ -302,13 +302,14 @@ def _selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
     return jax.lax.platform_dependent(F, CV, default=xla, cuda=kernel)
 
 
-def tell(X: jnp.ndarray, F: jnp.ndarray, CV: jnp.ndarray, state: State) -> State:
-    """Environmental selection: the best N of parents ∪ offspring by (rank, −crowding)."""
+def tell(X: jnp.ndarray, F: jnp.ndarray, CV: jnp.ndarray, state: State, how: str = DEFAULT_SELECTION) -> State:
+    """Environmental selection: the best N of parents ∪ offspring by (rank, −crowding); ``how``:
+    :func:`selection`'s."""
     n = state.X.shape[0]
     Xa = jnp.concatenate([state.X, X])
     Fa = jnp.concatenate([state.F, F])
     Ca = jnp.concatenate([state.CV, CV])
-    rank, crowd, keep = _selection(Fa, Ca, n)
+    rank, crowd, keep = selection(Fa, Ca, n, how)
     # As in Deb's NSGA-II and pymoo, survivors keep the rank and crowding computed on
     # the merged population; the tournament of the next generation uses them.
     return State(Xa[keep], Fa[keep], Ca[keep], rank[keep], crowd[keep], state.generation + 1)
@@ -317,18 +318,19 @@ def tell(X: jnp.ndarray, F: jnp.ndarray, CV: jnp.ndarray, state: State) -> State
 History = base.History
 
 
-def solver(lower, upper) -> base.Solver:
-    """NSGA-II as a :class:`~jaxgrasp.solvers.base.Solver` within the box ``[lower, upper]``; params: :class:`Params`."""
+def solver(lower, upper, how: str = DEFAULT_SELECTION) -> base.Solver:
+    """NSGA-II as a :class:`~jaxgrasp.solvers.base.Solver` within the box ``[lower, upper]``; params: :class:`Params`;
+    ``how``: the environmental selection's form (:func:`selection`)."""
     return base.Solver(init=lambda key, X, F, CV, params: init(X, F, CV),
                        ask=lambda key, state, params: (ask(key, state, params, lower, upper), state),
-                       tell=lambda state, X, F, CV, params: tell(X, F, CV, state),
+                       tell=lambda state, X, F, CV, params: tell(X, F, CV, state, how),
                        population=lambda state: (state.X, state.F, state.CV))
 
 
 def run(key, evaluate_fn: Callable, lower, upper, *, population_size: int = 120, generations: int = 2000,
-        params: Params = Params()):
+        params: Params = Params(), how: str = DEFAULT_SELECTION):
     """One NSGA-II run: :func:`jaxgrasp.solvers.base.run` of :func:`solver`. Returns ``(State, History)``."""
-    return base.run(solver(lower, upper), key, evaluate_fn, lower, upper, params, population_size=population_size,
+    return base.run(solver(lower, upper, how), key, evaluate_fn, lower, upper, params, population_size=population_size,
                     generations=generations)
 
 

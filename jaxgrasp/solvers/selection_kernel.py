@@ -1,8 +1,7 @@
 """NSGA-II's environmental selection (``nsga2.tell``'s ranks, crowding and survivors) as one Pallas kernel.
 
-``nsga2._selection`` runs it where the program is lowered for an NVIDIA GPU and
-``JAXGRASP_SELECTION=auto`` (the default); ``benchmarks.ab_variants`` A/B's its forms (``fused_tell…``)
-against the XLA form. One program a scenario keeps the merged population's objectives and violations
+``nsga2.selection`` runs it where the program is lowered for an NVIDIA GPU and ``[solver] selection``
+is ``"auto"`` (the default). One program a scenario keeps the merged population's objectives and violations
 (240 individuals, padded to 256) on chip for the whole selection, so the (N, N) dominance matrix, the
 ordinals and the sorts of the XLA program (83 % of a generation in an H100 profile) never reach HBM:
 
@@ -12,8 +11,8 @@ ordinals and the sorts of the XLA program (83 % of a generation in an H100 profi
   the places are inverted by a scatter into a small scratch vector, from which the neighbours, the
   front's ends and the survivors are gathered;
 * each pairwise pass is a loop over tiles of (16, 256) (``chunk``), one tile live at a time (74
-  registers a thread for sm_90a and no spills; unrolled, 255 and 2 KB of spills:
-  ``benchmarks.kernel_registers``).
+  registers a thread for sm_90a and no spills; unrolled, 255 and 2 KB of spills, counted by ``ptxas -v``
+  on the Triton IR Pallas lowers, 2026-12-17).
 
 Every step mirrors the library's arithmetic (the same ordinals, keys, spans and the same two additions
 of the crowding), so the outputs are bit-identical to ``nsga2.tell`` where the crowding's one division
@@ -222,6 +221,6 @@ def select(F, CV, needed: int, *, num_warps: int = 8, chunk: int = 16, ptx_div: 
 
 def make_selection(num_warps: int = 8, chunk: int = 16, ptx_div: bool = False, looped: bool = True,
                    on_gpu: bool | None = None):
-    """A drop-in for ``nsga2._selection`` (what ``nsga2.tell`` selects with) that runs the kernel."""
+    """A drop-in for ``nsga2.selection`` (what ``nsga2.tell`` selects with) that runs the kernel."""
     return functools.partial(select, num_warps=num_warps, chunk=chunk, ptx_div=ptx_div, looped=looped,
                              on_gpu=on_gpu)
