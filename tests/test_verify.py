@@ -175,7 +175,7 @@ def test_a_wrench_outside_range_G_is_infeasible_by_a_ray_that_checks():
 
     from jaxgrasp.model.grasp import sphere_grasp_matrix
     from jaxgrasp.model.problem import make_scenario
-    from jaxgrasp.pipeline.outputs import write_certificates
+    from jaxgrasp.pipeline.outputs import certificate_arrays, write_certificates
     from jaxgrasp.pipeline.solve import certificates
 
     with jax.enable_x64(True):  # G in float64, as the pipeline computes it for certificates
@@ -196,8 +196,38 @@ def test_a_wrench_outside_range_G_is_infeasible_by_a_ray_that_checks():
     from pathlib import Path
 
     with tempfile.TemporaryDirectory() as tmp:
-        write_certificates(Path(tmp) / "c.npz", sc, sc.lat, sc.lon, rows, proof, _Spec())
+        write_certificates(Path(tmp) / "c.npz", certificate_arrays(sc, sc.lat, sc.lon, rows, proof, _Spec()))
         d = verify.load_certificates(Path(tmp) / "c.npz")
     d["psi_star"][1] = float(np.sum(0.5 * verify.Rows(d).P[1] * d["x"][1] ** 2))
     chk = verify.check_certificates(d)
     assert list(chk["ok"]) == [True, True] and chk["margin"][0] > 1e-6, chk["why"]
+
+
+def test_a_row_is_written_only_with_a_certificate_that_checks(run):
+    """Before a row is written its certificate is checked (outputs.check_rows): the checker's bound and margin
+    land in forces.csv, and a certificate bent before the check is claimed by nothing: the optimum's Ψ* is
+    left empty, the infeasible row becomes unsolved, and certificates.npz no longer calls either certified."""
+    from jaxgrasp.pipeline.outputs import check_rows
+
+    table = rows(run)
+    d = verify.load_certificates(run / "certificates.npz")
+    chk = verify.check_certificates(d)
+    opt = next(i for i, r in enumerate(table) if r["certificate"] == "optimal")
+    inf = next(i for i, r in enumerate(table) if r["certificate"] == "infeasible")
+    assert float(table[opt]["dual_bound"]) == pytest.approx(chk["bound"][opt], rel=1e-8)
+    assert float(table[inf]["farkas_margin"]) == pytest.approx(chk["margin"][inf], rel=1e-8)
+    assert chk["margin"][inf] > verify.MARGIN_TOL
+    assert table[opt]["farkas_margin"] == table[inf]["dual_bound"] == "nan"
+    info = [{"status": r["status"], "certificate": r["certificate"], "reason": r["reason"],
+             "psi_star": float(r["psi_star"]), "gap": float(r["gap"])} for r in table]
+    d["y"][opt] *= 0.5  # the dual point no longer proves Ψ*
+    d["y"][inf] *= -1.0  # the ray points the wrong way
+    d["z_l"][inf] = 0.0
+    d["z_q"][inf] = 0.0
+    check_rows(d, info)
+    assert info[opt]["certificate"] == "unchecked" and np.isnan(info[opt]["psi_star"]) and np.isnan(info[opt]["gap"])
+    assert "does not check" in info[opt]["reason"] and info[opt]["status"] == table[opt]["status"]
+    assert info[inf]["status"] == "unsolved" and "infeasibility certificate does not check" in info[inf]["reason"]
+    assert d["kind"][opt] == d["kind"][inf] == 0
+    others = [i for i in range(len(info)) if i not in (opt, inf)]
+    assert all(info[i]["certificate"] == table[i]["certificate"] for i in others)

@@ -132,7 +132,7 @@ def write_csv(path: Path, table) -> None:
 # The unit of each forces.csv column (docs/outputs.md), by name or by name before its contact index.
 UNITS = {"radius": "m", "semi_axis_a": "m", "semi_axis_b": "m", "semi_axis_c": "m", "mass": "kg", "friction": "1",
          "grasp_limit": "N", "manipulation_limit": "N", "min_normal": "N", "wx": "N", "wy": "N", "wz": "N",
-         "tx": "N m", "ty": "N m", "tz": "N m", "psi": "N^2", "psi_star": "N^2", "psi_evolution": "N^2", "phi": "1",
+         "tx": "N m", "ty": "N m", "tz": "N m", "psi": "N^2", "psi_star": "N^2", "dual_bound": "N^2", "farkas_margin": "N", "psi_evolution": "N^2", "phi": "1",
          "cv": "N", "equilibrium_residual": "N", "gap": "1", "lat_deg": "deg", "lon_deg": "deg", "fx": "N", "fy": "N",
          "fz": "N", "fruit_fx": "N", "fruit_fy": "N", "fruit_fz": "N", "placement_error_mm": "mm",
          "load_headroom_N": "N", "psi_nominal": "N^2", "robust_dual_gap": "N^2", "robust_residual_N": "N",
@@ -166,8 +166,8 @@ def write_npz(path: Path, **arrays) -> None:
     atomic_write(path, w)
 
 
-def write_certificates(path: Path, scenarios, lat, lon, rows, proof, spec) -> None:
-    """``certificates.npz``: every row's certificate and the inputs it was computed from (float64), what
+def certificate_arrays(scenarios, lat, lon, rows, proof, spec) -> dict:
+    """What ``certificates.npz`` holds: every row's certificate and the inputs it was computed from (float64), what
     ``jaxgrasp verify`` checks (:mod:`jaxgrasp.verify`; docs/outputs.md gives the layout). ``kind``: 1 the
     dual point of a proven optimum, 2 a Farkas ray, 0 none (certificate inaccurate, error or off)."""
     f64 = lambda a: np.asarray(a, np.float64)  # noqa: E731
@@ -189,6 +189,34 @@ def write_certificates(path: Path, scenarios, lat, lon, rows, proof, spec) -> No
             pos, frame = surface_layout(arrays["radius"], f64(scenarios.axis_scale), arrays["lat"], arrays["lon"],
                                         spec.surface)
         arrays["contact_pos"], arrays["contact_frame"] = f64(pos), f64(frame)
+    return arrays
+
+
+def check_rows(arrays: dict, rows: list) -> None:
+    """Each certified row's certificate checked by :mod:`jaxgrasp.verify` (its own float64 grasp matrix) before the
+    row is written: ``dual_bound`` (an optimum's proven lower bound on Ψ*, N²) and ``farkas_margin`` (an
+    infeasibility's unit-size ray's margin) as the checker recomputes them are set on the rows. A certificate that
+    does not check is claimed by nothing: its row's certificate becomes ``unchecked`` (its ``kind`` 0 in
+    ``arrays``), an optimum's Ψ* and gap are left empty, and an infeasible row becomes ``unsolved``."""
+    from ..verify import check_certificates
+
+    chk = check_certificates(arrays)
+    for s, r in enumerate(rows):
+        kind = int(arrays["kind"][s])
+        r["dual_bound"] = float(chk["bound"][s]) if kind == 1 else math.nan
+        r["farkas_margin"] = float(chk["margin"][s]) if kind == 2 else math.nan
+        if kind and not chk["ok"][s]:
+            arrays["kind"][s] = 0
+            r.update(certificate="unchecked", psi_star=math.nan, gap=math.nan)
+            if r["status"] == "infeasible":
+                r.update(status="unsolved", reason=f"its infeasibility certificate does not check: {chk['why'][s]}")
+            else:
+                r["reason"] = (r["reason"] + "; " if r["reason"] else "") + \
+                    f"its certificate does not check: {chk['why'][s]}"
+
+
+def write_certificates(path: Path, arrays: dict) -> None:
+    """``certificates.npz`` from :func:`certificate_arrays` (after :func:`check_rows`)."""
     write_npz(path, **arrays)
 
 
@@ -242,6 +270,7 @@ def force_table(scenarios, res, rows, stage_names, k: int, scenario_index=None, 
             "equilibrium_residual": float(ev.residual[s]),
             "psi_star": info["psi_star"], "gap": info["gap"],
             "certificate": info.get("certificate", "off"), "prover": info.get("prover", ""),
+            "dual_bound": info.get("dual_bound", math.nan), "farkas_margin": info.get("farkas_margin", math.nan),
             "psi_evolution": float(res.psi_evolution[s]), "refined": bool(res.refined[s]),
             "reason": info["reason"],
         }

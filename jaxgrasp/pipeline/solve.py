@@ -583,12 +583,15 @@ def run_solve(cfg: Config, out_dir: str | Path, *, certificate=None, force: bool
             f"({rb.samples} samples: violation ≤ {rb.epsilon(spec.num_contacts):.3g} at confidence {rb.confidence:g}), "
             f"wrench margin {list(rb.wrench_margin)}, headroom {rb.force_headroom:g}")
         res, rows, extra = robust_plans(res, rows, scenarios, spec, rb, certificate=cert_on)
+    cert = None
+    if proof is not None:  # every certificate checked before its row is written
+        cert = outputs.certificate_arrays(scenarios, res.evaluation.lat, res.evaluation.lon, rows, proof, spec)
+        outputs.check_rows(cert, rows)
     table = force_table(scenarios, res, rows, names, spec.num_contacts, scenario_index=[0] * len(names), extra=extra,
                         shape=spec.shape, surface=spec.surface)
     outputs.write_csv(out / "forces.csv", table)
-    if proof is not None:
-        outputs.write_certificates(out / "certificates.npz", scenarios, res.evaluation.lat, res.evaluation.lon, rows,
-                                   proof, spec)
+    if cert is not None:
+        outputs.write_certificates(out / "certificates.npz", cert)
     outputs.write_npz(out / "fronts.npz", stage=np.array(names), objectives=res.front_objectives, mask=res.front_mask,
                       force_contact=res.front_forces, lat=res.front_lat, lon=res.front_lon, best_psi=res.best_psi)
     plot_fronts(out / "fronts.png", res, rows, names, table)

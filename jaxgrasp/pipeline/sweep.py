@@ -497,14 +497,17 @@ def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks,
     S = len(cfg.stages)
     names = [cfg.stages[i % S].name for i in range(n)]
     extra = [r["robust"] for r in rows] if cfg.robust is not None else None
+    cert = None
+    if all(p is not None for p in proofs):  # every certificate checked before its row is written
+        proof = {k: np.concatenate([p[k] for p in proofs]) for k in proofs[0]}
+        cert = outputs.certificate_arrays(scenarios, res.evaluation.lat, res.evaluation.lon, rows, proof, spec)
+        outputs.check_rows(cert, rows)
     table = force_table(scenarios, res, rows, names, spec.num_contacts, scenario_index=[i // S for i in range(n)],
                         extra=extra, shape=spec.shape, surface=spec.surface)
     write_csv(out / "forces.csv", table)
     outputs.write_parquet(out / "forces.parquet", table)
-    if all(p is not None for p in proofs):
-        proof = {k: np.concatenate([p[k] for p in proofs]) for k in proofs[0]}
-        outputs.write_certificates(out / "certificates.npz", scenarios, res.evaluation.lat, res.evaluation.lon, rows,
-                                   proof, spec)
+    if cert is not None:
+        outputs.write_certificates(out / "certificates.npz", cert)
     outputs.write_npz(out / "fronts.npz", stage=np.array(names), scenario=np.arange(n) // S,
                       objectives=res.front_objectives, mask=res.front_mask, best_psi=res.best_psi)
     outputs.write_json(out / "config.json", cfg.source)
