@@ -1,18 +1,35 @@
 """Shared fixtures. Numerics tests run in float64 through the ``x64`` fixture; solver
 tests run in JAX's default float32, as users do."""
 
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
 import jax
 import pytest
 
+# One persistent compilation cache for the whole run: the test processes (each xdist worker) and the
+# CLI subprocesses they start compile many of the same programs (the interior point, the sweeps' solvers),
+# and only the first pays each compilation. A fresh folder per run (xdist's run id, else this process's);
+# folders of earlier runs, a day old, are removed.
+_RUN = os.environ.get("PYTEST_XDIST_TESTRUNUID") or f"pid{os.getpid()}"
+CACHE = Path(tempfile.gettempdir()) / f"jaxgrasp-test-cache-{_RUN}"
+for _old in CACHE.parent.glob("jaxgrasp-test-cache-*"):
+    if _old != CACHE and time.time() - _old.stat().st_mtime > 86400:
+        shutil.rmtree(_old, ignore_errors=True)
+CACHE.mkdir(exist_ok=True)
+jax.config.update("jax_compilation_cache_dir", str(CACHE))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)  # as the CLI
+
 
 @pytest.fixture(scope="session", autouse=True)
-def shared_compilation_cache(tmp_path_factory):
-    """Many tests run the CLI as subprocesses that compile the same programs: they share JAX's
-    persistent compilation cache in a fresh folder, so only the first pays each compilation
-    (the sweeps of tests/test_sweep.py: 150 s against 234 s without). The test process itself
-    read its JAX settings at import and is not affected."""
+def shared_compilation_cache():
+    """The CLI subprocesses use the run's cache too (the sweeps of tests/test_sweep.py: 150 s against 234 s
+    without)."""
     with pytest.MonkeyPatch.context() as mp:  # restores the environment afterwards
-        mp.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path_factory.mktemp("jax_cache")))
+        mp.setenv("JAX_COMPILATION_CACHE_DIR", str(CACHE))
         yield
 
 
