@@ -181,9 +181,12 @@ def fingers_figure(table, stages, k, grasp_limit, fingers=None, keys=None):
         rows = sorted([r for r in table if r["stage"] == name], key=lambda r: float(r[xk]) if xk else 0.0)
         fx = INPUTS[xk][1] if xk else 1.0
         x_of = (lambda r: float(r[xk]) * fx) if xk else (lambda r: 0.0)
+        by_combo = {}  # the stage's feasible rows of each combination of the other inputs, in radius order
+        for r in rows:
+            if r["status"] == "feasible":
+                by_combo.setdefault(tuple(round(float(r[c]), 9) for c in others), []).append(r)
         for ci, combo in enumerate(combos):
-            rs = [r for r in rows if tuple(round(float(r[c]), 9) for c in others) == combo]
-            ok = [r for r in rs if r["status"] == "feasible"]
+            ok = by_combo.get(combo, [])
             if many:
                 lo, hi = min(c[0] for c in combos), max(c[0] for c in combos)
                 colour = cmap((combo[0] - lo) / ((hi - lo) or 1.0))

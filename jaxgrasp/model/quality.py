@@ -9,6 +9,9 @@ NumPy/SciPy (Qhull): it is an analysis tool, not something the solvers different
 
 from __future__ import annotations
 
+import functools
+
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -77,17 +80,22 @@ def force_closure(G, friction, num_edges: int = 8, length_scale: float = 1.0, to
 MAX_HULLS = 2000  # Ferrari–Canny ε takes one Qhull per distinct layout and friction (8–20 ms each on a CPU core)
 
 
+@functools.partial(jax.jit, static_argnames=("surface",))
+def _layout_measures(radius, axis_scale, lat, lon, surface):
+    """σ_min and the torque-scaled grasp matrix of every row's layout, in one compiled call."""
+    pos, frame = surface_layout(radius, axis_scale, lat, lon, surface)
+    G = grasp_matrix(pos, frame)
+    return sigma_min(G, radius), scale_torque_rows(G, radius)
+
+
 def layout_quality(radius, axis_scale, lat, lon, friction, surface="sphere", num_edges: int = 8,
                    max_hulls: int = MAX_HULLS):
     """σ_min(G) and the Ferrari–Canny ε of each row's layout, torque rows over the row's radius (seed 2's
     measures): ``(S,), (S,)`` NumPy. ε is computed once per distinct torque-scaled grasp matrix and friction
     (a sweep at a fixed layout has one per friction), and left NaN when there are more than ``max_hulls``
     of them (a random sweep of frictions): compute those with :func:`ferrari_canny`."""
-    radius = jnp.asarray(radius)
-    pos, frame = surface_layout(radius, jnp.asarray(axis_scale), jnp.asarray(lat), jnp.asarray(lon), surface)
-    G = grasp_matrix(pos, frame)
-    sig = np.asarray(sigma_min(G, radius), float)
-    Gs = np.asarray(scale_torque_rows(G, radius), float)
+    sig, Gs = (np.asarray(a, float) for a in _layout_measures(jnp.asarray(radius), jnp.asarray(axis_scale),
+                                                              jnp.asarray(lat), jnp.asarray(lon), surface))
     mu = np.asarray(friction, float)
     # to 5 decimals: a sphere's torque-scaled G is the same at every radius but for float32 rounding
     keys = [np.round(g, 5).tobytes() + np.float64(round(float(m), 7)).tobytes() for g, m in zip(Gs, mu)]
