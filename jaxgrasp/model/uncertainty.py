@@ -233,6 +233,27 @@ def realisations(radius, lat, lon, wrench, friction, spec: RobustSpec, shape="sp
     return Realisations(G, w, float(friction) * (1.0 - spec.friction_rel_error), LAT, LON, sampled)
 
 
+def realisations_rows(radius, lat, lon, wrench, friction, spec: RobustSpec, shape="sphere",
+                      axis_scale=None) -> list[Realisations]:
+    """:func:`realisations` of many rows (``radius (S,)``, ``lat, lon (S, k)``, ``wrench (S, 6)``, ``friction (S,)``,
+    ``axis_scale (S, 3)``): on the sphere every row's grasp matrices in one call (the same arrays as row by row),
+    on another surface row by row."""
+    S = len(radius)
+    axis_scale = np.ones((S, 3)) if axis_scale is None else np.asarray(axis_scale, float)
+    if not _is_sphere(shape) or S == 0:
+        return [realisations(radius[s], lat[s], lon[s], wrench[s], friction[s], spec, shape, axis_scale[s])
+                for s in range(S)]
+    lay = [realisation_layouts(float(radius[s]), np.asarray(lat[s], float), np.asarray(lon[s], float), spec, shape,
+                               axis_scale[s]) for s in range(S)]
+    LAT, LON = np.stack([v[0] for v in lay]), np.stack([v[1] for v in lay])  # (S, R, k)
+    with jax.enable_x64(True):
+        r = jnp.asarray(np.asarray(radius, float))[:, None, None]
+        G = np.asarray(sphere_grasp_matrix(r, jnp.asarray(LAT), jnp.asarray(LON)), np.float64)
+    return [Realisations(G[s], np.asarray(wrench[s], float) + lay[s][2],
+                         float(friction[s]) * (1.0 - spec.friction_rel_error), lay[s][0], lay[s][1], lay[s][3])
+            for s in range(S)]
+
+
 def load_increase(real: Realisations) -> float:
     """The largest rise of a normal force (N) that a stage's load brings to a grasp whose fingers hold their
     positions once they have closed, over the realisations: with the fruit rigid and every contact equally

@@ -449,7 +449,7 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
     columns of every row (:data:`ROBUST_COLUMNS`).
     """
     from ..model.objectives import stability
-    from ..model.uncertainty import load_increase, realisations
+    from ..model.uncertainty import load_increase, realisations_rows
     from ..solvers.robust import solve_robust
     from ..solvers.robust_ipm import solve_robust_rows
 
@@ -469,8 +469,10 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
         mode = certificate_mode("auto")
     sc_all = jax.tree.map(lambda a: np.asarray(a, dtype=np.float64), scenarios)
     todo = [s for s in range(len(rows)) if rows[s]["status"] != "infeasible"]
-    reals = {s: realisations(sc_all.radius[s], ev.lat[s], ev.lon[s], sc_all.wrench[s], sc_all.friction[s], robust,
-                             spec.surface, sc_all.axis_scale[s]) for s in todo}  # at the found layout
+    t = np.asarray(todo, int)
+    reals = dict(zip(todo, realisations_rows(sc_all.radius[t], np.asarray(ev.lat)[t], np.asarray(ev.lon)[t],
+                                             sc_all.wrench[t], sc_all.friction[t], robust, spec.surface,
+                                             sc_all.axis_scale[t])))  # at the found layout
     limited = [s for s in todo if np.isfinite(sc_all.effort_limit[s]).any()]
     # The cap f_z ≤ f_g (1 − h) lowered by what the stage's load adds to held fingers (RobustSpec.load_headroom):
     # an effective f_g for the program, f_g − increase / (1 − h).
