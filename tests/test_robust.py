@@ -263,3 +263,19 @@ def test_a_robust_plan_is_called_feasible_only_once_it_holds_on_its_realisations
     high = R.plan_at(real, np.full(3, 7.0), plan.tangential, None, 3.5, plan.dual)
     assert "above its cap 6.75 N" in robust_check(high, 7.5, 0.2, 0.1)[0]
     assert "below min_normal" in robust_check(plan, 7.5, float(plan.fz.min()) + 0.1, 0.1)[0]
+
+
+def test_realisations_of_many_rows_are_each_rows_own():
+    """realisations_rows builds every row's grasp matrices in one call: the same arrays, bit for bit, as
+    realisations row by row (the pipeline's robust plans use it)."""
+    rng = np.random.default_rng(11)
+    cases = [random_case(rng, 3) for _ in range(5)]
+    spec = cases[0]["spec"]  # one spec for every row, as in a sweep
+    col = lambda key: np.array([c[key] for c in cases])  # noqa: E731
+    many = U.realisations_rows(col("radius"), col("lat"), col("lon"), col("wrench"), col("friction"), spec)
+    for c, real in zip(cases, many):
+        one = U.realisations(c["radius"], c["lat"], c["lon"], c["wrench"], c["friction"], spec)
+        assert real.friction == one.friction and real.grasp.shape[0] > 1
+        for a, b in zip((real.grasp, real.wrench, real.lat, real.lon, real.sampled),
+                        (one.grasp, one.wrench, one.lat, one.lon, one.sampled)):
+            assert a.dtype == b.dtype and np.array_equal(a, b)
