@@ -28,85 +28,125 @@ PHI_RESOLUTION = 1e-3  # Φ within this of the cone edge is drawn as 0
 ANNOTATE_CELLS = 64  # heat maps with at most this many cells print each cell's value
 
 
-def _peak_normal(row, k):
-    return max(row[f"fz_{i}"] for i in range(1, k + 1))
+def columns(table) -> dict:
+    """A forces table as NumPy columns: an Arrow table (:func:`jaxgrasp.pipeline.outputs.force_table`, a Parquet file
+    read back), rows as dicts (a CSV read back: numbers as text are read as numbers), or columns already."""
+    import pyarrow as pa
+
+    if isinstance(table, dict):
+        return table
+    if isinstance(table, list):
+        table = pa.Table.from_pylist(table)
+    return {c: table.column(c).to_numpy(zero_copy_only=False) for c in table.column_names}
+
+
+def _num(cols, key, default=np.nan) -> np.ndarray:
+    """Column ``key`` as floats (``default`` where the table has no such column; a missing value NaN)."""
+    n = len(next(iter(cols.values()))) if cols else 0
+    if key not in cols:
+        return np.full(n, default, float)
+    v = cols[key]
+    if v.dtype == object:
+        v = np.where([x is None or x == "" for x in v], np.nan, v)
+    return np.asarray(v, float)
+
+
+def _take(cols, mask) -> dict:
+    return {c: v[mask] for c, v in cols.items()}
+
+
+def _len(cols) -> int:
+    return len(next(iter(cols.values()))) if cols else 0
+
+
+def _feasible(cols) -> np.ndarray:
+    return np.asarray(cols["status"]).astype(str) == "feasible"
+
+
+def _peak_normal(cols, k) -> np.ndarray:
+    """Each row's largest commanded normal force (NaN where it has no plan)."""
+    return np.max(np.stack([_num(cols, f"fz_{i}") for i in range(1, k + 1)]), axis=0)
 
 
 def _varying(table, derived=()):
     """The swept inputs, in :data:`INPUTS` order; ``derived``: inputs set from another (a mass from the radius by
     ``[sweep] density``), left out."""
-    return [key for key in INPUTS if key not in derived and table and key in table[0]
-            and len({round(float(r[key]), 12) for r in table}) > 1]
+    cols = columns(table)
+    return [key for key in INPUTS if key not in derived and key in cols
+            and len(np.unique(np.round(_num(cols, key), 12))) > 1]
 
 
-def _loaded(rows) -> bool:
+def _loaded(cols) -> bool:
     """Whether a stage's rows have a load (a non-zero stage wrench, gravity included)."""
-    return any(abs(float(r.get(c, 0.0) or 0.0)) > 0 for r in rows for c in ("wx", "wy", "wz", "tx", "ty", "tz"))
+    return any(np.any(np.abs(np.nan_to_num(_num(cols, c, 0.0))) > 0) for c in ("wx", "wy", "wz", "tx", "ty", "tz"))
+
+
+def _stage(cols, name) -> dict:
+    return _take(cols, np.asarray(cols["stage"]).astype(str) == name)
 
 
 def loaded_stages(table, stages):
     """The stages with a load; a stage without one (the fruit held still, nothing to resist) is left out of the
     force plots: its forces are ``min_normal`` everywhere. All stages where none has a load."""
-    shown = [s for s in stages if _loaded([r for r in table if r["stage"] == s])]
+    cols = columns(table)
+    shown = [s for s in stages if _loaded(_stage(cols, s))]
     return shown or list(stages)
 
 
-def _is_grid(rows, keys) -> bool:
-    return len(keys) >= 2 and len({float(r[keys[0]]) for r in rows}) * len({float(r[keys[1]]) for r in rows}) == len(rows)
+def _is_grid(cols, keys) -> bool:
+    return len(keys) >= 2 and (len(np.unique(_num(cols, keys[0]))) * len(np.unique(_num(cols, keys[1])))
+                               == _len(cols))
+
+
+def _row(cols, i) -> dict:
+    return {c: v[i] for c, v in cols.items()}
 
 
 def _describe(row, keys):
     return ", ".join(INPUTS[key][2].format(float(row[key]) * INPUTS[key][1]) for key in keys)
 
 
-def _grid_panel(fig, ax, rows, keys, value, vmin, vmax, cmap, unit, resolution):
-    """One stage's values over one or two swept inputs; infeasible rows marked, never dropped."""
-    ok = [r for r in rows if r["status"] == "feasible"]
-    bad = [r for r in rows if r["status"] != "feasible"]
-
-    def shown(r):
-        v = float(value(r))
-        return 0.0 if abs(v) < resolution else v  # nan stays nan: not drawn
-
+def _grid_panel(fig, ax, cols, keys, value, vmin, vmax, cmap, unit, resolution):
+    """One stage's values (``value (n,)``) over one or two swept inputs; infeasible rows marked, never dropped."""
+    ok = _feasible(cols)
+    bad = ~ok
+    v = np.asarray(value, float)
+    shown = np.where(np.abs(v) < resolution, 0.0, v)  # nan stays nan: not drawn
     if len(keys) >= 2:
         xk, yk = keys[0], keys[1]
         fx, fy = INPUTS[xk][1], INPUTS[yk][1]
-        xs = sorted({float(r[xk]) for r in rows})
-        ys = sorted({float(r[yk]) for r in rows})
-        if len(xs) * len(ys) == len(rows):  # a grid: a heat map
+        x, y = _num(cols, xk), _num(cols, yk)
+        xs, ys = np.unique(x), np.unique(y)
+        if len(xs) * len(ys) == len(x):  # a grid: a heat map
             Z = np.full((len(ys), len(xs)), np.nan)
-            for r in ok:
-                Z[ys.index(float(r[yk])), xs.index(float(r[xk]))] = shown(r)
-            im = ax.pcolormesh(_edges(np.array(xs) * fx), _edges(np.array(ys) * fy), Z, shading="flat", cmap=cmap,
-                               vmin=vmin, vmax=vmax)
+            Z[np.searchsorted(ys, y[ok]), np.searchsorted(xs, x[ok])] = shown[ok]
+            im = ax.pcolormesh(_edges(xs * fx), _edges(ys * fy), Z, shading="flat", cmap=cmap, vmin=vmin, vmax=vmax)
             if len(xs) * len(ys) <= ANNOTATE_CELLS:  # a small grid: the value in each cell
-                for iy, y in enumerate(ys):
-                    for ix, x in enumerate(xs):
-                        if np.isfinite(Z[iy, ix]):
-                            dark = (Z[iy, ix] - vmin) / (vmax - vmin) < 0.6
-                            ax.text(x * fx, y * fy, f"{Z[iy, ix]:.2g}" if abs(Z[iy, ix]) < 10 else f"{Z[iy, ix]:.0f}",
-                                    ha="center", va="center", fontsize=6, color="white" if dark else "black")
+                for (iy, ix), z in np.ndenumerate(Z):
+                    if np.isfinite(z):
+                        dark = (z - vmin) / (vmax - vmin) < 0.6
+                        ax.text(xs[ix] * fx, ys[iy] * fy, f"{z:.2g}" if abs(z) < 10 else f"{z:.0f}",
+                                ha="center", va="center", fontsize=6, color="white" if dark else "black")
         else:  # random samples: a scatter
-            im = ax.scatter([float(r[xk]) * fx for r in ok], [float(r[yk]) * fy for r in ok],
-                            c=[shown(r) for r in ok], s=12, cmap=cmap, vmin=vmin, vmax=vmax)
+            im = ax.scatter(x[ok] * fx, y[ok] * fy, c=shown[ok], s=12, cmap=cmap, vmin=vmin, vmax=vmax)
         cb = fig.colorbar(im, ax=ax, shrink=0.85)
         cb.set_label(unit, fontsize=7)
         cb.formatter.set_useOffset(False)
         cb.update_ticks()
-        if bad:
-            ax.scatter([float(r[xk]) * fx for r in bad], [float(r[yk]) * fy for r in bad], marker="x", c="red", s=22,
-                       label=f"no feasible plan ({len(bad)})")
+        if bad.any():
+            ax.scatter(x[bad] * fx, y[bad] * fy, marker="x", c="red", s=22, label=f"no feasible plan ({bad.sum()})")
             ax.legend(fontsize=6, loc="upper right", framealpha=0.8)
         ax.set_xlabel(INPUTS[xk][0])
         ax.set_ylabel(INPUTS[yk][0])
     elif keys:
         xk = keys[0]
         f = INPUTS[xk][1]
-        ax.plot([float(r[xk]) * f for r in ok], [shown(r) for r in ok], ".-")
+        x = _num(cols, xk)
+        ax.plot(x[ok] * f, shown[ok], ".-")
         ax.set_ylim(vmin, vmax)
-        for j, r in enumerate(bad):
-            ax.axvline(float(r[xk]) * f, color="red", alpha=0.4, label="no feasible plan" if j == 0 else None)
-        if bad:
+        if bad.any():  # a red line at each input without a plan, spanning the panel
+            ax.vlines(x[bad] * f, 0.0, 1.0, transform=ax.get_xaxis_transform(), color="red", alpha=0.4,
+                      label="no feasible plan")
             ax.legend(fontsize=6)
         ax.set_xlabel(INPUTS[xk][0])
         ax.set_ylabel(unit)
@@ -121,32 +161,34 @@ def maps_figure(table, stages, k, grasp_limit, keys=None):
     Forces are coloured on 0 … f_g (N) and Φ on its physical range −1 … 0, so colours compare across
     panels and stages; values below the stated resolutions are drawn as 0.
     """
-    keys = _varying(table) if keys is None else list(keys)
-    stages = loaded_stages(table, stages)
-    if not all(_is_grid([r for r in table if r["stage"] == name], keys) for name in stages):
+    cols = columns(table)
+    keys = _varying(cols) if keys is None else list(keys)
+    stages = loaded_stages(cols, stages)
+    if not all(_is_grid(_stage(cols, name), keys) for name in stages):
         return None
 
-    def phi(r):
-        return float(r["phi"]) if _peak_normal(r, k) >= FORCE_RESOLUTION_N else float("nan")
+    def phi(c):
+        return np.where(_peak_normal(c, k) >= FORCE_RESOLUTION_N, _num(c, "phi"), np.nan)
 
     def varies(name):
-        v = [phi(r) for r in table if r["stage"] == name and r["status"] == "feasible"]
-        v = [x for x in v if np.isfinite(x)]
-        return bool(v) and max(v) - min(v) > PHI_RESOLUTION
+        c = _stage(cols, name)
+        v = phi(c)[_feasible(c)]
+        v = v[np.isfinite(v)]
+        return bool(len(v)) and v.max() - v.min() > PHI_RESOLUTION
 
     phis = [name for name in stages if varies(name)]
     fig = Figure(figsize=(4.4 * len(stages), 3.7 * (2 if phis else 1)))
     axes = fig.subplots(2 if phis else 1, len(stages), squeeze=False)
     for s, name in enumerate(stages):
-        rows = [r for r in table if r["stage"] == name]
-        _grid_panel(fig, axes[0, s], rows, keys, lambda r: _peak_normal(r, k), 0.0, grasp_limit, "viridis",
+        c = _stage(cols, name)
+        _grid_panel(fig, axes[0, s], c, keys, _peak_normal(c, k), 0.0, grasp_limit, "viridis",
                     "largest normal force [N]", FORCE_RESOLUTION_N)
         axes[0, s].set_title(f"{name}: largest normal force [N] (0 … f_g)", fontsize=8)
         if not phis:
             continue
         if name in phis:
             # Φ of forces below the force resolution is the direction of noise: not drawn.
-            _grid_panel(fig, axes[1, s], rows, keys, phi, -1.0, 0.0, "magma",
+            _grid_panel(fig, axes[1, s], c, keys, phi(c), -1.0, 0.0, "magma",
                         "Φ (−1 along the normals, 0 on the cone edge)", PHI_RESOLUTION)
             axes[1, s].set_title(f"{name}: Φ; |Φ| < {PHI_RESOLUTION:g} shown as 0 (on the cone edge)", fontsize=8)
         else:
@@ -167,38 +209,41 @@ def fingers_figure(table, stages, k, grasp_limit, fingers=None, keys=None):
     value of the other swept inputs (friction, …); rows without a feasible plan as red crosses on the axis."""
     from matplotlib.lines import Line2D
 
-    keys = _varying(table) if keys is None else list(keys)
+    cols = columns(table)
+    keys = _varying(cols) if keys is None else list(keys)
     names = list(fingers) if fingers else [f"contact {i}" for i in range(1, k + 1)]
-    stages = loaded_stages(table, stages)
+    stages = loaded_stages(cols, stages)
     fig = Figure(figsize=(4.6 * len(stages), 4.0))
     axes = fig.subplots(1, len(stages), squeeze=False)[0]
     xk = keys[0] if keys else None
     others = keys[1:]
-    combos = sorted({tuple(round(float(r[c]), 9) for c in others) for r in table})
+
+    def combo_of(c):  # each row's values of the other swept inputs
+        return np.round(np.stack([_num(c, o) for o in others], -1), 9) if others else np.zeros((_len(c), 0))
+
+    combos = [tuple(v) for v in np.unique(combo_of(cols), axis=0)] if others else [()]
     many = len(combos) > 8  # random samples: the other input as a colour scale, points only
     cmap = _cmap("viridis" if many else "tab10")
+    fx = INPUTS[xk][1] if xk else 1.0
     for ax, name in zip(axes, stages):
-        rows = sorted([r for r in table if r["stage"] == name], key=lambda r: float(r[xk]) if xk else 0.0)
-        fx = INPUTS[xk][1] if xk else 1.0
-        x_of = (lambda r: float(r[xk]) * fx) if xk else (lambda r: 0.0)
-        by_combo = {}  # the stage's feasible rows of each combination of the other inputs, in radius order
-        for r in rows:
-            if r["status"] == "feasible":
-                by_combo.setdefault(tuple(round(float(r[c]), 9) for c in others), []).append(r)
+        c = _stage(cols, name)
+        c = _take(c, np.argsort(_num(c, xk), kind="stable")) if xk else c
+        x = _num(c, xk) * fx if xk else np.zeros(_len(c))
+        ok, own = _feasible(c), combo_of(c)
         for ci, combo in enumerate(combos):
-            ok = by_combo.get(combo, [])
+            # the stage's feasible rows of this combination of the other inputs, in radius order
+            sel = ok & np.all(own == np.asarray(combo, float), axis=-1)
             if many:
-                lo, hi = min(c[0] for c in combos), max(c[0] for c in combos)
+                lo, hi = combos[0][0], combos[-1][0]
                 colour = cmap((combo[0] - lo) / ((hi - lo) or 1.0))
             else:
                 colour = cmap(ci % 10)
             for i in range(k):
-                y = [float(r[f"fz_{i + 1}"]) for r in ok]
-                ax.plot([x_of(r) for r in ok], y, ls="none" if many else FINGER_STYLES[i % 5],
+                ax.plot(x[sel], _num(c, f"fz_{i + 1}")[sel], ls="none" if many else FINGER_STYLES[i % 5],
                         marker=MARKERS[i % 5], ms=3, lw=1.1, color=colour)
-        bad = [r for r in rows if r["status"] != "feasible"]
-        if bad:
-            ax.plot([x_of(r) for r in bad], [0.0] * len(bad), "x", color="red", ms=6, clip_on=False)
+        bad = ~ok
+        if bad.any():
+            ax.plot(x[bad], np.zeros(bad.sum()), "x", color="red", ms=6, clip_on=False)
         ax.axhline(grasp_limit, color="0.4", lw=0.8, ls=(0, (2, 2)))
         ax.set_ylim(0.0, 1.05 * grasp_limit)
         ax.set_xlabel(INPUTS[xk][0] if xk else "")
@@ -210,14 +255,14 @@ def fingers_figure(table, stages, k, grasp_limit, fingers=None, keys=None):
         if others and not many:
             handles += [Line2D([], [], color=cmap(ci % 10), lw=3, label=_describe(dict(zip(others, combo)), others))
                         for ci, combo in enumerate(combos)]
-        if bad:
-            handles.append(Line2D([], [], ls="none", marker="x", color="red", label=f"no feasible plan ({len(bad)})"))
+        if bad.any():
+            handles.append(Line2D([], [], ls="none", marker="x", color="red", label=f"no feasible plan ({bad.sum()})"))
         handles.append(Line2D([], [], color="0.4", lw=0.8, ls=(0, (2, 2)), label=f"f_g = {grasp_limit:g} N"))
         ax.legend(handles=handles, fontsize=6, loc="upper left", framealpha=0.85)
     if others and many:
         import matplotlib as mpl
 
-        lo, hi = min(c[0] for c in combos), max(c[0] for c in combos)
+        lo, hi = combos[0][0], combos[-1][0]
         sm = mpl.cm.ScalarMappable(norm=mpl.colors.Normalize(lo * INPUTS[others[0]][1], hi * INPUTS[others[0]][1]),
                                    cmap=cmap)
         cb = fig.colorbar(sm, ax=list(axes), shrink=0.85)
@@ -240,25 +285,27 @@ def _default_picks(n_sc):
 
 def fronts_figure(table, fronts, stages, picks=None):
     """``sweep_fronts.png``: the first fronts of a few scenarios; a scenario without a front is listed, not dropped."""
-    keys = _varying(table)
+    cols = columns(table)
+    keys = _varying(cols)
     S = len(stages)
-    picks = _default_picks(len(table) // S) if picks is None else picks
+    picks = _default_picks(_len(cols) // S) if picks is None else picks
     fig = Figure(figsize=(4.4 * S, 3.8))
     axes = fig.subplots(1, S, squeeze=False)
     for s, name in enumerate(stages):
         ax = axes[0, s]
         for j in picks:
             i = j * S + s
-            lab = _describe(table[i], keys[:2]) or f"scenario {j}"
-            q = table[i].get("ferrari_canny_eps")
+            row = _row(cols, i)
+            lab = _describe(row, keys[:2]) or f"scenario {j}"
+            q = row.get("ferrari_canny_eps")
             if q is not None and np.isfinite(float(q)):  # the layout's grasp quality, as seed 2 reports it
-                lab += f" (σ_min(G) {float(table[i]['sigma_min_G']):.3g}, ε {float(q):.3g})"
+                lab += f" (σ_min(G) {float(row['sigma_min_G']):.3g}, ε {float(q):.3g})"
             F = np.asarray(fronts["objectives"][i])[np.asarray(fronts["mask"][i], bool)]
-            if table[i]["status"] == "feasible" and len(F):
+            if row["status"] == "feasible" and len(F):
                 o = np.argsort(F[:, 0])
                 ax.plot(F[o, 0], F[o, 1], ".-", ms=3, lw=0.8, label=lab)
             else:
-                ax.plot([], [], "x", color="red", label=f"{lab}: {table[i]['status']}, no front")
+                ax.plot([], [], "x", color="red", label=f"{lab}: {row['status']}, no front")
         ax.set_title(name, fontsize=9)
         ax.set_xlabel("Ψ = Σ Q f_z² [N²]")
         ax.set_ylabel("Φ (−1 along the normals, 0 on the cone edge)", fontsize=8)
@@ -270,18 +317,19 @@ def fronts_figure(table, fronts, stages, picks=None):
 
 def convergence_figure(table, fronts, stages, picks=None):
     """``sweep_convergence.png``: best feasible Ψ per generation relative to the row's Ψ*, labelled by its inputs."""
-    keys = _varying(table)
+    cols = columns(table)
+    keys = _varying(cols)
     S = len(stages)
-    picks = _default_picks(len(table) // S) if picks is None else picks
+    picks = _default_picks(_len(cols) // S) if picks is None else picks
     fig = Figure(figsize=(6.0, 3.8))
     ax = fig.subplots()
     for j in picks:
         for s in range(S):
             i = j * S + s
-            star = float(table[i]["psi_star"])
+            star = float(_num(cols, "psi_star")[i])
             h = np.asarray(fronts["best_psi"][i], float)
             if np.isfinite(star) and star > 1e-3 and np.any(np.isfinite(h)):
-                lab = ", ".join(x for x in (_describe(table[i], keys[:2]), stages[s]) if x)
+                lab = ", ".join(x for x in (_describe(_row(cols, i), keys[:2]), stages[s]) if x)
                 ax.semilogy(np.maximum((h - star) / star, 1e-7), lw=0.8, label=lab)
     ax.set_xlabel("generation")
     ax.set_ylabel("(best Ψ − Ψ*) / Ψ*  before polish")
@@ -297,24 +345,28 @@ def convergence_figure(table, fronts, stages, picks=None):
 
 def shape_figure(table, stages):
     """``sweep_shape.png``: per stage, the least squeeze Ψ (Ψ* where certified) over the swept shape."""
-    keys = sorted(_varying(table), key=lambda k: k != "aspect_ratio")  # the shape along x
+    cols = columns(table)
+    keys = sorted(_varying(cols), key=lambda k: k != "aspect_ratio")  # the shape along x
     fig = Figure(figsize=(4.4 * len(stages), 3.6))
     axes = fig.subplots(1, len(stages), squeeze=False)
     for s, name in enumerate(stages):  # each stage on its own scale from 0: their Ψ differ by orders of magnitude
-        rows = [r for r in table if r["stage"] == name]
-        top = max([float(r["psi"]) for r in rows if r["status"] == "feasible"] + [1e-3])
-        _grid_panel(fig, axes[0, s], rows, keys,
-                    lambda r: r["psi_star"] if r.get("psi_star") not in (None, "", "nan") and
-                    np.isfinite(float(r["psi_star"])) else r["psi"], 0.0, 1.05 * top, "viridis", "Ψ [N²]", 0.0)
+        c = _stage(cols, name)
+        psi, star = _num(c, "psi"), _num(c, "psi_star")
+        top = max(np.max(psi[_feasible(c)], initial=1e-3), 1e-3)
+        _grid_panel(fig, axes[0, s], c, keys, np.where(np.isfinite(star), star, psi), 0.0, 1.05 * top, "viridis",
+                    "Ψ [N²]", 0.0)
         axes[0, s].set_title(f"{name}: Ψ (Ψ* where certified) [N²]", fontsize=8)
     fig.tight_layout()
     return fig
 
 
-def with_shape(table):
-    """Rows of an ellipsoid's table with their ``aspect_ratio`` c / a (a sphere's rows unchanged)."""
-    return [dict(r, aspect_ratio=float(f"{float(r['semi_axis_c']) / float(r['semi_axis_a']):.5g}"))  # float32 inputs
-            if "semi_axis_a" in r else r for r in table]
+def with_shape(table) -> dict:
+    """A table's columns with an ellipsoid's ``aspect_ratio`` c / a (a sphere's columns unchanged)."""
+    cols = columns(table)
+    if "semi_axis_a" not in cols:
+        return cols
+    ratio = _num(cols, "semi_axis_c") / _num(cols, "semi_axis_a")  # of float32 inputs: to 5 digits
+    return {**cols, "aspect_ratio": np.char.mod("%.5g", ratio).astype(float)}
 
 
 def sweep_plots(out: Path, table, res, cfg) -> list[Path]:
@@ -323,7 +375,7 @@ def sweep_plots(out: Path, table, res, cfg) -> list[Path]:
     table = with_shape(table)
     k = cfg.contacts.count
     stages = [s.name for s in cfg.stages]
-    fg = max(float(r["grasp_limit"]) for r in table)  # the colour scale's top: the largest bruise limit swept
+    fg = float(np.max(_num(table, "grasp_limit")))  # the colour scale's top: the largest bruise limit swept
     fronts = {"objectives": res.front_objectives, "mask": res.front_mask, "best_psi": res.best_psi}
     hand = getattr(cfg, "hand", None)
     fingers = hand.fingers if hand is not None else None
@@ -362,6 +414,7 @@ def solve_fronts_figure(res, rows, stage_names, table=None):
     robust plan costs more: its point lies right of the line). ``table``: the forces.csv rows, whose grasp
     quality (σ_min(G), Ferrari–Canny ε) goes in each title."""
     S = len(stage_names)
+    cols = columns(table) if table is not None else {}
     fig = Figure(figsize=(4.2 * S, 3.6))
     axes = fig.subplots(1, S, squeeze=False)
     for s, ax in enumerate(axes[0]):
@@ -375,8 +428,8 @@ def solve_fronts_figure(res, rows, stage_names, table=None):
         if math.isfinite(rows[s]["psi_star"]):
             ax.axvline(rows[s]["psi_star"], color="k", ls="--", lw=0.8, label="Ψ* (min-Ψ optimum, SOCP)")
         q = ""
-        if table is not None and "sigma_min_G" in table[s]:
-            q = f"\nσ_min(G) {table[s]['sigma_min_G']:.3g}, ε {table[s]['ferrari_canny_eps']:.3g}"
+        if "sigma_min_G" in cols:
+            q = f"\nσ_min(G) {float(cols['sigma_min_G'][s]):.3g}, ε {float(cols['ferrari_canny_eps'][s]):.3g}"
         ax.set_title(f"{stage_names[s]} — {rows[s]['status']}{q}", fontsize=9)
         ax.set_xlabel("Ψ = Σ Q f_z²  [N²]")
         ax.set_ylabel("Φ (−1 along normals, 0 cone edge)")

@@ -97,14 +97,14 @@ def layout_quality(radius, axis_scale, lat, lon, friction, surface="sphere", num
     sig, Gs = (np.asarray(a, float) for a in _layout_measures(jnp.asarray(radius), jnp.asarray(axis_scale),
                                                               jnp.asarray(lat), jnp.asarray(lon), surface))
     mu = np.asarray(friction, float)
-    # to 5 decimals: a sphere's torque-scaled G is the same at every radius but for float32 rounding
-    keys = [np.round(g, 5).tobytes() + np.float64(round(float(m), 7)).tobytes() for g, m in zip(Gs, mu)]
-    distinct = dict.fromkeys(keys)
-    eps = np.full(len(keys), np.nan)
-    if len(distinct) <= max_hulls:
-        first = {}
-        for i, key in enumerate(keys):
-            if key not in first:
-                first[key] = ferrari_canny(Gs[i], float(mu[i]), num_edges, 1.0)
-            eps[i] = first[key]
+    # Rows with the same bytes of G (to 5 decimals: a sphere's torque-scaled G is the same at every radius but for
+    # float32 rounding) and of μ (to 7) share one hull, computed at the first of them.
+    key = np.concatenate([np.round(Gs, 5).reshape(len(mu), -1), np.round(mu, 7)[:, None]], 1).view(np.uint64)
+    eps = np.full(len(mu), np.nan)
+    if not len(mu):
+        return sig, eps
+    _, first, which = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    if len(first) <= max_hulls:
+        hull = np.array([ferrari_canny(Gs[i], float(mu[i]), num_edges, 1.0) for i in first])  # one per distinct
+        eps = hull[which.reshape(-1)]
     return sig, eps

@@ -118,14 +118,38 @@ def write_json(path: Path, data, indent: int = 1) -> None:
     write_text(path, json.dumps(json_safe(data), indent=indent, default=float, allow_nan=False))
 
 
+def _text(col) -> list:
+    """One column's CSV fields: floats with 9 significant digits, the rest as ``str`` (a missing value empty)."""
+    import pyarrow as pa
+
+    if isinstance(col, (pa.Array, pa.ChunkedArray)):
+        import pyarrow.compute as pc
+
+        if pa.types.is_floating(col.type):
+            return np.char.mod("%.9g", col.to_numpy(zero_copy_only=False).astype(np.float64)).tolist()
+        if pa.types.is_boolean(col.type):
+            return np.where(col.to_numpy(zero_copy_only=False), "True", "False").tolist()
+        if pa.types.is_integer(col.type) and not col.null_count:
+            return col.to_numpy().astype(str).tolist()
+        return pc.fill_null(col.cast(pa.string()), "").to_pylist()
+    return ["" if v is None else f"{v:.9g}" if isinstance(v, float) else str(v) for v in col]
+
+
 def write_csv(path: Path, table) -> None:
-    """Rows (dicts with the same keys, in column order) as CSV; floats with 9 significant digits."""
+    """A table as CSV in one pass over its columns: an Arrow table (:func:`force_table`), or rows (dicts with the
+    same keys, in column order); floats with 9 significant digits."""
+    if isinstance(table, list):
+        names = list(table[0])
+        cols = [_text([row[c] for row in table]) for c in names]
+    else:
+        names = table.column_names
+        cols = [_text(table.column(c)) for c in names]
+
     def w(tmp):
         with open(tmp, "w", newline="") as fh:
-            wr = csv.DictWriter(fh, fieldnames=list(table[0]))
-            wr.writeheader()
-            for row in table:
-                wr.writerow({k: (f"{v:.9g}" if isinstance(v, float) else v) for k, v in row.items()})
+            wr = csv.writer(fh)
+            wr.writerow(names)
+            wr.writerows(zip(*cols))
     atomic_write(path, w)
 
 
@@ -149,11 +173,12 @@ def column_unit(name: str) -> str:
 
 
 def write_parquet(path: Path, table) -> None:
-    """The rows as Parquet; the schema's metadata ``units`` maps each column to its unit (JSON)."""
+    """The table (Arrow, or rows as dicts) as Parquet; the schema's metadata ``units`` maps each column to its unit
+    (JSON)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    t = pa.Table.from_pylist(table)
+    t = pa.Table.from_pylist(table) if isinstance(table, list) else table
     units = {c: column_unit(c) for c in t.column_names if column_unit(c)}
     t = t.replace_schema_metadata({**(t.schema.metadata or {}), b"units": json.dumps(units).encode()})
     atomic_write(path, lambda tmp: pq.write_table(t, tmp))
@@ -230,63 +255,85 @@ def device_info() -> dict:
             "host": platform.node(), "jax": jax.__version__, "jaxgrasp": __version__}
 
 
-def f32(v) -> float:
-    """An input held in float32, written back at float32 precision (0.062, not 0.061999999)."""
-    return float(f"{float(v):.7g}")
+def f32(v):
+    """Inputs held in float32, written back at float32 precision (0.062, not 0.061999999): a float, or an array."""
+    if np.ndim(v) == 0:
+        return float(f"{float(v):.7g}")
+    return np.char.mod("%.7g", np.asarray(v, np.float64)).astype(np.float64)
 
 
 SEMI_AXIS_COLUMNS = ("semi_axis_a", "semi_axis_b", "semi_axis_c")  # an ellipsoid's, m, after the radius
+ROW_DEFAULTS = {"certificate": "off", "prover": "", "dual_bound": math.nan, "farkas_margin": math.nan}
+
+
+def _record_columns(records, defaults=None) -> dict:
+    """Dicts with shared keys (the classified rows, the robust columns) as columns, in first-seen key order."""
+    import pyarrow as pa
+
+    t = pa.Table.from_pylist(records)
+    cols = {c: t.column(c) for c in t.column_names}
+    for c, v in (defaults or {}).items():
+        if c not in cols:
+            cols[c] = pa.array([v] * len(records))
+        elif cols[c].null_count:
+            cols[c] = cols[c].fill_null(v)
+    return cols
 
 
 def force_table(scenarios, res, rows, stage_names, k: int, scenario_index=None, extra=None, shape="sphere",
                 surface=None):
-    """The rows of ``forces.csv`` (list of dicts, column order fixed; docs/outputs.md).
+    """``forces.csv`` as an Arrow table (column order fixed; docs/outputs.md), built column by column.
 
-    ``extra``: per row, a dict of further columns (robust plans) placed before the forces.
-    ``shape = "ellipsoid"``: the semi-axes follow the radius (of the sphere of equal volume).
-    ``surface``: the fruit's surface (:attr:`Spec.surface`); given, each row's grasp quality at its layout
+    ``rows``: each row's classification (:func:`jaxgrasp.pipeline.solve.classify`: status, reason, Ψ*, gap,
+    certificate, prover, dual bound, Farkas margin). ``extra``: per row, a dict of further columns (robust plans)
+    placed before the forces. ``shape = "ellipsoid"``: the semi-axes follow the radius (of the sphere of equal
+    volume). ``surface``: the fruit's surface (:attr:`Spec.surface`); given, each row's grasp quality at its layout
     (σ_min(G) and the Ferrari–Canny ε, :func:`jaxgrasp.model.quality.layout_quality`) is written.
     """
+    import pyarrow as pa
+
     ev = res.evaluation
-    quality = None
+    n = len(rows)
+    info = _record_columns(rows, ROW_DEFAULTS)
+    radius = np.asarray(scenarios.radius, np.float64)
+    wrench = np.asarray(scenarios.wrench, np.float64)
+    obj = np.asarray(ev.objectives, np.float64)
+    cols = {"scenario": np.arange(n) if scenario_index is None else np.asarray(scenario_index, np.int64),
+            "stage": pa.array(list(stage_names), pa.string()), "radius": f32(radius)}
+    if shape == "ellipsoid":
+        semi = radius[:, None] * np.asarray(scenarios.axis_scale, np.float64)
+        cols.update({c: f32(semi[:, i]) for i, c in enumerate(SEMI_AXIS_COLUMNS)})
+    cols.update({c: f32(getattr(scenarios, c)) for c in ("mass", "friction", "grasp_limit", "manipulation_limit",
+                                                         "min_normal")})
+    cols.update({c: f32(wrench[:, i]) for i, c in enumerate(WRENCH_COLUMNS)})
+    cols.update({"status": info["status"], "psi": obj[:, 0], "phi": obj[:, 1], "cv": np.asarray(ev.cv, np.float64),
+                 "equilibrium_residual": np.asarray(ev.residual, np.float64),
+                 **{c: info[c] for c in ("psi_star", "gap", "certificate", "prover", "dual_bound", "farkas_margin")},
+                 "psi_evolution": np.asarray(res.psi_evolution, np.float64), "refined": np.asarray(res.refined, bool),
+                 "reason": info["reason"]})
     if surface is not None:
         from ..model.quality import layout_quality
 
-        quality = layout_quality(scenarios.radius, scenarios.axis_scale, ev.lat, ev.lon, scenarios.friction, surface)
-    out = []
-    for s, info in enumerate(rows):
-        row = {
-            "scenario": int(s if scenario_index is None else scenario_index[s]),
-            "stage": stage_names[s],
-            "radius": f32(scenarios.radius[s]),
-            **({c: f32(scenarios.radius[s] * v) for c, v in zip(SEMI_AXIS_COLUMNS, np.asarray(scenarios.axis_scale[s]))}
-               if shape == "ellipsoid" else {}),
-            "mass": f32(scenarios.mass[s]),
-            "friction": f32(scenarios.friction[s]), "grasp_limit": f32(scenarios.grasp_limit[s]),
-            "manipulation_limit": f32(scenarios.manipulation_limit[s]), "min_normal": f32(scenarios.min_normal[s]),
-            **{c: f32(v) for c, v in zip(WRENCH_COLUMNS, np.asarray(scenarios.wrench[s]))},
-            "status": info["status"],
-            "psi": float(ev.objectives[s, 0]), "phi": float(ev.objectives[s, 1]), "cv": float(ev.cv[s]),
-            "equilibrium_residual": float(ev.residual[s]),
-            "psi_star": info["psi_star"], "gap": info["gap"],
-            "certificate": info.get("certificate", "off"), "prover": info.get("prover", ""),
-            "dual_bound": info.get("dual_bound", math.nan), "farkas_margin": info.get("farkas_margin", math.nan),
-            "psi_evolution": float(res.psi_evolution[s]), "refined": bool(res.refined[s]),
-            "reason": info["reason"],
-        }
-        if quality is not None:
-            row["sigma_min_G"], row["ferrari_canny_eps"] = float(quality[0][s]), float(quality[1][s])
-        if extra is not None:
-            row.update(extra[s])
-        for i in range(k):
-            j = i + 1
-            row[f"lat_deg_{j}"] = math.degrees(float(ev.lat[s, i]))
-            row[f"lon_deg_{j}"] = math.degrees(float(ev.lon[s, i]))
-            row[f"fx_{j}"], row[f"fy_{j}"], row[f"fz_{j}"] = (float(v) for v in ev.force_contact[s, i])
-            row[f"fruit_fx_{j}"], row[f"fruit_fy_{j}"], row[f"fruit_fz_{j}"] = (float(v) for v in ev.force_fruit[s, i])
-        if info["status"] != "feasible":  # the search's best violation is no plan: no forces are written
-            for c in ("fx", "fy", "fz", "fruit_fx", "fruit_fy", "fruit_fz"):
-                for j in range(1, k + 1):
-                    row[f"{c}_{j}"] = math.nan
-        out.append(row)
-    return out
+        cols["sigma_min_G"], cols["ferrari_canny_eps"] = layout_quality(scenarios.radius, scenarios.axis_scale,
+                                                                        ev.lat, ev.lon, scenarios.friction, surface)
+    if extra is not None:
+        cols.update(_record_columns(extra))
+    lat, lon = np.degrees(np.asarray(ev.lat, np.float64)), np.degrees(np.asarray(ev.lon, np.float64))
+    planned = (np.asarray(info["status"].to_numpy(zero_copy_only=False)) == "feasible")[:, None]
+    # the search's best violation is no plan: a row without one gets no forces
+    fc = np.where(planned[..., None], np.asarray(ev.force_contact, np.float64), np.nan)
+    ff = np.where(planned[..., None], np.asarray(ev.force_fruit, np.float64), np.nan)
+    for i in range(k):  # over the contacts
+        j = i + 1
+        cols.update({f"lat_deg_{j}": lat[:, i], f"lon_deg_{j}": lon[:, i],
+                     **{f"{a}_{j}": fc[:, i, d] for d, a in enumerate(("fx", "fy", "fz"))},
+                     **{f"fruit_{a}_{j}": ff[:, i, d] for d, a in enumerate(("fx", "fy", "fz"))}})
+    return pa.table({c: v if isinstance(v, (pa.Array, pa.ChunkedArray)) else pa.array(np.asarray(v))
+                     for c, v in cols.items()})
+
+
+def table_column(table, name) -> np.ndarray:
+    """One column of a table (Arrow, or rows as dicts) as a NumPy array."""
+    if isinstance(table, list):
+        return np.asarray([row[name] for row in table])
+    return table.column(name).to_numpy(zero_copy_only=False)

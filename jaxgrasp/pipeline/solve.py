@@ -604,9 +604,8 @@ def run_solve(cfg: Config, out_dir: str | Path, *, certificate=None, force: bool
         "robust": None if cfg.robust is None else cfg.robust.__dict__ | {"epsilon": cfg.robust.epsilon(spec.num_contacts)},
         "seconds": {"solve_including_compile": t_solve, "total": time.perf_counter() - t0},
         "device": outputs.device_info(),
-        "stages_detail": [{"stage": n, **{k: table[i][k] for k in ("status", "psi", "phi", "psi_star", "gap",
-                                                                   "equilibrium_residual", "reason")}}
-                          for i, n in enumerate(names)],
+        "stages_detail": [{"stage": n, **d} for n, d in zip(names, table.select(
+            ["status", "psi", "phi", "psi_star", "gap", "equilibrium_residual", "reason"]).to_pylist())],
     }
     outputs.write_json(out / "config.json", cfg.source)
     outputs.write_json(out / "summary.json", summary, indent=2)

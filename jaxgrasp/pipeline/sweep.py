@@ -495,14 +495,14 @@ def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks,
     rows = [r for p in parts for r in p[1]]
     proofs = [p[2] for p in parts]
     S = len(cfg.stages)
-    names = [cfg.stages[i % S].name for i in range(n)]
+    names = np.array([st.name for st in cfg.stages])[np.arange(n) % S]
     extra = [r["robust"] for r in rows] if cfg.robust is not None else None
     cert = None
     if all(p is not None for p in proofs):  # every certificate checked before its row is written
         proof = {k: np.concatenate([p[k] for p in proofs]) for k in proofs[0]}
         cert = outputs.certificate_arrays(scenarios, res.evaluation.lat, res.evaluation.lon, rows, proof, spec)
         outputs.check_rows(cert, rows)
-    table = force_table(scenarios, res, rows, names, spec.num_contacts, scenario_index=[i // S for i in range(n)],
+    table = force_table(scenarios, res, rows, names, spec.num_contacts, scenario_index=np.arange(n) // S,
                         extra=extra, shape=spec.shape, surface=spec.surface)
     write_csv(out / "forces.csv", table)
     outputs.write_parquet(out / "forces.parquet", table)
@@ -514,7 +514,7 @@ def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks,
     from ..plots import sweep_plots
 
     sweep_plots(out, table, res, cfg)
+    status, prover = (outputs.table_column(table, c).astype(str) for c in ("status", "prover"))
     return {"config_sha256": cfg.digest(), "scenarios": len(combos), "stages": [s.name for s in cfg.stages],
-            "rows": n, "chunk": chunk, "counts": {st: sum(r["status"] == st for r in rows) for st in _STATUS},
-            "provers": {p: sum(r.get("prover", "") == p for r in rows)
-                        for p in sorted({r.get("prover", "") for r in rows}) if p}}
+            "rows": n, "chunk": chunk, "counts": {st: int(np.sum(status == st)) for st in _STATUS},
+            "provers": {str(p): int(c) for p, c in zip(*np.unique(prover, return_counts=True)) if p}}
