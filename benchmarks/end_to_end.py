@@ -1,13 +1,17 @@
 """End to end, as a user runs it: the main job and a large sweep through the command line, timed by phase.
 
     python -m benchmarks.end_to_end [--out benchmarks/results/end_to_end_cpu_DATE.json] [--budget 8x5]
-                                    [--grid 112x49] [--only main,large] [--certificates off,jax,clarabel]
+                                    [--grid 112x49] [--only main,large,trial] [--certificates off,jax,clarabel]
+                                    [--warm jax] [--trials N]
 
 * ``main``: the README's main job (``experiments/peach_sweep.toml``, 63 rows) with the NSGA-II budget
   ``--budget`` (population × generations; ``seed`` runs the config's own 120 × 2000), run twice
   against a fresh JAX compilation cache: cold, then warm; then ``jaxgrasp validate`` on it.
 * ``large``: ``experiments/peach_sweep_1000.toml`` widened to ``--grid`` radii × frictions × 3 stages
-  (112 × 49: 16,464 rows), once per ``--certificates`` mode, each against its own cold cache.
+  (112 × 49: 16,464 rows), once per ``--certificates`` mode, each against its own cold cache, and the
+  ``--warm`` modes a second time against it.
+* ``trial`` (not by default: the simulation needs a GPU to be quick): ``jaxgrasp trial
+  experiments/peach_trial.toml`` (``--trials`` peaches), its planning and simulation seconds.
 
 Each run's wall time is measured around the command; its ``summary.json`` gives the compile, solve,
 certificate and write seconds, and the rest (start-up, building the rows) is the difference. Prints one
@@ -91,6 +95,8 @@ def main(argv=None) -> int:
     p.add_argument("--grid", default="112x49", help="radii x frictions of the large sweep")
     p.add_argument("--only", default="main,large")
     p.add_argument("--certificates", default="off,jax,clarabel")
+    p.add_argument("--warm", default="jax", help="certificate modes whose large sweep is run again, warm")
+    p.add_argument("--trials", type=int, default=None, help="peaches of the trial (default: its config's)")
     a = p.parse_args(argv)
     budget = None if a.budget == "seed" else tuple(int(v) for v in a.budget.split("x"))
     grid = tuple(int(v) for v in a.grid.split("x"))
@@ -137,6 +143,20 @@ def main(argv=None) -> int:
             cmd = ["sweep", str(cfg), "--out", str(out), "--quiet"]
             wall, _ = run(cmd, env)
             record(f"{grid[0] * grid[1] * 3:,}-row sweep, certificate {mode}, cold cache", cmd, phases(out, wall))
+            if mode in a.warm.split(","):  # the same sweep again: its programs from the compile cache
+                cmd = ["sweep", str(cfg), "--out", str(out), "--force", "--quiet"]
+                wall, _ = run(cmd, env)
+                record(f"{grid[0] * grid[1] * 3:,}-row sweep, certificate {mode}, warm cache", cmd, phases(out, wall))
+    if "trial" in only:
+        env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(work / "cache_trial"))
+        out = work / "trial"
+        cmd = ["trial", str(ROOT / "experiments" / "peach_trial.toml"), "--out", str(out), "--quiet",
+               *(["--trials", str(a.trials)] if a.trials else [])]
+        wall, _ = run(cmd, env)
+        t = json.loads((out / "trials.json").read_text())
+        record("trial, cold cache", cmd, {"wall_s": round(wall, 2), "trials": t["trials"],
+                                          "plan_s": round(t["seconds"]["plan"], 2),
+                                          "simulate_s": round(t["seconds"]["simulate"], 2)})
     out = Path(a.out) if a.out else ROOT / "benchmarks" / "results" / (
         f"end_to_end_{result.get('platform', 'cpu')}_{result['date']}.json")
     out.write_text(json.dumps(result, indent=1) + "\n")

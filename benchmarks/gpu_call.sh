@@ -15,7 +15,7 @@
 #                                          # at 1,024 rows (3 and 5 contacts, float64) (at most 560 s)
 #   bash benchmarks/gpu_call.sh OUTDIR e   # benchmarks.end_to_end at the configs' own budgets: the main job cold and
 #                                          # warm, its validation, the 16,464-row sweep with the certificate off and
-#                                          # jax (at most 560 s)
+#                                          # jax (jax cold and warm), then the 200-peach trial (at most 560 s)
 #   bash benchmarks/gpu_call.sh OUTDIR r   # the roofline on the GPU (its measured ceilings, NSGA-II, JADE,
 #                                          # MJX), then a profile at 4,096 with the kernel (at most 290 s)
 set -u
@@ -90,7 +90,8 @@ case "$PART" in
      sweep 8
      cmp /tmp/sw_cpu_1/forces.csv /tmp/sw_cpu_8/forces.csv && echo "cpu 1 vs 8 devices: forces.csv identical" ;;
   e) export PYTHONPATH=$PYTHONPATH:$PWD/hardware  # jaxgrasp imports the driver's model of the closing hand
-     timeout 560 python3 -m benchmarks.end_to_end --budget seed --certificates off,jax \
-       --out "$OUT/end_to_end_gpu.json" ;;
+     timeout 360 python3 -m benchmarks.end_to_end --budget seed --certificates off,jax \
+       --out "$OUT/end_to_end_gpu.json"
+     timeout 190 python3 -m benchmarks.end_to_end --budget seed --only trial --out "$OUT/end_to_end_gpu_trial.json" ;;
   *) echo "part must be k, k0, a2, b, c, e, i, i2 or r" >&2; exit 2 ;;
 esac

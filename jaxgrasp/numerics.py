@@ -41,6 +41,14 @@ _GPU_SOLVER_OPTIONS = {"xla_gpu_autotune_level": 0}
 
 
 @functools.cache
+def bucket(n: int) -> int:
+    """The batch size ``n`` rows are padded to: a power of two up to 1,024 (at least 8), above it a
+    multiple of 1/16 of the power of two above ``n`` (eight sizes an octave, at most 12.5 % padding:
+    16,464 rows run as 18,432, not 32,768). Few shapes, few compilations."""
+    p = max(8, 1 << (max(n, 1) - 1).bit_length())
+    return p if p <= 1024 else -(-n // (p // 16)) * (p // 16)
+
+
 def _accepted(options: tuple) -> tuple:
     """``options`` if this process's XLA compiles with them, else ``()``."""
     try:  # an XLA without an option rejects it: then compile with the defaults

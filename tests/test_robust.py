@@ -266,16 +266,22 @@ def test_a_robust_plan_is_called_feasible_only_once_it_holds_on_its_realisations
 
 
 def test_realisations_of_many_rows_are_each_rows_own():
-    """realisations_rows builds every row's grasp matrices in one call: the same arrays, bit for bit, as
+    """realisations_batch builds every row's layouts and grasp matrices at once: the same arrays, bit for bit, as
     realisations row by row (the pipeline's robust plans use it)."""
     rng = np.random.default_rng(11)
     cases = [random_case(rng, 3) for _ in range(5)]
     spec = cases[0]["spec"]  # one spec for every row, as in a sweep
     col = lambda key: np.array([c[key] for c in cases])  # noqa: E731
-    many = U.realisations_rows(col("radius"), col("lat"), col("lon"), col("wrench"), col("friction"), spec)
-    for c, real in zip(cases, many):
-        one = U.realisations(c["radius"], c["lat"], c["lon"], c["wrench"], c["friction"], spec)
-        assert real.friction == one.friction and real.grasp.shape[0] > 1
-        for a, b in zip((real.grasp, real.wrench, real.lat, real.lon, real.sampled),
-                        (one.grasp, one.wrench, one.lat, one.lon, one.sampled)):
-            assert a.dtype == b.dtype and np.array_equal(a, b)
+    scale = np.stack([np.full(3, 1.0 + 0.1 * i) for i in range(5)])
+    scale[:, 2] = 1.0 / scale[:, 0] ** 2  # ellipsoids of the sphere's volume, each row its own
+    for shape in ("sphere", "ellipsoid"):  # closed form, and the surface's displaced contacts
+        batch = U.realisations_batch(col("radius"), col("lat"), col("lon"), col("wrench"), col("friction"), spec,
+                                     shape, scale)
+        for s, c in enumerate(cases):
+            real = batch.row(s)
+            one = U.realisations(c["radius"], c["lat"], c["lon"], c["wrench"], c["friction"], spec, shape, scale[s])
+            assert real.friction == one.friction and real.grasp.shape[0] > 1
+            for a, b in zip((real.grasp, real.wrench, real.lat, real.lon, real.sampled),
+                            (one.grasp, one.wrench, one.lat, one.lon, one.sampled)):
+                assert a.dtype == b.dtype and np.array_equal(a, b)
+        assert np.array_equal(U.load_increase(batch), [U.load_increase(batch.row(s)) for s in range(5)])

@@ -16,6 +16,7 @@ This module builds the realisations (:func:`realisations`, NumPy float64, for th
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -24,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..numerics import HIGHEST, solve_small
+from ..numerics import HIGHEST, bucket, solve_small
 from .grasp import grasp_matrix, sphere_grasp_matrix
 from .layout import displaced_layout, surface_layout
 
@@ -98,12 +99,13 @@ def default_samples(dims: int, epsilon: float = DEFAULT_EPSILON, confidence: flo
 
 
 class Realisations(NamedTuple):
-    """The realisations a plan must hold for (float64 NumPy).
+    """The realisations a plan must hold for (float64 NumPy): of one row, or of many (:func:`realisations_batch`,
+    every array but ``sampled`` with a leading row axis ``S``).
 
     Attributes:
       grasp: ``(R, 6, 3k)`` grasp matrices (row 0 the nominal layout and stage wrench).
       wrench: ``(R, 6)`` wrenches the contacts must exert.
-      friction: μ_low, the friction every realisation is held at.
+      friction: μ_low, the friction every realisation is held at (``(S,)`` for many rows).
       lat, lon: ``(R, k)`` contact coordinates of each realisation (rad).
       sampled: ``(R,)`` True for the placement samples (the rest: the nominal stage and the box's vertices).
     """
@@ -114,6 +116,11 @@ class Realisations(NamedTuple):
     lat: np.ndarray
     lon: np.ndarray
     sampled: np.ndarray
+
+    def row(self, s) -> Realisations:
+        """Row ``s`` of a batch's realisations."""
+        return Realisations(self.grasp[s], self.wrench[s], float(self.friction[s]), self.lat[s], self.lon[s],
+                            self.sampled)
 
 
 def box_vertices(margin) -> np.ndarray:
@@ -136,7 +143,9 @@ def _xp(*arrays):
 
 
 def displaced_normals(axes, centre, radius, pad_radius):
-    """Outward normals where fingers moving along ``−axes (k, 3)`` touch a fruit centred at ``centre (*, 3)``.
+    """Outward normals where fingers moving along ``−axes (k, 3)`` touch a fruit centred at ``centre (*, 3)``
+    (``axes``, ``centre`` and ``radius`` broadcast against each other: ``axes (S, 1, k, 3)``, ``radius (S, 1, 1)``
+    for the samples of many rows).
 
     Finger i's pad centre travels the line ``s aᵢ`` (aimed at the origin) and stops at distance
     ``r + pad`` from the fruit's centre c, at ``s = b + √(b² − |c|² + (r + pad)²)``, ``b = aᵢ·c``;
@@ -150,9 +159,10 @@ def displaced_normals(axes, centre, radius, pad_radius):
     b = xp.sum(a * c, -1)
     disc = b * b - xp.sum(c * c, -1) + rr * rr
     if xp is np and np.any(disc <= 0):
-        raise ValueError(f"placement error too large for a {radius} m fruit: a finger's axis misses it")
+        small = float(np.min(np.broadcast_to(radius, disc.shape)[disc <= 0]))
+        raise ValueError(f"placement error too large for a {small:g} m fruit: a finger's axis misses it")
     s = b + xp.sqrt(xp.where(disc > 0, disc, np.nan))
-    return (s[..., None] * a - c) / rr
+    return (s[..., None] * a - c) / xp.asarray(rr)[..., None]
 
 
 def placement_samples(spec: RobustSpec):
@@ -166,7 +176,8 @@ def placement_samples(spec: RobustSpec):
 
 
 def realisation_layouts(radius, lat, lon, spec: RobustSpec, shape="sphere", axis_scale=(1.0, 1.0, 1.0)):
-    """Contact coordinates ``(R, k)`` and wrench offsets ``(R, 6)`` of every realisation, and ``sampled (R,)``.
+    """Contact coordinates ``(*, R, k)`` and wrench offsets ``(R, 6)`` of every realisation, and ``sampled (R,)``,
+    of one row (``radius ()``, ``lat, lon (k,)``, ``axis_scale (3,)``) or of many (leading axes ``*`` on each).
 
     Row 0 is the nominal stage, then the wrench box's vertices at the nominal layout, then the
     placement samples: on the sphere of ``radius`` in closed form (:func:`displaced_normals`), on
@@ -176,92 +187,106 @@ def realisation_layouts(radius, lat, lon, spec: RobustSpec, shape="sphere", axis
     """
     xp = _xp(radius, lat, lon)
     lat, lon = xp.asarray(lat), xp.asarray(lon)
-    k = lat.shape[-1]
+    batch, k = lat.shape[:-1], lat.shape[-1]
     box = box_vertices(spec.wrench_margin)
     nominal = np.zeros((1, 6)) if not np.any(box) else np.concatenate([np.zeros((1, 6)), box])
     centre, vert = placement_samples(spec)
-    lats, lons = [xp.broadcast_to(lat, (len(nominal), k))], [xp.broadcast_to(lon, (len(nominal), k))]
+    at_nominal = batch + (len(nominal), k)
+    lats, lons = [xp.broadcast_to(lat[..., None, :], at_nominal)], [xp.broadcast_to(lon[..., None, :], at_nominal)]
     if len(centre) and not _is_sphere(shape):
         la, lo = _surface_samples(radius, axis_scale, lat, lon, centre, shape, spec.pad_radius, xp is np)
         lats.append(la)
         lons.append(lo)
     elif len(centre):
         axes = xp.stack([xp.cos(lat) * xp.cos(lon), xp.cos(lat) * xp.sin(lon), xp.sin(lat)], -1)
-        n = displaced_normals(axes, xp.asarray(centre, dtype=axes.dtype), radius, spec.pad_radius)
+        r = xp.asarray(radius)[..., None, None]  # against the samples' (N, k)
+        n = displaced_normals(axes[..., None, :, :], xp.asarray(centre, dtype=axes.dtype), r, spec.pad_radius)
         lats.append(xp.arcsin(xp.clip(n[..., 2], -1.0, 1.0)))
         lons.append(xp.arctan2(n[..., 1], n[..., 0]))
     sampled = np.arange(len(nominal) + len(centre)) >= len(nominal)
-    return xp.concatenate(lats), xp.concatenate(lons), np.concatenate([nominal, vert]), sampled
+    return xp.concatenate(lats, -2), xp.concatenate(lons, -2), np.concatenate([nominal, vert]), sampled
 
 
 def _is_sphere(shape) -> bool:
     return isinstance(shape, str) and shape == "sphere"
 
 
+@functools.partial(jax.jit, static_argnames=("shape", "pad_radius"))
+def _displaced_rows(radius, axis_scale, lat, lon, centre, shape, pad_radius):
+    """:func:`jaxgrasp.model.layout.displaced_layout` of rows along one leading axis, in one compiled call."""
+    return jax.vmap(lambda r, a, la, lo: displaced_layout(r, a, la, lo, centre, shape, pad_radius))(
+        radius, axis_scale, lat, lon)
+
+
 def _surface_samples(radius, axis_scale, lat, lon, centre, shape, pad_radius, host: bool):
+    """The placement samples' contacts ``(*, N, k)`` on a surface (one row, or rows along one leading axis)."""
+    fn = displaced_layout if lat.ndim == 1 else _displaced_rows
     if not host:
-        la, lo, _, _ = displaced_layout(radius, jnp.asarray(axis_scale, lat.dtype), lat, lon,
-                                        jnp.asarray(centre, dtype=lat.dtype), shape, pad_radius)
+        la, lo, _, _ = fn(radius, jnp.broadcast_to(jnp.asarray(axis_scale, lat.dtype), lat.shape[:-1] + (3,)), lat,
+                          lon, jnp.asarray(centre, dtype=lat.dtype), shape, pad_radius)
         return la, lo
     with jax.enable_x64(True):
         f64 = lambda a: jnp.asarray(a, jnp.float64)  # noqa: E731
-        la, lo, _, ok = (np.asarray(v) for v in displaced_layout(f64(radius), f64(axis_scale), f64(lat), f64(lon),
-                                                                 f64(centre), shape, pad_radius))
+        la, lo, _, ok = (np.asarray(v) for v in fn(f64(radius), f64(np.broadcast_to(axis_scale, lat.shape[:-1] + (3,))),
+                                                   f64(lat), f64(lon), f64(centre), shape, pad_radius))
     if not ok.all():
         raise ValueError("placement error too large for this fruit: a finger's axis misses it in "
-                         f"{int(np.sum(~ok.all(-1)))} of {len(ok)} samples")
+                         f"{int(np.sum(~ok.all(-1)))} of {ok[..., 0].size} samples")
     return la, lo
 
 
 def _layout_grasp(radius, LAT, LON, shape, axis_scale):
-    """The realisations' grasp matrices ``(R, 6, 3k)`` on the fruit (SPEC §12)."""
+    """The realisations' grasp matrices ``(*, R, 6, 3k)`` on the fruit (SPEC §12), of ``radius (*)``,
+    ``axis_scale (*, 3)`` and contacts ``LAT, LON (*, R, k)``."""
+    radius = jnp.asarray(radius)[..., None]  # against the realisations
     if _is_sphere(shape):
-        return sphere_grasp_matrix(radius, LAT, LON)
-    return grasp_matrix(*surface_layout(radius, axis_scale, LAT, LON, shape))
+        return sphere_grasp_matrix(radius[..., None], LAT, LON)
+    return grasp_matrix(*surface_layout(radius, jnp.asarray(axis_scale)[..., None, :], LAT, LON, shape))
 
 
 def realisations(radius, lat, lon, wrench, friction, spec: RobustSpec, shape="sphere",
                  axis_scale=(1.0, 1.0, 1.0)) -> Realisations:
     """Every realisation of ``spec`` for one fixed-layout scenario (NumPy float64, radians, SI) on the
     fruit of ``shape`` and ``axis_scale`` (:func:`jaxgrasp.model.layout.surface_layout`)."""
-    LAT, LON, offsets, sampled = realisation_layouts(float(radius), np.asarray(lat, float), np.asarray(lon, float), spec,
-                                                     shape, np.asarray(axis_scale, float))
+    return realisations_batch(float(radius), np.asarray(lat, float), np.asarray(lon, float), np.asarray(wrench, float),
+                              float(friction), spec, shape, np.asarray(axis_scale, float))
+
+
+_grasp_rows = jax.jit(_layout_grasp, static_argnames=("shape",))
+
+
+def realisations_batch(radius, lat, lon, wrench, friction, spec: RobustSpec, shape="sphere",
+                       axis_scale=None) -> Realisations:
+    """:func:`realisations` of many rows at once (``radius (S,)``, ``lat, lon (S, k)``, ``wrench (S, 6)``,
+    ``friction (S,)``, ``axis_scale (S, 3)``): every row's layouts in one call and its grasp matrices in
+    another, a leading ``S`` on each array (:meth:`Realisations.row` gives one row's). The rows are computed
+    padded to :func:`jaxgrasp.numerics.bucket`'s sizes, so that chunks of a sweep share compiled calls."""
+    radius, friction = np.asarray(radius, float), np.asarray(friction, float)
+    lat, lon = np.asarray(lat, float), np.asarray(lon, float)
+    axis_scale = np.ones(radius.shape + (3,)) if axis_scale is None else np.asarray(axis_scale, float)
+    n = radius.shape[0] if radius.ndim else None
+    if n:
+        pad = np.minimum(np.arange(bucket(n)), n - 1)
+        radius, lat, lon, axis_scale = radius[pad], lat[pad], lon[pad], axis_scale[pad]
+    LAT, LON, offsets, sampled = realisation_layouts(radius, lat, lon, spec, shape, axis_scale)
     with jax.enable_x64(True):
-        G = np.asarray(_layout_grasp(jnp.asarray(float(radius)), jnp.asarray(LAT), jnp.asarray(LON), shape,
-                                     jnp.asarray(axis_scale, jnp.float64)), np.float64)
-    w = np.asarray(wrench, float) + offsets
-    return Realisations(G, w, float(friction) * (1.0 - spec.friction_rel_error), LAT, LON, sampled)
+        G = np.asarray(_grasp_rows(jnp.asarray(radius), jnp.asarray(LAT), jnp.asarray(LON), shape,
+                                   jnp.asarray(axis_scale, jnp.float64)), np.float64)
+    if n:
+        G, LAT, LON = G[:n], LAT[:n], LON[:n]
+    w = np.asarray(wrench, float)[..., None, :] + offsets
+    return Realisations(G, w, friction * (1.0 - spec.friction_rel_error), LAT, LON, sampled)
 
 
-def realisations_rows(radius, lat, lon, wrench, friction, spec: RobustSpec, shape="sphere",
-                      axis_scale=None) -> list[Realisations]:
-    """:func:`realisations` of many rows (``radius (S,)``, ``lat, lon (S, k)``, ``wrench (S, 6)``, ``friction (S,)``,
-    ``axis_scale (S, 3)``): on the sphere every row's grasp matrices in one call (the same arrays as row by row),
-    on another surface row by row."""
-    S = len(radius)
-    axis_scale = np.ones((S, 3)) if axis_scale is None else np.asarray(axis_scale, float)
-    if not _is_sphere(shape) or S == 0:
-        return [realisations(radius[s], lat[s], lon[s], wrench[s], friction[s], spec, shape, axis_scale[s])
-                for s in range(S)]
-    lay = [realisation_layouts(float(radius[s]), np.asarray(lat[s], float), np.asarray(lon[s], float), spec, shape,
-                               axis_scale[s]) for s in range(S)]
-    LAT, LON = np.stack([v[0] for v in lay]), np.stack([v[1] for v in lay])  # (S, R, k)
-    with jax.enable_x64(True):
-        r = jnp.asarray(np.asarray(radius, float))[:, None, None]
-        G = np.asarray(sphere_grasp_matrix(r, jnp.asarray(LAT), jnp.asarray(LON)), np.float64)
-    return [Realisations(G[s], np.asarray(wrench[s], float) + lay[s][2],
-                         float(friction[s]) * (1.0 - spec.friction_rel_error), lay[s][0], lay[s][1], lay[s][3])
-            for s in range(S)]
-
-
-def load_increase(real: Realisations) -> float:
+def load_increase(real: Realisations):
     """The largest rise of a normal force (N) that a stage's load brings to a grasp whose fingers hold their
     positions once they have closed, over the realisations: with the fruit rigid and every contact equally
     compliant in every direction, the load ``w`` the contacts take changes their forces by the least-norm
     ``G⁺ w`` (to first order); its normal components, where positive, add to what each finger was
-    commanded. 0 where no load presses a finger."""
-    dz = np.einsum("rij,rj->ri", np.linalg.pinv(real.grasp), real.wrench)[:, 2::3]
-    return float(max(dz.max(), 0.0))
+    commanded. 0 where no load presses a finger. A float for one row, ``(S,)`` for a batch."""
+    dz = np.einsum("...ij,...j->...i", np.linalg.pinv(real.grasp), real.wrench)[..., 2::3]
+    rise = np.maximum(dz.max(axis=(-2, -1)), 0.0)
+    return float(rise) if rise.ndim == 0 else rise
 
 
 SEARCH_SAMPLES = 32  # placement samples the layout search tests each individual against

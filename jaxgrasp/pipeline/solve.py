@@ -33,6 +33,7 @@ import numpy as np
 
 from ..model.kinematics import rpy_matrix
 from ..model.layout import surface_layout
+from ..model.objectives import stability
 from ..model.problem import (
     Scenario,
     Spec,
@@ -46,11 +47,14 @@ from ..model.problem import (
     psi_upper_bound,
     stage_wrench,
 )
-from ..numerics import solver_compiler_options
+from ..model.uncertainty import load_increase, realisations_batch
+from ..numerics import bucket, solver_compiler_options
 from ..plots import plot_fronts
 from ..solvers import ade, base, bilevel, ipm_rows, nsga2
 from ..solvers.certificate import certify, clarabel_proof, relative_gap
 from ..solvers.refine import refine as refine_one
+from ..solvers.robust import solve_robust, stack_plans
+from ..solvers.robust_ipm import solve_robust_rows
 from . import outputs
 from .config import CERTIFICATES, Config, ConfigError
 from .outputs import force_table
@@ -417,24 +421,36 @@ ROBUST_COLUMNS = ("friction_rel_error", "placement_error_mm", "margin_wx", "marg
                   "robust_cap_margin_N")
 
 
-def robust_check(plan, cap_limit: float, min_normal: float, headroom: float, tol: float = FEASIBILITY_TOL):
+def robust_check(plan, cap_limit, min_normal, headroom: float, tol: float = FEASIBILITY_TOL):
     """Why a robust plan fails on its own realisations ("" when it holds): the worst equilibrium residual, the
     worst friction-cone or shear violation (both over every realisation, :func:`~jaxgrasp.solvers.robust.plan_at`),
     and the commanded normal forces against ``[min_normal, cap_limit (1 − headroom)]``, each to ``tol`` (N);
-    and the margin to that cap (N, ≥ 0 when it holds)."""
-    cap = cap_limit * (1.0 - headroom)
+    and the margin to that cap (N, ≥ 0 when it holds). Of plans held as arrays
+    (:func:`~jaxgrasp.solvers.robust.stack_plans`): an array of reasons and one of margins."""
     fz = np.asarray(plan.fz, float)
-    margin = float(cap - fz.max())
-    why = []
-    if not plan.residual <= tol:
-        why.append(f"equilibrium residual {plan.residual:.3g} N > {tol:g}")
-    if not plan.cone_violation <= tol:
-        why.append(f"friction or shear violated by {plan.cone_violation:.3g} N")
-    if not margin >= -tol:
-        why.append(f"a normal force {fz.max():.4g} N above its cap {cap:.4g} N")
-    if not fz.min() >= min_normal - tol:
-        why.append(f"a normal force {fz.min():.4g} N below min_normal {min_normal:g} N")
-    return "; ".join(why), margin
+    one = fz.ndim == 1
+    fz = np.atleast_2d(fz)
+    hi, lo = fz.max(-1), fz.min(-1)
+    cap = np.broadcast_to(np.asarray(cap_limit, float) * (1.0 - headroom), hi.shape)
+    res, cone = (np.broadcast_to(np.asarray(v, float), hi.shape) for v in (plan.residual, plan.cone_violation))
+    margin = cap - hi
+    fmin = np.broadcast_to(np.asarray(min_normal, float), hi.shape)
+    tests = [(~(res <= tol), lambda i: f"equilibrium residual {res[i]:.3g} N > {tol:g}"),
+             (~(cone <= tol), lambda i: f"friction or shear violated by {cone[i]:.3g} N"),
+             (~(margin >= -tol), lambda i: f"a normal force {hi[i]:.4g} N above its cap {cap[i]:.4g} N"),
+             (~(lo >= fmin - tol), lambda i: f"a normal force {lo[i]:.4g} N below min_normal {fmin[i]:g} N")]
+    why = np.full(hi.shape, "", dtype=object)
+    for i in np.flatnonzero(np.any([bad for bad, _ in tests], axis=0)):  # the failing plans only
+        why[i] = "; ".join(say(i) for bad, say in tests if bad[i])
+    if one:
+        return str(why[0]), float(margin[0])
+    return why.astype(str), margin
+
+
+@functools.partial(jax.jit, static_argnames=("surface",))
+def _frames_and_phi(radius, axis_scale, lat, lon, force_contact, friction, surface):
+    """Rows' contact frames on the fruit and Φ of their forces, in one compiled call."""
+    return surface_layout(radius, axis_scale, lat, lon, surface)[1], stability(force_contact, friction)
 
 
 def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust, log=None, certificate="auto"):
@@ -442,16 +458,15 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
 
     The commanded normal forces are the robust program's shared ``f_z``; the tangential forces
     reported are its witness at the nominal stage. A row whose robust program is infeasible
-    becomes ``infeasible`` with the part of the uncertainty that makes it so. The program is solved
-    by the batched interior point (:mod:`jaxgrasp.solvers.robust_ipm`, every row in one call) where
-    ``certificate`` resolves to ``"jax"`` (:func:`certificate_mode`; ``"off"`` counts as its
-    default), else by Clarabel row by row. Returns ``(res, rows, extra)``, ``extra`` the robust
-    columns of every row (:data:`ROBUST_COLUMNS`).
+    becomes ``infeasible`` with the part of the uncertainty that makes it so. Every row's
+    realisations are built at once; the program is solved by the batched interior point
+    (:mod:`jaxgrasp.solvers.robust_ipm`, every row in one call) where ``certificate`` resolves to
+    ``"jax"`` (:func:`certificate_mode`; ``"off"`` counts as its default), else by Clarabel row by
+    row; the plans are checked, framed and scored in one pass. Returns ``(res, rows, extra)``,
+    ``extra`` the robust columns of every row (:data:`ROBUST_COLUMNS`).
     """
-    from ..model.objectives import stability
-    from ..model.uncertainty import load_increase, realisations_rows
-    from ..solvers.robust import solve_robust
-    from ..solvers.robust_ipm import solve_robust_rows
+    import pyarrow as pa
+
 
     if spec.search_layout:
         # The layout was searched against the samples of ``robust.seed``; the exact plan at it is made
@@ -461,77 +476,81 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
     fc, ff = np.array(ev.force_contact), np.array(ev.force_fruit)
     obj, cv, resid = np.array(ev.objectives), np.array(ev.cv), np.array(ev.residual)
     rows = [dict(r) for r in rows]
-    extra = []
+    n = len(rows)
     k = spec.num_contacts
     eps = robust.epsilon(k)
     mode = certificate_mode(certificate)
     if mode == "off":
         mode = certificate_mode("auto")
-    sc_all = jax.tree.map(lambda a: np.asarray(a, dtype=np.float64), scenarios)
-    todo = [s for s in range(len(rows)) if rows[s]["status"] != "infeasible"]
-    t = np.asarray(todo, int)
-    reals = dict(zip(todo, realisations_rows(sc_all.radius[t], np.asarray(ev.lat)[t], np.asarray(ev.lon)[t],
-                                             sc_all.wrench[t], sc_all.friction[t], robust, spec.surface,
-                                             sc_all.axis_scale[t])))  # at the found layout
-    limited = [s for s in todo if np.isfinite(sc_all.effort_limit[s]).any()]
-    # The cap f_z ≤ f_g (1 − h) lowered by what the stage's load adds to held fingers (RobustSpec.load_headroom):
-    # an effective f_g for the program, f_g − increase / (1 − h).
-    rise = {s: load_increase(reals[s]) if robust.load_headroom else 0.0 for s in todo}
-    cap_limit = {s: float(sc_all.grasp_limit[s]) - rise[s] / (1.0 - robust.force_headroom) for s in todo}
-    plans = {}
-    if mode == "jax" and todo:
-        if log:
-            log(f"  robust plans: {len(todo)} rows in one interior-point call")
-        t = np.asarray(todo)
-        emap = sc_all.effort_map[t] if limited else None
-        elim = np.where(np.isfinite(sc_all.effort_limit[t]).any((1, 2))[:, None, None], sc_all.effort_limit[t],
-                        np.inf) if limited else None
-        found = solve_robust_rows([reals[s] for s in todo], np.asarray([cap_limit[s] for s in todo]),
-                                  sc_all.manipulation_limit[t],
-                                  sc_all.min_normal[t], sc_all.weights[t], robust.force_headroom, emap, elim,
-                                  friction=sc_all.friction[t])
-        plans = dict(zip(todo, found))
-    for s in range(len(rows)):
-        sc = jax.tree.map(lambda a: a[s], sc_all)
-        plan = plans.get(s)
-        if plan is None and s in reals:
-            emap, elim = (sc.effort_map, sc.effort_limit) if s in limited else (None, None)
-            plan = solve_robust(reals[s], cap_limit[s], sc.manipulation_limit, sc.min_normal, sc.weights,
-                                robust.force_headroom, emap, elim, friction=sc.friction)
-        failed = ""
-        if plan is not None and plan.status == "optimal":
-            # checked on its own realisations before it is called feasible
-            failed, cap_margin = robust_check(plan, cap_limit[s], float(sc.min_normal), robust.force_headroom)
-        if plan is not None and plan.status == "optimal" and not failed:
-            f = np.concatenate([plan.tangential[0], plan.fz[:, None]], -1)
-            fc[s] = f
-            _, frame = surface_layout(sc.radius, sc.axis_scale, jnp.asarray(ev.lat[s]), jnp.asarray(ev.lon[s]), spec.surface)
-            ff[s] = np.einsum("kij,kj->ki", np.asarray(frame), f)
-            obj[s] = (plan.psi, float(stability(jnp.asarray(f), sc.friction)))
-            cv[s] = 0.0 if plan.cone_violation <= FEASIBILITY_TOL else plan.cone_violation
-            resid[s] = plan.residual
-            rows[s].update(status="feasible", reason="", gap=math.nan)
-        elif failed:
-            rows[s].update(status="unsolved", reason=f"robust plan fails its check: {failed}", gap=math.nan)
-        elif rows[s]["status"] != "infeasible":  # infeasible only where the robust program is proven so
-            why = plan.reason if plan is not None else "no plan"
-            proven = plan is not None and plan.status == "infeasible"
-            rows[s].update(status="infeasible" if proven else "unsolved", reason=f"robust plan: {why}", gap=math.nan)
-        psi_nom = rows[s]["psi_star"]
-        ok = plan is not None and plan.status == "optimal"
-        extra.append({
-            "friction_rel_error": robust.friction_rel_error, "placement_error_mm": robust.placement_error * 1e3,
-            **{f"margin_{c}": float(m) for c, m in zip(("wx", "wy", "wz", "tx", "ty", "tz"), robust.wrench_margin)},
-            "force_headroom": robust.force_headroom, "closing_speed": robust.closing_speed,
-            "load_headroom_N": rise.get(s, math.nan), "samples": robust.samples, "violation_epsilon": eps,
-            "confidence": robust.confidence, "psi_nominal": psi_nom,
-            "robust_cost": plan.psi / psi_nom if ok and psi_nom > 0 else math.nan,
-            "robust_dual_gap": plan.psi - plan.dual if ok else math.nan,
-            "robust_residual_N": plan.residual if ok else math.nan,
-            "robust_cone_violation_N": plan.cone_violation if ok else math.nan,
-            "robust_cap_margin_N": cap_margin if ok else math.nan})
-        if log and (s + 1) % 50 == 0:
-            log(f"  robust plans {s + 1}/{len(rows)}")
+    status = np.array([r["status"] for r in rows], dtype=object)
+    t = np.flatnonzero(status != "infeasible")  # infeasible only where the robust program is proven so
+    sc = jax.tree.map(lambda a: np.asarray(a, dtype=np.float64)[t], scenarios)
+    lat, lon = np.asarray(ev.lat)[t], np.asarray(ev.lon)[t]
+    rise = np.zeros(len(t))
+    cap_limit = sc.grasp_limit
+    plan_cols = {c: np.full(n, math.nan) for c in ("psi", "dual", "residual", "cone_violation", "margin")}
+    planned = np.zeros(n, bool)
+    if len(t):
+        reals = realisations_batch(sc.radius, lat, lon, sc.wrench, sc.friction, robust, spec.surface,
+                                   sc.axis_scale)  # at the found layout
+        limited = np.isfinite(sc.effort_limit).any((1, 2))
+        # The cap f_z ≤ f_g (1 − h) lowered by what the stage's load adds to held fingers (RobustSpec.load_headroom):
+        # an effective f_g for the program, f_g − increase / (1 − h).
+        rise = load_increase(reals) if robust.load_headroom else rise
+        cap_limit = sc.grasp_limit - rise / (1.0 - robust.force_headroom)
+        emap = sc.effort_map if limited.any() else None
+        elim = np.where(limited[:, None, None], sc.effort_limit, np.inf) if limited.any() else None
+        if mode == "jax":
+            if log:
+                log(f"  robust plans: {len(t)} rows in one interior-point call")
+            found = solve_robust_rows(reals, cap_limit, sc.manipulation_limit, sc.min_normal, sc.weights,
+                                      robust.force_headroom, emap, elim, friction=sc.friction)
+        else:  # Clarabel, the reference, row by row
+            found = [solve_robust(reals.row(j), cap_limit[j], sc.manipulation_limit[j], sc.min_normal[j],
+                                  sc.weights[j], robust.force_headroom, *((sc.effort_map[j], sc.effort_limit[j])
+                                                                         if limited[j] else (None, None)),
+                                  friction=sc.friction[j]) for j in range(len(t))]
+        plan = stack_plans(found)
+        optimal = plan.status == "optimal"
+        # checked on its own realisations before it is called feasible
+        failed, cap_margin = robust_check(plan, cap_limit, sc.min_normal, robust.force_headroom)
+        failed = np.where(optimal, failed, "")
+        ok = optimal & (failed == "")
+        f = np.concatenate([plan.tangential[:, 0], plan.fz[..., None]], -1)  # (T, k, 3), the nominal stage's witness
+        pad = np.minimum(np.arange(bucket(len(t))), len(t) - 1)  # chunks of a sweep share the compiled call
+        frame, phi = (np.asarray(a)[:len(t)] for a in _frames_and_phi(
+            sc.radius[pad], sc.axis_scale[pad], lat[pad], lon[pad], f[pad], sc.friction[pad], spec.surface))
+        s_ok = t[ok]
+        fc[s_ok] = f[ok]
+        ff[s_ok] = np.einsum("skij,skj->ski", np.asarray(frame), f)[ok]
+        obj[s_ok] = np.stack([plan.psi, phi], -1)[ok]
+        cv[s_ok] = np.where(plan.cone_violation <= FEASIBILITY_TOL, 0.0, plan.cone_violation)[ok]
+        resid[s_ok] = plan.residual[ok]
+        for c, v in (("psi", plan.psi), ("dual", plan.dual), ("residual", plan.residual),
+                     ("cone_violation", plan.cone_violation), ("margin", cap_margin)):
+            plan_cols[c][t] = np.where(optimal, v, math.nan)
+        planned[t] = optimal
+        for j, s in enumerate(t):  # the rows' words
+            if ok[j]:
+                rows[s].update(status="feasible", reason="", gap=math.nan)
+            elif failed[j]:
+                rows[s].update(status="unsolved", reason=f"robust plan fails its check: {failed[j]}", gap=math.nan)
+            else:
+                proven = plan.status[j] == "infeasible"
+                rows[s].update(status="infeasible" if proven else "unsolved", reason=f"robust plan: {plan.reason[j]}",
+                               gap=math.nan)
+    psi_nom = np.array([r["psi_star"] for r in rows], float)
+    load = np.full(n, math.nan)
+    load[t] = rise
+    extra = pa.table({
+        "friction_rel_error": np.full(n, robust.friction_rel_error), "placement_error_mm": np.full(n, robust.placement_error * 1e3),
+        **{f"margin_{c}": np.full(n, float(m)) for c, m in zip(("wx", "wy", "wz", "tx", "ty", "tz"), robust.wrench_margin)},
+        "force_headroom": np.full(n, robust.force_headroom), "closing_speed": [robust.closing_speed] * n,
+        "load_headroom_N": load, "samples": [robust.samples] * n, "violation_epsilon": np.full(n, eps),
+        "confidence": np.full(n, robust.confidence), "psi_nominal": psi_nom,
+        "robust_cost": np.where(planned & (psi_nom > 0), plan_cols["psi"] / np.where(psi_nom > 0, psi_nom, 1.0), math.nan),
+        "robust_dual_gap": plan_cols["psi"] - plan_cols["dual"], "robust_residual_N": plan_cols["residual"],
+        "robust_cone_violation_N": plan_cols["cone_violation"], "robust_cap_margin_N": plan_cols["margin"]}).to_pylist()
     ev = ev._replace(force_contact=fc, force_fruit=ff, objectives=obj, cv=cv, residual=resid)
     return res._replace(evaluation=ev), rows, extra
 

@@ -210,7 +210,7 @@ def plan(cfg: Config, fruits, log=print, to: TrialOptions | None = None):
 
 
 def _plan_layout(cfg: Config, fruits, log):
-    from ..pipeline.solve import Settings, batch_solver, classify, robust_plans, scenario_keys
+    from ..pipeline.solve import Settings, batch_solver, classify, robust_plans, rows_that_fit, scenario_keys
     from ..pipeline.sweep import build_rows
 
     combos = [dict(radius=float(r), mass=float(m)) for r, m in zip(fruits["radius"], fruits["mass"])]
@@ -220,7 +220,9 @@ def _plan_layout(cfg: Config, fruits, log):
     fn = batch_solver(spec, st)
     S = len(cfg.stages)
     n = len(combos) * S
-    chunk = 64
+    # every stage of every trial in one call where the device holds them (rows padded to a multiple of 64, so
+    # that runs of nearby sizes share the compiled program)
+    chunk = min(-(-n // 64) * 64, rows_that_fit(st, spec, n))
     kinds = ("optimised",) + (("robust",) if cfg.robust is not None else ())
     fz = {m: np.zeros((n, spec.num_contacts)) for m in kinds}
     status = {m: [] for m in kinds}

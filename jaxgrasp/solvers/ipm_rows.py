@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..numerics import bucket
 from .conic import COMPACT_SHARE, ITERATIONS, to_float64
 from .ipm import Problem, Solution, build, solve_batch
 
@@ -50,14 +51,6 @@ def _put(a, idx, b):
     a = np.array(a)
     a[idx] = b
     return a
-
-
-def bucket(n: int) -> int:
-    """The batch size ``n`` rows are padded to: a power of two up to 1,024 (at least 8), above it a
-    multiple of 1/16 of the power of two above ``n`` (eight sizes an octave, at most 12.5 % padding:
-    16,464 rows run as 18,432, not 32,768). Few shapes, few compilations."""
-    p = max(8, 1 << (max(n, 1) - 1).bit_length())
-    return p if p <= 1024 else -(-n // (p // 16)) * (p // 16)
 
 
 def _row_args(G, wrench, radius, friction, grasp_limit, manipulation_limit, min_normal, weights, effort_map,

@@ -64,6 +64,17 @@ class RobustPlan(NamedTuple):
     cone_violation: float
     reason: str
 
+    def row(self, s) -> RobustPlan:
+        """Row ``s`` of plans held as arrays (:func:`stack_plans`, :func:`plan_at` of a batch)."""
+        return RobustPlan(str(self.status[s]), self.fz[s], self.tangential[s], float(self.psi[s]), float(self.dual[s]),
+                          float(self.residual[s]), float(self.cone_violation[s]), str(self.reason[s]))
+
+
+def stack_plans(plans: list[RobustPlan]) -> RobustPlan:
+    """Plans of rows with the same realisation count as one :class:`RobustPlan` of arrays (a leading row axis)."""
+    return RobustPlan(*(np.asarray(field) if i in (0, 7) else np.stack(field) if i in (1, 2) else
+                        np.asarray(field, float) for i, field in enumerate(zip(*plans))))
+
 
 def _program(real: Realisations, grasp_limit, manipulation_limit, min_normal, weights, headroom,
              effort_map=None, effort_limit=None):
@@ -181,17 +192,25 @@ def no_plan(real: Realisations, status: str, reason: str) -> RobustPlan:
                       reason)
 
 
-def plan_at(real: Realisations, fz, t, weights, manipulation_limit, dual: float) -> RobustPlan:
+def plan_at(real: Realisations, fz, t, weights, manipulation_limit, dual) -> RobustPlan:
     """The optimal :class:`RobustPlan` of a primal point ``(f_z (k,), t (R, k, 2))`` and its solver's dual
-    bound, its residuals measured on the realisations as given."""
-    R, _, k3 = real.grasp.shape
+    bound, its residuals measured on the realisations as given; of many rows at once with a leading row axis
+    on every argument (:func:`jaxgrasp.model.uncertainty.realisations_batch`), a plan of arrays."""
+    fz, t = np.asarray(fz, float), np.asarray(t, float)
+    R, k3 = real.grasp.shape[-3], real.grasp.shape[-1]
     k = k3 // 3
-    f = np.concatenate([t, np.broadcast_to(fz[None, :, None], (R, k, 1))], -1).reshape(R, k3)
-    residual = float(np.max(np.abs(np.einsum("rij,rj->ri", real.grasp, f) - real.wrench)))
+    f = np.concatenate([t, np.broadcast_to(fz[..., None, :, None], t.shape[:-1] + (1,))], -1).reshape(t.shape[:-3] + (R, k3))
+    residual = np.max(np.abs(np.einsum("...rij,...rj->...ri", real.grasp, f) - real.wrench), axis=(-2, -1))
     tn = np.linalg.norm(t, axis=-1)
-    viol = float(max(np.max(tn - real.friction * fz[None]), np.max(tn - float(manipulation_limit))))
+    mu = np.asarray(real.friction, float)[..., None, None]
+    fm = np.asarray(manipulation_limit, float)[..., None, None]
+    viol = np.maximum(np.max(tn - mu * fz[..., None, :], axis=(-2, -1)), np.max(tn - fm, axis=(-2, -1)))
     w = np.ones(k) if weights is None else np.asarray(weights, float)
-    return RobustPlan("optimal", fz, t, float(np.sum(w * fz**2)), dual, residual, viol, "")
+    psi = np.sum(w * fz**2, axis=-1)
+    if fz.ndim == 1:
+        return RobustPlan("optimal", fz, t, float(psi), float(dual), float(residual), float(viol), "")
+    n = fz.shape[0]
+    return RobustPlan(np.full(n, "optimal"), fz, t, psi, np.asarray(dual, float), residual, viol, np.full(n, ""))
 
 
 def _subset(real: Realisations, keep) -> Realisations:

@@ -253,49 +253,68 @@ def _build_rows(G, wrench, mu, fg, fm, fmin, weights, headroom, effort_map, effo
     return jax.vmap(one)(G, wrench, mu, fg, fm, fmin, weights, headroom, effort_map, effort_limit)
 
 
-def solve_robust_rows(reals: list[Realisations], grasp_limit, manipulation_limit, min_normal, weights, headroom,
+def _rows_of(reals, members) -> Realisations:
+    """Rows ``members`` of a batch of realisations, or of a list of one row's each (stacked), as one batch."""
+    if isinstance(reals, Realisations):
+        m = np.asarray(members)
+        return Realisations(reals.grasp[m], reals.wrench[m], np.asarray(reals.friction, float)[m], reals.lat[m],
+                            reals.lon[m], reals.sampled)
+    rows = [reals[s] for s in members]
+    grasp, wrench, mu, lat, lon = (np.stack(f) if i != 2 else np.asarray(f, float) for i, f in enumerate(list(zip(*rows))[:5]))
+    return Realisations(grasp, wrench, mu, lat, lon, rows[0].sampled)
+
+
+def solve_robust_rows(reals, grasp_limit, manipulation_limit, min_normal, weights, headroom,
                       effort_map=None, effort_limit=None, friction=None, precision: str = "float64",
                       diagnose: bool = True, fallback: bool = True) -> list[RobustPlan]:
-    """The robust plans of a batch of rows (one :class:`Realisations` each, NumPy per-row arrays for the
-    rest; ``effort_map (S, k, a, 3)`` / ``effort_limit (S, k, a)`` or None), as
-    :func:`jaxgrasp.solvers.robust.solve_robust` gives them one by one: the interior point in one
-    compiled call per realisation count, Clarabel for the rows it leaves unconverged and for the
-    reason of an infeasible one (``diagnose``). ``dual`` is the interior point's bound.
-    ``fallback=False``: an unconverged row is returned as ``"error"`` instead. ``precision="float32"``:
-    float32 iterations polished in float64 (:func:`solve_batch`'s ``polish``)."""
+    """The robust plans of a batch of rows (:func:`jaxgrasp.model.uncertainty.realisations_batch`, or a list of
+    one :class:`Realisations` each; NumPy per-row arrays for the rest; ``effort_map (S, k, a, 3)`` /
+    ``effort_limit (S, k, a)`` or None), as :func:`jaxgrasp.solvers.robust.solve_robust` gives them one by one:
+    the interior point in one compiled call per realisation count, the plans measured on their realisations in
+    one pass, Clarabel for the rows it leaves unconverged and for the reason of an infeasible one (``diagnose``).
+    ``dual`` is the interior point's bound. ``fallback=False``: an unconverged row is returned as ``"error"``
+    instead. ``precision="float32"``: float32 iterations polished in float64 (:func:`solve_batch`'s ``polish``)."""
     if precision not in ("float32", "float64"):
         raise ValueError(f"precision = {precision!r}: allowed 'float32', 'float64'")
-    S = len(reals)
+    batched = isinstance(reals, Realisations)
+    S = len(reals.grasp) if batched else len(reals)
     plans: list[RobustPlan | None] = [None] * S
     fg, fm, fmin = (np.broadcast_to(np.asarray(a, float), (S,)) for a in (grasp_limit, manipulation_limit, min_normal))
     hr = np.broadcast_to(np.asarray(headroom, float), (S,))
     mu_nom = [None] * S if friction is None else list(np.broadcast_to(np.asarray(friction, float), (S,)))
     groups: dict[tuple, list[int]] = {}
-    for s, r in enumerate(reals):
-        groups.setdefault(r.grasp.shape, []).append(s)
+    if batched:
+        groups[reals.grasp.shape[1:]] = list(range(S))
+    else:
+        for s, r in enumerate(reals):
+            groups.setdefault(r.grasp.shape, []).append(s)
     for shape, members in groups.items():
         R, _, k3 = shape
         k = k3 // 3
         B = ipm_rows.bucket(len(members))
         sel = np.asarray(members)[np.minimum(np.arange(B), len(members) - 1)]
-        q = np.ones((S, k)) if weights is None else np.broadcast_to(np.asarray(weights, float), (S, k))
+        qg = np.ones((S, k)) if weights is None else np.broadcast_to(np.asarray(weights, float), (S, k))
         actuators = effort_map is not None and bool(np.isfinite(np.asarray(effort_limit, float)[sel]).any())
         emap = np.asarray(effort_map, float)[sel] if actuators else np.zeros((B, k, 1, 3))
         elim = np.asarray(effort_limit, float)[sel] if actuators else np.full((B, k, 1), np.inf)
+        group = _rows_of(reals, sel)
         with jax.enable_x64(True):
             dt = jnp.float64 if precision == "float64" else jnp.float32
-            cols = [np.stack([reals[s].grasp for s in sel]), np.stack([reals[s].wrench for s in sel]),
-                    np.array([reals[s].friction for s in sel]), fg[sel], fm[sel], fmin[sel], q[sel], hr[sel], emap, elim]
+            cols = [group.grasp, group.wrench, group.friction, fg[sel], fm[sel], fmin[sel], qg[sel], hr[sel], emap, elim]
             pr = _build_rows(*[jnp.asarray(c, dt) for c in cols], actuators=actuators)
             sol = jax.tree.map(np.asarray, solve_batch(pr, polish=precision == "float32"))
-        for j, s in enumerate(members):
-            real = reals[s]
-            args = (fg[s], fm[s], fmin[s], None if weights is None else q[s], hr[s],
+        n = len(members)
+        x = sol.x[:n].astype(float)
+        found = plan_at(_rows_of(group, np.arange(n)), x[:, :k], x[:, k:].reshape(n, R, k, 2), qg[sel[:n]], fm[sel[:n]],
+                        sol.bound[:n])  # every row's plan measured at once; kept where the point is an optimum
+        for j in np.flatnonzero(sol.status[:n] == 0):
+            plans[members[j]] = found.row(j)
+        for j in np.flatnonzero(sol.status[:n] != 0):  # the rows without a proven optimum, one by one
+            s = members[j]
+            real = group.row(j)
+            args = (fg[s], fm[s], fmin[s], None if weights is None else qg[s], hr[s],
                     emap[j] if actuators else None, elim[j] if actuators else None)
-            x = sol.x[j].astype(float)
-            if sol.status[j] == 0:
-                plans[s] = plan_at(real, x[:k], x[k:].reshape(R, k, 2), q[s], fm[s], float(sol.bound[j]))
-            elif sol.status[j] == 1:
+            if sol.status[j] == 1:
                 plans[s] = no_plan(real, "infeasible", infeasibility_reason(real, *args, mu_nom[s])
                                    if diagnose else "infeasible")
             elif not fallback:
