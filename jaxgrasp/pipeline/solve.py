@@ -30,6 +30,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pyarrow as pa
 
 from ..model.kinematics import rpy_matrix
 from ..model.layout import surface_layout
@@ -384,33 +385,30 @@ def classify_with_proofs(result: BatchResult, scenarios: Scenario, spec: Spec, c
             f64 = lambda a: jnp.asarray(np.asarray(a, np.float64))  # noqa: E731
             Gs = np.asarray(_grasp_matrices(jax.tree.map(f64, scenarios), f64(ev.lat), f64(ev.lon), spec.surface))
         cert_status_all, cert_psi, cert_reason, cert_prover, proof = certificates(Gs, scenarios, mode)
-    for s in range(S):
-        g = np.asarray(ev.constraints[s])
-        ok = bool(np.all(g <= FEASIBILITY_TOL))
-        psi_star, cert_status, reason, prover = float("nan"), "off", "", ""
-        if mode != "off":
-            cert_status, psi_star, reason, prover = cert_status_all[s], cert_psi[s], cert_reason[s], cert_prover[s]
-        if ok and cert_status == "infeasible" and not spec.search_layout:
-            # the search's forces meet every constraint, yet the certificate proves none can: one of them is wrong
-            status = "unsolved"
-            reason = (f"contradiction: the forces found meet every constraint to {FEASIBILITY_TOL:g} N, but the "
-                      f"certificate ({prover}) says the stage is infeasible: {reason}")
-        elif ok:
-            status, reason = "feasible", ""
-        elif cert_status == "infeasible" and not spec.search_layout:
-            status = "infeasible"
-        elif cert_status == "infeasible":
-            status = "unsolved"
-            reason = f"no feasible layout found; at the best layout found: {reason}"
-        else:
-            status = "unsolved"
-            reason = ("the solver found no feasible point"
-                      + (f"; the SOCP optimum at this layout is {psi_star:.6g} N²" if cert_status == "optimal" else
-                         " (not certified: certificate off)"))
-        psi = float(ev.objectives[s, 0])
-        rows.append(dict(status=status, reason=reason, psi_star=psi_star if cert_status == "optimal" else float("nan"),
-                         certificate=cert_status, prover=prover,
-                         gap=float(relative_gap(psi, psi_star)) if cert_status == "optimal" and ok else float("nan")))
+    ok = np.all(np.asarray(ev.constraints) <= FEASIBILITY_TOL, axis=-1)
+    if mode == "off":
+        cert, psi_star, why, prover = (np.full(S, "off"), np.full(S, math.nan), np.full(S, ""), np.full(S, ""))
+    else:
+        cert, why, prover = (np.asarray(v, dtype=str).reshape(S) for v in (cert_status_all, cert_reason, cert_prover))
+        psi_star = np.asarray(cert_psi, float).reshape(S)
+    optimal, proven_none = cert == "optimal", cert == "infeasible"
+    psi = np.asarray(ev.objectives, float)[:, 0]
+    fixed = not spec.search_layout
+    # the search's forces meet every constraint, yet the certificate proves none can: one of them is wrong
+    contradiction = ok & proven_none & fixed
+    status = np.where(ok & ~contradiction, "feasible", np.where(~ok & proven_none & fixed, "infeasible", "unsolved"))
+    not_found = np.char.add("the solver found no feasible point", np.where(
+        optimal, np.char.add(np.char.mod("; the SOCP optimum at this layout is %.6g", psi_star), " N²"),
+        " (not certified: certificate off)" if mode == "off" else np.char.add(" (not certified: the certificate is ",
+                                                                               np.char.add(cert, ")"))))
+    reason = np.select(
+        [contradiction, ok, proven_none & fixed, proven_none],
+        [np.char.add(f"contradiction: the forces found meet every constraint to {FEASIBILITY_TOL:g} N, but the "
+                     "certificate (", np.char.add(prover, np.char.add(") says the stage is infeasible: ", why))),
+         "", why, np.char.add("no feasible layout found; at the best layout found: ", why)], not_found)
+    rows = pa.table({"status": status, "reason": reason, "psi_star": np.where(optimal, psi_star, math.nan),
+                     "certificate": cert, "prover": prover,
+                     "gap": np.where(optimal & ok, relative_gap(psi, psi_star), math.nan)}).to_pylist()
     return rows, proof
 
 
@@ -465,9 +463,6 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
     row; the plans are checked, framed and scored in one pass. Returns ``(res, rows, extra)``,
     ``extra`` the robust columns of every row (:data:`ROBUST_COLUMNS`).
     """
-    import pyarrow as pa
-
-
     if spec.search_layout:
         # The layout was searched against the samples of ``robust.seed``; the exact plan at it is made
         # for fresh ones, independent of the layout, so the scenario guarantee (d = k) holds at it.
