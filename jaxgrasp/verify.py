@@ -177,24 +177,21 @@ def check_certificates(d: dict) -> dict:
     psi_x = np.sum(0.5 * rows.P * x * x, -1)
     residual, violation = rows.standing(x, scaled=True)
     psi_star = d["psi_star"]
-    why = []
-    for s in range(rows.S):
-        if KINDS[kind[s]] == "dual":
-            width = GAP_TOL * max(1.0, abs(psi_x[s]))
-            problems = [f"primal point off equilibrium by {residual[s]:.3g}"] if not residual[s] <= PRIMAL_TOL else []
-            if not violation[s] <= PRIMAL_TOL:
-                problems.append(f"primal point violates a constraint by {violation[s]:.3g} N")
-            if not psi_x[s] - bound[s] <= width:
-                problems.append(f"dual bound {bound[s]:.9g} is {psi_x[s] - bound[s]:.3g} N² below the primal Ψ")
-            if not bound[s] - width <= psi_star[s] <= psi_x[s] + width:
-                problems.append(f"psi_star {psi_star[s]:.9g} outside the proven [{bound[s]:.9g}, {psi_x[s]:.9g}]")
-            why.append("; ".join(problems))
-        elif KINDS[kind[s]] == "farkas":
-            why.append("" if margin[s] > MARGIN_TOL else f"Farkas margin {margin[s]:.3g} is not above {MARGIN_TOL:g}")
-        else:
-            why.append("")
-    return {"kind": kind, "ok": np.array([w == "" for w in why]), "bound": bound, "psi_x": psi_x, "margin": margin,
-            "residual": residual, "violation": violation, "why": why}
+    width = GAP_TOL * np.maximum(1.0, np.abs(psi_x))
+    dual, farkas = kind == KINDS.index("dual"), kind == KINDS.index("farkas")
+    tests = [(~(residual <= PRIMAL_TOL), lambda s: f"primal point off equilibrium by {residual[s]:.3g}"),
+             (~(violation <= PRIMAL_TOL), lambda s: f"primal point violates a constraint by {violation[s]:.3g} N"),
+             (~(psi_x - bound <= width),
+              lambda s: f"dual bound {bound[s]:.9g} is {psi_x[s] - bound[s]:.3g} N² below the primal Ψ"),
+             (~((bound - width <= psi_star) & (psi_star <= psi_x + width)),
+              lambda s: f"psi_star {psi_star[s]:.9g} outside the proven [{bound[s]:.9g}, {psi_x[s]:.9g}]")]
+    why = np.full(rows.S, "", dtype=object)
+    for s in np.flatnonzero(dual & np.any([bad for bad, _ in tests], axis=0)):  # the failing rows only
+        why[s] = "; ".join(say(s) for bad, say in tests if bad[s])
+    for s in np.flatnonzero(farkas & ~(margin > MARGIN_TOL)):
+        why[s] = f"Farkas margin {margin[s]:.3g} is not above {MARGIN_TOL:g}"
+    return {"kind": kind, "ok": why == "", "bound": bound, "psi_x": psi_x, "margin": margin,
+            "residual": residual, "violation": violation, "why": why.tolist()}
 
 
 def load_certificates(path: Path) -> dict:

@@ -196,10 +196,13 @@ def certificate_arrays(scenarios, lat, lon, rows, proof, spec) -> dict:
     ``jaxgrasp verify`` checks (:mod:`jaxgrasp.verify`; docs/outputs.md gives the layout). ``kind``: 1 the
     dual point of a proven optimum, 2 a Farkas ray, 0 none (certificate inaccurate, error or off)."""
     f64 = lambda a: np.asarray(a, np.float64)  # noqa: E731
-    kind = np.array([{"optimal": 1, "infeasible": 2}.get(r.get("certificate"), 0) for r in rows], np.int8)
+    info = _record_columns(rows, ROW_DEFAULTS)
+    cert = info["certificate"].to_numpy(zero_copy_only=False).astype(str)
+    kind = np.select([cert == "optimal", cert == "infeasible"], [1, 2], 0).astype(np.int8)
     keep = lambda a: np.where((kind > 0).reshape((-1,) + (1,) * (a.ndim - 1)), a, 0.0)  # noqa: E731
-    arrays = {"row": np.arange(len(rows)), "kind": kind, "psi_star": f64([r["psi_star"] for r in rows]),
-              "prover": np.array([r.get("prover", "") for r in rows], dtype=str),
+    arrays = {"row": np.arange(len(rows)), "kind": kind,
+              "psi_star": f64(info["psi_star"].to_numpy(zero_copy_only=False)),
+              "prover": info["prover"].to_numpy(zero_copy_only=False).astype(str),
               **{key: keep(f64(proof[key])) for key in ("x", "y", "z_l", "z_q")},
               "lat": f64(lat), "lon": f64(lon),
               **{key: f64(getattr(scenarios, key)) for key in ("radius", "wrench", "friction", "grasp_limit",
