@@ -75,10 +75,10 @@ def paired_run(key, sc, generations: int, on_gpu: bool, population: int = 120):
         e = solve.evaluate_population(X, sc, eq, SPEC)
         return e.objectives, e.cv
 
-    params = nsga2.Params(st.crossover_prob, st.mutation_prob)
+    params = nsga2.Params(st.crossover_prob, st.mutation_prob, lower=lo, upper=hi)
     k0, k_run = jax.random.split(key)
     X0 = lo + (hi - lo) * jax.random.uniform(k0, (population, lo.shape[0]), dtype=lo.dtype)
-    state = nsga2.init(X0, *ev(X0))
+    state = nsga2.init(k0, X0, *ev(X0), params)
     n2 = 2 * population
     selection = (jnp.zeros(n2, jnp.int32), jnp.zeros(n2), jnp.zeros(population, jnp.int32))
     first = (jnp.array(False), jnp.int32(-1), jnp.zeros((n2, 2)), jnp.zeros(n2)) + selection * (1 + len(DIVISIONS))
@@ -86,7 +86,7 @@ def paired_run(key, sc, generations: int, on_gpu: bool, population: int = 120):
     def step(carry, gk):
         state, first = carry
         g, k = gk
-        Xo = nsga2.ask(k, state, params, lo, hi)
+        Xo, _ = nsga2.ask(k, state, params)
         Fo, CVo = ev(Xo)
         Xa, Fa, Ca = (jnp.concatenate([a, b]) for a, b in ((state.X, Xo), (state.F, Fo), (state.CV, CVo)))
         xla = nsga2.xla_selection(Fa, Ca, population)

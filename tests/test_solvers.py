@@ -118,10 +118,11 @@ def test_nsga2_init_ask_tell_shapes_and_ranking():
     r = np.asarray(nsga2.rank_population(F, CV))
     assert r[0] == r[1] == 0 and r[2] == 1  # feasible fronts
     assert r[4] == 2 and r[3] == 3  # infeasible after, by CV (smaller first)
-    st = nsga2.init(jnp.zeros((5, 2)), F, CV)
-    X = nsga2.ask(jax.random.key(0), st, nsga2.Params(), jnp.zeros(2), jnp.ones(2))
-    assert X.shape == (5, 2) and np.all((np.asarray(X) >= 0) & (np.asarray(X) <= 1))
-    st2 = nsga2.tell(X, F, CV, st)
+    params = nsga2.Params(lower=jnp.zeros(2), upper=jnp.ones(2))
+    st = nsga2.init(jax.random.key(1), jnp.zeros((5, 2)), F, CV, params)
+    X, same = nsga2.ask(jax.random.key(0), st, params)
+    assert X.shape == (5, 2) and np.all((np.asarray(X) >= 0) & (np.asarray(X) <= 1)) and same is st
+    st2 = nsga2.tell(st, X, F, CV, params)
     assert st2.X.shape == (5, 2) and int(st2.generation) == 1
     cd = np.asarray(nsga2.crowding_distance(F, jnp.asarray(r), CV))
     assert np.isinf(cd[0]) and np.isinf(cd[1]) and cd[3] == 0

@@ -168,12 +168,14 @@ class BatchResult(NamedTuple):
     best_psi: jnp.ndarray  # (S, G) convergence record
 
 
-# Each algorithm as (solver, params) for one scenario's bounds: the pipeline runs them all alike.
-SOLVERS = {
-    "nsga2": lambda st, lo, hi, sc: (nsga2.solver(lo, hi, st.selection), nsga2.Params(st.crossover_prob, st.mutation_prob)),
-    "ade": lambda st, lo, hi, sc: (ade.solver(st.population, lo.shape[0], psi_upper_bound(sc)),
-                                   ade.AdaptiveDE(st.population, lo.shape[0]).default_params(lo, hi)),
-}
+def solver_and_params(settings: Settings, lo, hi, sc: Scenario):
+    """The configured algorithm (:class:`~jaxgrasp.solvers.base.Solver`) and its parameters for one scenario's
+    search box ``[lo, hi]``: the pipeline runs every algorithm alike."""
+    if settings.algorithm == "nsga2":
+        return nsga2.solver(settings.selection), nsga2.Params(settings.crossover_prob, settings.mutation_prob,
+                                                              lower=lo, upper=hi)
+    return (ade.solver(settings.population, lo.shape[0], psi_upper_bound(sc)),
+            ade.AdaptiveDE(settings.population, lo.shape[0]).default_params(lo, hi))
 
 
 def _solve_one_bilevel(key, sc: Scenario, spec: Spec, settings: Settings):
@@ -181,7 +183,7 @@ def _solve_one_bilevel(key, sc: Scenario, spec: Spec, settings: Settings):
     k = spec.num_contacts
     lo = jnp.concatenate([sc.lat_lower, sc.lon_lower])
     hi = jnp.concatenate([sc.lat_upper, sc.lon_upper])
-    solver, params = SOLVERS[settings.algorithm](settings, lo, hi, sc)
+    solver, params = solver_and_params(settings, lo, hi, sc)
     state, hist = base.run(solver, key, bilevel.layout_evaluator(sc, shape=spec.surface), lo, hi, params,
                            population_size=settings.population, generations=settings.generations,
                            evaluate_initial=False)
@@ -218,7 +220,7 @@ def _solve_one(key, sc: Scenario, spec: Spec, settings: Settings):
         e = evaluate_population(X, sc, eq, spec)
         return e.objectives, e.cv
 
-    solver, params = SOLVERS[settings.algorithm](settings, lo, hi, sc)
+    solver, params = solver_and_params(settings, lo, hi, sc)
     state, hist = base.run(solver, key, ev, lo, hi, params, population_size=settings.population,
                            generations=settings.generations)
     X, F, CV = solver.population(state)

@@ -20,6 +20,7 @@ infeasible individuals of smaller CV instead (SPEC §6).
 
 from __future__ import annotations
 
+import functools
 from typing import Callable, NamedTuple
 
 import jax
@@ -45,6 +46,8 @@ class Params(NamedTuple):
     eta_crossover: float = 15.0
     eta_mutation: float = 20.0
     repair_duplicates: float = 1.0
+    lower: jnp.ndarray | None = None  # (D,) the search box (:func:`run` sets it from its bounds)
+    upper: jnp.ndarray | None = None
 
 
 class State(NamedTuple):
@@ -171,8 +174,8 @@ def _state(X, F, CV, generation) -> State:
     return State(X, F, CV, rank, crowding_distance(F, rank, CV), generation)
 
 
-def init(X: jnp.ndarray, F: jnp.ndarray, CV: jnp.ndarray) -> State:
-    """State of an evaluated initial population."""
+def init(key, X: jnp.ndarray, F: jnp.ndarray, CV: jnp.ndarray, params: Params | None = None) -> State:
+    """State of an evaluated initial population (``key`` and ``params`` unused: the contract's signature)."""
     return _state(X, F, CV, jnp.int32(0))
 
 
@@ -237,12 +240,14 @@ def _polynomial_mutation(u, x, lower, upper, params: Params, force_one: bool = F
     return jnp.where(mutate & (span > 0), y, x)
 
 
-def ask(key, state: State, params: Params, lower, upper) -> jnp.ndarray:
-    """Offspring ``(N, D)``: tournament selection, SBX, polynomial mutation.
+def ask(key, state: State, params: Params) -> tuple[jnp.ndarray, State]:
+    """Offspring ``(N, D)`` in the box ``params.lower … params.upper``: tournament selection, SBX, polynomial
+    mutation; and the state, unchanged.
 
     Every random number of the generation comes from one ``jax.random.uniform`` draw, cut
     into the pieces each operator uses: per-pair and per-child keys cost a threefry hash
     each, and were as many hashes again as the numbers they drew."""
+    lower, upper = params.lower, params.upper
     n, d = state.X.shape
     half = (n + 1) // 2
     sizes = (4 * half, half * (1 + 3 * d), n * (1 + 2 * d), n * (1 + d))
@@ -261,7 +266,7 @@ def ask(key, state: State, params: Params, lower, upper) -> jnp.ndarray:
     dup = (same_parent | jnp.any(same_off, axis=1)) & (params.repair_duplicates > 0)
     forced = jax.vmap(lambda uk, x: _polynomial_mutation(uk, x, lower, upper, params, force_one=True))(
         u_f.reshape(n, 1 + d), off)
-    return jnp.where(dup[:, None], forced, off)
+    return jnp.where(dup[:, None], forced, off), state
 
 
 def xla_selection(F: jnp.ndarray, CV: jnp.ndarray, n: int):
@@ -302,7 +307,8 @@ def selection(F: jnp.ndarray, CV: jnp.ndarray, n: int, how: str = DEFAULT_SELECT
     return jax.lax.platform_dependent(F, CV, default=xla, cuda=kernel)
 
 
-def tell(X: jnp.ndarray, F: jnp.ndarray, CV: jnp.ndarray, state: State, how: str = DEFAULT_SELECTION) -> State:
+def tell(state: State, X: jnp.ndarray, F: jnp.ndarray, CV: jnp.ndarray, params: Params | None = None,
+         how: str = DEFAULT_SELECTION) -> State:
     """Environmental selection: the best N of parents ∪ offspring by (rank, −crowding); ``how``:
     :func:`selection`'s."""
     n = state.X.shape[0]
@@ -318,20 +324,24 @@ def tell(X: jnp.ndarray, F: jnp.ndarray, CV: jnp.ndarray, state: State, how: str
 History = base.History
 
 
-def solver(lower, upper, how: str = DEFAULT_SELECTION) -> base.Solver:
-    """NSGA-II as a :class:`~jaxgrasp.solvers.base.Solver` within the box ``[lower, upper]``; params: :class:`Params`;
-    ``how``: the environmental selection's form (:func:`selection`)."""
-    return base.Solver(init=lambda key, X, F, CV, params: init(X, F, CV),
-                       ask=lambda key, state, params: (ask(key, state, params, lower, upper), state),
-                       tell=lambda state, X, F, CV, params: tell(X, F, CV, state, how),
-                       population=lambda state: (state.X, state.F, state.CV))
+def population(state: State):
+    """The population and its evaluation ``(X, F, CV)``."""
+    return state.X, state.F, state.CV
+
+
+def solver(how: str = DEFAULT_SELECTION) -> base.Solver:
+    """NSGA-II as a :class:`~jaxgrasp.solvers.base.Solver` (this module's ``init``, ``ask``, ``tell`` and
+    ``population``); params: :class:`Params` with the search box; ``how``: the environmental selection's form
+    (:func:`selection`)."""
+    return base.Solver(init, ask, functools.partial(tell, how=how), population)
 
 
 def run(key, evaluate_fn: Callable, lower, upper, *, population_size: int = 120, generations: int = 2000,
         params: Params = Params(), how: str = DEFAULT_SELECTION):
-    """One NSGA-II run: :func:`jaxgrasp.solvers.base.run` of :func:`solver`. Returns ``(State, History)``."""
-    return base.run(solver(lower, upper, how), key, evaluate_fn, lower, upper, params, population_size=population_size,
-                    generations=generations)
+    """One NSGA-II run in the box ``[lower, upper]``: :func:`jaxgrasp.solvers.base.run` of :func:`solver`.
+    Returns ``(State, History)``."""
+    return base.run(solver(how), key, evaluate_fn, lower, upper, params._replace(lower=lower, upper=upper),
+                    population_size=population_size, generations=generations)
 
 
 def select(state: State, how: str = "min_psi") -> jnp.ndarray:
