@@ -103,8 +103,10 @@ def check_stage_holdable(cfg_fruit, k: int, stage_name: str, wrench) -> None:
                           f"exert at most {tmax:.3g} N·m (k · r · min(f_m, μ f_g))")
 
 
-def build_scenarios(cfg: Config):
-    """Batch of scenarios (one per stage, leading axis S) and the problem's Spec."""
+def build_scenarios(cfg: Config, check_holdable: bool = True):
+    """Batch of scenarios (one per stage, leading axis S) and the problem's Spec. ``check_holdable``: a stage that
+    no layout can hold is a config error (:func:`check_stage_holdable`); a sweep, whose rows carry other wrenches,
+    reports such a row as infeasible instead."""
     from ..model.hand import layout_effort_maps, load_hand
 
     fr, ct = cfg.fruit, cfg.contacts
@@ -138,7 +140,8 @@ def build_scenarios(cfg: Config):
         num_act = emap.shape[1]
     scs = []
     for st in cfg.stages:
-        check_stage_holdable(fr, k, st.name, np.asarray(stage_wrench(st.wrench, fr.mass, st.include_gravity)))
+        if check_holdable:
+            check_stage_holdable(fr, k, st.name, np.asarray(stage_wrench(st.wrench, fr.mass, st.include_gravity)))
         scs.append(make_scenario(
             radius=fr.radius, mass=fr.mass, friction=fr.friction, grasp_limit=fr.grasp_limit,
             manipulation_limit=fr.manipulation_limit, min_normal=fr.min_normal, weights=cfg.weights,

@@ -64,7 +64,7 @@ FRUIT_KEYS = ("radius", "mass", "friction", "grasp_limit", "manipulation_limit",
 def build_rows(cfg: Config, combos: list[dict]):
     """Scenario arrays for every row (fruit scenario × stage; row ``j S + s``) and the problem Spec (NumPy),
     built as columns: each base stage tiled over the combinations, then the swept inputs written in."""
-    base, spec = build_scenarios(_without_unholdable(cfg))
+    base, spec = build_scenarios(cfg, check_holdable=False)  # an unholdable row is infeasible, not an error
     base = jax.tree.map(np.asarray, base)  # (S, …)
     S, C = len(cfg.stages), len(combos)
     cols = {f: np.tile(np.asarray(getattr(base, f), np.float32), (C,) + (1,) * (np.ndim(getattr(base, f)) - 1))
@@ -89,14 +89,6 @@ def build_rows(cfg: Config, combos: list[dict]):
                                     for k in ("radius", "aspect_ratio", "lat_offset_deg", "lon_offset_deg")):
         _hand_maps(cfg, cols, combos, S)
     return Scenario(**cols), spec
-
-
-def _without_unholdable(cfg: Config) -> Config:
-    # In a sweep an unholdable stage is a row with status infeasible, not a config error:
-    # build the base scenarios with a scaled-down copy and put the true wrenches in after.
-    from dataclasses import replace
-
-    return replace(cfg, stages=tuple(replace(s, wrench=(0.0,) * 6, include_gravity=False) for s in cfg.stages))
 
 
 def _hand_maps(cfg, cols, combos, S):
