@@ -475,14 +475,17 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
     ev = res.evaluation
     fc, ff = np.array(ev.force_contact), np.array(ev.force_fruit)
     obj, cv, resid = np.array(ev.objectives), np.array(ev.cv), np.array(ev.residual)
-    rows = [dict(r) for r in rows]
+    info = pa.Table.from_pylist(rows)
     n = len(rows)
     k = spec.num_contacts
     eps = robust.epsilon(k)
     mode = certificate_mode(certificate)
     if mode == "off":
         mode = certificate_mode("auto")
-    status = np.array([r["status"] for r in rows], dtype=object)
+    status = info.column("status").to_numpy(zero_copy_only=False).astype(object)
+    reason = info.column("reason").to_numpy(zero_copy_only=False).astype(object)
+    gap = info.column("gap").to_numpy(zero_copy_only=False).astype(float)
+    psi_nom = info.column("psi_star").to_numpy(zero_copy_only=False).astype(float)
     t = np.flatnonzero(status != "infeasible")  # infeasible only where the robust program is proven so
     sc = jax.tree.map(lambda a: np.asarray(a, dtype=np.float64)[t], scenarios)
     lat, lon = np.asarray(ev.lat)[t], np.asarray(ev.lon)[t]
@@ -530,16 +533,16 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
                      ("cone_violation", plan.cone_violation), ("margin", cap_margin)):
             plan_cols[c][t] = np.where(optimal, v, math.nan)
         planned[t] = optimal
-        for j, s in enumerate(t):  # the rows' words
-            if ok[j]:
-                rows[s].update(status="feasible", reason="", gap=math.nan)
-            elif failed[j]:
-                rows[s].update(status="unsolved", reason=f"robust plan fails its check: {failed[j]}", gap=math.nan)
-            else:
-                proven = plan.status[j] == "infeasible"
-                rows[s].update(status="infeasible" if proven else "unsolved", reason=f"robust plan: {plan.reason[j]}",
-                               gap=math.nan)
-    psi_nom = np.array([r["psi_star"] for r in rows], float)
+        # the rows' words: infeasible only where the robust program is proven so
+        status[t] = np.where(ok, "feasible", np.where(failed != "", "unsolved",
+                                                      np.where(plan.status == "infeasible", "infeasible", "unsolved")))
+        reason[t] = np.where(ok, "", np.where(failed != "", np.char.add("robust plan fails its check: ", failed),
+                                              np.char.add("robust plan: ", plan.reason.astype(str))))
+        gap[t] = math.nan
+        info = info.set_column(info.schema.get_field_index("status"), "status", pa.array(status.astype(str)))
+        info = info.set_column(info.schema.get_field_index("reason"), "reason", pa.array(reason.astype(str)))
+        info = info.set_column(info.schema.get_field_index("gap"), "gap", pa.array(gap))
+    rows = info.to_pylist()
     load = np.full(n, math.nan)
     load[t] = rise
     extra = pa.table({
