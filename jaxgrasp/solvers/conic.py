@@ -400,13 +400,15 @@ def run_lane(lane, make_step, st, iterations):
 COMPACT_AFTER = 2  # iterations the whole batch takes before the unfinished scenarios are gathered
 COMPACT_SHARE = 16  # ... into a sub-batch of 1/COMPACT_SHARE of the batch (at least 8 scenarios),
 COMPACT_ROUND = 2  # ... iterated this many times before the next gathering
+COMPACT_MIN = 64  # a smaller batch iterates in one loop: gathering saves it little, and doubles the program
 
 
 def run_compacted(lane, make_step, st, iterations):
     """Iterate a batch: :data:`COMPACT_AFTER` iterations of every scenario, then rounds, until none is
     left running, in which the first ``M = B / COMPACT_SHARE`` scenarios still running are gathered and
     take :data:`COMPACT_ROUND` iterations, so finished scenarios drop out of the work within two
-    iterations and a straggler does not step the whole batch. In the compiled program; the
+    iterations and a straggler does not step the whole batch. A batch of fewer than :data:`COMPACT_MIN`
+    scenarios iterates in one loop. In the compiled program; the
     iterates of :func:`run_lane` up to rounding (each scenario's iteration depends on itself alone)."""
     running = lambda s: ~s.done & (s.it < iterations)  # noqa: E731
     step = jax.vmap(lambda ln, s: make_step(ln)(s))
@@ -418,14 +420,14 @@ def run_compacted(lane, make_step, st, iterations):
 
     B = st.done.shape[0]
     M = max(min(B, 8), B // COMPACT_SHARE)
+    if M >= B or B < COMPACT_MIN:  # one loop, one copy of the step in the program
+        return jax.lax.while_loop(lambda s: jnp.any(running(s)), lambda s: vstep(lane, s), st)
 
     def first(carry):
         s, i = carry
         return vstep(lane, s), i + 1
 
     st, _ = jax.lax.while_loop(lambda c: jnp.any(running(c[0])) & (c[1] < COMPACT_AFTER), first, (st, 0))
-    if M >= B:
-        return jax.lax.while_loop(lambda s: jnp.any(running(s)), lambda s: vstep(lane, s), st)
 
     def round_(s):
         idx = jnp.argsort(~running(s), stable=True)[:M]  # the running ones first
