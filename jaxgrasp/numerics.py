@@ -40,7 +40,6 @@ _CPU_SOLVER_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
 _GPU_SOLVER_OPTIONS = {"xla_gpu_autotune_level": 0}
 
 
-@functools.cache
 def bucket(n: int) -> int:
     """The batch size ``n`` rows are padded to: a power of two up to 1,024 (at least 8), above it a
     multiple of 1/16 of the power of two above ``n`` (eight sizes an octave, at most 12.5 % padding:
@@ -49,6 +48,7 @@ def bucket(n: int) -> int:
     return p if p <= 1024 else -(-n // (p // 16)) * (p // 16)
 
 
+@functools.cache
 def _accepted(options: tuple) -> tuple:
     """``options`` if this process's XLA compiles with them, else ``()``."""
     try:  # an XLA without an option rejects it: then compile with the defaults

@@ -42,9 +42,8 @@ def columns(table) -> dict:
 
 def _num(cols, key, default=np.nan) -> np.ndarray:
     """Column ``key`` as floats (``default`` where the table has no such column; a missing value NaN)."""
-    n = len(next(iter(cols.values()))) if cols else 0
     if key not in cols:
-        return np.full(n, default, float)
+        return np.full(_len(cols), default, float)
     v = cols[key]
     if v.dtype == object:
         v = np.where([x is None or x == "" for x in v], np.nan, v)

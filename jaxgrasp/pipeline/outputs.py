@@ -172,13 +172,11 @@ def column_unit(name: str) -> str:
     return UNITS.get(head, "") if tail.isdigit() else ""
 
 
-def write_parquet(path: Path, table) -> None:
-    """The table (Arrow, or rows as dicts) as Parquet; the schema's metadata ``units`` maps each column to its unit
+def write_parquet(path: Path, t) -> None:
+    """An Arrow table (:func:`force_table`) as Parquet; the schema's metadata ``units`` maps each column to its unit
     (JSON)."""
-    import pyarrow as pa
     import pyarrow.parquet as pq
 
-    t = pa.Table.from_pylist(table) if isinstance(table, list) else table
     units = {c: column_unit(c) for c in t.column_names if column_unit(c)}
     t = t.replace_schema_metadata({**(t.schema.metadata or {}), b"units": json.dumps(units).encode()})
     atomic_write(path, lambda tmp: pq.write_table(t, tmp))
@@ -334,9 +332,3 @@ def force_table(scenarios, res, rows, stage_names, k: int, scenario_index=None, 
     return pa.table({c: v if isinstance(v, (pa.Array, pa.ChunkedArray)) else pa.array(np.asarray(v))
                      for c, v in cols.items()})
 
-
-def table_column(table, name) -> np.ndarray:
-    """One column of a table (Arrow, or rows as dicts) as a NumPy array."""
-    if isinstance(table, list):
-        return np.asarray([row[name] for row in table])
-    return table.column(name).to_numpy(zero_copy_only=False)

@@ -539,9 +539,8 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
         reason[t] = np.where(ok, "", np.where(failed != "", np.char.add("robust plan fails its check: ", failed),
                                               np.char.add("robust plan: ", plan.reason.astype(str))))
         gap[t] = math.nan
-        info = info.set_column(info.schema.get_field_index("status"), "status", pa.array(status.astype(str)))
-        info = info.set_column(info.schema.get_field_index("reason"), "reason", pa.array(reason.astype(str)))
-        info = info.set_column(info.schema.get_field_index("gap"), "gap", pa.array(gap))
+        for c, v in (("status", status.astype(str)), ("reason", reason.astype(str)), ("gap", gap)):
+            info = info.set_column(info.schema.get_field_index(c), c, pa.array(v))
     rows = info.to_pylist()
     load = np.full(n, math.nan)
     load[t] = rise

@@ -506,7 +506,7 @@ def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks,
     from ..plots import sweep_plots
 
     sweep_plots(out, table, res, cfg)
-    status, prover = (outputs.table_column(table, c).astype(str) for c in ("status", "prover"))
+    status, prover = (table.column(c).to_numpy(zero_copy_only=False).astype(str) for c in ("status", "prover"))
     return {"config_sha256": cfg.digest(), "scenarios": len(combos), "stages": [s.name for s in cfg.stages],
             "rows": n, "chunk": chunk, "counts": {st: int(np.sum(status == st)) for st in _STATUS},
             "provers": {str(p): int(c) for p, c in zip(*np.unique(prover, return_counts=True)) if p}}

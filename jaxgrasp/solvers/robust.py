@@ -72,8 +72,10 @@ class RobustPlan(NamedTuple):
 
 def stack_plans(plans: list[RobustPlan]) -> RobustPlan:
     """Plans of rows with the same realisation count as one :class:`RobustPlan` of arrays (a leading row axis)."""
-    return RobustPlan(*(np.asarray(field) if i in (0, 7) else np.stack(field) if i in (1, 2) else
-                        np.asarray(field, float) for i, field in enumerate(zip(*plans))))
+    status, fz, tangential, psi, dual, residual, cone_violation, reason = zip(*plans)
+    return RobustPlan(np.asarray(status), np.stack(fz), np.stack(tangential), np.asarray(psi, float),
+                      np.asarray(dual, float), np.asarray(residual, float), np.asarray(cone_violation, float),
+                      np.asarray(reason))
 
 
 def _program(real: Realisations, grasp_limit, manipulation_limit, min_normal, weights, headroom,

@@ -34,8 +34,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..model.uncertainty import Realisations
-from ..numerics import HIGHEST, lu_small, lu_solve_small
-from . import conic, ipm, ipm_rows
+from ..numerics import HIGHEST, bucket, lu_small, lu_solve_small
+from . import conic, ipm
 from .robust import RobustPlan, infeasibility_reason, no_plan, plan_at, solve_robust
 
 ITERATIONS = 60
@@ -291,7 +291,7 @@ def solve_robust_rows(reals, grasp_limit, manipulation_limit, min_normal, weight
     for shape, members in groups.items():
         R, _, k3 = shape
         k = k3 // 3
-        B = ipm_rows.bucket(len(members))
+        B = bucket(len(members))
         sel = np.asarray(members)[np.minimum(np.arange(B), len(members) - 1)]
         qg = np.ones((S, k)) if weights is None else np.broadcast_to(np.asarray(weights, float), (S, k))
         actuators = effort_map is not None and bool(np.isfinite(np.asarray(effort_limit, float)[sel]).any())
