@@ -414,6 +414,8 @@ def solve_fronts_figure(res, rows, stage_names, table=None):
     quality (σ_min(G), Ferrari–Canny ε) goes in each title."""
     S = len(stage_names)
     cols = columns(table) if table is not None else {}
+    info = columns(rows)
+    psi_star = _num(info, "psi_star")
     fig = Figure(figsize=(4.2 * S, 3.6))
     axes = fig.subplots(1, S, squeeze=False)
     for s, ax in enumerate(axes[0]):
@@ -424,12 +426,12 @@ def solve_fronts_figure(res, rows, stage_names, table=None):
             ax.plot(F[o, 0], F[o, 1], ".-", ms=4, lw=0.8, label="first front")
         sel = res.evaluation.objectives[s]
         ax.plot(sel[0], sel[1], "r*", ms=11, label="selected")
-        if math.isfinite(rows[s]["psi_star"]):
-            ax.axvline(rows[s]["psi_star"], color="k", ls="--", lw=0.8, label="Ψ* (min-Ψ optimum, SOCP)")
+        if math.isfinite(psi_star[s]):
+            ax.axvline(psi_star[s], color="k", ls="--", lw=0.8, label="Ψ* (min-Ψ optimum, SOCP)")
         q = ""
         if "sigma_min_G" in cols:
             q = f"\nσ_min(G) {float(cols['sigma_min_G'][s]):.3g}, ε {float(cols['ferrari_canny_eps'][s]):.3g}"
-        ax.set_title(f"{stage_names[s]} — {rows[s]['status']}{q}", fontsize=9)
+        ax.set_title(f"{stage_names[s]} — {info['status'][s]}{q}", fontsize=9)
         ax.set_xlabel("Ψ = Σ Q f_z²  [N²]")
         ax.set_ylabel("Φ (−1 along normals, 0 cone edge)")
         ax.grid(alpha=0.3)

@@ -48,7 +48,7 @@ cfg = replace(cfg, solver=replace(cfg.solver, population=POPULATION, generations
 scen, spec = build_scenarios(cfg)
 res, rows, seconds = solve_batch(scen, spec, Settings.from_config(cfg), seed=0)
 names = [s.name for s in cfg.stages]
-for n, r, psi in zip(names, rows, res.evaluation.objectives[:, 0]):
+for n, r, psi in zip(names, rows.to_pylist(), res.evaluation.objectives[:, 0]):
     print(f"{n:13s} {r['status']:9s} Ψ = {psi:8.4f} N²   Ψ* = {r['psi_star']:8.4f} N²   gap = {100 * r['gap']:.4f} %")
 print(f"{seconds:.1f} s including compilation")'''),
     ("md", """## The Pareto fronts
@@ -56,7 +56,7 @@ print(f"{seconds:.1f} s including compilation")'''),
 Each point is one feasible force set. Left is gentler (less squeeze), lower is more stable. The dashed
 line is the certified optimum Ψ*: no feasible force set lies left of it."""),
     ("code", '''fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-for ax, n, F, m, r in zip(axes, names, res.front_objectives, res.front_mask, rows):
+for ax, n, F, m, r in zip(axes, names, res.front_objectives, res.front_mask, rows.to_pylist()):
     F = F[m]
     ax.plot(F[:, 0], F[:, 1], ".", ms=4)
     if np.isfinite(r["psi_star"]):
@@ -127,7 +127,7 @@ mine["solver"].update(population=POPULATION, generations=GENERATIONS)
 cfg_mine = parse_config(mine)
 scen_m, spec_m = build_scenarios(cfg_mine)
 res_m, rows_m, _ = solve_batch(scen_m, spec_m, Settings.from_config(cfg_mine), seed=0)
-for n, r, f in zip([st.name for st in cfg_mine.stages], rows_m, res_m.evaluation.force_contact):
+for n, r, f in zip([st.name for st in cfg_mine.stages], rows_m.to_pylist(), res_m.evaluation.force_contact):
     print(f"{n:13s} {r['status']:9s} normal forces {np.round(np.asarray(f)[:, 2], 3)} N  {r['reason']}")'''),
 ]
 

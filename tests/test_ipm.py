@@ -105,13 +105,13 @@ def test_rows_certified_in_batch_give_clarabels_verdicts_optima_and_reasons():
     G = np.asarray(jax.vmap(lambda r, a, b: layout_grasp(r, a, b)[2])(batch_sc.radius, batch_sc.lat, batch_sc.lon))
     got = certificates(G, batch_sc, "jax")
     ref = certificates(G, batch_sc, "clarabel")
-    assert got[0] == ref[0], (got[0], ref[0])
+    assert list(got[0]) == list(ref[0]), (got[0], ref[0])
     assert set(got[3]) == {"jax interior point"} and set(ref[3]) == {"clarabel"}  # which prover answered
-    assert got[2] == ref[2]
+    assert list(got[2]) == list(ref[2])
     for a, b, st in zip(got[1], ref[1], got[0]):
         if st == "optimal":
             assert a == pytest.approx(b, rel=1e-6, abs=1e-8)
-    assert got[0][:3] == ["optimal"] * 3 and set(got[0][3:]) == {"infeasible"}
+    assert list(got[0][:3]) == ["optimal"] * 3 and set(got[0][3:]) == {"infeasible"}
     assert [r.split()[0] for r in got[2][3:]] == ["no", "bruise", "min_normal", "actuator"]
 
 
@@ -168,10 +168,10 @@ def test_float32_polished_in_float64_gives_float64s_answers_and_chunks_reuse_the
     S = len(cs)
     args = (cols["G"], cols["w"], cols["r"], cols["mu"], cols["fg"], cols["fm"], cols["fmin"], np.ones((S, 3)),
             np.zeros((S, 3, 1, 3)), np.full((S, 3, 1), np.inf))
-    st64, psi64, why64, _ = ipm_rows.certify_rows(*args, precision="float64")
-    st32, psi32, why32, _ = ipm_rows.certify_rows(*args, precision="float32")
+    st64, psi64, why64, _, _ = ipm_rows.certify_rows(*args, precision="float64")
+    st32, psi32, why32, _, _ = ipm_rows.certify_rows(*args, precision="float32")
     assert set(st64) == {"optimal", "infeasible"}
-    assert st32 == st64 and why32 == why64
+    assert list(st32) == list(st64) and list(why32) == list(why64)
     for i in range(S):
         if st64[i] == "optimal":
             assert psi32[i] == pytest.approx(psi64[i], rel=2e-6, abs=2e-6)  # both proven to GAP_TOL
@@ -182,13 +182,13 @@ def test_float32_polished_in_float64_gives_float64s_answers_and_chunks_reuse_the
         pr32 = jax.vmap(ipm.build)(*[jnp.asarray(a[pad], jnp.float32) for a in args[:7]])
         pol = ipm.solve_batch(pr32, polish=True)
     opt = np.flatnonzero(np.asarray(pol.status)[:S] == 0)
-    assert pol.psi.dtype == jnp.float64 and len(opt) == st64.count("optimal")
+    assert pol.psi.dtype == jnp.float64 and len(opt) == np.sum(st64 == "optimal")
     assert np.all(np.asarray(pol.residual)[opt] < 1e-7) and np.all(np.asarray(pol.cone_violation)[opt] < 1e-7)
     # Another chunk of rows (here the same rows, reordered: the same buckets): no new compilation.
     n = ipm.solve_batch._cache_size()
     order = np.random.default_rng(0).permutation(S)
-    again, _, _, _ = ipm_rows.certify_rows(*(a[order] for a in args), precision="float64")
-    assert ipm.solve_batch._cache_size() == n and again == [st64[i] for i in order]
+    again = ipm_rows.certify_rows(*(a[order] for a in args), precision="float64").status
+    assert ipm.solve_batch._cache_size() == n and list(again) == list(st64[order])
 
 
 def test_batches_are_padded_to_few_sizes_and_at_most_an_eighth_above_1024_rows():

@@ -235,12 +235,13 @@ samples = 30
     spec = dataclasses.replace(spec, robust=cfg.robust)
     assert spec.num_constraints == dataclasses.replace(spec, robust=None).num_constraints + 10
     res, rows, _ = S.solve_batch(sc, spec, S.Settings.from_config(cfg))
-    _, exact, extra = S.robust_plans(res, rows, sc, spec, cfg.robust, certificate="clarabel")
-    _, exact_jax, extra_jax = S.robust_plans(res, rows, sc, spec, cfg.robust, certificate="jax")
+    exact, extra = (t.to_pylist() for t in S.robust_plans(res, rows, sc, spec, cfg.robust, certificate="clarabel")[1:])
+    exact_jax, extra_jax = (t.to_pylist() for t in S.robust_plans(res, rows, sc, spec, cfg.robust,
+                                                                    certificate="jax")[1:])
     for e, x, ej, xj in zip(exact, extra, exact_jax, extra_jax):  # the batched interior point's plans are Clarabel's
         assert ej["status"] == e["status"] and xj["robust_cost"] == pytest.approx(x["robust_cost"], rel=1e-6)
         assert 0 <= xj["robust_dual_gap"] <= 1e-6 * xj["robust_cost"] * xj["psi_nominal"]
-    for r, e, x, psi in zip(rows, exact, extra, res.evaluation.objectives[:, 0]):
+    for r, e, x, psi in zip(rows.to_pylist(), exact, extra, res.evaluation.objectives[:, 0]):
         assert r["status"] == e["status"] == "feasible"
         exact_psi = x["robust_cost"] * x["psi_nominal"]
         assert exact_psi * (1 - 1e-4) <= psi <= exact_psi * 1.01, (psi, exact_psi)

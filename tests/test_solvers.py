@@ -46,7 +46,7 @@ def random_feasible_batch(n, seed=0):
 def random_results():
     scs = random_feasible_batch(8)
     res = jax.tree.map(np.asarray, batch_solver(SPEC, SETTINGS)(scenario_keys(0, np.arange(8)), scs))
-    return scs, res, classify(res, scs, SPEC)
+    return scs, res, classify(res, scs, SPEC).to_pylist()
 
 
 def test_min_psi_within_half_percent_of_convex_optimum(random_results):
@@ -90,7 +90,7 @@ def test_infeasible_scenario_is_a_row_not_a_crash():
     scs = stack([peach_picking(), peach_picking(friction=0.05), peach_picking()])
     res = jax.tree.map(np.asarray, batch_solver(SPEC, Settings(population=40, generations=50))(
         scenario_keys(0, np.arange(3)), scs))
-    rows = classify(res, scs, SPEC)
+    rows = classify(res, scs, SPEC).to_pylist()
     assert [r["status"] for r in rows] == ["feasible", "infeasible", "feasible"]
     assert "bruise limits" in rows[1]["reason"]
 
@@ -299,7 +299,7 @@ def test_penalty_formulation_side_by_side():
     spec_pen = P.Spec(num_contacts=3, formulation="penalty")
     st = Settings(population=60, generations=200, refine=False)
     res = jax.tree.map(np.asarray, batch_solver(spec_pen, st)(scenario_keys(0, np.arange(4)), scs))
-    rows = classify(res, scs, spec_pen)
+    rows = classify(res, scs, spec_pen).to_pylist()
     feasible = [r for r in rows if r["status"] == "feasible"]
     # With a 1e-3 tolerance on |Gf - w| it is rarely feasible; when it is, its residual is not exact.
     assert all(r["status"] in ("feasible", "unsolved") for r in rows)
@@ -446,9 +446,10 @@ def test_forces_that_meet_every_constraint_beside_an_infeasibility_proof_are_a_c
                                      .replace("generations = 2000", "generations = 20")))
     sc, spec = S.build_scenarios(cfg)
     res, rows, _ = S.solve_batch(sc, spec, S.Settings.from_config(cfg), certificate="clarabel")
+    rows = rows.to_pylist()
     assert rows[1]["status"] == "feasible" and rows[1]["prover"] == "clarabel"
     other = sc._replace(grasp_limit=jnp.asarray(sc.grasp_limit).at[1].set(1.0))  # the picking stage cannot be held
-    again = S.classify(res, other, spec, "clarabel")
+    again = S.classify(res, other, spec, "clarabel").to_pylist()
     assert again[1]["status"] == "unsolved" and again[1]["reason"].startswith("contradiction:")
     assert "(clarabel)" in again[1]["reason"] and "bruise limits" in again[1]["reason"]
     assert again[0]["status"] == again[2]["status"] == "feasible"

@@ -216,6 +216,25 @@ def _largest_data_file(chunk_dir):
     return max((f for f in chunk_dir.rglob("ocdbt.process_*/d/*") if f.is_file()), key=lambda f: f.stat().st_size)
 
 
+def test_checkpoints_holding_rows_as_dicts_are_read_as_they_were_written(reference, tmp_path):
+    """A sidecar whose rows are a list of dicts (the format before rows were saved as columns), sealed as such,
+    is a valid chunk: a resume recomputes nothing and writes the same table."""
+    import json
+
+    from jaxgrasp.pipeline.sweep import sealed
+
+    cfg, d, out = _copy(reference, tmp_path, "dicts")
+    for side in sorted((out / "checkpoints").glob("chunk_*.json")):
+        info = json.loads(side.read_text())
+        cols = info["rows"]
+        info["rows"] = [dict(zip(cols, vals)) for vals in zip(*cols.values())]
+        side.write_text(json.dumps(sealed(info)))
+    r = run([str(cfg), "--out", str(out), "--resume"])
+    assert r.returncode == 0, r.stderr
+    assert "damaged" not in r.stdout and "resuming with 4 chunks done" in r.stdout, r.stdout
+    assert read(out) == read(d / "ref") and same_certificates(out, d / "ref")
+
+
 def test_damaged_checkpoints_are_recomputed_and_say_so(reference, tmp_path):
     """Garbage, a flipped bit, a file cut short, a well-formed checkpoint of other values, or a sidecar
     edited to 'feasible': the chunk is redone, and the table is the uninterrupted run's."""
@@ -252,9 +271,9 @@ def test_damaged_checkpoints_are_recomputed_and_say_so(reference, tmp_path):
     _, _, edit = _copy(reference, tmp_path, "edit")
     side = edit / "checkpoints" / "chunk_000003.json"
     info = json.loads(side.read_text())
-    bad = [i for i, r in enumerate(info["rows"]) if r["status"] != "feasible"]
+    bad = [i for i, st in enumerate(info["rows"]["status"]) if st != "feasible"]
     assert bad, "the reference sweep has an infeasible row in its last chunk"
-    info["rows"][bad[0]]["status"] = "feasible"
+    info["rows"]["status"][bad[0]] = "feasible"
     side.write_text(json.dumps(info))
     for out, chunk, why in ((out, 2, ("corrupt",)), (flip, 3, ("digest", "corrupt")), (silent, 1, ("digest",)),
                             (cut, 2, ("corrupt", "digest")), (edit, 4, ("do not match the digest",))):

@@ -185,7 +185,7 @@ def test_a_wrench_outside_range_G_is_infeasible_by_a_ray_that_checks():
         sc = jax.tree.map(lambda *a: np.stack([np.asarray(x, np.float64) for x in a]), *scs)
         Gs = np.asarray(sphere_grasp_matrix(sc.radius[:, None], sc.lat, sc.lon), np.float64)
     status, _, reason, _, proof = certificates(Gs, sc, "jax")
-    assert status == ["infeasible", "optimal"] and "range(G)" in reason[0]
+    assert list(status) == ["infeasible", "optimal"] and "range(G)" in reason[0]
     assert np.abs(proof["z_l"][0]).max() == 0 and np.abs(proof["z_q"][0]).max() == 0  # the ray is y alone
 
     class _Spec:
@@ -224,7 +224,9 @@ def test_a_row_is_written_only_with_a_certificate_that_checks(run):
     d["y"][inf] *= -1.0  # the ray points the wrong way
     d["z_l"][inf] = 0.0
     d["z_q"][inf] = 0.0
-    check_rows(d, info)
+    import pyarrow as pa
+
+    info = check_rows(d, pa.Table.from_pylist(info)).to_pylist()
     assert info[opt]["certificate"] == "unchecked" and np.isnan(info[opt]["psi_star"]) and np.isnan(info[opt]["gap"])
     assert "does not check" in info[opt]["reason"] and info[opt]["status"] == table[opt]["status"]
     assert info[inf]["status"] == "unsolved" and "infeasibility certificate does not check" in info[inf]["reason"]

@@ -195,10 +195,11 @@ def certificate_arrays(scenarios, lat, lon, rows, proof, spec) -> dict:
     dual point of a proven optimum, 2 a Farkas ray, 0 none (certificate inaccurate, error or off)."""
     f64 = lambda a: np.asarray(a, np.float64)  # noqa: E731
     info = _record_columns(rows, ROW_DEFAULTS)
+    n = len(info["certificate"])
     cert = info["certificate"].to_numpy(zero_copy_only=False).astype(str)
     kind = np.select([cert == "optimal", cert == "infeasible"], [1, 2], 0).astype(np.int8)
     keep = lambda a: np.where((kind > 0).reshape((-1,) + (1,) * (a.ndim - 1)), a, 0.0)  # noqa: E731
-    arrays = {"row": np.arange(len(rows)), "kind": kind,
+    arrays = {"row": np.arange(n), "kind": kind,
               "psi_star": f64(info["psi_star"].to_numpy(zero_copy_only=False)),
               "prover": info["prover"].to_numpy(zero_copy_only=False).astype(str),
               **{key: keep(f64(proof[key])) for key in ("x", "y", "z_l", "z_q")},
@@ -218,27 +219,42 @@ def certificate_arrays(scenarios, lat, lon, rows, proof, spec) -> dict:
     return arrays
 
 
-def check_rows(arrays: dict, rows: list) -> None:
+def check_rows(arrays: dict, rows):
     """Each certified row's certificate checked by :mod:`jaxgrasp.verify` (its own float64 grasp matrix) before the
-    row is written: ``dual_bound`` (an optimum's proven lower bound on Ψ*, N²) and ``farkas_margin`` (an
-    infeasibility's unit-size ray's margin) as the checker recomputes them are set on the rows. A certificate that
-    does not check is claimed by nothing: its row's certificate becomes ``unchecked`` (its ``kind`` 0 in
-    ``arrays``), an optimum's Ψ* and gap are left empty, and an infeasible row becomes ``unsolved``."""
+    row is written; returns the rows (an Arrow table, :func:`jaxgrasp.pipeline.solve.classify`'s) with
+    ``dual_bound`` (an optimum's proven lower bound on Ψ*, N²) and ``farkas_margin`` (an infeasibility's unit-size
+    ray's margin) as the checker recomputes them. A certificate that does not check is claimed by nothing: its
+    row's certificate becomes ``unchecked`` (its ``kind`` 0 in ``arrays``), an optimum's Ψ* and gap are left
+    empty, and an infeasible row becomes ``unsolved``."""
+    import pyarrow as pa
+
     from ..verify import check_certificates
 
     chk = check_certificates(arrays)
-    for s, r in enumerate(rows):
-        kind = int(arrays["kind"][s])
-        r["dual_bound"] = float(chk["bound"][s]) if kind == 1 else math.nan
-        r["farkas_margin"] = float(chk["margin"][s]) if kind == 2 else math.nan
-        if kind and not chk["ok"][s]:
-            arrays["kind"][s] = 0
-            r.update(certificate="unchecked", psi_star=math.nan, gap=math.nan)
-            if r["status"] == "infeasible":
-                r.update(status="unsolved", reason=f"its infeasibility certificate does not check: {chk['why'][s]}")
-            else:
-                r["reason"] = (r["reason"] + "; " if r["reason"] else "") + \
-                    f"its certificate does not check: {chk['why'][s]}"
+    kind = np.array(arrays["kind"])
+    cols = dict(zip(rows.column_names, rows.columns))
+    get = lambda c, t: np.asarray(cols[c].to_numpy(zero_copy_only=False), t).copy()  # noqa: E731
+    status, reason, cert = (get(c, object) for c in ("status", "reason", "certificate"))
+    psi_star, gap = get("psi_star", float), get("gap", float)
+    why = np.asarray(chk["why"], dtype=str).astype(object)
+    bad = (kind > 0) & ~np.asarray(chk["ok"], bool)
+    arrays["kind"][bad] = 0
+    cert[bad], psi_star[bad], gap[bad] = "unchecked", math.nan, math.nan
+    gone = bad & (status == "infeasible")
+    status[gone] = "unsolved"
+    reason[gone] = "its infeasibility certificate does not check: " + why[gone]
+    rest = bad & ~gone
+    reason[rest] = np.where(reason[rest] != "", reason[rest] + "; ", "") + "its certificate does not check: " + why[rest]
+    cols.update(status=status.astype(str), reason=reason.astype(str), certificate=cert.astype(str), psi_star=psi_star,
+                gap=gap, dual_bound=np.where(kind == 1, np.asarray(chk["bound"], float), math.nan),
+                farkas_margin=np.where(kind == 2, np.asarray(chk["margin"], float), math.nan))
+    return pa.table({c: v if isinstance(v, (pa.Array, pa.ChunkedArray)) else pa.array(v) for c, v in cols.items()})
+
+
+def status_counts(table) -> dict:
+    """How many rows of a table are feasible, infeasible and unsolved."""
+    status = table.column("status").to_numpy(zero_copy_only=False).astype(str)
+    return {st: int(np.sum(status == st)) for st in ("feasible", "infeasible", "unsolved")}
 
 
 def write_certificates(path: Path, arrays: dict) -> None:
@@ -268,14 +284,15 @@ ROW_DEFAULTS = {"certificate": "off", "prover": "", "dual_bound": math.nan, "far
 
 
 def _record_columns(records, defaults=None) -> dict:
-    """Dicts with shared keys (the classified rows, the robust columns) as columns, in first-seen key order."""
+    """A table's columns (the classified rows, the robust columns: an Arrow table, or dicts with shared keys in
+    first-seen key order), with ``defaults`` for the columns it lacks or leaves empty."""
     import pyarrow as pa
 
-    t = pa.Table.from_pylist(records)
+    t = records if isinstance(records, pa.Table) else pa.Table.from_pylist(records)
     cols = {c: t.column(c) for c in t.column_names}
     for c, v in (defaults or {}).items():
         if c not in cols:
-            cols[c] = pa.array([v] * len(records))
+            cols[c] = pa.array([v] * t.num_rows)
         elif cols[c].null_count:
             cols[c] = cols[c].fill_null(v)
     return cols
@@ -285,17 +302,17 @@ def force_table(scenarios, res, rows, stage_names, k: int, scenario_index=None, 
                 surface=None):
     """``forces.csv`` as an Arrow table (column order fixed; docs/outputs.md), built column by column.
 
-    ``rows``: each row's classification (:func:`jaxgrasp.pipeline.solve.classify`: status, reason, Ψ*, gap,
-    certificate, prover, dual bound, Farkas margin). ``extra``: per row, a dict of further columns (robust plans)
-    placed before the forces. ``shape = "ellipsoid"``: the semi-axes follow the radius (of the sphere of equal
+    ``rows``: the rows' classification (:func:`jaxgrasp.pipeline.solve.classify`'s table: status, reason, Ψ*, gap,
+    certificate, prover, dual bound, Farkas margin). ``extra``: a table of further columns (robust plans) placed
+    before the forces. ``shape = "ellipsoid"``: the semi-axes follow the radius (of the sphere of equal
     volume). ``surface``: the fruit's surface (:attr:`Spec.surface`); given, each row's grasp quality at its layout
     (σ_min(G) and the Ferrari–Canny ε, :func:`jaxgrasp.model.quality.layout_quality`) is written.
     """
     import pyarrow as pa
 
     ev = res.evaluation
-    n = len(rows)
     info = _record_columns(rows, ROW_DEFAULTS)
+    n = len(info["status"])
     radius = np.asarray(scenarios.radius, np.float64)
     wrench = np.asarray(scenarios.wrench, np.float64)
     obj = np.asarray(ev.objectives, np.float64)

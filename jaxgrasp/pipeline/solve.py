@@ -52,7 +52,7 @@ from ..model.uncertainty import load_increase, realisations_batch
 from ..numerics import bucket, solver_compiler_options
 from ..plots import plot_fronts
 from ..solvers import ade, base, bilevel, ipm_rows, nsga2
-from ..solvers.certificate import certify, clarabel_proof, relative_gap
+from ..solvers.certificate import CODE, certify, clarabel_proof, reason_text, relative_gap
 from ..solvers.refine import refine as refine_one
 from ..solvers.robust import solve_robust, stack_plans
 from ..solvers.robust_ipm import solve_robust_rows
@@ -322,10 +322,11 @@ PROVER_IPM = "jax interior point"
 
 
 def certificates(Gs, scenarios: Scenario, mode: str):
-    """``(status, psi_star, reason, prover, proof)`` per row: the batched JAX interior point
+    """``(status, psi_star, reason, prover, proof)``, arrays over the rows: the batched JAX interior point
     (:mod:`..solvers.ipm`) or Clarabel row by row (:func:`~jaxgrasp.solvers.certificate.clarabel_proof`;
     an infeasible row's reason from cvxpy + Clarabel's relaxations). Rows the interior point leaves
-    unconverged go to Clarabel. ``prover`` names what answered each row (:data:`PROVER_IPM`,
+    unconverged go to Clarabel. ``reason``: the reasons' words (:func:`~jaxgrasp.solvers.certificate.reason_text`
+    of their codes). ``prover`` names what answered each row (:data:`PROVER_IPM`,
     ``"clarabel"``, ``"clarabel (inaccurate)"``); an inaccurate answer has status ``"inaccurate"``: it
     proves nothing. ``proof``: every row's certificate (:data:`~jaxgrasp.solvers.ipm_rows.PROOF_FIELDS`,
     NumPy float64, leading axis S; zeros where there is none), what :mod:`jaxgrasp.verify` checks."""
@@ -333,22 +334,22 @@ def certificates(Gs, scenarios: Scenario, mode: str):
     sc = jax.tree.map(lambda a: np.asarray(a, dtype=np.float64), scenarios)
     inputs = (Gs, sc.wrench, sc.radius, sc.friction, sc.grasp_limit, sc.manipulation_limit, sc.min_normal, sc.weights,
               sc.effort_map, sc.effort_limit)
-    if mode == "jax":
-        status, psi, reason, proof = ipm_rows.certify_rows(*inputs)
-        prover = [PROVER_IPM] * S
-    else:
-        status, psi, reason, prover, proof = ["error"] * S, [float("nan")] * S, [""] * S, [""] * S, None
     # Every row's z_l over all the nonnegative rows (2k, then 2ka actuator rows), zeros where a batch had none.
     k, a = sc.effort_limit.shape[1:]
     nl = 2 * k + 2 * k * a
     pad = lambda z: np.concatenate([z, np.zeros(z.shape[:-1] + (nl - z.shape[-1],))], -1)  # noqa: E731
-    if proof is None:
+    if mode == "jax":
+        status, psi, code, residual, proof = ipm_rows.certify_rows(*inputs)
+        status, psi, code = status.astype("<U10"), psi.copy(), code.copy()
+        prover = np.full(S, PROVER_IPM, dtype=object)
+        proof["z_l"] = pad(proof["z_l"])
+    else:
+        status, psi, code, residual = np.full(S, "error", "<U10"), np.full(S, np.nan), np.zeros(S, np.int8), np.zeros(S)
+        prover = np.full(S, "", dtype=object)
         proof = {"x": np.zeros((S, 3 * k)), "y": np.zeros((S, 6)), "z_l": np.zeros((S, nl)),
                  "z_q": np.zeros((S, 2 * k, 3))}
-    else:
-        proof["z_l"] = pad(proof["z_l"])
-    redo = [s for s in range(S) if status[s] == "error"]
-    if redo:
+    redo = np.flatnonzero(status == "error")
+    if len(redo):  # the rows the interior point left (every row with the Clarabel certificate), one by one
         data = ipm_rows.problem_rows(*(a[redo] for a in inputs))
         for j, s in enumerate(redo):
             row = jax.tree.map(lambda a: a[j], data)
@@ -360,23 +361,22 @@ def certificates(Gs, scenarios: Scenario, mode: str):
             if st == "infeasible":
                 why = certify(Gs[s], sc.wrench[s], sc.friction[s], sc.grasp_limit[s], sc.manipulation_limit[s],
                               sc.min_normal[s], sc.weights[s], sc.effort_map[s], sc.effort_limit[s])
-                reason[s] = why.reason if why.status == "infeasible" else \
-                    "infeasible (Clarabel's Farkas certificate; its relaxations name no single reason)"
-            elif st == "inaccurate":
-                reason[s] = "Clarabel found it only inaccurately: not proven"
-            elif st == "error":
-                reason[s] = "Clarabel failed on this row"
-    return status, psi, reason, prover, proof
+                code[s], residual[s] = (why.code, why.residual) if why.status == "infeasible" else (CODE["farkas"], 0.0)
+            else:
+                code[s] = CODE["inaccurate"] if st == "inaccurate" else CODE["failed"] if st == "error" else 0
+    reason = reason_text(code, residual, sc.friction, sc.grasp_limit, sc.manipulation_limit, sc.min_normal)
+    return status, psi, reason, prover.astype(str), proof
 
 
 def classify(result: BatchResult, scenarios: Scenario, spec: Spec, certificate="auto"):
-    """Certificates, gaps and statuses per scenario, as NumPy records (:func:`classify_with_proofs`'s rows)."""
+    """Certificates, gaps and statuses per scenario, an Arrow table (:func:`classify_with_proofs`'s rows)."""
     return classify_with_proofs(result, scenarios, spec, certificate)[0]
 
 
 def classify_with_proofs(result: BatchResult, scenarios: Scenario, spec: Spec, certificate="auto"):
-    """``(rows, proof)``: certificates, gaps and statuses per scenario, as NumPy records, and the rows'
-    certificates (:func:`certificates`' ``proof``, None with the certificate off).
+    """``(rows, proof)``: certificates, gaps and statuses per scenario, an Arrow table (columns ``status, reason,
+    psi_star, certificate, prover, gap``), and the rows' certificates (:func:`certificates`' ``proof``, None with
+    the certificate off).
 
     ``certificate``: ``"auto"`` (default; ``True`` too: see :func:`certificate_mode`), ``"jax"``,
     ``"clarabel"`` or ``"off"`` (``False``).
@@ -384,7 +384,7 @@ def classify_with_proofs(result: BatchResult, scenarios: Scenario, spec: Spec, c
     mode = certificate_mode(certificate)
     ev = result.evaluation
     S = ev.cv.shape[0]
-    rows, proof = [], None
+    proof = None
     if mode != "off":  # every row's grasp matrix in one compiled call, then every certificate
         with jax.enable_x64(True):  # the certificate's G in float64 from the rows' inputs, as the solver held them
             f64 = lambda a: jnp.asarray(np.asarray(a, np.float64))  # noqa: E731
@@ -413,7 +413,7 @@ def classify_with_proofs(result: BatchResult, scenarios: Scenario, spec: Spec, c
          "", why, np.char.add("no feasible layout found; at the best layout found: ", why)], not_found)
     rows = pa.table({"status": status, "reason": reason, "psi_star": np.where(optimal, psi_star, math.nan),
                      "certificate": cert, "prover": prover,
-                     "gap": np.where(optimal & ok, relative_gap(psi, psi_star), math.nan)}).to_pylist()
+                     "gap": np.where(optimal & ok, relative_gap(psi, psi_star), math.nan)})
     return rows, proof
 
 
@@ -465,8 +465,8 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
     realisations are built at once; the program is solved by the batched interior point
     (:mod:`jaxgrasp.solvers.robust_ipm`, every row in one call) where ``certificate`` resolves to
     ``"jax"`` (:func:`certificate_mode`; ``"off"`` counts as its default), else by Clarabel row by
-    row; the plans are checked, framed and scored in one pass. Returns ``(res, rows, extra)``,
-    ``extra`` the robust columns of every row (:data:`ROBUST_COLUMNS`).
+    row; the plans are checked, framed and scored in one pass. ``rows``: :func:`classify`'s table. Returns
+    ``(res, rows, extra)``, Arrow tables, ``extra`` the robust columns of every row (:data:`ROBUST_COLUMNS`).
     """
     if spec.search_layout:
         # The layout was searched against the samples of ``robust.seed``; the exact plan at it is made
@@ -475,8 +475,8 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
     ev = res.evaluation
     fc, ff = np.array(ev.force_contact), np.array(ev.force_fruit)
     obj, cv, resid = np.array(ev.objectives), np.array(ev.cv), np.array(ev.residual)
-    info = pa.Table.from_pylist(rows)
-    n = len(rows)
+    info = rows
+    n = info.num_rows
     k = spec.num_contacts
     eps = robust.epsilon(k)
     mode = certificate_mode(certificate)
@@ -513,7 +513,7 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
                                   sc.weights[j], robust.force_headroom, *((sc.effort_map[j], sc.effort_limit[j])
                                                                          if limited[j] else (None, None)),
                                   friction=sc.friction[j]) for j in range(len(t))]
-        plan = stack_plans(found)
+        plan = found if mode == "jax" else stack_plans(found)
         optimal = plan.status == "optimal"
         # checked on its own realisations before it is called feasible
         failed, cap_margin = robust_check(plan, cap_limit, sc.min_normal, robust.force_headroom)
@@ -541,7 +541,6 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
         gap[t] = math.nan
         for c, v in (("status", status.astype(str)), ("reason", reason.astype(str)), ("gap", gap)):
             info = info.set_column(info.schema.get_field_index(c), c, pa.array(v))
-    rows = info.to_pylist()
     load = np.full(n, math.nan)
     load[t] = rise
     extra = pa.table({
@@ -552,9 +551,9 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
         "confidence": np.full(n, robust.confidence), "psi_nominal": psi_nom,
         "robust_cost": np.where(planned & (psi_nom > 0), plan_cols["psi"] / np.where(psi_nom > 0, psi_nom, 1.0), math.nan),
         "robust_dual_gap": plan_cols["psi"] - plan_cols["dual"], "robust_residual_N": plan_cols["residual"],
-        "robust_cone_violation_N": plan_cols["cone_violation"], "robust_cap_margin_N": plan_cols["margin"]}).to_pylist()
+        "robust_cone_violation_N": plan_cols["cone_violation"], "robust_cap_margin_N": plan_cols["margin"]})
     ev = ev._replace(force_contact=fc, force_fruit=ff, objectives=obj, cv=cv, residual=resid)
-    return res._replace(evaluation=ev), rows, extra
+    return res._replace(evaluation=ev), info, extra
 
 
 def solve_batch(scenarios: Scenario, spec: Spec, settings: Settings, seed: int = 0, indices=None,
@@ -609,7 +608,7 @@ def run_solve(cfg: Config, out_dir: str | Path, *, certificate=None, force: bool
     cert = None
     if proof is not None:  # every certificate checked before its row is written
         cert = outputs.certificate_arrays(scenarios, res.evaluation.lat, res.evaluation.lon, rows, proof, spec)
-        outputs.check_rows(cert, rows)
+        rows = outputs.check_rows(cert, rows)
     table = force_table(scenarios, res, rows, names, spec.num_contacts, scenario_index=[0] * len(names), extra=extra,
                         shape=spec.shape, surface=spec.surface)
     outputs.write_csv(out / "forces.csv", table)
@@ -620,7 +619,7 @@ def run_solve(cfg: Config, out_dir: str | Path, *, certificate=None, force: bool
     plot_fronts(out / "fronts.png", res, rows, names, table)
     summary = {
         "config_sha256": cfg.digest(), "stages": names,
-        "counts": {st: sum(r["status"] == st for r in rows) for st in ("feasible", "infeasible", "unsolved")},
+        "counts": outputs.status_counts(table),
         "solver": settings.__dict__, "formulation": spec.formulation, "search_layout": spec.search_layout,
         "robust": None if cfg.robust is None else cfg.robust.__dict__ | {"epsilon": cfg.robust.epsilon(spec.num_contacts)},
         "seconds": {"solve_including_compile": t_solve, "total": time.perf_counter() - t0},

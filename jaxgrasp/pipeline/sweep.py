@@ -143,7 +143,7 @@ def arrays_digest(arrays: dict) -> str:
     return h.hexdigest()
 
 
-def _save_chunk(ck_dir: Path, c: int, res: BatchResult, rows, proof=None):
+def _save_chunk(ck_dir: Path, c: int, res: BatchResult, rows, proof=None, robust=None):
     import orbax.checkpoint as ocp
 
     arrays = _arrays(res, proof)
@@ -153,7 +153,27 @@ def _save_chunk(ck_dir: Path, c: int, res: BatchResult, rows, proof=None):
     ckpt.wait_until_finished()
     # The sidecar is written last: it commits the chunk, with the digest of what was saved.
     info = ck_dir / f"chunk_{c:06d}.json"
-    atomic_write(info, lambda tmp: tmp.write_text(json.dumps(sealed({"rows": rows, "arrays_sha256": arrays_digest(arrays)}))))
+    atomic_write(info, lambda tmp: tmp.write_text(json.dumps(sealed(
+        {"rows": rows.to_pydict(), **({} if robust is None else {"robust": robust.to_pydict()}),
+         "arrays_sha256": arrays_digest(arrays)}))))
+
+
+def _n_rows(info: dict) -> int:
+    """How many rows a sidecar holds: its rows as columns (a dict of equal lists), or as dicts (a list)."""
+    rows = info["rows"]
+    return len(rows) if isinstance(rows, list) else len(rows.get("status", []))
+
+
+def _row_tables(info: dict):
+    """A sidecar's ``(rows, robust)`` as Arrow tables (``robust`` None without robust plans); rows saved as
+    dicts, a robust plan's columns under each row's ``"robust"``, are read as well."""
+    import pyarrow as pa
+
+    rows = info["rows"]
+    if isinstance(rows, list):
+        robust = [r.pop("robust") for r in rows if isinstance(r, dict) and "robust" in r]
+        return pa.Table.from_pylist(rows), (pa.Table.from_pylist(robust) if robust else None)
+    return pa.table(rows), (pa.table(info["robust"]) if "robust" in info else None)
 
 
 def sealed(record: dict) -> dict:
@@ -168,8 +188,9 @@ class ChunkDamaged(Exception):
 
 
 def _load_chunk(ck_dir: Path, c: int, rounds: dict | None = None):
-    """``(BatchResult, rows, proof)`` of a saved chunk (``proof``: the rows' certificates, None with the
-    certificate off); :class:`ChunkDamaged` when it cannot be trusted."""
+    """``(BatchResult, rows, proof, robust)`` of a saved chunk (``rows``: its classification, an Arrow table;
+    ``proof``: the rows' certificates, None with the certificate off; ``robust``: the robust plans' columns, None
+    without them); :class:`ChunkDamaged` when it cannot be trusted."""
     import orbax.checkpoint as ocp
 
     side = ck_dir / f"chunk_{c:06d}.json"
@@ -178,7 +199,8 @@ def _load_chunk(ck_dir: Path, c: int, rounds: dict | None = None):
         info = json.loads(side.read_text())
     except (OSError, ValueError) as e:
         raise ChunkDamaged(f"{side.name} cannot be read ({e})") from None
-    if not (isinstance(info, dict) and isinstance(info.get("rows"), list) and isinstance(info.get("arrays_sha256"), str)):
+    if not (isinstance(info, dict) and isinstance(info.get("rows"), (list, dict))
+            and isinstance(info.get("arrays_sha256"), str)):
         raise ChunkDamaged(f"{side.name} is not a chunk record (rows and arrays_sha256)")
     if info.get("sha256") != sealed(info)["sha256"]:
         raise ChunkDamaged(f"{side.name}: its rows do not match the digest written with them (sha256)")
@@ -188,7 +210,7 @@ def _load_chunk(ck_dir: Path, c: int, rounds: dict | None = None):
             rounds = {} if rounds is None else rounds
             if info["round"] not in rounds:
                 rounds[info["round"]] = distributed.load_round(path)
-            arrays = {k: v[info["slot"]][: len(info["rows"])] for k, v in rounds[info["round"]].items()}
+            arrays = {k: v[info["slot"]][: _n_rows(info)] for k, v in rounds[info["round"]].items()}
         else:
             arrays = ocp.StandardCheckpointer().restore(path)
         arrays = {k: np.asarray(v) for k, v in arrays.items()}
@@ -196,21 +218,26 @@ def _load_chunk(ck_dir: Path, c: int, rounds: dict | None = None):
         raise ChunkDamaged(f"{path.name} is corrupt or incomplete ({type(e).__name__}: {str(e)[:200]})") from None
     if arrays_digest(arrays) != info["arrays_sha256"]:
         raise ChunkDamaged(f"{path.name}: its arrays do not match the digest written with them")
-    rows = info["rows"]
+    try:
+        rows, robust = _row_tables(info)
+        status = rows.column("status").to_numpy(zero_copy_only=False)
+    except Exception as e:  # pyarrow raises several types for columns of unequal length or mixed types
+        raise ChunkDamaged(f"{side.name}: its rows are not a table ({type(e).__name__}: {str(e)[:200]})") from None
     cv = arrays.get("evaluation_cv")
-    if cv is None or len(cv) != len(rows):
-        raise ChunkDamaged(f"{side.name}: {len(rows)} rows for {None if cv is None else len(cv)} saved results")
+    if cv is None or len(cv) != rows.num_rows or (robust is not None and robust.num_rows != rows.num_rows):
+        raise ChunkDamaged(f"{side.name}: {rows.num_rows} rows for {None if cv is None else len(cv)} saved results")
     m = arrays["evaluation_constraints"].shape[-1]
-    for i, r in enumerate(rows):
-        if not isinstance(r, dict) or r.get("status") not in _STATUS:
-            raise ChunkDamaged(f"{side.name}: row {i} has no valid status")
-        if r["status"] == "feasible" and not float(cv[i]) <= m * FEASIBILITY_TOL:
-            raise ChunkDamaged(f"{side.name}: row {i} is marked feasible with a constraint violation of "
-                               f"{float(cv[i]):.3g} N")
+    invalid = np.flatnonzero(~np.isin(status, _STATUS))
+    if len(invalid):
+        raise ChunkDamaged(f"{side.name}: row {invalid[0]} has no valid status")
+    over = np.flatnonzero((status == "feasible") & ~(np.asarray(cv, float) <= m * FEASIBILITY_TOL))
+    if len(over):
+        raise ChunkDamaged(f"{side.name}: row {over[0]} is marked feasible with a constraint violation of "
+                           f"{float(cv[over[0]]):.3g} N")
     ev = Evaluation(**{k: arrays[f"evaluation_{k}"] for k in Evaluation._fields})
     res = BatchResult(evaluation=ev, **{k: arrays[k] for k in BatchResult._fields if k != "evaluation"})
     proof = {k[len(PROOF):]: v for k, v in arrays.items() if k.startswith(PROOF)} or None
-    return res, rows, proof
+    return res, rows, proof, robust
 
 
 def _done_chunks(ck_dir: Path):
@@ -370,14 +397,14 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
         res_k = jax.tree.map(lambda a: a[: hi - lo], res)
         part_k = jax.tree.map(lambda a: np.asarray(a)[: hi - lo], part)
         rows, proof = classify_with_proofs(res_k, part_k, spec, cert_on)
+        extra = None
         if cfg.robust is not None:  # the rows' commanded forces become their robust plans (saved as such)
             res_k, rows, extra = robust_plans(res_k, rows, part_k, spec, cfg.robust, certificate=cert_on)
-            rows = [dict(r, robust=e) for r, e in zip(rows, extra)]
             res = jax.tree.map(lambda full, part_: np.concatenate([part_, full[hi - lo:]]), res, res_k)
         t_cert += time.perf_counter() - tc
         if proof is not None:  # padded as the results are, so that every chunk's arrays have one shape
             proof = {key: v[np.minimum(np.arange(chunk), hi - lo - 1)] for key, v in proof.items()}
-        return res, rows, hi - lo, proof
+        return res, rows, hi - lo, proof, extra
 
     t0 = time.perf_counter()
     rows_new = 0
@@ -401,10 +428,10 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
         log(f"  compiling the solver for chunks of {chunk} rows (included in the first chunk's time)")
     if nproc == 1:
         for c in todo:
-            res, rows, k, proof = solve_chunk(c)
+            res, rows, k, proof, extra = solve_chunk(c)
             tw = time.perf_counter()
             _save_chunk(ck_dir, c, jax.tree.map(lambda a: a[:k], res), rows,
-                        None if proof is None else {key: v[:k] for key, v in proof.items()})
+                        None if proof is None else {key: v[:k] for key, v in proof.items()}, extra)
             t_write += time.perf_counter() - tw
             rows_new += k
             progress(f"chunk {c + 1}/{num_chunks}")
@@ -418,7 +445,7 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
             mine = todo[r * nproc: (r + 1) * nproc]
             c = mine[pid] if pid < len(mine) else None
             if c is not None:
-                res, rows, k, proof = solve_chunk(c)
+                res, rows, k, proof, extra = solve_chunk(c)
                 arrays = _arrays(res, proof)
                 shapes = {key: (v.shape, v.dtype) for key, v in arrays.items()}
             else:  # no chunk left for this process in the last round: an empty slot of the same shapes
@@ -435,9 +462,10 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
             name = f"round_{mine[0]:06d}_{token:010d}"
             distributed.save_round((ck_dir / name).resolve(), arrays)
             if c is not None:  # the round is committed: now this chunk counts as done
-                digest = arrays_digest({key: v[: len(rows)] for key, v in arrays.items()})
+                digest = arrays_digest({key: v[: rows.num_rows] for key, v in arrays.items()})
                 atomic_write(ck_dir / f"chunk_{c:06d}.json", lambda tmp: tmp.write_text(json.dumps(
-                    sealed({"round": name, "slot": pid, "rows": rows, "arrays_sha256": digest}))))
+                    sealed({"round": name, "slot": pid, "rows": rows.to_pydict(),
+                            **({} if extra is None else {"robust": extra.to_pydict()}), "arrays_sha256": digest}))))
                 rows_new += k
             progress(f"round {r + 1}/{rounds}")
         _sync(nproc, "jaxgrasp_sweep_end")
@@ -476,6 +504,13 @@ def _fmt(s: float) -> str:
     return f"{m}m {s:02d}s" if m else f"{s}s"
 
 
+def _concat(tables):
+    """Chunks' tables as one, their columns' types unified (a chunk's all-empty column is read back as nulls)."""
+    import pyarrow as pa
+
+    return pa.concat_tables(tables, promote_options="permissive")
+
+
 def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks, chunk, n) -> dict:
     rounds: dict = {}
     try:
@@ -484,16 +519,16 @@ def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks,
         raise ConfigError(f"a checkpoint in {ck_dir} was damaged after it was checked ({e}); rerun with --resume "
                           "to recompute it") from None
     res = jax.tree.map(lambda *a: np.concatenate(a), *[p[0] for p in parts])
-    rows = [r for p in parts for r in p[1]]
+    rows = _concat([p[1] for p in parts])
     proofs = [p[2] for p in parts]
     S = len(cfg.stages)
     names = np.array([st.name for st in cfg.stages])[np.arange(n) % S]
-    extra = [r["robust"] for r in rows] if cfg.robust is not None else None
+    extra = _concat([p[3] for p in parts]) if cfg.robust is not None else None
     cert = None
     if all(p is not None for p in proofs):  # every certificate checked before its row is written
         proof = {k: np.concatenate([p[k] for p in proofs]) for k in proofs[0]}
         cert = outputs.certificate_arrays(scenarios, res.evaluation.lat, res.evaluation.lon, rows, proof, spec)
-        outputs.check_rows(cert, rows)
+        rows = outputs.check_rows(cert, rows)
     table = force_table(scenarios, res, rows, names, spec.num_contacts, scenario_index=np.arange(n) // S,
                         extra=extra, shape=spec.shape, surface=spec.surface)
     write_csv(out / "forces.csv", table)
@@ -506,7 +541,7 @@ def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks,
     from ..plots import sweep_plots
 
     sweep_plots(out, table, res, cfg)
-    status, prover = (table.column(c).to_numpy(zero_copy_only=False).astype(str) for c in ("status", "prover"))
+    prover = table.column("prover").to_numpy(zero_copy_only=False).astype(str)
     return {"config_sha256": cfg.digest(), "scenarios": len(combos), "stages": [s.name for s in cfg.stages],
-            "rows": n, "chunk": chunk, "counts": {st: int(np.sum(status == st)) for st in _STATUS},
+            "rows": n, "chunk": chunk, "counts": outputs.status_counts(table),
             "provers": {str(p): int(c) for p, c in zip(*np.unique(prover, return_counts=True)) if p}}

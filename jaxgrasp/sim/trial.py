@@ -235,14 +235,14 @@ def _plan_layout(cfg: Config, fruits, log):
         part = jax.tree.map(lambda a: np.asarray(a)[:m], part)
         rows = classify(res, part, spec, cfg.solver.certificate)
         fz["optimised"][lo:lo + m] = np.maximum(res.evaluation.force_contact[:, :, 2], 0.0)
-        status["optimised"] += [r["status"] for r in rows]
+        status["optimised"].append(rows.column("status").to_numpy(zero_copy_only=False).astype(str))
         if cfg.robust is not None:
             rres, rrows, _ = robust_plans(res, rows, part, spec, cfg.robust, certificate=cfg.solver.certificate)
             fz["robust"][lo:lo + m] = np.maximum(rres.evaluation.force_contact[:, :, 2], 0.0)
-            status["robust"] += [r["status"] for r in rrows]
+            status["robust"].append(rrows.column("status").to_numpy(zero_copy_only=False).astype(str))
         log(f"  planned {lo + m}/{n} trial stages")
     T = len(combos)
-    plans = {m: (fz[m].reshape(T, S, -1), np.array(status[m]).reshape(T, S)) for m in kinds}
+    plans = {m: (fz[m].reshape(T, S, -1), np.concatenate(status[m]).reshape(T, S)) for m in kinds}
     wrench = np.asarray(scen.wrench, float).reshape(T, S, 6)
     return plans, wrench, np.asarray(scen.lat[0], float), np.asarray(scen.lon[0], float)
 

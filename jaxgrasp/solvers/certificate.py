@@ -22,8 +22,46 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .conic import ITERATIONS
+
 PSI_FLOOR = 1e-3
 _BIG = 1e6  # stands for "no limit" in a relaxation (N, N·m)
+
+
+# Why a fixed-layout stage has no proven optimum: a fixed vocabulary (a row's reason code indexes it), worded
+# by :func:`reason_text` from the row's inputs when a table is written.
+REASONS = ("", "infeasible", "range", "friction", "bruise", "min_normal", "actuator", "unconverged", "farkas",
+           "inaccurate", "failed")
+CODE = {name: np.int8(i) for i, name in enumerate(REASONS)}
+
+
+def reason_text(code, residual=0.0, friction=0.0, grasp_limit=0.0, manipulation_limit=0.0, min_normal=0.0,
+                iterations: int | None = None):
+    """The words of reason codes (:data:`REASONS`), row by row from the rows' inputs (arrays, or scalars):
+    ``residual`` the wrench's distance from range(G) (N), the rest the stage's limits. A NumPy array of str."""
+    code = np.asarray(code, np.int8)
+    one = code.ndim == 0
+    code = np.atleast_1d(code)
+    f = lambda fmt, v: np.char.mod(fmt, np.broadcast_to(np.asarray(v, np.float64), code.shape))  # noqa: E731
+    cat = lambda *parts: functools.reduce(np.char.add, parts)  # noqa: E731
+    iterations = ITERATIONS if iterations is None else iterations
+    words = {
+        "infeasible": "infeasible",
+        "range": cat("stage wrench outside range(G): no contact forces at this layout produce it (residual ",
+                     f("%.3g", residual), ")"),
+        "friction": cat("no forces inside the friction cones (mu = ", f("%g", friction),
+                        ") balance the stage wrench at this layout"),
+        "bruise": cat("bruise limits too low: grasp_limit = ", f("%g", grasp_limit), " N / manipulation_limit = ",
+                      f("%g", manipulation_limit), " N cannot hold the stage wrench"),
+        "min_normal": cat("min_normal = ", f("%g", min_normal), " N cannot be met within the other limits"),
+        "actuator": "actuator effort limits too low for the required contact forces",
+        "unconverged": f"the interior point did not converge in {iterations} iterations",
+        "farkas": "infeasible (Clarabel's Farkas certificate; its relaxations name no single reason)",
+        "inaccurate": "Clarabel found it only inaccurately: not proven",
+        "failed": "Clarabel failed on this row",
+    }
+    out = np.select([code == CODE[k] for k in words], [np.broadcast_to(v, code.shape) for v in words.values()], "")
+    return out[0] if one else out
 
 
 class Certificate(NamedTuple):
@@ -32,6 +70,8 @@ class Certificate(NamedTuple):
     force_contact: np.ndarray  # (k, 3) optimal forces (nan unless optimal)
     reason: str  # why infeasible ("" when optimal)
     prover: str = "clarabel"  # what answered: "clarabel" or "clarabel (inaccurate)"
+    code: int = 0  # the reason's code (:data:`REASONS`) when infeasible
+    residual: float = 0.0  # the wrench's distance from range(G) (N), when diagnosed
 
 
 @functools.lru_cache(maxsize=16)
@@ -117,22 +157,23 @@ def certify(G, wrench, friction, grasp_limit, manipulation_limit, min_normal=0.0
                            "clarabel (inaccurate)")
     if status not in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
         return Certificate("error", float("nan"), np.full((k, 3), np.nan), f"solver status {status}")
-    reason = "infeasible"
+    code, resid = CODE["infeasible"], 0.0
     if diagnose:
         resid = np.linalg.norm(G @ np.linalg.lstsq(G, w, rcond=None)[0] - w)
         big = np.full_like(elim, _BIG)
         if resid > range_tol * (1.0 + np.linalg.norm(w)):
-            reason = f"stage wrench outside range(G): no contact forces at this layout produce it (residual {resid:.3g})"
+            code = CODE["range"]
         elif solve(_BIG, _BIG, -_BIG, big) not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-            reason = f"no forces inside the friction cones (mu = {float(friction):g}) balance the stage wrench at this layout"
+            code = CODE["friction"]
         elif solve(float(grasp_limit), float(manipulation_limit), -_BIG, big) not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-            reason = (f"bruise limits too low: grasp_limit = {float(grasp_limit):g} N / manipulation_limit = "
-                      f"{float(manipulation_limit):g} N cannot hold the stage wrench")
+            code = CODE["bruise"]
         elif solve(float(grasp_limit), float(manipulation_limit), float(min_normal), big) not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-            reason = f"min_normal = {float(min_normal):g} N cannot be met within the other limits"
+            code = CODE["min_normal"]
         else:
-            reason = "actuator effort limits too low for the required contact forces"
-    return Certificate("infeasible", float("nan"), np.full((k, 3), np.nan), reason)
+            code = CODE["actuator"]
+    reason = str(reason_text(code, resid, friction, grasp_limit, manipulation_limit, min_normal))
+    return Certificate("infeasible", float("nan"), np.full((k, 3), np.nan), reason, code=int(code),
+                       residual=float(resid))
 
 
 def clarabel_proof(P, c, G, w, A_l, h_l, A_q, h_q):

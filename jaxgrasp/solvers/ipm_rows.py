@@ -4,20 +4,22 @@
 programs (:func:`jaxgrasp.solvers.ipm.build`), solves them (:func:`solve_rows`: phase II alone, the
 few left unconverged again with phase I) and returns each row's verdict, Ψ*, reason and certificate
 (:data:`PROOF_FIELDS`). An infeasible row's reason is the first relaxation of the chain (range(G),
-friction, bruise limits, f_min, actuator limits) that is still proven infeasible, as the Clarabel
-certificate words it (:func:`jaxgrasp.solvers.certificate.certify`).
+friction, bruise limits, f_min, actuator limits) that is still proven infeasible, as a code of
+:data:`jaxgrasp.solvers.certificate.REASONS` (as :func:`jaxgrasp.solvers.certificate.certify` finds it).
 """
 
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ..numerics import bucket
-from .conic import COMPACT_SHARE, ITERATIONS, to_float64
+from .certificate import CODE
+from .conic import COMPACT_SHARE, to_float64
 from .ipm import Problem, Solution, build, solve_batch
 
 LOOSE = 1e3  # N: stands for "no limit" in the relaxations that name an infeasibility's reason
@@ -76,16 +78,28 @@ def problem_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, m
         return jax.tree.map(lambda a: np.asarray(a)[:S], pr)
 
 
+class RowCertificates(NamedTuple):
+    """:func:`certify_rows`' answer, NumPy arrays with leading axis S."""
+
+    status: np.ndarray  # str: "optimal", "infeasible" or "error" (not converged)
+    psi_star: np.ndarray  # Ψ* of an optimal row, NaN otherwise
+    reason: np.ndarray  # int8 reason codes (:data:`jaxgrasp.solvers.certificate.REASONS`), 0 when optimal
+    residual: np.ndarray  # the wrench's distance from range(G) (N), what a "range" reason quotes
+    proof: dict  # the rows' certificates (:data:`PROOF_FIELDS`)
+
+
 def certify_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, min_normal, weights,
-                 effort_map, effort_limit, precision: str | None = None):
+                 effort_map, effort_limit, precision: str | None = None) -> RowCertificates:
     """Certify a batch of fixed-layout rows (NumPy inputs, leading axis S) with the interior point.
 
-    Returns ``(status, psi_star, reason, proof)``: lists, and the rows' certificates (NumPy, float64:
+    Returns :class:`RowCertificates`; ``proof``: the rows' certificates (NumPy, float64:
     :class:`Solution`'s ``x, y, z_l, z_q``, the dual point of an optimal row, the Farkas ray of an
     infeasible one): ``"optimal"`` with Ψ* proven by the dual bound,
-    ``"infeasible"`` with a Farkas certificate and the reason (the relaxation chain of
+    ``"infeasible"`` with a Farkas certificate and the reason's code (the relaxation chain of
     :func:`jaxgrasp.solvers.certificate.certify`: range(G), friction, bruise limits, f_min,
-    actuator limits), or ``"error"`` when the method did not converge within :data:`ITERATIONS`.
+    actuator limits, every infeasible row's relaxations in one batch each; worded by
+    :func:`~jaxgrasp.solvers.certificate.reason_text`), or ``"error"`` (code ``unconverged``) when the
+    method did not converge within :data:`~jaxgrasp.solvers.conic.ITERATIONS`.
     ``precision``: ``"float64"`` (default on CPU) or ``"float32"`` (default on accelerators:
     float32 iterations, then a float64 polish of each, :func:`polish`, so that verdicts and Ψ* are
     float64's).
@@ -95,33 +109,30 @@ def certify_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, m
         raise ValueError(f"precision = {precision!r}: allowed 'float32', 'float64'")
     S = G.shape[0]
     if S == 0:
-        return [], [], [], {}
+        return RowCertificates(np.zeros(0, "<U10"), np.zeros(0), np.zeros(0, np.int8), np.zeros(0), {})
     args, actuators = _row_args(G, wrench, radius, friction, grasp_limit, manipulation_limit, min_normal, weights,
                                 effort_map, effort_limit)
     with jax.enable_x64(True):
         dt = jnp.float64 if precision == "float64" else jnp.float32
         cast = [jnp.asarray(a, dt) for a in args]
         sol = solve_rows(_build_rows(*cast, actuators=actuators), S, polish=precision == "float32")
-        status = ["optimal" if s == 0 else "infeasible" if s == 1 else "error" for s in sol.status[:S]]
-        psi = [float(p) if st == "optimal" else float("nan") for p, st in zip(sol.psi[:S], status)]
-        bad = [i for i in range(S) if status[i] == "infeasible"]
-        reasons = [""] * S
-        if bad:
-            reasons_bad = _reasons(args, bad, sol, dt)
-            for i, r in zip(bad, reasons_bad):
-                reasons[i] = r
-    for i in range(S):
-        if status[i] == "error":
-            reasons[i] = f"the interior point did not converge in {ITERATIONS} iterations"
+        code = np.asarray(sol.status[:S])
+        status = np.select([code == 0, code == 1], ["optimal", "infeasible"], "error")
+        psi = np.where(code == 0, np.asarray(sol.psi[:S], np.float64), np.nan)
+        reasons = np.where(code == 1, CODE["infeasible"], np.where(code == 0, CODE[""], CODE["unconverged"]))
+        bad = np.flatnonzero(code == 1)
+        if len(bad):
+            reasons[bad] = _reason_codes(args, bad, sol, dt)
     proof = {k: np.asarray(getattr(sol, k)[:S], np.float64) for k in PROOF_FIELDS}
-    return status, psi, reasons, proof
+    return RowCertificates(status, psi, reasons.astype(np.int8), np.asarray(sol.range_residual[:S], np.float64), proof)
 
 
 PROOF_FIELDS = ("x", "y", "z_l", "z_q")  # a row's certificate, as :class:`Solution` holds it
 
 
-def _reasons(args, bad, sol, dt):
-    """The first relaxation that is still infeasible names the reason (as the Clarabel certificate)."""
+def _reason_codes(args, bad, sol, dt):
+    """The first relaxation that is still infeasible names the reason (as the Clarabel certificate), every
+    infeasible row's relaxation in one batch."""
     G, w, r, mu, fg, fm, fmin, q, E, lim = args
     n_bad = len(bad)
     B = bucket(n_bad)
@@ -134,21 +145,7 @@ def _reasons(args, bad, sol, dt):
                          part[8], part[9], actuators=act)
         return solve_rows(pr, n_bad, polish=dt == jnp.float32).status[:n_bad] == 1
 
-    no_friction_only = infeasible(loose, loose, -loose, False)
-    bruise = infeasible(fg[sel], fm[sel], -loose, False)
-    fmin_ = infeasible(fg[sel], fm[sel], fmin[sel], False)
-    out = []
-    for j, i in enumerate(bad):
-        if sol.range_residual[i] > 1e-6 * (1.0 + np.linalg.norm(w[i])):  # float64's test (float32 is polished)
-            out.append("stage wrench outside range(G): no contact forces at this layout produce it "
-                       f"(residual {sol.range_residual[i]:.3g})")
-        elif no_friction_only[j]:
-            out.append(f"no forces inside the friction cones (mu = {mu[i]:g}) balance the stage wrench at this layout")
-        elif bruise[j]:
-            out.append(f"bruise limits too low: grasp_limit = {fg[i]:g} N / manipulation_limit = {fm[i]:g} N cannot "
-                       "hold the stage wrench")
-        elif fmin_[j]:
-            out.append(f"min_normal = {fmin[i]:g} N cannot be met within the other limits")
-        else:
-            out.append("actuator effort limits too low for the required contact forces")
-    return out
+    outside = sol.range_residual[bad] > 1e-6 * (1.0 + np.linalg.norm(w[bad], axis=-1))  # float64's test
+    return np.select([outside, infeasible(loose, loose, -loose, False), infeasible(fg[sel], fm[sel], -loose, False),
+                      infeasible(fg[sel], fm[sel], fmin[sel], False)],
+                     [CODE["range"], CODE["friction"], CODE["bruise"], CODE["min_normal"]], CODE["actuator"])

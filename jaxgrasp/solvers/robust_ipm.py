@@ -19,9 +19,10 @@ LU) leaves a k × k Schur complement: the cost is linear in the realisations, wh
 dense KKT matrix has (k + 2kR + 6R)² entries.
 
 Phase II runs alone (each scenario stops at its proven optimum or at its first Farkas certificate);
-scenarios it leaves unconverged, and the wording of an infeasible plan's reason (which part of the
-uncertainty is to blame: relaxations of the program with fewer realisations), go to Clarabel
-(:func:`jaxgrasp.solvers.robust.solve_robust`).
+scenarios it leaves unconverged go to Clarabel (:func:`jaxgrasp.solvers.robust.solve_robust`). An
+infeasible plan's reason (which part of the uncertainty is to blame) comes from relaxations of the
+program, every infeasible row's in one batch each (:func:`_reasons`), Clarabel only for a relaxation
+the interior point leaves unconverged.
 """
 
 from __future__ import annotations
@@ -264,16 +265,61 @@ def _rows_of(reals, members) -> Realisations:
     return Realisations(grasp, wrench, mu, lat, lon, rows[0].sampled)
 
 
+def _reasons(group: Realisations, sampled, bad, mu_nominal, limits, actuators: bool, dt, precision):
+    """Why the robust programs of rows ``bad`` (of the padded batch ``group``, its rows' masks ``sampled (B, R)``)
+    are infeasible, as :func:`jaxgrasp.solvers.robust.infeasibility_reason` words it: the first of its relaxations
+    (the nominal realisation alone at the nominal μ without and with the headroom, at the lowered μ, the
+    disturbance box's corners; else the sampled placements) that is still infeasible, each relaxation of every
+    row in one batch. A relaxation keeps the program's shape: the realisations it drops are copies of the
+    nominal one (the same program, fewer distinct constraints), so the compiled program is reused. Returns
+    ``(reasons, unresolved)``: ``unresolved`` where the interior point left a relaxation unconverged (the caller
+    asks Clarabel)."""
+    B, R = sampled.shape
+    nominal = np.argmax(~sampled, axis=1)  # each row's first unsampled realisation
+    keep_box = np.where(sampled, nominal[:, None], np.arange(R)[None, :])
+    fg, fm, fmin, qg, hr, emap, elim = limits
+
+    def status(keep, mu, headroom):
+        grasp = np.take_along_axis(group.grasp, keep[:, :, None, None], 1)
+        wrench = np.take_along_axis(group.wrench, keep[:, :, None], 1)
+        cols = [grasp, wrench, mu, fg, fm, fmin, qg, headroom, emap, elim]
+        with jax.enable_x64(True):
+            pr = _build_rows(*[jnp.asarray(c, dt) for c in cols], actuators=actuators)
+            return np.asarray(solve_batch(pr, polish=precision == "float32").status)[bad]
+
+    keep_nominal = np.repeat(nominal[:, None], R, axis=1)
+    tests = [status(keep_nominal, mu_nominal, np.zeros(B)), status(keep_nominal, mu_nominal, hr),
+             status(keep_nominal, group.friction, hr), status(keep_box, group.friction, hr)]
+    j = np.asarray(bad)
+    words = [np.full(len(j), "infeasible at the nominal friction and wrench (see the certificate's reason)"),
+             np.char.add(np.char.add("force_headroom: f_z ≤ ", np.char.mod("%.4g", fg[j] * (1 - hr[j]))),
+                         " N leaves too little force to hold the stage"),
+             np.char.add("friction_rel_error: no normal forces within the limits hold the stage at μ = ",
+                         np.char.mod("%.4g", np.asarray(group.friction, float)[j])),
+             np.full(len(j), "wrench_margin: no normal forces within the limits hold every wrench of the disturbance box")]
+    out = np.char.add(np.char.add("placement_error: no normal forces within the limits hold every sampled contact "
+                                  "displacement (", np.sum(sampled[j], axis=1).astype(str)), " samples)").astype(object)
+    decided, unresolved = np.zeros(len(j), bool), np.zeros(len(j), bool)
+    for st, w in zip(tests, words):  # the chain's order: the first relaxation still infeasible names the reason
+        out = np.where(~decided & (st == 1), w, out)
+        unresolved |= ~decided & (st == 2)
+        decided |= st != 0
+    return out, unresolved
+
+
 def solve_robust_rows(reals, grasp_limit, manipulation_limit, min_normal, weights, headroom,
                       effort_map=None, effort_limit=None, friction=None, precision: str = "float64",
-                      diagnose: bool = True, fallback: bool = True) -> list[RobustPlan]:
+                      diagnose: bool = True, fallback: bool = True):
     """The robust plans of a batch of rows (:func:`jaxgrasp.model.uncertainty.realisations_batch`, or a list of
     one :class:`Realisations` each; NumPy per-row arrays for the rest; ``effort_map (S, k, a, 3)`` /
     ``effort_limit (S, k, a)`` or None), as :func:`jaxgrasp.solvers.robust.solve_robust` gives them one by one:
     the interior point in one compiled call per realisation count, the plans measured on their realisations in
-    one pass, Clarabel for the rows it leaves unconverged and for the reason of an infeasible one (``diagnose``).
+    one pass, an infeasible row's reason from its relaxations in batch (``diagnose``, :func:`_reasons`), Clarabel
+    for the rows (and relaxations) it leaves unconverged.
     ``dual`` is the interior point's bound. ``fallback=False``: an unconverged row is returned as ``"error"``
-    instead. ``precision="float32"``: float32 iterations polished in float64 (:func:`solve_batch`'s ``polish``)."""
+    instead. ``precision="float32"``: float32 iterations polished in float64 (:func:`solve_batch`'s ``polish``).
+    Returns the plans as one :class:`~jaxgrasp.solvers.robust.RobustPlan` of arrays (a leading row axis) for a
+    batch of realisations, a list of plans for a list."""
     if precision not in ("float32", "float64"):
         raise ValueError(f"precision = {precision!r}: allowed 'float32', 'float64'")
     batched = isinstance(reals, Realisations)
@@ -307,18 +353,33 @@ def solve_robust_rows(reals, grasp_limit, manipulation_limit, min_normal, weight
         x = sol.x[:n].astype(float)
         found = plan_at(_rows_of(group, np.arange(n)), x[:, :k], x[:, k:].reshape(n, R, k, 2), qg[sel[:n]], fm[sel[:n]],
                         sol.bound[:n])  # every row's plan measured at once; kept where the point is an optimum
-        for j in np.flatnonzero(sol.status[:n] == 0):
-            plans[members[j]] = found.row(j)
-        for j in np.flatnonzero(sol.status[:n] != 0):  # the rows without a proven optimum, one by one
+        code = sol.status[:n]
+        status = np.select([code == 0, code == 1], ["optimal", "infeasible"], "error").astype(object)
+        reason = np.select([code == 0, code == 1], ["", "infeasible"],
+                           f"the interior point did not converge in {ITERATIONS} iterations").astype(object)
+        ask = (code == 2) if fallback else np.zeros(n, bool)  # the rows Clarabel answers
+        bad = np.flatnonzero(code == 1)
+        if diagnose and len(bad):  # every infeasible row's relaxations, one batch each (same compiled program)
+            sampled = (np.broadcast_to(reals.sampled, (B, R)) if batched
+                       else np.stack([np.asarray(reals[s].sampled, bool) for s in sel]))
+            mu = group.friction if friction is None else np.asarray(friction, float)[sel]
+            reason[bad], unresolved = _reasons(group, sampled, bad, mu, cols[3:], actuators, dt, precision)
+            ask[bad[unresolved]] = True
+        lost = code != 0  # no plan: NaN forces and measures
+        nan = lambda a: np.where(lost.reshape((-1,) + (1,) * (np.ndim(a) - 1)), np.nan, a)  # noqa: E731
+        plan = RobustPlan(status, nan(found.fz), nan(found.tangential), nan(found.psi), nan(found.dual),
+                          nan(found.residual), nan(found.cone_violation), reason)
+        for j in np.flatnonzero(ask):  # Clarabel, for what the interior point left unconverged
             s = members[j]
             real = group.row(j)
             args = (fg[s], fm[s], fmin[s], None if weights is None else qg[s], hr[s],
                     emap[j] if actuators else None, elim[j] if actuators else None)
-            if sol.status[j] == 1:
-                plans[s] = no_plan(real, "infeasible", infeasibility_reason(real, *args, mu_nom[s])
-                                   if diagnose else "infeasible")
-            elif not fallback:
-                plans[s] = no_plan(real, "error", f"the interior point did not converge in {ITERATIONS} iterations")
-            else:  # not converged: Clarabel
-                plans[s] = solve_robust(real, *args, diagnose=diagnose, friction=mu_nom[s])
+            one = (no_plan(real, "infeasible", infeasibility_reason(real, *args, mu_nom[s])) if code[j] == 1
+                   else solve_robust(real, *args, diagnose=diagnose, friction=mu_nom[s]))
+            for field, v in zip(plan, one):
+                field[j] = v
+        if batched:
+            return plan
+        for j, s in enumerate(members):
+            plans[s] = plan.row(j)
     return plans
