@@ -387,11 +387,16 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
         idx = np.minimum(np.arange(lo, lo + chunk), hi - 1)  # pad the last chunk: same shapes, one compilation
         return lo, hi, idx, jax.tree.map(lambda a: jnp.asarray(a[idx]), scenarios)
 
-    def solve_chunk(c):
-        nonlocal t_solve, t_cert
+    def dispatch(c):
+        """Chunk ``c``'s solve, enqueued (JAX's async dispatch): the device works on it while the host goes on."""
         lo, hi, idx, part = chunk_inputs(c)
-        ts = time.perf_counter()
-        res = jax.tree.map(np.asarray, jax.block_until_ready(fn(scenario_keys(seed, idx), part)))
+        return lo, hi, part, fn(scenario_keys(seed, idx), part)
+
+    def solve_chunk(handle):
+        nonlocal t_solve, t_cert
+        lo, hi, part, out = handle
+        ts = time.perf_counter()  # the solve's seconds: what the host waits for its results
+        res = jax.tree.map(np.asarray, jax.block_until_ready(out))
         t_solve += time.perf_counter() - ts
         tc = time.perf_counter()
         res_k = jax.tree.map(lambda a: a[: hi - lo], res)
@@ -427,8 +432,11 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
     elif todo:
         log(f"  compiling the solver for chunks of {chunk} rows (included in the first chunk's time)")
     if nproc == 1:
-        for c in todo:
-            res, rows, k, proof, extra = solve_chunk(c)
+        ahead = dispatch(todo[0]) if todo else None
+        for i, c in enumerate(todo):
+            res, rows, k, proof, extra = solve_chunk(ahead)
+            # the next chunk solves on the device while this one is checkpointed
+            ahead = dispatch(todo[i + 1]) if i + 1 < len(todo) else None
             tw = time.perf_counter()
             _save_chunk(ck_dir, c, jax.tree.map(lambda a: a[:k], res), rows,
                         None if proof is None else {key: v[:k] for key, v in proof.items()}, extra)
@@ -445,7 +453,7 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
             mine = todo[r * nproc: (r + 1) * nproc]
             c = mine[pid] if pid < len(mine) else None
             if c is not None:
-                res, rows, k, proof, extra = solve_chunk(c)
+                res, rows, k, proof, extra = solve_chunk(dispatch(c))
                 arrays = _arrays(res, proof)
                 shapes = {key: (v.shape, v.dtype) for key, v in arrays.items()}
             else:  # no chunk left for this process in the last round: an empty slot of the same shapes
