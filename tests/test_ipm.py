@@ -176,16 +176,17 @@ def test_float32_polished_in_float64_gives_float64s_answers_and_chunks_reuse_the
         if st64[i] == "optimal":
             assert psi32[i] == pytest.approx(psi64[i], rel=2e-6, abs=2e-6)  # both proven to GAP_TOL
     # Polished, each answer is a float64 one: its residuals below what float32 resolves at forces of
-    # ~10 N (1e-6 N). The batch of 32 that certify_rows compiled (no new compilation).
-    pad = np.minimum(np.arange(ipm_rows.bucket(S)), S - 1)
+    # ~10 N (1e-6 N). The program certify_rows ran: its rows padded to 32 (no new compilation).
+    n = ipm.solve_batch._cache_size()
+    padded, actuators = ipm_rows._row_args(*args)
     with jax.enable_x64(True):
-        pr32 = jax.vmap(ipm.build)(*[jnp.asarray(a[pad], jnp.float32) for a in args[:7]])
+        pr32 = ipm_rows._build_rows(*[jnp.asarray(a, jnp.float32) for a in padded], actuators=actuators)
         pol = ipm.solve_batch(pr32, polish=True)
+    assert ipm.solve_batch._cache_size() == n
     opt = np.flatnonzero(np.asarray(pol.status)[:S] == 0)
     assert pol.psi.dtype == jnp.float64 and len(opt) == np.sum(st64 == "optimal")
     assert np.all(np.asarray(pol.residual)[opt] < 1e-7) and np.all(np.asarray(pol.cone_violation)[opt] < 1e-7)
     # Another chunk of rows (here the same rows, reordered: the same buckets): no new compilation.
-    n = ipm.solve_batch._cache_size()
     order = np.random.default_rng(0).permutation(S)
     again = ipm_rows.certify_rows(*(a[order] for a in args), precision="float64").status
     assert ipm.solve_batch._cache_size() == n and list(again) == list(st64[order])

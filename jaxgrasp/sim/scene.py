@@ -33,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..numerics import bucket
 from . import import_mjx
 
 MIN_CONTROL_N = 1e-3  # planned normal forces below this are simulated as a resting finger (see validate_rows)
@@ -223,9 +224,11 @@ def validate_rows(rows, opt: SimOptions = SimOptions(), batch: int = 256, log=No
         return out
     k = len(rows[0]["fz"])
     fn = rollout_fn(opt, k)
+    # every batch padded to one of few sizes (numerics.bucket): runs of other row counts share the compiled rollout
+    size = batch if len(rows) > batch else min(batch, bucket(len(rows)))
     for b0 in range(0, len(rows), batch):
         part = rows[b0:b0 + batch]
-        pad = part + [part[-1]] * (batch - len(part)) if len(rows) > batch else part
+        pad = part + [part[-1]] * (size - len(part))
         mx, dx = batch_models(pad, opt)
         # Normal forces below 1 mN are simulated as a resting finger (0): vmapped MJX steps
         # produced NaN for such controls (seen with 1e-6 N and with 4.1e-4 N, a zero-wrench

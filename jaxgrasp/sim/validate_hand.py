@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..model.kinematics import rpy_matrix
+from ..numerics import bucket
 from . import import_mjx
 from .scene import SimOptions, batch_models, row_outcome
 
@@ -210,9 +211,11 @@ def validate_rows(setup: HandSetup, rows, opt: SimOptions, batch: int = 64, log=
         return out
     k = len(setup.fingers)
     fn = rollout_fn(opt, setup, k)
+    # every batch padded to one of few sizes (numerics.bucket): runs of other row counts share the compiled rollout
+    size = batch if len(rows) > batch else min(batch, bucket(len(rows)))
     for b0 in range(0, len(rows), batch):
         part = rows[b0:b0 + batch]
-        pad = part + [part[-1]] * (batch - len(part)) if len(rows) > batch else part
+        pad = part + [part[-1]] * (size - len(part))
         mx, dx = batch_models(pad, opt, xml=lambda r: setup.xml(r, opt))
         dx = dx.replace(qpos=jnp.asarray(np.array([r["qpos0"] for r in pad]), dx.qpos.dtype))
         ctrl = jnp.asarray(np.array([r["ctrl"] for r in pad]), jnp.float32)
