@@ -469,9 +469,9 @@ def solve(pr: Problem, iterations: int = ITERATIONS, tol: float | None = None, p
     return _solve(pr, iterations, tol, phase_one, rolled, lambda f: f, run_lane)
 
 
-@functools.partial(jax.jit, static_argnames=("iterations", "phase_one", "polish"))
+@functools.partial(jax.jit, static_argnames=("iterations", "phase_one", "polish", "rolled"))
 def solve_batch(problems: Problem, iterations: int = ITERATIONS, phase_one: bool = False,
-                polish: bool = False) -> Solution:
+                polish: bool = False, rolled: bool = False) -> Solution:
     """:func:`solve` over a batch of problems (leading axis), compiled once per shape and dtype, every
     loop's stragglers compacted (:func:`run_compacted`).
 
@@ -480,9 +480,10 @@ def solve_batch(problems: Problem, iterations: int = ITERATIONS, phase_one: bool
     with ``phase_one=True``. ``polish`` (float32 problems, ``jax_enable_x64`` on): each scenario's
     float32 iterate continued in float64 for at most :data:`POLISH_ITERATIONS` (:func:`polish`), the
     answer in float64. Every product is in full precision (no TF32 on GPUs:
-    :data:`jaxgrasp.numerics.HIGHEST`).
+    :data:`jaxgrasp.numerics.HIGHEST`). ``rolled``: the float32 KKT matrix's LU as a loop
+    (:func:`_kkt_factor`): half the float32 program's compilation, a slower run.
     """
-    return _solve(problems, iterations, None, phase_one, False, jax.vmap, run_compacted, polish)
+    return _solve(problems, iterations, None, phase_one, rolled, jax.vmap, run_compacted, polish)
 
 
 def reason(sol_groups, outside: bool) -> str:

@@ -36,8 +36,8 @@ def solve_rows(pr: Problem, n: int, polish: bool = False) -> Solution:
     unconverged in phase II alone are solved again with phase I, then phase II, in sub-batches of
     one size per batch size (``B /`` :data:`COMPACT_SHARE`, at least 8: one more compilation).
     ``polish``: float32 problems polished in float64 (:func:`solve_batch`), the few left solved again
-    in float64."""
-    sol = jax.tree.map(np.asarray, solve_batch(pr, polish=polish))
+    in float64; on a CPU their float32 LU is rolled (:func:`rolled_lu`)."""
+    sol = jax.tree.map(np.asarray, solve_batch(pr, polish=polish, rolled=polish and rolled_lu()))
     again = np.flatnonzero(sol.status[:n] == 2)
     m = max(8, sol.status.shape[0] // COMPACT_SHARE)
     full = to_float64(pr) if polish and len(again) else pr
@@ -47,6 +47,13 @@ def solve_rows(pr: Problem, n: int, polish: bool = False) -> Solution:
         redo = jax.tree.map(np.asarray, solve_batch(jax.tree.map(lambda a: a[sel], full), phase_one=True))
         sol = jax.tree.map(lambda a, b: _put(a, part, b[:len(part)]), sol, redo)
     return sol
+
+
+def rolled_lu() -> bool:
+    """Whether float32 programs factorise their KKT matrix as a loop: on a CPU, where the loop halves the
+    polished float32 program's compilation (21.6 s → 11.8 s at 32 rows, 2026-12-24) for 14 % more run time;
+    elsewhere the unrolled, faster program."""
+    return jax.default_backend() == "cpu"
 
 
 def _put(a, idx, b):
