@@ -57,7 +57,7 @@ def main(argv=None):
     import jax
 
     from jaxgrasp.pipeline.config import parse_config
-    from jaxgrasp.pipeline.solve import run_solve
+    from jaxgrasp.pipeline.sweep import run_solve
 
     device = jax.devices()[0]
     results = dict(date=datetime.date.today().isoformat(), device=f"{device.platform}: {device.device_kind}",

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxgrasp.pipeline.config import parse_config
-from jaxgrasp.pipeline.solve import run_solve
+from jaxgrasp.pipeline.sweep import run_solve
 
 HERE = Path(__file__).resolve().parent
 

@@ -120,7 +120,7 @@ def main(argv=None) -> int:
             if "sweep" in cfg.source:
                 log(f"jaxgrasp solve: {args.config} has a [sweep] section, which solve ignores: it plans the [fruit] "
                     "as given (run `jaxgrasp sweep` for the sweep)")
-            from .pipeline.solve import run_solve
+            from .pipeline.sweep import run_solve
 
             run_solve(cfg, args.out, certificate=False if args.no_certificate else None, force=args.force, log=log)
         elif args.command == "sweep":

@@ -324,7 +324,7 @@ POPULATION, GENERATIONS = (24, 60) if SMALL else (60, 400)
 '''),
     ("code", SETUP + '''import csv, json, shutil, tempfile, tomllib
 from jaxgrasp.pipeline.config import parse_config
-from jaxgrasp.pipeline.solve import run_solve
+from jaxgrasp.pipeline.sweep import run_solve
 from jaxgrasp.sim.validate import run_validate
 
 src = tomllib.loads((ROOT / "experiments" / "peach_trial.toml").read_text())

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from jaxgrasp.pipeline.config import ConfigError, parse_config
-from jaxgrasp.pipeline.solve import run_solve
+from jaxgrasp.pipeline.sweep import run_solve
 
 CONFIG = Path(__file__).resolve().parents[1] / "experiments" / "peach_search_bilevel.toml"
 

@@ -216,6 +216,19 @@ def _largest_data_file(chunk_dir):
     return max((f for f in chunk_dir.rglob("ocdbt.process_*/d/*") if f.is_file()), key=lambda f: f.stat().st_size)
 
 
+def test_a_solve_is_the_sweep_of_its_one_combination(reference, tmp_path):
+    """``jaxgrasp solve`` on the sweep's first fruit (r = 0.026 m, μ = 0.41, its mass from the density) writes the
+    sweep's rows of that fruit, byte for byte: one path builds, solves, classifies and tables both."""
+    cfg, d = reference
+    one = tmp_path / "one.toml"
+    one.write_text(CONFIG.split("[sweep]")[0].replace("radius = 0.031", "radius = 0.026")
+                   .replace("mass = 0.112", "density = 900.0").replace("friction = 0.51", "friction = 0.41"))
+    r = subprocess.run([sys.executable, "-m", "jaxgrasp.cli", "solve", str(one), "--out", str(tmp_path / "one"),
+                        "--quiet"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert read(tmp_path / "one").splitlines() == read(d / "ref").splitlines()[:3]
+
+
 def test_checkpoints_holding_rows_as_dicts_are_read_as_they_were_written(reference, tmp_path):
     """A sidecar whose rows are a list of dicts (the format before rows were saved as columns), sealed as such,
     is a valid chunk: a resume recomputes nothing and writes the same table."""

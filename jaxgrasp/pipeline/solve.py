@@ -1,15 +1,15 @@
-"""The orchestrator: config → batched scenarios → solver → polish → certificate → outputs.
-
-Reads top to bottom as the pipeline of ``jaxgrasp solve``:
+"""Solving batches of scenarios: config → batched scenarios → solver → polish → certificate → rows.
 
 1. :func:`build_scenarios` turns a :class:`~jaxgrasp.pipeline.config.Config` into a batch of
    :class:`~jaxgrasp.model.problem.Scenario` (one per stage) and a static
    :class:`~jaxgrasp.model.problem.Spec`; a hand contributes actuator effort maps from IK.
 2. :func:`batch_solver` compiles one vmapped run per (Spec, settings) and reuses it.
 3. :func:`solve_batch` runs it, applies the optax polish, certifies every answer with
-   the SOCP optimum Ψ* and classifies it as ``feasible`` / ``infeasible`` / ``unsolved``.
-4. :func:`write_outputs` writes ``forces.csv``, ``fronts.npz``, ``summary.json`` and
-   ``fronts.png``.
+   the SOCP optimum Ψ* and classifies it as ``feasible`` / ``infeasible`` / ``unsolved``
+   (:func:`classify`); :func:`robust_plans` replaces the rows' forces by their robust plans.
+
+The commands (``jaxgrasp solve`` and ``jaxgrasp sweep``) run these on their rows in
+:mod:`jaxgrasp.pipeline.sweep`.
 
 Statuses: ``feasible`` — every constraint holds to :data:`FEASIBILITY_TOL` and
 equilibrium is exact; ``infeasible`` — proven: the SOCP at the (fixed) layout is
@@ -24,7 +24,6 @@ import functools
 import math
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import NamedTuple
 
 import jax
@@ -50,15 +49,12 @@ from ..model.problem import (
 )
 from ..model.uncertainty import load_increase, realisations_batch
 from ..numerics import bucket, solver_compiler_options
-from ..plots import plot_fronts
 from ..solvers import ade, base, bilevel, ipm_rows, nsga2
 from ..solvers.certificate import CODE, certify, clarabel_proof, reason_text, relative_gap
 from ..solvers.refine import refine as refine_one
 from ..solvers.robust import solve_robust, stack_plans
 from ..solvers.robust_ipm import solve_robust_rows
-from . import outputs
 from .config import CERTIFICATES, Config, ConfigError
-from .outputs import force_table
 
 FEASIBILITY_TOL = 1e-6  # N: a constraint counts as satisfied when g <= this
 
@@ -574,66 +570,3 @@ def solve_batch_with_proofs(scenarios: Scenario, spec: Spec, settings: Settings,
     res = jax.tree.map(np.asarray, res)
     rows, proof = classify_with_proofs(res, scenarios, spec, certificate)
     return res, rows, t_solve, proof
-
-
-def run_solve(cfg: Config, out_dir: str | Path, *, certificate=None, force: bool = False,
-              log=print) -> dict:
-    """``jaxgrasp solve``: solve every stage of the config and write the outputs.
-
-    ``force``: replace an output directory that holds another run's results (else refused).
-    """
-    t0 = time.perf_counter()
-    scenarios, spec = build_scenarios(cfg)  # every config error before anything is written
-    settings = Settings.from_config(cfg)
-    S = len(cfg.stages)
-    if rows_that_fit(settings, spec, S) < S:
-        raise ConfigError(f"[solver] population = {settings.population}: {S} stages at once need about "
-                          f"{memory_estimate(settings, spec, S) / 2**30:.1f} GiB, more than the device holds; lower "
-                          "the population")
-    out = outputs.claim_output_dir(Path(out_dir), "solve", cfg.digest(), force=force, log=log)
-    cert_on = certificate_mode(cfg.solver.certificate if certificate is None else certificate)
-    names = [s.name for s in cfg.stages]
-    log(f"jaxgrasp solve: {len(names)} stage(s), {cfg.contacts.count} contacts"
-        f"{' (layout searched)' if spec.search_layout else ''}, {settings.algorithm} population {settings.population} "
-        f"× {settings.generations} generations on {jax.devices()[0].platform}")
-    log(f"  writing {out}/forces.csv, certificates.npz, fronts.npz, fronts.png, summary.json, config.json")
-    res, rows, t_solve, proof = solve_batch_with_proofs(scenarios, spec, settings, cfg.solver.seed, certificate=cert_on)
-    extra = None
-    if cfg.robust is not None:
-        rb = cfg.robust
-        log(f"  robust plans: μ ≥ {1 - rb.friction_rel_error:g} μ, placement σ {rb.placement_error * 1e3:g} mm "
-            f"({rb.samples} samples: violation ≤ {rb.epsilon(spec.num_contacts):.3g} at confidence {rb.confidence:g}), "
-            f"wrench margin {list(rb.wrench_margin)}, headroom {rb.force_headroom:g}")
-        res, rows, extra = robust_plans(res, rows, scenarios, spec, rb, certificate=cert_on)
-    cert = None
-    if proof is not None:  # every certificate checked before its row is written
-        cert = outputs.certificate_arrays(scenarios, res.evaluation.lat, res.evaluation.lon, rows, proof, spec)
-        rows = outputs.check_rows(cert, rows)
-    table = force_table(scenarios, res, rows, names, spec.num_contacts, scenario_index=[0] * len(names), extra=extra,
-                        shape=spec.shape, surface=spec.surface)
-    outputs.write_csv(out / "forces.csv", table)
-    if cert is not None:
-        outputs.write_certificates(out / "certificates.npz", cert)
-    outputs.write_npz(out / "fronts.npz", stage=np.array(names), objectives=res.front_objectives, mask=res.front_mask,
-                      force_contact=res.front_forces, lat=res.front_lat, lon=res.front_lon, best_psi=res.best_psi)
-    plot_fronts(out / "fronts.png", res, rows, names, table)
-    summary = {
-        "config_sha256": cfg.digest(), "stages": names,
-        "counts": outputs.status_counts(table),
-        "solver": settings.__dict__, "formulation": spec.formulation, "search_layout": spec.search_layout,
-        "robust": None if cfg.robust is None else cfg.robust.__dict__ | {"epsilon": cfg.robust.epsilon(spec.num_contacts)},
-        "seconds": {"solve_including_compile": t_solve, "total": time.perf_counter() - t0},
-        "device": outputs.device_info(),
-        "stages_detail": [{"stage": n, **d} for n, d in zip(names, table.select(
-            ["status", "psi", "phi", "psi_star", "gap", "equilibrium_residual", "reason"]).to_pylist())],
-    }
-    outputs.write_json(out / "config.json", cfg.source)
-    outputs.write_json(out / "summary.json", summary, indent=2)
-    for r in summary["stages_detail"]:
-        gap = f", gap {100 * r['gap']:.3f} % to Ψ* = {r['psi_star']:.6g}" if math.isfinite(r["gap"]) else ""
-        if extra is not None and r["status"] == "feasible":
-            gap = f", robust: {r['psi'] / r['psi_star']:.3f} × the min-Ψ plan's Ψ* = {r['psi_star']:.6g}"
-        why = f" — {r['reason']}" if r["reason"] else ""
-        log(f"  {r['stage']:<14} {r['status']:<10} Ψ = {r['psi']:.6g} N², Φ = {r['phi']:.4f}{gap}{why}")
-    log(f"wrote {out}/forces.csv, fronts.npz, fronts.png, summary.json ({summary['seconds']['total']:.1f} s)")
-    return summary

@@ -1,4 +1,6 @@
-"""``jaxgrasp sweep CONFIG.toml --out DIR [--resume]``: thousands of scenarios in chunks.
+"""``jaxgrasp sweep CONFIG.toml --out DIR [--resume]``: thousands of scenarios in chunks; and
+``jaxgrasp solve``, the sweep of the config's one combination (:func:`run_solve`): both build their rows
+with :func:`build_rows`, classify them with :func:`classified` and table them with :func:`tabled`.
 
 The ``[sweep]`` section turns ``[fruit]`` values (and the layout angles, and a stage
 wrench scale) into scenarios:
@@ -61,10 +63,13 @@ from .solve import (
 FRUIT_KEYS = ("radius", "mass", "friction", "grasp_limit", "manipulation_limit", "min_normal")
 
 
-def build_rows(cfg: Config, combos: list[dict]):
+def build_rows(cfg: Config, combos: list[dict], check_holdable: bool = False):
     """Scenario arrays for every row (fruit scenario × stage; row ``j S + s``) and the problem Spec (NumPy),
-    built as columns: each base stage tiled over the combinations, then the swept inputs written in."""
-    base, spec = build_scenarios(cfg, check_holdable=False)  # an unholdable row is infeasible, not an error
+    built as columns: each base stage tiled over the combinations, then the swept inputs written in. A solve's
+    rows are its one combination's (``combos = [{}]``), the config's own stages, bit for bit
+    (:func:`~jaxgrasp.pipeline.solve.build_scenarios`'). ``check_holdable``: a stage no layout can hold is a
+    config error (a solve's); in a sweep such a row is reported infeasible."""
+    base, spec = build_scenarios(cfg, check_holdable=check_holdable)
     base = jax.tree.map(np.asarray, base)  # (S, …)
     S, C = len(cfg.stages), len(combos)
     cols = {f: np.tile(np.asarray(getattr(base, f), np.float32), (C,) + (1,) * (np.ndim(getattr(base, f)) - 1))
@@ -401,10 +406,8 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
         tc = time.perf_counter()
         res_k = jax.tree.map(lambda a: a[: hi - lo], res)
         part_k = jax.tree.map(lambda a: np.asarray(a)[: hi - lo], part)
-        rows, proof = classify_with_proofs(res_k, part_k, spec, cert_on)
-        extra = None
-        if cfg.robust is not None:  # the rows' commanded forces become their robust plans (saved as such)
-            res_k, rows, extra = robust_plans(res_k, rows, part_k, spec, cfg.robust, certificate=cert_on)
+        res_k, rows, proof, extra = classified(res_k, part_k, spec, cert_on, cfg.robust)
+        if extra is not None:  # the rows' commanded forces became their robust plans (saved as such)
             res = jax.tree.map(lambda full, part_: np.concatenate([part_, full[hi - lo:]]), res, res_k)
         t_cert += time.perf_counter() - tc
         if proof is not None:  # padded as the results are, so that every chunk's arrays have one shape
@@ -512,6 +515,92 @@ def _fmt(s: float) -> str:
     return f"{m}m {s:02d}s" if m else f"{s}s"
 
 
+def classified(res: BatchResult, scenarios, spec: Spec, certificate: str, robust=None, log=None):
+    """Solved rows classified, certified and, with ``robust``, replaced by their robust plans: ``(res, rows,
+    proof, extra)`` (:func:`~jaxgrasp.pipeline.solve.classify_with_proofs`, :func:`~jaxgrasp.pipeline.solve.robust_plans`;
+    ``extra`` None without robust plans). The one path of a solve's rows and a sweep's chunk."""
+    rows, proof = classify_with_proofs(res, scenarios, spec, certificate)
+    extra = None
+    if robust is not None:
+        res, rows, extra = robust_plans(res, rows, scenarios, spec, robust, log=log, certificate=certificate)
+    return res, rows, proof, extra
+
+
+def tabled(scenarios, res: BatchResult, rows, proof, extra, names, spec: Spec, scenario_index):
+    """Every certificate checked before its row is written (:func:`~jaxgrasp.pipeline.outputs.check_rows`), then
+    ``forces.csv``'s table: ``(table, certificates)`` (``certificates`` None with the certificate off)."""
+    cert = None
+    if proof is not None:
+        cert = outputs.certificate_arrays(scenarios, res.evaluation.lat, res.evaluation.lon, rows, proof, spec)
+        rows = outputs.check_rows(cert, rows)
+    table = force_table(scenarios, res, rows, names, spec.num_contacts, scenario_index=scenario_index, extra=extra,
+                        shape=spec.shape, surface=spec.surface)
+    return table, cert
+
+
+def run_solve(cfg: Config, out_dir: str | Path, *, certificate=None, force: bool = False, log=print) -> dict:
+    """``jaxgrasp solve``: solve every stage of the config and write the outputs; the sweep of the config's one
+    combination, its rows solved, classified and tabled as a sweep's chunk is (:func:`classified`,
+    :func:`tabled`), without checkpoints.
+
+    ``force``: replace an output directory that holds another run's results (else refused).
+    """
+    from ..plots import plot_fronts
+
+    t0 = time.perf_counter()
+    scenarios, spec = build_rows(cfg, [{}], check_holdable=True)  # every config error before anything is written
+    settings = Settings.from_config(cfg)
+    S = len(cfg.stages)
+    if rows_that_fit(settings, spec, S) < S:
+        raise ConfigError(f"[solver] population = {settings.population}: {S} stages at once need about "
+                          f"{memory_estimate(settings, spec, S) / 2**30:.1f} GiB, more than the device holds; lower "
+                          "the population")
+    out = outputs.claim_output_dir(Path(out_dir), "solve", cfg.digest(), force=force, log=log)
+    cert_on = certificate_mode(cfg.solver.certificate if certificate is None else certificate)
+    names = [s.name for s in cfg.stages]
+    log(f"jaxgrasp solve: {len(names)} stage(s), {cfg.contacts.count} contacts"
+        f"{' (layout searched)' if spec.search_layout else ''}, {settings.algorithm} population {settings.population} "
+        f"× {settings.generations} generations on {jax.devices()[0].platform}")
+    log(f"  writing {out}/forces.csv, certificates.npz, fronts.npz, fronts.png, summary.json, config.json")
+    fn = batch_solver(spec, settings)
+    ts = time.perf_counter()
+    res = jax.block_until_ready(fn(scenario_keys(cfg.solver.seed, np.arange(S)), jax.tree.map(jnp.asarray, scenarios)))
+    t_solve = time.perf_counter() - ts
+    res = jax.tree.map(np.asarray, res)
+    rb = cfg.robust
+    if rb is not None:
+        log(f"  robust plans: μ ≥ {1 - rb.friction_rel_error:g} μ, placement σ {rb.placement_error * 1e3:g} mm "
+            f"({rb.samples} samples: violation ≤ {rb.epsilon(spec.num_contacts):.3g} at confidence {rb.confidence:g}), "
+            f"wrench margin {list(rb.wrench_margin)}, headroom {rb.force_headroom:g}")
+    res, rows, proof, extra = classified(res, scenarios, spec, cert_on, rb)
+    table, cert = tabled(scenarios, res, rows, proof, extra, names, spec, [0] * S)
+    outputs.write_csv(out / "forces.csv", table)
+    if cert is not None:
+        outputs.write_certificates(out / "certificates.npz", cert)
+    outputs.write_npz(out / "fronts.npz", stage=np.array(names), objectives=res.front_objectives, mask=res.front_mask,
+                      force_contact=res.front_forces, lat=res.front_lat, lon=res.front_lon, best_psi=res.best_psi)
+    plot_fronts(out / "fronts.png", res, table, names, table)
+    summary = {
+        "config_sha256": cfg.digest(), "stages": names, "counts": outputs.status_counts(table),
+        "solver": settings.__dict__, "formulation": spec.formulation, "search_layout": spec.search_layout,
+        "robust": None if rb is None else rb.__dict__ | {"epsilon": rb.epsilon(spec.num_contacts)},
+        "seconds": {"solve_including_compile": t_solve, "total": time.perf_counter() - t0},
+        "device": outputs.device_info(),
+        "stages_detail": [{"stage": n, **d} for n, d in zip(names, table.select(
+            ["status", "psi", "phi", "psi_star", "gap", "equilibrium_residual", "reason"]).to_pylist())],
+    }
+    outputs.write_json(out / "config.json", cfg.source)
+    outputs.write_json(out / "summary.json", summary, indent=2)
+    for r in summary["stages_detail"]:  # the stages, one line each (a handful)
+        gap = f", gap {100 * r['gap']:.3f} % to Ψ* = {r['psi_star']:.6g}" if math.isfinite(r["gap"]) else ""
+        if extra is not None and r["status"] == "feasible":
+            gap = f", robust: {r['psi'] / r['psi_star']:.3f} × the min-Ψ plan's Ψ* = {r['psi_star']:.6g}"
+        why = f" — {r['reason']}" if r["reason"] else ""
+        log(f"  {r['stage']:<14} {r['status']:<10} Ψ = {r['psi']:.6g} N², Φ = {r['phi']:.4f}{gap}{why}")
+    log(f"wrote {out}/forces.csv, fronts.npz, fronts.png, summary.json ({summary['seconds']['total']:.1f} s)")
+    return summary
+
+
 def _concat(tables):
     """Chunks' tables as one, their columns' types unified (a chunk's all-empty column is read back as nulls)."""
     import pyarrow as pa
@@ -532,13 +621,10 @@ def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks,
     S = len(cfg.stages)
     names = np.array([st.name for st in cfg.stages])[np.arange(n) % S]
     extra = _concat([p[3] for p in parts]) if cfg.robust is not None else None
-    cert = None
-    if all(p is not None for p in proofs):  # every certificate checked before its row is written
+    proof = None
+    if all(p is not None for p in proofs):
         proof = {k: np.concatenate([p[k] for p in proofs]) for k in proofs[0]}
-        cert = outputs.certificate_arrays(scenarios, res.evaluation.lat, res.evaluation.lon, rows, proof, spec)
-        rows = outputs.check_rows(cert, rows)
-    table = force_table(scenarios, res, rows, names, spec.num_contacts, scenario_index=np.arange(n) // S,
-                        extra=extra, shape=spec.shape, surface=spec.surface)
+    table, cert = tabled(scenarios, res, rows, proof, extra, names, spec, np.arange(n) // S)
     write_csv(out / "forces.csv", table)
     outputs.write_parquet(out / "forces.parquet", table)
     if cert is not None:
