@@ -43,6 +43,7 @@ from .. import __version__
 from ..model.kinematics import rpy_matrix
 from ..model.problem import Evaluation, Scenario, Spec, stage_wrench
 from ..numerics import solver_compiler_options
+from ..plots import plot_fronts, sweep_plots
 from . import distributed, outputs
 from .config import Config, ConfigError, expand_sweep
 from .outputs import atomic_write, device_info, force_table, write_csv
@@ -66,8 +67,8 @@ FRUIT_KEYS = ("radius", "mass", "friction", "grasp_limit", "manipulation_limit",
 def build_rows(cfg: Config, combos: list[dict], check_holdable: bool = False):
     """Scenario arrays for every row (fruit scenario × stage; row ``j S + s``) and the problem Spec (NumPy),
     built as columns: each base stage tiled over the combinations, then the swept inputs written in. A solve's
-    rows are its one combination's (``combos = [{}]``), the config's own stages, bit for bit
-    (:func:`~jaxgrasp.pipeline.solve.build_scenarios`'). ``check_holdable``: a stage no layout can hold is a
+    rows are its one combination's (``combos = [{}]``): the config's own stages, bit for bit what
+    :func:`~jaxgrasp.pipeline.solve.build_scenarios` gives. ``check_holdable``: a stage no layout can hold is a
     config error (a solve's); in a sweep such a row is reported infeasible."""
     base, spec = build_scenarios(cfg, check_holdable=check_holdable)
     base = jax.tree.map(np.asarray, base)  # (S, …)
@@ -545,8 +546,6 @@ def run_solve(cfg: Config, out_dir: str | Path, *, certificate=None, force: bool
 
     ``force``: replace an output directory that holds another run's results (else refused).
     """
-    from ..plots import plot_fronts
-
     t0 = time.perf_counter()
     scenarios, spec = build_rows(cfg, [{}], check_holdable=True)  # every config error before anything is written
     settings = Settings.from_config(cfg)
@@ -632,8 +631,6 @@ def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks,
     outputs.write_npz(out / "fronts.npz", stage=np.array(names), scenario=np.arange(n) // S,
                       objectives=res.front_objectives, mask=res.front_mask, best_psi=res.best_psi)
     outputs.write_json(out / "config.json", cfg.source)
-    from ..plots import sweep_plots
-
     sweep_plots(out, table, res, cfg)
     prover = table.column("prover").to_numpy(zero_copy_only=False).astype(str)
     return {"config_sha256": cfg.digest(), "scenarios": len(combos), "stages": [s.name for s in cfg.stages],

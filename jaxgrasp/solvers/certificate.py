@@ -29,7 +29,7 @@ _BIG = 1e6  # stands for "no limit" in a relaxation (N, N·m)
 
 
 # Why a fixed-layout stage has no proven optimum: a fixed vocabulary (a row's reason code indexes it), worded
-# by :func:`reason_text` from the row's inputs when a table is written.
+# by :func:`reason_text` from the rows' inputs, every row at once.
 REASONS = ("", "infeasible", "range", "friction", "bruise", "min_normal", "actuator", "unconverged", "farkas",
            "inaccurate", "failed")
 CODE = {name: np.int8(i) for i, name in enumerate(REASONS)}
