@@ -251,10 +251,13 @@ def check_rows(arrays: dict, rows):
     return pa.table({c: v if isinstance(v, (pa.Array, pa.ChunkedArray)) else pa.array(v) for c, v in cols.items()})
 
 
+STATUSES = ("feasible", "infeasible", "unsolved")  # a row's status
+
+
 def status_counts(table) -> dict:
-    """How many rows of a table are feasible, infeasible and unsolved."""
+    """How many rows of a table have each of :data:`STATUSES`."""
     status = table.column("status").to_numpy(zero_copy_only=False).astype(str)
-    return {st: int(np.sum(status == st)) for st in ("feasible", "infeasible", "unsolved")}
+    return {st: int(np.sum(status == st)) for st in STATUSES}
 
 
 def write_certificates(path: Path, arrays: dict) -> None:

@@ -336,7 +336,6 @@ def certificates(Gs, scenarios: Scenario, mode: str):
     pad = lambda z: np.concatenate([z, np.zeros(z.shape[:-1] + (nl - z.shape[-1],))], -1)  # noqa: E731
     if mode == "jax":
         status, psi, code, residual, proof = ipm_rows.certify_rows(*inputs)
-        status, psi, code = status.astype("<U10"), psi.copy(), code.copy()
         prover = np.full(S, PROVER_IPM, dtype=object)
         proof["z_l"] = pad(proof["z_l"])
     else:

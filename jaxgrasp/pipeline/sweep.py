@@ -136,7 +136,7 @@ def _spec_record(spec: Spec) -> dict:
     return out
 
 
-_STATUS = ("feasible", "infeasible", "unsolved")
+_STATUS = outputs.STATUSES
 
 
 def arrays_digest(arrays: dict) -> str:

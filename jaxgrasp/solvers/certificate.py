@@ -38,29 +38,39 @@ CODE = {name: np.int8(i) for i, name in enumerate(REASONS)}
 def reason_text(code, residual=0.0, friction=0.0, grasp_limit=0.0, manipulation_limit=0.0, min_normal=0.0,
                 iterations: int | None = None):
     """The words of reason codes (:data:`REASONS`), row by row from the rows' inputs (arrays, or scalars):
-    ``residual`` the wrench's distance from range(G) (N), the rest the stage's limits. A NumPy array of str."""
+    ``residual`` the wrench's distance from range(G) (N), the rest the stage's limits. A NumPy array of str;
+    only the rows that carry a code are worded."""
     code = np.asarray(code, np.int8)
     one = code.ndim == 0
     code = np.atleast_1d(code)
-    f = lambda fmt, v: np.char.mod(fmt, np.broadcast_to(np.asarray(v, np.float64), code.shape))  # noqa: E731
+    col = lambda v: np.broadcast_to(np.asarray(v, np.float64), code.shape)  # noqa: E731
+    residual, friction, grasp_limit, manipulation_limit, min_normal = map(
+        col, (residual, friction, grasp_limit, manipulation_limit, min_normal))
     cat = lambda *parts: functools.reduce(np.char.add, parts)  # noqa: E731
     iterations = ITERATIONS if iterations is None else iterations
-    words = {
-        "infeasible": "infeasible",
-        "range": cat("stage wrench outside range(G): no contact forces at this layout produce it (residual ",
-                     f("%.3g", residual), ")"),
-        "friction": cat("no forces inside the friction cones (mu = ", f("%g", friction),
-                        ") balance the stage wrench at this layout"),
-        "bruise": cat("bruise limits too low: grasp_limit = ", f("%g", grasp_limit), " N / manipulation_limit = ",
-                      f("%g", manipulation_limit), " N cannot hold the stage wrench"),
-        "min_normal": cat("min_normal = ", f("%g", min_normal), " N cannot be met within the other limits"),
-        "actuator": "actuator effort limits too low for the required contact forces",
-        "unconverged": f"the interior point did not converge in {iterations} iterations",
-        "farkas": "infeasible (Clarabel's Farkas certificate; its relaxations name no single reason)",
-        "inaccurate": "Clarabel found it only inaccurately: not proven",
-        "failed": "Clarabel failed on this row",
+    words = {  # each code's words for the rows ``m`` that carry it
+        "infeasible": lambda m: "infeasible",
+        "range": lambda m: cat("stage wrench outside range(G): no contact forces at this layout produce it (residual ",
+                               np.char.mod("%.3g", residual[m]), ")"),
+        "friction": lambda m: cat("no forces inside the friction cones (mu = ", np.char.mod("%g", friction[m]),
+                                  ") balance the stage wrench at this layout"),
+        "bruise": lambda m: cat("bruise limits too low: grasp_limit = ", np.char.mod("%g", grasp_limit[m]),
+                                " N / manipulation_limit = ", np.char.mod("%g", manipulation_limit[m]),
+                                " N cannot hold the stage wrench"),
+        "min_normal": lambda m: cat("min_normal = ", np.char.mod("%g", min_normal[m]),
+                                    " N cannot be met within the other limits"),
+        "actuator": lambda m: "actuator effort limits too low for the required contact forces",
+        "unconverged": lambda m: f"the interior point did not converge in {iterations} iterations",
+        "farkas": lambda m: "infeasible (Clarabel's Farkas certificate; its relaxations name no single reason)",
+        "inaccurate": lambda m: "Clarabel found it only inaccurately: not proven",
+        "failed": lambda m: "Clarabel failed on this row",
     }
-    out = np.select([code == CODE[k] for k in words], [np.broadcast_to(v, code.shape) for v in words.values()], "")
+    out = np.full(code.shape, "", dtype=object)
+    for name, word in words.items():
+        m = code == CODE[name]
+        if m.any():
+            out[m] = word(m)
+    out = out.astype(str)
     return out[0] if one else out
 
 
