@@ -38,3 +38,16 @@ def x64():
     jax.config.update("jax_enable_x64", True)
     yield
     jax.config.update("jax_enable_x64", False)
+
+
+# The files in order of their time on the 2-core CI machine, longest first (`--durations=0`, 2026-12-24:
+# 412 s for test_shapes down to 55 s for test_bilevel); files not named run after them in collection order.
+# xdist (`--dist loadfile --no-loadscope-reorder`) hands each worker the next file as it frees, so the
+# longest going first lets both workers finish together.
+_LONGEST_FIRST = ("test_shapes", "test_sweep", "test_notebooks", "test_solvers", "test_ipm", "test_validate",
+                  "test_robust", "test_cli", "test_guide", "test_trial", "test_numerics", "test_verify", "test_bilevel")
+
+
+def pytest_collection_modifyitems(items):
+    rank = {name: i for i, name in enumerate(_LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(Path(str(item.fspath)).stem, len(rank)))  # stable: in-file order kept

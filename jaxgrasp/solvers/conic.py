@@ -440,20 +440,21 @@ def run_compacted(lane, make_step, st, iterations):
     return jax.lax.while_loop(lambda s: jnp.any(running(s)), round_, st)
 
 
-def _phase_two(problems, st0, farkas_margin, iterations: int, tol: float):
+def _phase_two(problems, st0, farkas_margin, iterations: int, tol: float, rolled: bool = False):
     return run_compacted((problems, farkas_margin),
-                          lambda lane: stepper(lane[0], lane[0].c, tol, proven=True, farkas_margin=lane[1]), st0,
-                          iterations)
+                          lambda lane: stepper(lane[0], lane[0].c, tol, rolled=rolled, proven=True,
+                                               farkas_margin=lane[1]), st0, iterations)
 
 
-def iterate(problems, x0, farkas_margin, iterations: int, tol: float | None = None) -> State:
+def iterate(problems, x0, farkas_margin, iterations: int, tol: float | None = None, rolled: bool = False) -> State:
     """Phase II of a batch of problems of any structure (each with its ``operators()``; the leading axis
     is the batch) from ``x0``: each scenario stops once its iterate is primal feasible and proven by
     its dual bound, or once its normalised Farkas margin passes ``farkas_margin``; the stragglers
     compacted (:func:`run_compacted`). Returns the final states (``x, y, s, z, done, it``); their
-    :func:`certificates` and :func:`proves` make the verdicts. Call it inside ``jit``."""
+    :func:`certificates` and :func:`proves` make the verdicts; ``rolled``: the operators' factorisations
+    as loops (``operators(rolled=True)``). Call it inside ``jit``."""
     tol = TOL[str(jnp.dtype(problems.w.dtype))] if tol is None else tol
-    return _phase_two(problems, jax.vmap(start)(problems, x0), farkas_margin, iterations, tol)
+    return _phase_two(problems, jax.vmap(start)(problems, x0), farkas_margin, iterations, tol, rolled)
 
 
 # The float64 polish of float32 iterates: at most this many float64 iterations (on the first 1,024
@@ -481,11 +482,12 @@ def polish_start(st: State, skip) -> State:
     return st._replace(s_q=_inset(st.s_q), z_q=_inset(st.z_q), done=jnp.asarray(skip), it=jnp.zeros_like(st.it))
 
 
-def polish(problems, st, farkas_margin, skip, iterations: int = POLISH_ITERATIONS) -> State:
+def polish(problems, st, farkas_margin, skip, iterations: int = POLISH_ITERATIONS, rolled: bool = False) -> State:
     """Phase II of a batch of float64 problems of any structure from their float32 iterates ``st``
     (:func:`iterate`'s, converged or not): the verdicts and optima of float64 at a fraction of its
-    iterations. Needs ``jax_enable_x64``; call it inside ``jit``."""
+    iterations (``rolled``: the operators' factorisations as loops). Needs ``jax_enable_x64``; call it
+    inside ``jit``."""
     if st.x.dtype != jnp.float32 or not jax.config.jax_enable_x64:
         raise ValueError("polish: float32 iterates, and jax_enable_x64 on")
     st0 = jax.vmap(polish_start)(st, skip)
-    return _phase_two(problems, st0, farkas_margin, iterations, TOL["float64"])
+    return _phase_two(problems, st0, farkas_margin, iterations, TOL["float64"], rolled)

@@ -450,7 +450,7 @@ def _solve(pr: Problem, iterations: int, tol, phase_one: bool, rolled: bool, vm,
             raise ValueError("polish: phase II alone")
         it1, pr = s2.it, to_float64(pr)
         pre = vm(lambda p: _prelude(p, TOL["float64"], rolled))(pr)
-        s2 = polish(pr, s2, pre.margin_tol, pre.outside)
+        s2 = polish(pr, s2, pre.margin_tol, pre.outside, rolled=rolled)
     if not phase_one:
         farkas, ray = vm(normalised_farkas)(pr, s2)
     return vm(_epilogue)(pr, pre, it1, s2, farkas, ray)
@@ -480,8 +480,8 @@ def solve_batch(problems: Problem, iterations: int = ITERATIONS, phase_one: bool
     with ``phase_one=True``. ``polish`` (float32 problems, ``jax_enable_x64`` on): each scenario's
     float32 iterate continued in float64 for at most :data:`POLISH_ITERATIONS` (:func:`polish`), the
     answer in float64. Every product is in full precision (no TF32 on GPUs:
-    :data:`jaxgrasp.numerics.HIGHEST`). ``rolled``: the float32 KKT matrix's LU as a loop
-    (:func:`_kkt_factor`): half the float32 program's compilation, a slower run.
+    :data:`jaxgrasp.numerics.HIGHEST`). ``rolled``: the KKT matrix's LU as a loop
+    (:func:`_kkt_factor`), in the iterations and the polish: half the compilation, a slower run.
     """
     return _solve(problems, iterations, None, phase_one, rolled, jax.vmap, run_compacted, polish)
 

@@ -50,9 +50,11 @@ def solve_rows(pr: Problem, n: int, polish: bool = False) -> Solution:
 
 
 def rolled_lu() -> bool:
-    """Whether float32 programs factorise their KKT matrix as a loop: on a CPU, where the loop halves the
-    polished float32 program's compilation (21.6 s → 11.8 s at 32 rows, 2026-12-24) for 14 % more run time;
-    elsewhere the unrolled, faster program."""
+    """Whether the interior point factorises its KKT matrices as loops: on a CPU, for the fixed layout's
+    float32 program (iterations and float64 polish) and for every robust program, where the loop about
+    halves the compilation (2026-12-24, 2 cores: fixed layout, polished float32, 32 rows: 28.3 s → 14.7 s;
+    robust, 12 rows of tests/test_robust.py: float64 13.5 s → 9.3 s, answers within 2e-13; polished float32
+    28.0 s → 15.9 s) for 14–33 % more run time; elsewhere the unrolled, faster programs."""
     return jax.default_backend() == "cpu"
 
 

@@ -35,8 +35,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..model.uncertainty import Realisations
-from ..numerics import HIGHEST, bucket, lu_small, lu_solve_small
-from . import conic, ipm
+from ..numerics import HIGHEST, bucket, lu_rolled, lu_small, lu_solve_rolled, lu_solve_small
+from . import conic, ipm, ipm_rows
 from .robust import RobustPlan, infeasibility_reason, no_plan, plan_at, solve_robust
 
 ITERATIONS = 60
@@ -63,14 +63,21 @@ class RobustProblem(NamedTuple):
     hi: jnp.ndarray  # (n,)
 
     def operators(self, rolled: bool = False) -> "RobustOps":
-        return RobustOps(self)
+        return RobustOps(self, rolled)
 
 
 class RobustOps:
-    """The products with ``A`` and ``G`` of a :class:`RobustProblem`, and its block-arrow KKT solve."""
+    """The products with ``A`` and ``G`` of a :class:`RobustProblem`, and its block-arrow KKT solve;
+    ``rolled``: its LU factorisations as loops (:func:`jaxgrasp.numerics.lu_rolled`)."""
 
-    def __init__(self, pr: RobustProblem):
+    def __init__(self, pr: RobustProblem, rolled: bool = False):
         self.pr = pr
+        if rolled:
+            self._lu, self._solve = lu_rolled, lu_solve_rolled
+            self._lus, self._solves = jax.vmap(lu_rolled), jax.vmap(lu_solve_rolled)  # one M_j a realisation
+        else:
+            self._lu = self._lus = lu_small
+            self._solve = self._solves = lu_solve_small
         self.R, _, self.k = pr.Gn.shape
         self.a = pr.E.shape[1]
 
@@ -148,16 +155,16 @@ class RobustOps:
                              jnp.concatenate([Gt, jnp.broadcast_to(-REGULARISATION * jnp.eye(6, dtype=dt),
                                                                    (R, 6, 6))], 2)], 1)
         C = jnp.concatenate([(B[..., :2, 2][:, :, :, None] * eye_k[None, :, None, :]).reshape(R, 2 * k, k), pr.Gn], 1)
-        mlu = lu_small(M)
-        MiC = lu_solve_small(*mlu, C)
+        mlu = self._lus(M)
+        MiC = self._solves(*mlu, C)
         S = jnp.diag(Hzz) - _es("jmk,jml->kl", C, MiC)
-        return mlu, C, MiC, lu_small(S)
+        return mlu, C, MiC, self._lu(S)
 
     def reduced(self, fact, r, r2):
         """``[[H, Gᵀ], [G, −δ I]] (dx, dy) = (r, r2)`` by the block arrow: each ``M_j``, then ``S``."""
         (mlu, C, MiC, slu), k, R = fact, self.k, self.R
-        a_ = lu_solve_small(*mlu, jnp.concatenate([r[k:].reshape(R, 2 * k), r2.reshape(R, 6)], 1))
-        u = lu_solve_small(*slu, r[:k] - _es("jmk,jm->k", C, a_))
+        a_ = self._solves(*mlu, jnp.concatenate([r[k:].reshape(R, 2 * k), r2.reshape(R, 6)], 1))
+        u = self._solve(*slu, r[:k] - _es("jmk,jm->k", C, a_))
         sol = a_ - _es("jmk,k->jm", MiC, u)
         return jnp.concatenate([u, sol[:, :2 * k].reshape(-1)]), sol[:, 2 * k:].reshape(-1)
 
@@ -230,20 +237,22 @@ def _finish(pr: RobustProblem, st, margin):
     return RobustSolution(status, st.x, psi, jnp.where(infeasible, farkas, bound), st.it)
 
 
-@functools.partial(jax.jit, static_argnames=("iterations", "polish"))
-def solve_batch(problems: RobustProblem, iterations: int = ITERATIONS, polish: bool = False) -> RobustSolution:
+@functools.partial(jax.jit, static_argnames=("iterations", "polish", "rolled"))
+def solve_batch(problems: RobustProblem, iterations: int = ITERATIONS, polish: bool = False,
+                rolled: bool = False) -> RobustSolution:
     """Solve and certify a batch of robust programs (leading axis), compiled once per shape and dtype,
     the stragglers compacted as :func:`jaxgrasp.solvers.ipm.solve_batch`'s. ``polish`` (float32
     problems, ``jax_enable_x64`` on): the float32 iterates continued in float64
-    (:func:`jaxgrasp.solvers.conic.polish`), the answer in float64."""
+    (:func:`jaxgrasp.solvers.conic.polish`), the answer in float64. ``rolled``: the LU
+    factorisations as loops (:func:`jaxgrasp.solvers.ipm_rows.rolled_lu`)."""
     tol = conic.TOL[str(jnp.dtype(problems.w.dtype))]
     margin = jax.vmap(lambda p: _margin_tol(p, tol))(problems)
-    st = conic.iterate(problems, jax.vmap(_start_point)(problems), margin, iterations, tol)
+    st = conic.iterate(problems, jax.vmap(_start_point)(problems), margin, iterations, tol, rolled=rolled)
     if polish:
         problems = conic.to_float64(problems)
         margin = jax.vmap(lambda p: _margin_tol(p, conic.TOL["float64"]))(problems)
         it = st.it
-        st = conic.polish(problems, st, margin, jnp.zeros_like(st.done))
+        st = conic.polish(problems, st, margin, jnp.zeros_like(st.done), rolled=rolled)
         st = st._replace(it=it + st.it)
     return jax.vmap(_finish)(problems, st, margin)
 
@@ -285,7 +294,7 @@ def _reasons(group: Realisations, sampled, bad, mu_nominal, limits, actuators: b
         cols = [grasp, wrench, mu, fg, fm, fmin, qg, headroom, emap, elim]
         with jax.enable_x64(True):
             pr = _build_rows(*[jnp.asarray(c, dt) for c in cols], actuators=actuators)
-            return np.asarray(solve_batch(pr, polish=precision == "float32").status)[bad]
+            return np.asarray(solve_batch(pr, polish=precision == "float32", rolled=ipm_rows.rolled_lu()).status)[bad]
 
     keep_nominal = np.repeat(nominal[:, None], R, axis=1)
     tests = [status(keep_nominal, mu_nominal, np.zeros(B)), status(keep_nominal, mu_nominal, hr),
@@ -348,7 +357,7 @@ def solve_robust_rows(reals, grasp_limit, manipulation_limit, min_normal, weight
             dt = jnp.float64 if precision == "float64" else jnp.float32
             cols = [group.grasp, group.wrench, group.friction, fg[sel], fm[sel], fmin[sel], qg[sel], hr[sel], emap, elim]
             pr = _build_rows(*[jnp.asarray(c, dt) for c in cols], actuators=actuators)
-            sol = jax.tree.map(np.asarray, solve_batch(pr, polish=precision == "float32"))
+            sol = jax.tree.map(np.asarray, solve_batch(pr, polish=precision == "float32", rolled=ipm_rows.rolled_lu()))
         n = len(members)
         x = sol.x[:n].astype(float)
         found = plan_at(_rows_of(group, np.arange(n)), x[:, :k], x[:, k:].reshape(n, R, k, 2), qg[sel[:n]], fm[sel[:n]],
