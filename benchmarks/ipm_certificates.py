@@ -90,7 +90,7 @@ def main(argv=None):
                     pr = build(*[jnp.asarray(d[c][idx], dt) for c in ("G", "w", "r", "mu", "fg", "fm", "fmin")])
                     if r["compile_s"] is None:
                         t0 = time.perf_counter()
-                        ipm.solve_batch.lower(pr, polish=polish, rolled=polish and ipm_rows.rolled_lu()).compile()
+                        ipm.solve_batch.lower(pr, polish=polish, rolled=polish).compile()
                         r["compile_s"] = time.perf_counter() - t0
                     # What certify_rows runs: the batch, then phase I for any it leaves unconverged
                     # (a first call compiles that for the sub-batch's size; the second is timed).

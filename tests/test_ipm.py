@@ -181,7 +181,7 @@ def test_float32_polished_in_float64_gives_float64s_answers_and_chunks_reuse_the
     padded, actuators = ipm_rows._row_args(*args)
     with jax.enable_x64(True):
         pr32 = ipm_rows._build_rows(*[jnp.asarray(a, jnp.float32) for a in padded], actuators=actuators)
-        pol = ipm.solve_batch(pr32, polish=True, rolled=ipm_rows.rolled_lu())
+        pol = ipm.solve_batch(pr32, polish=True, rolled=True)
     assert ipm.solve_batch._cache_size() == n
     opt = np.flatnonzero(np.asarray(pol.status)[:S] == 0)
     assert pol.psi.dtype == jnp.float64 and len(opt) == np.sum(st64 == "optimal")

@@ -36,8 +36,9 @@ def solve_rows(pr: Problem, n: int, polish: bool = False) -> Solution:
     unconverged in phase II alone are solved again with phase I, then phase II, in sub-batches of
     one size per batch size (``B /`` :data:`COMPACT_SHARE`, at least 8: one more compilation).
     ``polish``: float32 problems polished in float64 (:func:`solve_batch`), the few left solved again
-    in float64; on a CPU their float32 LU is rolled (:func:`rolled_lu`)."""
-    sol = jax.tree.map(np.asarray, solve_batch(pr, polish=polish, rolled=polish and rolled_lu()))
+    in float64; their float32 LU is rolled (``solve_batch(rolled=True)``: the polished program compiles in half
+    the time for 14 % more run time on a CPU, and on a GPU in a third, 2026-12-24, docs/performance.md)."""
+    sol = jax.tree.map(np.asarray, solve_batch(pr, polish=polish, rolled=polish))
     again = np.flatnonzero(sol.status[:n] == 2)
     m = max(8, sol.status.shape[0] // COMPACT_SHARE)
     full = to_float64(pr) if polish and len(again) else pr
@@ -47,15 +48,6 @@ def solve_rows(pr: Problem, n: int, polish: bool = False) -> Solution:
         redo = jax.tree.map(np.asarray, solve_batch(jax.tree.map(lambda a: a[sel], full), phase_one=True))
         sol = jax.tree.map(lambda a, b: _put(a, part, b[:len(part)]), sol, redo)
     return sol
-
-
-def rolled_lu() -> bool:
-    """Whether the interior point factorises its KKT matrices as loops: on a CPU, for the fixed layout's
-    float32 program (iterations and float64 polish) and for every robust program, where the loop about
-    halves the compilation (2026-12-24, 2 cores: fixed layout, polished float32, 32 rows: 28.3 s → 14.7 s;
-    robust, 12 rows of tests/test_robust.py: float64 13.5 s → 9.3 s, answers within 2e-13; polished float32
-    28.0 s → 15.9 s) for 14–33 % more run time; elsewhere the unrolled, faster programs."""
-    return jax.default_backend() == "cpu"
 
 
 def _put(a, idx, b):

@@ -36,7 +36,7 @@ import numpy as np
 
 from ..model.uncertainty import Realisations
 from ..numerics import HIGHEST, bucket, lu_rolled, lu_small, lu_solve_rolled, lu_solve_small
-from . import conic, ipm, ipm_rows
+from . import conic, ipm
 from .robust import RobustPlan, infeasibility_reason, no_plan, plan_at, solve_robust
 
 ITERATIONS = 60
@@ -239,12 +239,14 @@ def _finish(pr: RobustProblem, st, margin):
 
 @functools.partial(jax.jit, static_argnames=("iterations", "polish", "rolled"))
 def solve_batch(problems: RobustProblem, iterations: int = ITERATIONS, polish: bool = False,
-                rolled: bool = False) -> RobustSolution:
+                rolled: bool = True) -> RobustSolution:
     """Solve and certify a batch of robust programs (leading axis), compiled once per shape and dtype,
     the stragglers compacted as :func:`jaxgrasp.solvers.ipm.solve_batch`'s. ``polish`` (float32
     problems, ``jax_enable_x64`` on): the float32 iterates continued in float64
-    (:func:`jaxgrasp.solvers.conic.polish`), the answer in float64. ``rolled``: the LU
-    factorisations as loops (:func:`jaxgrasp.solvers.ipm_rows.rolled_lu`)."""
+    (:func:`jaxgrasp.solvers.conic.polish`), the answer in float64. ``rolled`` (the
+    default): the LU factorisations as loops, which about halves the compilation (2026-12-24: the main job's
+    certificate phase 71.3 s → 34.5 s cold on an H200; the 12 rows of tests/test_robust.py on 2 CPU cores,
+    float64 13.5 s → 9.3 s, answers within 2e-13) for up to a third more run time on a CPU."""
     tol = conic.TOL[str(jnp.dtype(problems.w.dtype))]
     margin = jax.vmap(lambda p: _margin_tol(p, tol))(problems)
     st = conic.iterate(problems, jax.vmap(_start_point)(problems), margin, iterations, tol, rolled=rolled)
@@ -279,27 +281,37 @@ def _reasons(group: Realisations, sampled, bad, mu_nominal, limits, actuators: b
     are infeasible, as :func:`jaxgrasp.solvers.robust.infeasibility_reason` words it: the first of its relaxations
     (the nominal realisation alone at the nominal μ without and with the headroom, at the lowered μ, the
     disturbance box's corners; else the sampled placements) that is still infeasible, each relaxation of every
-    row in one batch. A relaxation keeps the program's shape: the realisations it drops are copies of the
-    nominal one (the same program, fewer distinct constraints), so the compiled program is reused. Returns
-    ``(reasons, unresolved)``: ``unresolved`` where the interior point left a relaxation unconverged (the caller
-    asks Clarabel)."""
+    row packed into batches of the padded batch's size. A relaxation keeps the program's shape: the realisations
+    it drops are copies of the nominal one (the same program, fewer distinct constraints), so the compiled
+    program is reused. Returns ``(reasons, unresolved)``: ``unresolved`` where the interior point left a
+    relaxation unconverged (the caller asks Clarabel)."""
     B, R = sampled.shape
+    j = np.asarray(bad)
     nominal = np.argmax(~sampled, axis=1)  # each row's first unsampled realisation
+    keep_nominal = np.repeat(nominal[:, None], R, axis=1)
     keep_box = np.where(sampled, nominal[:, None], np.arange(R)[None, :])
     fg, fm, fmin, qg, hr, emap, elim = limits
-
-    def status(keep, mu, headroom):
-        grasp = np.take_along_axis(group.grasp, keep[:, :, None, None], 1)
-        wrench = np.take_along_axis(group.wrench, keep[:, :, None], 1)
-        cols = [grasp, wrench, mu, fg, fm, fmin, qg, headroom, emap, elim]
+    # (realisations kept, μ, headroom) of each relaxation, in the chain's order
+    chain = [(keep_nominal, mu_nominal, np.zeros(B)), (keep_nominal, mu_nominal, hr),
+             (keep_nominal, group.friction, hr), (keep_box, group.friction, hr)]
+    # Every (relaxation, row) pair packed into batches of the program's own size B (the compiled program
+    # again): ceil(4 · len(bad) / B) calls, not 4.
+    row = np.tile(j, len(chain))
+    rel = np.repeat(np.arange(len(chain)), len(j))
+    keep = np.concatenate([c[0][j] for c in chain])
+    mu = np.concatenate([np.asarray(c[1], float)[j] for c in chain])
+    head = np.concatenate([np.asarray(c[2], float)[j] for c in chain])
+    st = np.empty(len(row), np.int64)
+    for c0 in range(0, len(row), B):
+        sel = np.minimum(np.arange(c0, c0 + B), len(row) - 1)
+        r = row[sel]
+        cols = [np.take_along_axis(group.grasp[r], keep[sel][:, :, None, None], 1),
+                np.take_along_axis(group.wrench[r], keep[sel][:, :, None], 1), mu[sel], fg[r], fm[r], fmin[r], qg[r],
+                head[sel], emap[r], elim[r]]
         with jax.enable_x64(True):
             pr = _build_rows(*[jnp.asarray(c, dt) for c in cols], actuators=actuators)
-            return np.asarray(solve_batch(pr, polish=precision == "float32", rolled=ipm_rows.rolled_lu()).status)[bad]
-
-    keep_nominal = np.repeat(nominal[:, None], R, axis=1)
-    tests = [status(keep_nominal, mu_nominal, np.zeros(B)), status(keep_nominal, mu_nominal, hr),
-             status(keep_nominal, group.friction, hr), status(keep_box, group.friction, hr)]
-    j = np.asarray(bad)
+            st[c0:c0 + B] = np.asarray(solve_batch(pr, polish=precision == "float32").status)[:len(row) - c0]
+    tests = [st[rel == i] for i in range(len(chain))]
     words = [np.full(len(j), "infeasible at the nominal friction and wrench (see the certificate's reason)"),
              np.char.add(np.char.add("force_headroom: f_z ≤ ", np.char.mod("%.4g", fg[j] * (1 - hr[j]))),
                          " N leaves too little force to hold the stage"),
@@ -357,7 +369,7 @@ def solve_robust_rows(reals, grasp_limit, manipulation_limit, min_normal, weight
             dt = jnp.float64 if precision == "float64" else jnp.float32
             cols = [group.grasp, group.wrench, group.friction, fg[sel], fm[sel], fmin[sel], qg[sel], hr[sel], emap, elim]
             pr = _build_rows(*[jnp.asarray(c, dt) for c in cols], actuators=actuators)
-            sol = jax.tree.map(np.asarray, solve_batch(pr, polish=precision == "float32", rolled=ipm_rows.rolled_lu()))
+            sol = jax.tree.map(np.asarray, solve_batch(pr, polish=precision == "float32"))
         n = len(members)
         x = sol.x[:n].astype(float)
         found = plan_at(_rows_of(group, np.arange(n)), x[:, :k], x[:, k:].reshape(n, R, k, 2), qg[sel[:n]], fm[sel[:n]],
@@ -368,7 +380,7 @@ def solve_robust_rows(reals, grasp_limit, manipulation_limit, min_normal, weight
                            f"the interior point did not converge in {ITERATIONS} iterations").astype(object)
         ask = (code == 2) if fallback else np.zeros(n, bool)  # the rows Clarabel answers
         bad = np.flatnonzero(code == 1)
-        if diagnose and len(bad):  # every infeasible row's relaxations, one batch each (same compiled program)
+        if diagnose and len(bad):  # every infeasible row's relaxations, packed in batches (same compiled program)
             sampled = (np.broadcast_to(reals.sampled, (B, R)) if batched
                        else np.stack([np.asarray(reals[s].sampled, bool) for s in sel]))
             mu = group.friction if friction is None else np.asarray(friction, float)[sel]
