@@ -27,6 +27,7 @@ and Jacobians at a fixed layout.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -251,8 +252,12 @@ class Evaluation(NamedTuple):
     residual: jnp.ndarray  # () ‖G f − w‖
 
 
+@functools.partial(jax.jit, static_argnames=("spec",))
 def evaluate(x: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec, layout_eq=None, layout=None) -> Evaluation:
     """Objectives, constraints and forces of one decision vector ``x (D,)``.
+
+    Jitted: a solver's program calls it about a dozen times (the search, the refinement's barrier and
+    Newton steps), traced once per argument shape.
 
     ``eq`` is :func:`prepare`'s result (used for fixed layouts; ignored when searching).
     ``layout_eq``: with a searched layout and k ≥ 3, :func:`continuous_equilibrium` of this
