@@ -136,9 +136,6 @@ def _spec_record(spec: Spec) -> dict:
     return out
 
 
-_STATUS = outputs.STATUSES
-
-
 def arrays_digest(arrays: dict) -> str:
     """SHA-256 of a chunk's arrays (names, dtypes, shapes and bytes): written with them, checked on load."""
     h = hashlib.sha256()
@@ -233,7 +230,7 @@ def _load_chunk(ck_dir: Path, c: int, rounds: dict | None = None):
     if cv is None or len(cv) != rows.num_rows or (robust is not None and robust.num_rows != rows.num_rows):
         raise ChunkDamaged(f"{side.name}: {rows.num_rows} rows for {None if cv is None else len(cv)} saved results")
     m = arrays["evaluation_constraints"].shape[-1]
-    invalid = np.flatnonzero(~np.isin(status, _STATUS))
+    invalid = np.flatnonzero(~np.isin(status, outputs.STATUSES))
     if len(invalid):
         raise ChunkDamaged(f"{side.name}: row {invalid[0]} has no valid status")
     over = np.flatnonzero((status == "feasible") & ~(np.asarray(cv, float) <= m * FEASIBILITY_TOL))
