@@ -75,7 +75,8 @@ def compile_cache(enabled: bool = True):
     """JAX's persistent compilation cache for this process, so that a re-run, a resume and the next chunk
     reuse compiled programs: ``$JAX_COMPILATION_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/jaxgrasp/jax``
     (``~/.cache/jaxgrasp/jax``). ``--no-compile-cache`` or ``JAXGRASP_COMPILE_CACHE=0`` turns it off.
-    Returns the directory used, or None."""
+    Every compilation is kept, however short (a run's few hundred small ones add up to seconds), and the
+    programs' lowerings go to its ``exported/`` (:mod:`jaxgrasp.programs`). Returns the directory used, or None."""
     import os
 
     if not enabled or os.environ.get("JAXGRASP_COMPILE_CACHE", "1") == "0":
@@ -89,7 +90,7 @@ def compile_cache(enabled: bool = True):
     import jax
 
     jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
     return path
 
 

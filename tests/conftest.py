@@ -21,7 +21,7 @@ for _old in CACHE.parent.glob("jaxgrasp-test-cache-*"):
         shutil.rmtree(_old, ignore_errors=True)
 CACHE.mkdir(exist_ok=True)
 jax.config.update("jax_compilation_cache_dir", str(CACHE))
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)  # as the CLI
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)  # as the CLI
 
 
 @pytest.fixture(scope="session", autouse=True)
