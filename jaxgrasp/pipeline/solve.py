@@ -49,6 +49,7 @@ from ..model.problem import (
 )
 from ..model.uncertainty import load_increase, realisations_batch
 from ..numerics import bucket, solver_compiler_options
+from ..programs import Program
 from ..solvers import ade, base, bilevel, ipm_rows, nsga2
 from ..solvers.certificate import CODE, certify, clarabel_proof, reason_text, relative_gap
 from ..solvers.refine import refine as refine_one
@@ -238,10 +239,11 @@ def _solve_one(key, sc: Scenario, spec: Spec, settings: Settings):
 def batch_solver(spec: Spec, settings: Settings):
     """Compiled ``(keys (S,), scenarios) -> BatchResult`` for one problem shape.
 
-    Cached: a second call with new data of the same shapes reuses the compilation.
+    Cached: a second call with new data of the same shapes reuses the compilation, and a later run its
+    stored lowering (:class:`~jaxgrasp.programs.Program`).
     """
-    return jax.jit(jax.vmap(lambda key, sc: _solve_one(key, sc, spec, settings)),
-                   compiler_options=solver_compiler_options(spec.search_layout))
+    return Program(jax.vmap(lambda key, sc: _solve_one(key, sc, spec, settings)), "batch_solver", (spec, settings),
+                   solver_compiler_options(spec.search_layout))
 
 
 def memory_estimate(settings: Settings, spec: Spec, rows: int) -> float:

@@ -422,11 +422,11 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
         log(f"  {label}: {rows_before + rows_new * nproc}/{n} rows, {rate:.2f} rows/s"
             + (" in this process" if nproc > 1 else "") + f", ETA {_fmt(eta)}")
 
-    if todo and nproc == 1 and hasattr(fn, "lower"):  # one device: compiled ahead of the chunks, timed on its own
+    if todo and nproc == 1 and hasattr(fn, "compile"):  # one device: compiled ahead of the chunks, timed on its own
         log(f"  compiling the solver for chunks of {chunk} rows")
         tc = time.perf_counter()
         _, _, idx, part = chunk_inputs(todo[0])
-        fn = fn.lower(scenario_keys(seed, idx), part).compile()
+        fn = fn.compile(scenario_keys(seed, idx), part)
         t_compile = time.perf_counter() - tc
         log(f"  compiled in {_fmt(t_compile)}")
         t0 = time.perf_counter()

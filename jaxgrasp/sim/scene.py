@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..numerics import bucket
+from ..programs import Program
 from . import import_mjx
 
 MIN_CONTROL_N = 1e-3  # planned normal forces below this are simulated as a resting finger (see validate_rows)
@@ -189,7 +190,8 @@ def rotation_deg(quat):
 def rollout_fn(opt: SimOptions, k: int):
     """Compiled ``(models, data, ctrl (B,k), load (B,6)) -> per-row traces``, vmapped over B.
 
-    One compiled function per timing, shared by calls and batches.
+    One compiled function per timing, shared by calls and batches, and its lowering by later runs
+    (:class:`~jaxgrasp.programs.Program`).
     """
     mjx = import_mjx()
 
@@ -210,7 +212,7 @@ def rollout_fn(opt: SimOptions, k: int):
         dx, (qpos, normal) = jax.lax.scan(step, dx, jnp.arange(steps))
         return qpos, normal
 
-    return jax.jit(jax.vmap(one))
+    return Program(jax.vmap(one), "scene.rollout", (opt, k))
 
 
 def validate_rows(rows, opt: SimOptions = SimOptions(), batch: int = 256, log=None):

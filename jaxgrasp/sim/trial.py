@@ -57,6 +57,7 @@ from jaxgrasp_hand.safety import Calibration, SafetyError, gate
 
 from ..pipeline import outputs
 from ..pipeline.config import Config, ConfigError, number
+from ..programs import Program
 from . import import_mjx
 from .scene import SimOptions, batch_models, rotation_deg
 
@@ -339,7 +340,8 @@ def _rollout(sim, k, closes, ends, n_ramp, gap, indent):
         _, (qpos, normal, tang) = jax.lax.scan(step, carry0, jnp.arange(steps))
         return qpos, normal, tang
 
-    return jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, 0, 0, 0, None)))
+    return Program(jax.vmap(one, in_axes=(0, 0, 0, 0, 0, 0, 0, None)), "trial.rollout",
+                   (sim, k, closes, ends, n_ramp, gap, indent))
 
 
 def _scenes(cfg: Config, fruits, lat, lon, pad_radius):

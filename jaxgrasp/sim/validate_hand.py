@@ -33,6 +33,7 @@ import numpy as np
 
 from ..model.kinematics import rpy_matrix
 from ..numerics import bucket
+from ..programs import Program
 from . import import_mjx
 from .scene import SimOptions, batch_models, row_outcome
 
@@ -167,7 +168,8 @@ def _check_links(setup: HandSetup, rows, opt, errors, tol_m: float = 5e-4):
 def rollout_fn(opt: SimOptions, setup: HandSetup, k: int):
     """Compiled ``(models, data, ctrl (B, nu), load (B, 6)) -> (fruit qpos (B, T, 7), normal (B, T, k))``.
 
-    One compiled function per timing and hand structure.
+    One compiled function per timing and hand structure, and its lowering shared by later runs
+    (:class:`~jaxgrasp.programs.Program`).
     """
     return _rollout_fn(opt, tuple(int(g) for g in setup.geom_owner), setup.fruit_geom, k)
 
@@ -201,7 +203,7 @@ def _rollout_fn(opt: SimOptions, geom_owner: tuple, fruit: int, k: int):
         dx, (qpos, normal) = jax.lax.scan(step, dx, jnp.arange(steps))
         return qpos, normal
 
-    return jax.jit(jax.vmap(one))
+    return Program(jax.vmap(one), "hand.rollout", (opt, geom_owner, fruit, k))
 
 
 def validate_rows(setup: HandSetup, rows, opt: SimOptions, batch: int = 64, log=None):

@@ -49,6 +49,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import programs
 from ..numerics import HIGHEST, lu_rolled, lu_small, lu_solve_rolled, lu_solve_small
 from .conic import (
     ITERATIONS,
@@ -469,7 +470,7 @@ def solve(pr: Problem, iterations: int = ITERATIONS, tol: float | None = None, p
     return _solve(pr, iterations, tol, phase_one, rolled, lambda f: f, run_lane)
 
 
-@functools.partial(jax.jit, static_argnames=("iterations", "phase_one", "polish", "rolled"))
+@programs.jit(static_argnames=("iterations", "phase_one", "polish", "rolled"))
 def solve_batch(problems: Problem, iterations: int = ITERATIONS, phase_one: bool = False,
                 polish: bool = False, rolled: bool = False) -> Solution:
     """:func:`solve` over a batch of problems (leading axis), compiled once per shape and dtype, every

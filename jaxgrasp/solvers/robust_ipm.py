@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import programs
 from ..model.uncertainty import Realisations
 from ..numerics import HIGHEST, bucket, lu_rolled, lu_small, lu_solve_rolled, lu_solve_small
 from . import conic, ipm
@@ -237,7 +238,7 @@ def _finish(pr: RobustProblem, st, margin):
     return RobustSolution(status, st.x, psi, jnp.where(infeasible, farkas, bound), st.it)
 
 
-@functools.partial(jax.jit, static_argnames=("iterations", "polish", "rolled"))
+@programs.jit(static_argnames=("iterations", "polish", "rolled"))
 def solve_batch(problems: RobustProblem, iterations: int = ITERATIONS, polish: bool = False,
                 rolled: bool = True) -> RobustSolution:
     """Solve and certify a batch of robust programs (leading axis), compiled once per shape and dtype,
