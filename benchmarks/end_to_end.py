@@ -2,11 +2,12 @@
 
     python -m benchmarks.end_to_end [--out benchmarks/results/end_to_end_cpu_DATE.json] [--budget 8x5]
                                     [--grid 112x49] [--only main,large,trial] [--certificates off,jax,clarabel]
-                                    [--warm jax] [--trials N]
+                                    [--main-certificates auto,off,jax] [--warm jax] [--trials N]
 
 * ``main``: the README's main job (``experiments/peach_sweep.toml``, 63 rows) with the NSGA-II budget
   ``--budget`` (population × generations; ``seed`` runs the config's own 120 × 2000), run twice
-  against a fresh JAX compilation cache: cold, then warm; then ``jaxgrasp validate`` on it.
+  against a fresh JAX compilation cache for each of ``--main-certificates``: cold, then warm; then
+  ``jaxgrasp validate`` on the first mode's warm run.
 * ``large``: ``experiments/peach_sweep_1000.toml`` widened to ``--grid`` radii × frictions × 3 stages
   (112 × 49: 16,464 rows), once per ``--certificates`` mode, each against its own cold cache, and the
   ``--warm`` modes a second time against it.
@@ -95,6 +96,8 @@ def main(argv=None) -> int:
     p.add_argument("--grid", default="112x49", help="radii x frictions of the large sweep")
     p.add_argument("--only", default="main,large")
     p.add_argument("--certificates", default="off,jax,clarabel")
+    p.add_argument("--main-certificates", default="auto",
+                   help="certificate modes of the main job (auto: the config's, Clarabel on CPU), each cold then warm")
     p.add_argument("--warm", default="jax", help="certificate modes whose large sweep is run again, warm")
     p.add_argument("--trials", type=int, default=None, help="peaches of the trial (default: its config's)")
     a = p.parse_args(argv)
@@ -118,17 +121,24 @@ def main(argv=None) -> int:
         print(json.dumps(fig), flush=True)
 
     if "main" in only:
-        cfg = work / "main.toml"
-        cfg.write_text(toml_dump(config(ROOT / "experiments" / "peach_sweep.toml", budget)))
-        env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(work / "cache_main"))
-        for i, name in enumerate(("main job, cold cache", "main job, warm cache")):
-            out = work / f"main_{i}"
-            cmd = ["sweep", str(cfg), "--out", str(out), "--quiet"]
-            wall, _ = run(cmd, env)
-            record(name, cmd, phases(out, wall))
-        cmd = ["validate", str(work / "main_1"), "--quiet"]
+        main_src = config(ROOT / "experiments" / "peach_sweep.toml", budget)
+        for mode in a.main_certificates.split(","):
+            cfg = work / f"main_{mode}.toml"
+            if mode != "auto":
+                main_src["solver"]["certificate"] = mode
+            cfg.write_text(toml_dump(main_src))
+            env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(work / f"cache_main_{mode}"))
+            label = "" if mode == "auto" else f", certificate {mode}"
+            for i, when in enumerate(("cold", "warm")):
+                out = work / f"main_{mode}_{i}"
+                cmd = ["sweep", str(cfg), "--out", str(out), "--quiet"]
+                wall, _ = run(cmd, env)
+                record(f"main job{label}, {when} cache", cmd, phases(out, wall))
+        first = a.main_certificates.split(",")[0]
+        env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(work / f"cache_main_{first}"))
+        cmd = ["validate", str(work / f"main_{first}_1"), "--quiet"]
         wall, _ = run(cmd, env)
-        v = json.loads((work / "main_1" / "validation.json").read_text())
+        v = json.loads((work / f"main_{first}_1" / "validation.json").read_text())
         record("main job, validate (warm cache)", cmd, {"wall_s": round(wall, 2), "simulated": v["simulated"],
                                                          "held": v["held"]})
     if "large" in only:
