@@ -7,7 +7,7 @@
 * ``main``: the README's main job (``experiments/peach_sweep.toml``, 63 rows) with the NSGA-II budget
   ``--budget`` (population × generations; ``seed`` runs the config's own 120 × 2000), run twice
   against a fresh JAX compilation cache for each of ``--main-certificates``: cold, then warm; then
-  ``jaxgrasp validate`` on the first mode's warm run.
+  ``jaxgrasp validate`` on the first mode's warm run, twice.
 * ``large``: ``experiments/peach_sweep_1000.toml`` widened to ``--grid`` radii × frictions × 3 stages
   (112 × 49: 16,464 rows), once per ``--certificates`` mode, each against its own cold cache, and the
   ``--warm`` modes a second time against it.
@@ -137,9 +137,10 @@ def main(argv=None) -> int:
         first = a.main_certificates.split(",")[0]
         env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(work / f"cache_main_{first}"))
         cmd = ["validate", str(work / f"main_{first}_1"), "--quiet"]
-        wall, _ = run(cmd, env)
-        v = json.loads((work / f"main_{first}_1" / "validation.json").read_text())
-        record("main job, validate (warm cache)", cmd, {"wall_s": round(wall, 2), "simulated": v["simulated"],
+        for when in ("first", "again"):  # the rollout's program traced and compiled, then loaded
+            wall, _ = run(cmd, env)
+            v = json.loads((work / f"main_{first}_1" / "validation.json").read_text())
+            record(f"main job, validate ({when})", cmd, {"wall_s": round(wall, 2), "simulated": v["simulated"],
                                                          "held": v["held"]})
     if "large" in only:
         src = config(ROOT / "experiments" / "peach_sweep_1000.toml", budget, grid)
