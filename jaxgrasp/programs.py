@@ -7,8 +7,9 @@ the output's pytree structure) in ``exported/`` inside JAX's compilation cache d
 loads it and gets the executable from the compilation cache.
 
 A stored program is used only where everything that shapes the trace is the same: the source of this
-package and of the hand driver (``jaxgrasp_hand``), the versions of jax, jaxlib, NumPy, MuJoCo and evosax, the backend, JAX's x64 flag, the caller's
-``static`` settings, and the arguments' pytree structure, shapes and dtypes (:func:`program_key`). Without a
+package and of the hand driver (``jaxgrasp_hand``), the versions of jax, jaxlib, NumPy, MuJoCo and evosax,
+the backend, JAX's x64 flag and default matmul precision, the caller's ``static`` settings, and the
+arguments' pytree structure, shapes and dtypes (:func:`program_key`). Without a
 compilation cache directory (``--no-compile-cache``), or where a program cannot be exported or its settings
 cannot be pickled, the program is traced and compiled as ``jax.jit`` would. The directory is trusted as
 JAX's own cache is: its files are programs.
@@ -59,8 +60,7 @@ def program_key(name: str, static, args) -> str | None:
     where ``static`` or the arguments' structure cannot be pickled (such a program is not stored)."""
     leaves, tree = jax.tree.flatten(args)
     h = hashlib.sha256(_environment())
-    h.update(f"{jax.default_backend()};x64={jax.config.jax_enable_x64};"
-             f"precision={jax.config.jax_default_matmul_precision};{name};".encode())
+    h.update(f"{_flags()};{name};".encode())
     try:
         h.update(pickle.dumps((static, tree), protocol=5))
     except Exception:  # noqa: BLE001  (an unpicklable setting: the program is traced each run)
@@ -69,14 +69,20 @@ def program_key(name: str, static, args) -> str | None:
     return h.hexdigest()
 
 
+def _flags() -> str:
+    """The backend and the JAX settings a trace depends on."""
+    return (f"{jax.default_backend()};x64={jax.config.jax_enable_x64};"
+            f"precision={jax.config.jax_default_matmul_precision}")
+
+
 def _directory() -> Path | None:
     d = jax.config.jax_compilation_cache_dir
     return Path(d) / "exported" if d else None
 
 
 class Program:
-    """``fn`` (a function of arrays, not itself jitted) compiled once per argument shapes, its lowering stored and
-    reused across runs (module docstring). ``static``: every setting ``fn`` closes over (picklable: a
+    """``fn`` (a function of arrays, not itself jitted) compiled once per argument shapes and JAX settings, its
+    lowering stored and reused across runs (module docstring). ``static``: every setting ``fn`` closes over (picklable: a
     dataclass or named tuple of numbers, strings and arrays). ``compiler_options``: XLA's, as
     ``jax.jit(..., compiler_options=...)`` takes them.
 
@@ -100,11 +106,11 @@ class Program:
 
     def compile(self, *args):
         leaves, tree = jax.tree.flatten(args)
-        shapes = (tree, tuple(str(jax.typeof(x)) for x in leaves))
+        shapes = (_flags(), tree, tuple(str(jax.typeof(x)) for x in leaves))
         try:
             hash(shapes)
         except TypeError:  # a structure with unhashable metadata: keyed by its pickle
-            shapes = program_key(self.name, self.static, args) or shapes[1]
+            shapes = program_key(self.name, self.static, args) or (shapes[0], shapes[2])
         if shapes not in self._compiled:
             self._compiled[shapes] = self._build(args)
         return self._compiled[shapes]

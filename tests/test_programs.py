@@ -80,3 +80,16 @@ def test_static_arguments_of_the_decorator_are_keywords():
     assert f._cache_size() == 2
     with pytest.raises(TypeError, match="not static arguments"):
         f(jnp.float32(1.0), y=2)
+
+
+def test_a_program_traced_without_x64_is_not_reused_with_it(cache):
+    prog = Program(lambda x: (x, jnp.zeros(2, dtype=float)), "t64")
+    x = jnp.ones(2, jnp.float32)
+    assert prog(x)[1].dtype == jnp.float32
+    jax.config.update("jax_enable_x64", True)
+    try:
+        assert prog(x)[1].dtype == jnp.float64
+        assert Program(lambda x: (x, jnp.zeros(2, dtype=float)), "t64")(x)[1].dtype == jnp.float64  # stored apart
+    finally:
+        jax.config.update("jax_enable_x64", False)
+    assert prog._cache_size() == 2 and len(list(cache.glob("*.bin"))) == 2
