@@ -1,7 +1,8 @@
 #!/bin/bash
 # GPU measurements in parts that each end inside a 10-minute device call (every step under its own
 # time limit); docs/performance.md gives the figures each part produced and their raw logs. Run from
-# the repository root, with wheels for the packages the machine lacks in .whl/ (docs/gpu.md):
+# the repository root, with wheels for the packages the machine lacks in .whl/ (mujoco, mujoco-mjx, evosax,
+# cvxpy, Clarabel, trimesh, flatbuffers and what they need; docs/gpu.md):
 #   bash benchmarks/gpu_call.sh OUTDIR k   # the kernel against the XLA selection on the same inputs and in
 #                                          # whole runs (fused_check), then the kernel's scaling (about 320 s)
 #   bash benchmarks/gpu_call.sh OUTDIR k0  # k's fused_check alone, its whole runs at 2,048 (at most 200 s)
