@@ -30,6 +30,10 @@ import jax
 _PACKAGE = Path(__file__).resolve().parent
 _log = logging.getLogger(__name__)
 _VERSIONS = ("jax", "jaxlib", "numpy", "mujoco", "mujoco-mjx", "evosax")
+try:
+    from jax.core import Tracer as _Tracer
+except ImportError:  # a jax that no longer exports it there
+    from jax._src.core import Tracer as _Tracer
 
 
 @functools.lru_cache(maxsize=1)
@@ -87,8 +91,9 @@ class Program:
     ``jax.jit(..., compiler_options=...)`` takes them.
 
     ``compile(*args)`` returns the compiled callable for ``args``' shapes; calling the program compiles on
-    first use. Both return ``fn``'s own pytree of outputs. ``lower`` traces ``fn`` as ``jax.jit`` does (to
-    inspect its program)."""
+    first use. Both return ``fn``'s own pytree of outputs. Called inside another trace (``jax.jit``,
+    ``jax.vmap``, ``jax.eval_shape``), it is ``jax.jit(fn)`` there. ``lower`` traces ``fn`` as ``jax.jit``
+    does (to inspect its program)."""
 
     def __init__(self, fn, name: str, static=(), compiler_options: dict | None = None):
         self.fn, self.name, self.static = fn, name, static
@@ -96,8 +101,11 @@ class Program:
         self._compiled: dict = {}
         self.__wrapped__ = fn  # for a caller's own jit (shard_map's)
         self.lower = jax.jit(fn, compiler_options=self.options or None).lower  # traced afresh: for inspection
+        self._nested = jax.jit(fn)
 
     def __call__(self, *args):
+        if any(isinstance(x, _Tracer) for x in jax.tree.leaves(args)):
+            return self._nested(*args)  # inside another trace (jit, vmap, eval_shape): a nested jit, inlined there
         return self.compile(*args)(*args)
 
     def _cache_size(self) -> int:

@@ -93,3 +93,12 @@ def test_a_program_traced_without_x64_is_not_reused_with_it(cache):
     finally:
         jax.config.update("jax_enable_x64", False)
     assert prog._cache_size() == 2 and len(list(cache.glob("*.bin"))) == 2
+
+
+def test_inside_another_trace_a_program_is_a_nested_jit(cache):
+    """As the multi-process sweep's empty slot asks its shapes (jax.eval_shape) and a caller may jit around it."""
+    prog = Program(lambda x: {"y": x * 2.0}, "nested")
+    assert jax.eval_shape(prog, jax.ShapeDtypeStruct((3,), jnp.float32))["y"].shape == (3,)
+    assert np.array_equal(jax.jit(lambda x: prog(x)["y"] + 1.0)(jnp.ones(3)), np.full(3, 3.0))
+    assert np.array_equal(jax.vmap(lambda x: prog(x)["y"])(jnp.ones((2, 3))), np.full((2, 3), 2.0))
+    assert prog._cache_size() == 0 and not list(cache.glob("*.bin"))  # nothing compiled or stored on its own
