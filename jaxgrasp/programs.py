@@ -100,7 +100,8 @@ class Program:
         self.options = dict(compiler_options or {})
         self._compiled: dict = {}
         self.__wrapped__ = fn  # for a caller's own jit (shard_map's)
-        self.lower = jax.jit(fn, compiler_options=self.options or None).lower  # traced afresh: for inspection
+        self._jitted = jax.jit(fn, compiler_options=self.options or None)  # what it falls back to
+        self.lower = self._jitted.lower  # traced afresh: for inspection
         self._nested = jax.jit(fn)
 
     def __call__(self, *args):
@@ -141,7 +142,7 @@ class Program:
                 exported = jax.export.export(jax.jit(flat))(*leaves)
             except Exception as e:  # noqa: BLE001  (not exportable here, e.g. a custom call without a stable form)
                 _log.debug("%s: not exported (%s); traced as jax.jit would", self.name, e)
-                return jax.jit(self.fn, compiler_options=self.options or None).lower(*args).compile()
+                return self._jitted.lower(*args).compile()
             loaded = exported, out_tree[0]
             if key is not None:
                 _store(directory / f"{key}.bin", loaded)
@@ -150,7 +151,7 @@ class Program:
             run = jax.jit(exported.call, compiler_options=self.options or None).lower(*leaves).compile()
         except Exception as e:  # noqa: BLE001  (a stored program this jax cannot run: traced as jax.jit would)
             _log.debug("%s: its stored program did not compile (%s); traced as jax.jit would", self.name, e)
-            return jax.jit(self.fn, compiler_options=self.options or None).lower(*args).compile()
+            return self._jitted.lower(*args).compile()
 
         def call(*a):
             return jax.tree.unflatten(out_tree, run(*jax.tree.leaves(a)))
