@@ -9,12 +9,11 @@ NumPy/SciPy (Qhull): it is an analysis tool, not something the solvers different
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import programs
 from .grasp import grasp_matrix
 from .layout import surface_layout
 
@@ -42,7 +41,9 @@ def primitive_wrenches(G, friction, num_edges: int = 8, length_scale: float = 1.
     Returns:
       ``(k·m, 6)`` (or ``(k, 6)`` when μ = 0) primitive wrenches.
     """
-    G = np.asarray(scale_torque_rows(jnp.asarray(G, dtype=float), length_scale))
+    dt = jax.dtypes.canonicalize_dtype(float)  # as JAX holds G: float32 unless x64 is on
+    G = np.asarray(G, dt)
+    G = np.concatenate([G[:3], G[3:] / np.asarray(length_scale, dt)])  # scale_torque_rows, on the host
     k = G.shape[1] // 3
     if friction == 0:
         edges = np.array([[0.0, 0.0, 1.0]])
@@ -80,7 +81,7 @@ def force_closure(G, friction, num_edges: int = 8, length_scale: float = 1.0, to
 MAX_HULLS = 2000  # Ferrari–Canny ε takes one Qhull per distinct layout and friction (8–20 ms each on a CPU core)
 
 
-@functools.partial(jax.jit, static_argnames=("surface",))
+@programs.jit(static_argnames=("surface",))
 def _layout_measures(radius, axis_scale, lat, lon, surface):
     """σ_min and the torque-scaled grasp matrix of every row's layout, in one compiled call."""
     pos, frame = surface_layout(radius, axis_scale, lat, lon, surface)
@@ -95,15 +96,16 @@ def layout_quality(radius, axis_scale, lat, lon, friction, surface="sphere", num
     (a sweep at a fixed layout has one per friction), and left NaN when there are more than ``max_hulls``
     of them (a random sweep of frictions): compute those with :func:`ferrari_canny`."""
     sig, Gs = (np.asarray(a, float) for a in _layout_measures(jnp.asarray(radius), jnp.asarray(axis_scale),
-                                                              jnp.asarray(lat), jnp.asarray(lon), surface))
+                                                              jnp.asarray(lat), jnp.asarray(lon), surface=surface))
     mu = np.asarray(friction, float)
     # Rows with the same bytes of G (to 5 decimals: a sphere's torque-scaled G is the same at every radius but for
     # float32 rounding) and of μ (to 7) share one hull, computed at the first of them.
-    key = np.concatenate([np.round(Gs, 5).reshape(len(mu), -1), np.round(mu, 7)[:, None]], 1).view(np.uint64)
+    key = np.concatenate([np.round(Gs, 5).reshape(len(mu), -1), np.round(mu, 7)[:, None]], 1)
     eps = np.full(len(mu), np.nan)
     if not len(mu):
         return sig, eps
-    _, first, which = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    key = np.ascontiguousarray(key).view(np.dtype((np.void, key.shape[1] * key.itemsize)))[:, 0]  # a row's bytes
+    _, first, which = np.unique(key, return_index=True, return_inverse=True)
     if len(first) <= max_hulls:
         hull = np.array([ferrari_canny(Gs[i], float(mu[i]), num_edges, 1.0) for i in first])  # one per distinct
         eps = hull[which.reshape(-1)]
