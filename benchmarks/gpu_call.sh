@@ -17,6 +17,8 @@
 #   bash benchmarks/gpu_call.sh OUTDIR e   # benchmarks.end_to_end at the configs' own budgets: the main job cold and
 #                                          # warm, its validation, the 16,464-row sweep with the certificate off and
 #                                          # jax (jax cold and warm), then the 200-peach trial (at most 560 s)
+#   bash benchmarks/gpu_call.sh OUTDIR e2  # benchmarks.end_to_end's large sweep at 448 radii × 98 frictions (131,712 rows,
+#                                          # one chunk), certificate jax, cold cache (at most 520 s)
 #   bash benchmarks/gpu_call.sh OUTDIR r   # the roofline on the GPU (its measured ceilings, NSGA-II, JADE,
 #                                          # MJX), then a profile at 4,096 with the kernel (at most 290 s)
 set -u
@@ -94,5 +96,8 @@ case "$PART" in
      timeout 360 python3 -m benchmarks.end_to_end --budget seed --certificates off,jax \
        --out "$OUT/end_to_end_gpu.json"
      timeout 190 python3 -m benchmarks.end_to_end --budget seed --only trial --out "$OUT/end_to_end_gpu_trial.json" ;;
-  *) echo "part must be k, k0, a2, b, c, e, i, i2 or r" >&2; exit 2 ;;
+  e2) export PYTHONPATH=$PYTHONPATH:$PWD/hardware
+     timeout 520 python3 -m benchmarks.end_to_end --budget seed --only large --grid 448x98 --certificates jax \
+       --warm none --out "$OUT/end_to_end_gpu_131k.json" ;;
+  *) echo "part must be k, k0, a2, b, c, e, e2, i, i2 or r" >&2; exit 2 ;;
 esac
