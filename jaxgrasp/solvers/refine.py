@@ -22,8 +22,8 @@ of Ψ* or leave the feasible set on these problems, where Newton converges.
 Contact coordinates are not polished (the null-space basis comes from an SVD with
 full matrices, whose derivative JAX does not provide).
 
-:func:`refine_batch` polishes a batch: only its strictly feasible rows are computed (in blocks, the
-rest keep their answers), with the same results as ``jax.vmap(refine)``.
+:func:`refine_batch` polishes a batch: only its strictly feasible rows are computed (in blocks), the
+rest keep their answers, as ``jax.vmap(refine)`` would leave them.
 """
 
 from __future__ import annotations
@@ -103,12 +103,14 @@ def polishable(x0: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec) -> jn
 
 
 def refine_batch(x0: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec, *, blocks: int = 8):
-    """:func:`refine` over a batch (leading axis S of every argument), as ``jax.vmap(refine)`` returns it.
+    """:func:`refine` over a batch (leading axis S of every argument): ``jax.vmap(refine)``'s polish.
 
     A row that is not strictly feasible comes back unchanged (``refine`` returns it so), so only the
     polishable rows are computed: sorted first, in blocks of ``⌈S / blocks⌉`` rows, as many blocks as
     they fill (a loop with a trip count known on the device, no host round trip). A sweep's infeasible
-    rows then cost the polish nothing.
+    rows then cost the polish nothing. The same rows are polished by the same steps; being another
+    compiled program, a float32 answer's last bits can differ from ``jax.vmap(refine)``'s, and more so
+    where the polish stops short of convergence (tests/test_solvers.py compares the two).
     """
     S = x0.shape[0]
     B = -(-S // blocks)
