@@ -1,8 +1,6 @@
 """Stored programs (jaxgrasp.programs): a later run loads the lowering instead of tracing, gets the same
 answers, and never uses a program stored for other settings, shapes or a damaged file."""
 
-import functools
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -48,7 +46,7 @@ def test_the_solver_with_compile_options_is_stored_and_a_new_run_gets_its_answer
     """The layout search's solver (XLA options of its own) is exported, not silently traced each run."""
     from jaxgrasp.model.problem import Spec, make_scenario
     from jaxgrasp.numerics import solver_compiler_options
-    from jaxgrasp.pipeline.solve import Settings, _solve, scenario_keys
+    from jaxgrasp.pipeline.solve import Settings, _solve_one, scenario_keys
 
     spec, st = Spec(num_contacts=3, search_layout=True), Settings(population=8, generations=2)
     sc = make_scenario(radius=0.03, mass=0.1, friction=0.5, grasp_limit=7.5, manipulation_limit=3.5,
@@ -59,7 +57,7 @@ def test_the_solver_with_compile_options_is_stored_and_a_new_run_gets_its_answer
     keys = scenario_keys(0, np.arange(2))
 
     def program():
-        return Program(functools.partial(_solve, spec=spec, settings=st), "batch_solver", (spec, st),
+        return Program(jax.vmap(lambda k, s: _solve_one(k, s, spec, st)), "batch_solver", (spec, st),
                        solver_compiler_options(True))
 
     first = program()(keys, batch)

@@ -112,25 +112,6 @@ def test_nsga2_contract_scan_determinism_no_recompile_and_batch_independence():
     assert np.array_equal(np.asarray(one.x[0]), np.asarray(a.x[1]))
 
 
-def test_the_batched_polish_moves_the_rows_it_can_and_gives_the_row_polish_answers():
-    """refine_batch computes only the strictly feasible rows, in several blocks, and answers as vmap(refine)."""
-    from jaxgrasp.solvers.refine import polishable, refine, refine_batch
-
-    scs = stack([peach_picking(), peach_picking(friction=0.05), peach_picking(lon=(10, 130, 250)),
-                 peach_picking(friction=0.7), peach_picking(friction=0.06), peach_picking(lon=(0, 100, 220))])
-    start = batch_solver(SPEC, Settings(population=16, generations=10, refine=False))(scenario_keys(0, np.arange(6)), scs)
-    eq = jax.vmap(lambda s: P.prepare(s, SPEC.surface))(scs)
-    ok = np.asarray(jax.vmap(lambda x, s, e: polishable(x, s, e, SPEC))(start.x, scs, eq))
-    assert ok.sum() >= 3 and not ok[1] and not ok[4]  # more polishable rows than one block of 2 holds
-    x, ev, took = jax.tree.map(np.asarray, refine_batch(start.x, scs, eq, SPEC, blocks=3))
-    x1, ev1, took1 = jax.tree.map(np.asarray, jax.vmap(lambda x, s, e: refine(x, s, e, SPEC))(start.x, scs, eq))
-    assert np.array_equal(took, took1) and took.sum() >= 3
-    assert np.array_equal(x[~ok], np.asarray(start.x)[~ok])  # the others come back as they were
-    np.testing.assert_allclose(ev.objectives[:, 0], ev1.objectives[:, 0], rtol=1e-5)
-    np.testing.assert_allclose(x, x1, rtol=1e-4, atol=1e-6)
-    assert np.all(ev.objectives[took, 0] < np.asarray(start.evaluation.objectives)[took, 0])
-
-
 def test_nsga2_init_ask_tell_shapes_and_ranking():
     F = jnp.array([[1.0, 2.0], [2.0, 1.0], [2.0, 2.0], [0.5, 0.5], [3.0, 3.0]])
     CV = jnp.array([0.0, 0.0, 0.0, 0.2, 0.1])

@@ -3,9 +3,8 @@
 1. :func:`build_scenarios` turns a :class:`~jaxgrasp.pipeline.config.Config` into a batch of
    :class:`~jaxgrasp.model.problem.Scenario` (one per stage) and a static
    :class:`~jaxgrasp.model.problem.Spec`; a hand contributes actuator effort maps from IK.
-2. :func:`batch_solver` compiles one run per (Spec, settings) and reuses it: the vmapped search,
-   then the Newton polish (:mod:`jaxgrasp.solvers.refine`) of the rows it can move.
-3. :func:`solve_batch` runs it, certifies every answer with
+2. :func:`batch_solver` compiles one vmapped run per (Spec, settings) and reuses it.
+3. :func:`solve_batch` runs it, applies the optax polish, certifies every answer with
    the SOCP optimum Ψ* and classifies it as ``feasible`` / ``infeasible`` / ``unsolved``
    (:func:`classify`); :func:`robust_plans` replaces the rows' forces by their robust plans.
 
@@ -53,7 +52,7 @@ from ..numerics import bucket, solver_compiler_options
 from ..programs import Program
 from ..solvers import ade, base, bilevel, ipm_rows, nsga2
 from ..solvers.certificate import CODE, certify, clarabel_proof, reason_text, relative_gap
-from ..solvers.refine import refine_batch
+from ..solvers.refine import refine as refine_one
 from ..solvers.robust import solve_robust, stack_plans
 from ..solvers.robust_ipm import solve_robust_rows
 from .config import CERTIFICATES, Config, ConfigError
@@ -179,9 +178,8 @@ def solver_and_params(settings: Settings, lo, hi, sc: Scenario):
             ade.AdaptiveDE(settings.population, lo.shape[0]).default_params(lo, hi))
 
 
-def _search_one_bilevel(key, sc: Scenario, spec: Spec, settings: Settings):
-    """A searched layout with the exact inner problem (:mod:`jaxgrasp.solvers.bilevel`), up to the polish:
-    ``(BatchResult, (x, at, eq))``, the polish's start ``x`` at the chosen layout's scenario ``at``."""
+def _solve_one_bilevel(key, sc: Scenario, spec: Spec, settings: Settings):
+    """A searched layout with the exact inner problem (:mod:`jaxgrasp.solvers.bilevel`)."""
     k = spec.num_contacts
     lo = jnp.concatenate([sc.lat_lower, sc.lon_lower])
     hi = jnp.concatenate([sc.lat_upper, sc.lon_upper])
@@ -199,25 +197,22 @@ def _search_one_bilevel(key, sc: Scenario, spec: Spec, settings: Settings):
     at = sc._replace(lat=lat, lon=lon)
     fixed = dataclasses.replace(spec, search_layout=False)
     eq = prepare(at, spec.surface)
-    xf = decision_vector(pop_force[i], lat, lon, at, fixed)
+    force = pop_force[i]
+    xf = decision_vector(force, lat, lon, at, fixed)
     ev = evaluate(xf, at, eq, fixed)
-    return (BatchResult(xf, ev, ev.objectives[0], jnp.array(False), F, mask, pop_force, X[:, :k], X[:, k:],
-                        hist.best_psi), (xf, at, eq))
-
-
-def _finish_bilevel(res: BatchResult, sc: Scenario, at: Scenario, spec: Spec) -> BatchResult:
-    """The bilevel answer at its layout: the layout's own constraint (contact separation) added, and the
-    decision vector of the searched formulation."""
-    ev = res.evaluation
-    sep = bilevel.separation_constraints(at.lat, at.lon, sc.min_separation)
+    psi0, took = ev.objectives[0], jnp.array(False)
+    if settings.refine and spec.formulation == "nullspace":
+        xf, ev, took = refine_one(xf, at, eq, fixed)
+    # The fixed layout's evaluation, with the layout's own constraint (contact separation) added.
+    sep = bilevel.separation_constraints(lat, lon, sc.min_separation)
     ev = ev._replace(constraints=jnp.concatenate([ev.constraints, sep]), cv=ev.cv + jnp.sum(jnp.maximum(sep, 0.0)))
-    return res._replace(x=decision_vector(ev.force_contact, at.lat, at.lon, sc, spec), evaluation=ev)
+    return BatchResult(decision_vector(ev.force_contact, lat, lon, sc, spec), ev, psi0, took, F, mask, pop_force,
+                       X[:, :k], X[:, k:], hist.best_psi)
 
 
-def _search_one(key, sc: Scenario, spec: Spec, settings: Settings):
-    """One scenario's search and choice, up to the polish: ``(BatchResult, (x, sc, eq))``."""
+def _solve_one(key, sc: Scenario, spec: Spec, settings: Settings):
     if spec.search_layout and settings.layout_search == "bilevel":
-        return _search_one_bilevel(key, sc, spec, settings)
+        return _solve_one_bilevel(key, sc, spec, settings)
     eq = prepare(sc, spec.surface)
     lo, hi = bounds(sc, spec)
 
@@ -233,21 +228,11 @@ def _search_one(key, sc: Scenario, spec: Spec, settings: Settings):
     x = X[base.choose(F, CV, mask, settings.select)]
     pop = evaluate_population(X, sc, eq, spec)
     ev0 = evaluate(x, sc, eq, spec)
-    return (BatchResult(x, ev0, ev0.objectives[0], jnp.array(False), F, mask, pop.force_contact, pop.lat, pop.lon,
-                        hist.best_psi), (x, sc, eq))
-
-
-def _solve(keys, scenarios: Scenario, spec: Spec, settings: Settings) -> BatchResult:
-    """A batch's search (vmapped, one scenario a lane), then the polish of the rows it can move
-    (:func:`~jaxgrasp.solvers.refine.refine_batch`: infeasible rows cost it nothing)."""
-    bilevel_ = spec.search_layout and settings.layout_search == "bilevel"
-    res, (x, at, eq) = jax.vmap(lambda key, sc: _search_one(key, sc, spec, settings))(keys, scenarios)
-    if settings.refine and spec.formulation == "nullspace" and (bilevel_ or not spec.search_layout):
-        x, ev, took = refine_batch(x, at, eq, dataclasses.replace(spec, search_layout=False))
-        res = res._replace(x=x, evaluation=ev, refined=took)
-    if bilevel_:
-        res = jax.vmap(lambda r, sc, a: _finish_bilevel(r, sc, a, spec))(res, scenarios, at)
-    return res
+    if settings.refine and not spec.search_layout and spec.formulation == "nullspace":
+        x, ev_x, took = refine_one(x, sc, eq, spec)
+    else:
+        ev_x, took = ev0, jnp.array(False)
+    return BatchResult(x, ev_x, ev0.objectives[0], took, F, mask, pop.force_contact, pop.lat, pop.lon, hist.best_psi)
 
 
 @functools.lru_cache(maxsize=32)
@@ -257,7 +242,7 @@ def batch_solver(spec: Spec, settings: Settings):
     Cached: a second call with new data of the same shapes reuses the compilation, and a later run its
     stored lowering (:class:`~jaxgrasp.programs.Program`).
     """
-    return Program(functools.partial(_solve, spec=spec, settings=settings), "batch_solver", (spec, settings),
+    return Program(jax.vmap(lambda key, sc: _solve_one(key, sc, spec, settings)), "batch_solver", (spec, settings),
                    solver_compiler_options(spec.search_layout))
 
 

@@ -21,9 +21,6 @@ of Ψ* or leave the feasible set on these problems, where Newton converges.
 
 Contact coordinates are not polished (the null-space basis comes from an SVD with
 full matrices, whose derivative JAX does not provide).
-
-:func:`refine_batch` polishes a batch: only its strictly feasible rows are computed (in blocks), the
-rest keep their answers, as ``jax.vmap(refine)`` would leave them.
 """
 
 from __future__ import annotations
@@ -45,7 +42,14 @@ def refine(x0: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec, *, stages
     """
     if spec.search_layout or spec.formulation != "nullspace":
         raise ValueError("refine: needs a fixed layout and the nullspace formulation")
-    s, barrier = _barrier(sc, eq, spec)
+    s = force_scale(sc) / jnp.sqrt(spec.num_contacts)
+
+    def barrier(z, t):
+        ev = evaluate(z * s, sc, eq, spec)
+        g = ev.constraints / s
+        inside = jnp.all(g < 0)
+        value = ev.objectives[0] / s**2 - t * jnp.sum(jnp.log(jnp.where(g < 0, -g, 1.0)))
+        return jnp.where(inside, value, jnp.inf)
 
     steps_alpha = 0.5 ** jnp.arange(halvings, dtype=x0.dtype)
 
@@ -71,7 +75,7 @@ def refine(x0: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec, *, stages
         return (z, jnp.where(better, z, best)), None
 
     z0 = x0 / s
-    strictly_feasible = polishable(x0, sc, eq, spec)
+    strictly_feasible = jnp.isfinite(barrier(z0, 1.0))
     # t down to 1e-7: the barrier's gap bound m·t is then below float32's resolution of Ψ/s².
     ts = t_start * (0.1 ** jnp.arange(stages, dtype=z0.dtype))
     (_, z), _ = jax.lax.scan(stage, (z0, z0), ts)
@@ -80,53 +84,3 @@ def refine(x0: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec, *, stages
     take = strictly_feasible & (ev1.cv <= 0.0) & (ev1.objectives[0] < ev0.objectives[0])
     pick = lambda a, b: jnp.where(take, b, a)  # noqa: E731
     return pick(x0, z * s), Evaluation(*jax.tree.map(pick, tuple(ev0), tuple(ev1))), take
-
-
-def _barrier(sc: Scenario, eq: Equilibrium, spec: Spec):
-    """The force scale ``s`` and the barrier ``B(z; t)`` of :func:`refine` over scaled forces ``z = λ/s``."""
-    s = force_scale(sc) / jnp.sqrt(spec.num_contacts)
-
-    def barrier(z, t):
-        ev = evaluate(z * s, sc, eq, spec)
-        g = ev.constraints / s
-        inside = jnp.all(g < 0)
-        value = ev.objectives[0] / s**2 - t * jnp.sum(jnp.log(jnp.where(g < 0, -g, 1.0)))
-        return jnp.where(inside, value, jnp.inf)
-
-    return s, barrier
-
-
-def polishable(x0: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec) -> jnp.ndarray:
-    """Whether :func:`refine` can move ``x0``: strictly inside every constraint (its barrier is finite)."""
-    s, barrier = _barrier(sc, eq, spec)
-    return jnp.isfinite(barrier(x0 / s, 1.0))
-
-
-def refine_batch(x0: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec, *, blocks: int = 8):
-    """:func:`refine` over a batch (leading axis S of every argument): ``jax.vmap(refine)``'s polish.
-
-    A row that is not strictly feasible comes back unchanged (``refine`` returns it so), so only the
-    polishable rows are computed: sorted first, in blocks of ``⌈S / blocks⌉`` rows, as many blocks as
-    they fill (a loop with a trip count known on the device, no host round trip). A sweep's infeasible
-    rows then cost the polish nothing. The same rows are polished by the same steps; being another
-    compiled program, a float32 answer's last bits can differ from ``jax.vmap(refine)``'s, and more so
-    where the polish stops short of convergence (tests/test_solvers.py compares the two).
-    """
-    S = x0.shape[0]
-    B = -(-S // blocks)
-    ok = jax.vmap(lambda x, s_, e: polishable(x, s_, e, spec))(x0, sc, eq)
-    ev0 = jax.vmap(lambda x, s_, e: evaluate(x, s_, e, spec))(x0, sc, eq)
-    order = jnp.argsort(~ok, stable=True)  # the polishable rows first, each part in row order
-    pos = jnp.minimum(jnp.arange(blocks * B), S - 1)  # padded to whole blocks (repeats of the last row)
-    args = jax.tree.map(lambda a: a[order[pos]], (x0, sc, eq))
-    done = jax.tree.map(lambda a: a[order[pos]], (x0, ev0, jnp.zeros(S, bool)))
-
-    def block(i, done):
-        part = jax.tree.map(lambda a: jax.lax.dynamic_slice_in_dim(a, i * B, B), args)
-        out = jax.vmap(lambda x, s_, e: refine(x, s_, e, spec))(*part)
-        return jax.tree.map(lambda d, o: jax.lax.dynamic_update_slice_in_dim(d, o, i * B, 0), done, out)
-
-    done = jax.lax.fori_loop(0, (jnp.sum(ok) + B - 1) // B, block, done)
-    back = jnp.zeros(S, order.dtype).at[order].set(jnp.arange(S, dtype=order.dtype))  # row i's place in `done`
-    x, ev, took = jax.tree.map(lambda a: a[back], done)
-    return x, ev, took
