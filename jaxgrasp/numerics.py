@@ -48,6 +48,13 @@ def bucket(n: int) -> int:
     return p if p <= 1024 else -(-n // (p // 16)) * (p // 16)
 
 
+def sub_bucket(n: int, batch: int, limit: int = 64) -> int:
+    """The size a sub-batch of ``n`` of a batch padded to ``batch`` rows is padded to: ``batch`` itself while it
+    is at most ``limit`` rows, so the sub-batch runs the batch's compiled program (a compilation costs seconds;
+    the padded rows of a small batch, milliseconds), else :func:`bucket` ``(n)``."""
+    return batch if batch <= limit else bucket(n)
+
+
 @functools.cache
 def _accepted(options: tuple) -> tuple:
     """``options`` if this process's XLA compiles with them, else ``()``."""

@@ -192,6 +192,24 @@ def test_float32_polished_in_float64_gives_float64s_answers_and_chunks_reuse_the
     assert ipm.solve_batch._cache_size() == n and list(again) == list(st64[order])
 
 
+def test_an_infeasible_rows_relaxations_run_the_batchs_own_program(monkeypatch):
+    """The reasons' relaxations of a small batch run at the batch's padded size, the program the batch itself
+    ran, not at a size of their own (a second compilation)."""
+    cs = cases(3, 24, 11)
+    cols = {key: np.array([c[key] for c in cs]) for key in ("G", "w", "r", "mu", "fg", "fm", "fmin")}
+    S = len(cs)
+    args = (cols["G"], cols["w"], cols["r"], cols["mu"], cols["fg"], cols["fm"], cols["fmin"], np.ones((S, 3)),
+            np.zeros((S, 3, 1, 3)), np.full((S, 3, 1), np.inf))
+    first = ipm_rows.certify_rows(*args, precision="float64").status
+    ok, bad = np.flatnonzero(first == "optimal"), np.flatnonzero(first == "infeasible")
+    pick = np.concatenate([np.resize(ok, 18), bad[:3]])  # 21 rows, padded to 32; 3 infeasible, alone padded to 8
+    sizes, solve = [], ipm_rows.solve_batch
+    monkeypatch.setattr(ipm_rows, "solve_batch", lambda pr, **kw: (sizes.append(pr.w.shape[0]), solve(pr, **kw))[1])
+    out = ipm_rows.certify_rows(*(a[pick] for a in args), precision="float64")
+    assert list(out.status) == list(first[pick])
+    assert len(sizes) == 4 and set(sizes) == {32}, sizes  # the batch, then its three relaxations
+
+
 def test_batches_are_padded_to_few_sizes_and_at_most_an_eighth_above_1024_rows():
     n = np.arange(1, 70_000)
     b = np.array([ipm_rows.bucket(int(m)) for m in n])

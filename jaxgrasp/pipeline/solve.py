@@ -48,7 +48,7 @@ from ..model.problem import (
     stage_wrench,
 )
 from ..model.uncertainty import load_increase, realisations_batch
-from ..numerics import bucket, solver_compiler_options
+from ..numerics import bucket, solver_compiler_options, sub_bucket
 from ..programs import Program
 from ..solvers import ade, base, bilevel, ipm_rows, nsga2
 from ..solvers.certificate import CODE, certify, clarabel_proof, reason_text, relative_gap
@@ -490,6 +490,9 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
     cap_limit = sc.grasp_limit
     plan_cols = {c: np.full(n, math.nan) for c in ("psi", "dual", "residual", "cone_violation", "margin")}
     planned = np.zeros(n, bool)
+    # The rows planned are padded to the chunk's size where it is small, so that chunks and runs whose
+    # counts of rows to plan differ share the compiled programs (sub_bucket).
+    size = sub_bucket(len(t), bucket(n))
     if len(t):
         reals = realisations_batch(sc.radius, lat, lon, sc.wrench, sc.friction, robust, spec.surface,
                                    sc.axis_scale)  # at the found layout
@@ -504,7 +507,7 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
             if log:
                 log(f"  robust plans: {len(t)} rows in one interior-point call")
             found = solve_robust_rows(reals, cap_limit, sc.manipulation_limit, sc.min_normal, sc.weights,
-                                      robust.force_headroom, emap, elim, friction=sc.friction)
+                                      robust.force_headroom, emap, elim, friction=sc.friction, batch=size)
         else:  # Clarabel, the reference, row by row
             found = [solve_robust(reals.row(j), cap_limit[j], sc.manipulation_limit[j], sc.min_normal[j],
                                   sc.weights[j], robust.force_headroom, *((sc.effort_map[j], sc.effort_limit[j])
@@ -517,7 +520,7 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
         failed = np.where(optimal, failed, "")
         ok = optimal & (failed == "")
         f = np.concatenate([plan.tangential[:, 0], plan.fz[..., None]], -1)  # (T, k, 3), the nominal stage's witness
-        pad = np.minimum(np.arange(bucket(len(t))), len(t) - 1)  # chunks of a sweep share the compiled call
+        pad = np.minimum(np.arange(size), len(t) - 1)  # chunks of a sweep share the compiled call
         frame, phi = (np.asarray(a)[:len(t)] for a in _frames_and_phi(
             sc.radius[pad], sc.axis_scale[pad], lat[pad], lon[pad], f[pad], sc.friction[pad], spec.surface))
         s_ok = t[ok]

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..numerics import bucket
+from ..numerics import bucket, sub_bucket
 from .certificate import CODE
 from .conic import COMPACT_SHARE, to_float64
 from .ipm import Problem, Solution, build, solve_batch
@@ -101,11 +101,12 @@ def certify_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, m
     actuator limits, every infeasible row's relaxations in one batch each; worded by
     :func:`~jaxgrasp.solvers.certificate.reason_text`), or ``"error"`` (code ``unconverged``) when the
     method did not converge within :data:`~jaxgrasp.solvers.conic.ITERATIONS`.
-    ``precision``: ``"float64"`` (default on CPU) or ``"float32"`` (default on accelerators:
-    float32 iterations, then a float64 polish of each, :func:`polish`, so that verdicts and Ψ* are
-    float64's).
+    ``precision``: ``"float64"`` (the default) or ``"float32"`` (float32 iterations, then a float64 polish of
+    each, :func:`polish`, so that verdicts and Ψ* are float64's: for an accelerator whose float64 is slow). On an
+    H100 float64 compiles in a fifth of float32's time (5.4 s against 28.9 s at 16,384 rows, before the float32
+    LU was rolled) and certifies 16,384 rows in 0.018 s.
     """
-    precision = precision or ("float64" if jax.default_backend() == "cpu" else "float32")
+    precision = precision or "float64"
     if precision not in ("float32", "float64"):
         raise ValueError(f"precision = {precision!r}: allowed 'float32', 'float64'")
     S = G.shape[0]
@@ -136,7 +137,10 @@ def _reason_codes(args, bad, sol, dt):
     infeasible row's relaxation in one batch."""
     G, w, r, mu, fg, fm, fmin, q, E, lim = args
     n_bad = len(bad)
-    B = bucket(n_bad)
+    # The relaxations run the batch's own program where its padded rows cost less than a compilation: on an
+    # accelerator a padded row costs about a microsecond (16,384 rows in 0.018 s on an H100), on a CPU
+    # about 50 µs, so there only batches of at most 64 rows share it.
+    B = sub_bucket(n_bad, G.shape[0], 64 if jax.default_backend() == "cpu" else 1 << 20)
     sel = np.asarray(bad)[np.minimum(np.arange(B), n_bad - 1)]
     part = [jnp.asarray(a[sel], dt) for a in args]
     loose = np.full(B, LOOSE)

@@ -331,7 +331,7 @@ def _reasons(group: Realisations, sampled, bad, mu_nominal, limits, actuators: b
 
 def solve_robust_rows(reals, grasp_limit, manipulation_limit, min_normal, weights, headroom,
                       effort_map=None, effort_limit=None, friction=None, precision: str = "float64",
-                      diagnose: bool = True, fallback: bool = True):
+                      diagnose: bool = True, fallback: bool = True, batch: int = 0):
     """The robust plans of a batch of rows (:func:`jaxgrasp.model.uncertainty.realisations_batch`, or a list of
     one :class:`Realisations` each; NumPy per-row arrays for the rest; ``effort_map (S, k, a, 3)`` /
     ``effort_limit (S, k, a)`` or None), as :func:`jaxgrasp.solvers.robust.solve_robust` gives them one by one:
@@ -341,7 +341,8 @@ def solve_robust_rows(reals, grasp_limit, manipulation_limit, min_normal, weight
     ``dual`` is the interior point's bound. ``fallback=False``: an unconverged row is returned as ``"error"``
     instead. ``precision="float32"``: float32 iterations polished in float64 (:func:`solve_batch`'s ``polish``).
     Returns the plans as one :class:`~jaxgrasp.solvers.robust.RobustPlan` of arrays (a leading row axis) for a
-    batch of realisations, a list of plans for a list."""
+    batch of realisations, a list of plans for a list. ``batch``: the least size the rows are padded to (a caller's
+    batches of different row counts then share one compiled program), else :func:`bucket` of their count."""
     if precision not in ("float32", "float64"):
         raise ValueError(f"precision = {precision!r}: allowed 'float32', 'float64'")
     batched = isinstance(reals, Realisations)
@@ -359,7 +360,7 @@ def solve_robust_rows(reals, grasp_limit, manipulation_limit, min_normal, weight
     for shape, members in groups.items():
         R, _, k3 = shape
         k = k3 // 3
-        B = bucket(len(members))
+        B = max(bucket(len(members)), batch)
         sel = np.asarray(members)[np.minimum(np.arange(B), len(members) - 1)]
         qg = np.ones((S, k)) if weights is None else np.broadcast_to(np.asarray(weights, float), (S, k))
         actuators = effort_map is not None and bool(np.isfinite(np.asarray(effort_limit, float)[sel]).any())
