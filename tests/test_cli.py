@@ -103,7 +103,7 @@ def test_unreachable_hand_layout_is_a_clear_error(tmp_path):
 def test_export_refuses_unvalidated_min_psi_plans_unless_flagged_and_the_driver_too(tmp_path, capsys):
     from jaxgrasp_hand.table import ForceTable
 
-    cfg = write(tmp_path, small(generations=30))
+    cfg = write(tmp_path, small(generations=20))
     assert main(["solve", str(cfg), "--out", str(tmp_path / "run"), "--quiet", "--no-certificate"]) == 0
     export = ["export", str(tmp_path / "run"), "--out", str(tmp_path / "t.json"), "--quiet"]
     assert main(export) == 2
@@ -209,7 +209,7 @@ def test_an_output_directory_of_another_run_is_refused_and_replaced_only_with_fo
     assert json.loads((out / "run.json").read_text())["command"] == "solve"
     assert main(["solve", str(cfg), "--out", str(out), "--quiet", "--no-certificate"]) == 0  # same run again: fine
     (tmp_path / "o").mkdir()
-    other = write(tmp_path / "o", small(generations=21))
+    other = write(tmp_path / "o", small(generations=20).replace("seed = 0", "seed = 1"))  # the same program
     before = (out / "forces.csv").read_text()
     assert main(["solve", str(other), "--out", str(out), "--quiet", "--no-certificate"]) == 2
     assert "holds the results of a `jaxgrasp solve` of another config" in capsys.readouterr().err
@@ -245,7 +245,7 @@ def test_solve_says_it_ignores_sweep_and_a_directory_of_another_command_is_named
     from jaxgrasp.pipeline.config import ConfigError
     from jaxgrasp.pipeline.outputs import claim_output_dir
 
-    cfg = write(tmp_path, small(generations=10) + "\n[sweep]\nfriction = [0.4, 0.6]\n")
+    cfg = write(tmp_path, small(generations=20) + "\n[sweep]\nfriction = [0.4, 0.6]\n")
     assert main(["solve", str(cfg), "--out", str(tmp_path / "run"), "--no-certificate"]) == 0
     assert "has a [sweep] section, which solve ignores" in capsys.readouterr().out
     d = tmp_path / "swept"
