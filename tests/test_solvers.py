@@ -442,8 +442,8 @@ def test_forces_that_meet_every_constraint_beside_an_infeasibility_proof_are_a_c
     from jaxgrasp.pipeline.config import parse_config
 
     text = (Path(__file__).resolve().parents[1] / "experiments" / "peach_fixed.toml").read_text()
-    cfg = parse_config(tomllib.loads(text.replace("population = 120", "population = 24")
-                                     .replace("generations = 2000", "generations = 20")))
+    cfg = parse_config(tomllib.loads(text.replace("population = 120", "population = 40")
+                                     .replace("generations = 2000", "generations = 20")))  # tests/test_cli.py's program
     sc, spec = S.build_scenarios(cfg)
     res, rows, _ = S.solve_batch(sc, spec, S.Settings.from_config(cfg), certificate="clarabel")
     rows = rows.to_pylist()
