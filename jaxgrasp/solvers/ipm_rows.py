@@ -103,8 +103,8 @@ def certify_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, m
     method did not converge within :data:`~jaxgrasp.solvers.conic.ITERATIONS`.
     ``precision``: ``"float64"`` (the default) or ``"float32"`` (float32 iterations, then a float64 polish of
     each, :func:`polish`, so that verdicts and Ψ* are float64's: for an accelerator whose float64 is slow). On an
-    H100 float64 compiles in a fifth of float32's time (5.4 s against 28.9 s at 16,384 rows, before the float32
-    LU was rolled) and certifies 16,384 rows in 0.018 s.
+    H100 float64 compiles in far less time: the 16,464-row certified sweep's certificate phase took 13.5 s cold
+    in float64 against 42.0 s in float32 polished, its verdicts the same (2026-12-24, docs/performance.md).
     """
     precision = precision or "float64"
     if precision not in ("float32", "float64"):
