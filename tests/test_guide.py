@@ -1,9 +1,9 @@
 """docs/your_fruit.md's worked example (the apple), executed command by command as the guide shows it."""
 
+import contextlib
+import io
 import json
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -16,7 +16,10 @@ def guide_commands():
 
 
 def test_the_apple_goes_from_the_guide_to_a_validated_robust_table_and_the_emulated_hand(tmp_path):
+    from jaxgrasp_hand.cli import main as hand_main
     from jaxgrasp_hand.emulator import EmulatedHand
+
+    from jaxgrasp.cli import main as jaxgrasp_main
 
     cmds = guide_commands()
     assert [c.split()[:2] for c in cmds] == [["jaxgrasp", "sweep"], ["jaxgrasp", "validate"], ["jaxgrasp", "export"],
@@ -30,11 +33,14 @@ def test_the_apple_goes_from_the_guide_to_a_validated_robust_table_and_the_emula
             if c.startswith("jaxgrasp-hand emulate"):
                 continue  # served in-process above: the same emulator, on its own pty
             args = c.replace("runs/", f"{runs}/").replace("/dev/pts/5", hand.port).split()
-            module = "jaxgrasp_hand.cli" if args[0] == "jaxgrasp-hand" else "jaxgrasp.cli"
-            r = subprocess.run([sys.executable, "-m", module, *args[1:]], capture_output=True, text=True, cwd=ROOT,
-                               timeout=900)
-            assert r.returncode == 0, (c, r.stderr)
-            outputs.append(r.stdout)
+            # each command's entry point, called in this process (as `jaxgrasp` / `jaxgrasp-hand` call it), from
+            # the repository's root as the guide runs it
+            main = hand_main if args[0] == "jaxgrasp-hand" else jaxgrasp_main
+            out, err = io.StringIO(), io.StringIO()
+            with contextlib.chdir(ROOT), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+                code = main(args[1:])
+            assert code == 0, (c, err.getvalue())
+            outputs.append(out.getvalue())
     table = [line.split(",") for line in (runs / "apple" / "forces.csv").read_text().splitlines()]
     head = table[0]
     rows = [dict(zip(head, r)) for r in table[1:]]
