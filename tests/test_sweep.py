@@ -1,6 +1,8 @@
 """Sweeps: expansion, determinism across chunkings, kill -9 and resume bit for bit, refusals."""
 
+import contextlib
 import csv
+import io
 import json
 import os
 import signal
@@ -99,8 +101,17 @@ def test_unwritable_output_directory(tmp_path):
 
 
 def run(args, **kw):
-    return subprocess.run([sys.executable, "-m", "jaxgrasp.cli", "sweep", *args], capture_output=True, text=True,
-                          timeout=600, **kw)
+    """`jaxgrasp sweep ARGS`: its entry point called in this process, its output captured; given ``kw`` (an
+    environment: ``env=...``), in a process of its own."""
+    if kw:
+        return subprocess.run([sys.executable, "-m", "jaxgrasp.cli", "sweep", *args], capture_output=True, text=True,
+                              timeout=600, **kw)
+    from jaxgrasp.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(["sweep", *args])
+    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
 
 
 def read(path):
@@ -348,7 +359,7 @@ def test_two_processes_then_merge_identical_and_lost_chunks_redone(reference, tm
     common = [str(cfg), "--out", str(out), "--coordinator", f"localhost:{port}", "--num-processes", "2"]
     cmd = [sys.executable, "-m", "jaxgrasp.cli", "sweep", *common]
     p1 = subprocess.Popen(cmd + ["--process-id", "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    r0 = run([*common, "--process-id", "0"])
+    r0 = run([*common, "--process-id", "0"], env=os.environ)  # its own process: jax.distributed starts there
     out1, err1 = p1.communicate(timeout=600)
     assert r0.returncode == 0 and p1.returncode == 0, (r0.stderr[-2000:], err1[-2000:])
     assert "--merge" in r0.stdout and not (out / "forces.csv").exists()
