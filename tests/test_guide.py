@@ -1,10 +1,10 @@
 """docs/your_fruit.md's worked example (the apple), executed command by command as the guide shows it."""
 
-import contextlib
-import io
 import json
 import re
 from pathlib import Path
+
+from entry import call
 
 ROOT = Path(__file__).resolve().parents[1]
 GUIDE = ROOT / "docs" / "your_fruit.md"
@@ -35,12 +35,9 @@ def test_the_apple_goes_from_the_guide_to_a_validated_robust_table_and_the_emula
             args = c.replace("runs/", f"{runs}/").replace("/dev/pts/5", hand.port).split()
             # each command's entry point, called in this process (as `jaxgrasp` / `jaxgrasp-hand` call it), from
             # the repository's root as the guide runs it
-            main = hand_main if args[0] == "jaxgrasp-hand" else jaxgrasp_main
-            out, err = io.StringIO(), io.StringIO()
-            with contextlib.chdir(ROOT), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-                code = main(args[1:])
-            assert code == 0, (c, err.getvalue())
-            outputs.append(out.getvalue())
+            r = call(hand_main if args[0] == "jaxgrasp-hand" else jaxgrasp_main, args[1:], cwd=ROOT)
+            assert r.returncode == 0, (c, r.stderr)
+            outputs.append(r.stdout)
     table = [line.split(",") for line in (runs / "apple" / "forces.csv").read_text().splitlines()]
     head = table[0]
     rows = [dict(zip(head, r)) for r in table[1:]]

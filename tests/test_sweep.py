@@ -1,8 +1,6 @@
 """Sweeps: expansion, determinism across chunkings, kill -9 and resume bit for bit, refusals."""
 
-import contextlib
 import csv
-import io
 import json
 import os
 import signal
@@ -12,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+from entry import call
 
 from jaxgrasp.pipeline.config import ConfigError, parse_config
 from jaxgrasp.pipeline.config import expand_sweep as expand
@@ -108,10 +107,7 @@ def run(args, **kw):
                               timeout=600, **kw)
     from jaxgrasp.cli import main
 
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(["sweep", *args])
-    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
+    return call(main, ["sweep", *args])
 
 
 def read(path):

@@ -2,10 +2,9 @@
 
 import csv
 import json
-import subprocess
-import sys
 
 import pytest
+from entry import call
 
 CONFIG = """
 [fruit]
@@ -47,8 +46,10 @@ batch = 16
 
 
 def run(args):
-    return subprocess.run([sys.executable, "-m", "jaxgrasp.cli", "trial", *args], capture_output=True, text=True,
-                          timeout=900)
+    """`jaxgrasp trial ARGS`, its entry point called in this process."""
+    from jaxgrasp.cli import main
+
+    return call(main, ["trial", *args])
 
 
 @pytest.fixture(scope="module")
