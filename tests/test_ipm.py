@@ -200,7 +200,8 @@ def test_an_infeasible_rows_relaxations_run_the_batchs_own_program(monkeypatch):
     S = len(cs)
     args = (cols["G"], cols["w"], cols["r"], cols["mu"], cols["fg"], cols["fm"], cols["fmin"], np.ones((S, 3)),
             np.zeros((S, 3, 1, 3)), np.full((S, 3, 1), np.inf))
-    first = ipm_rows.certify_rows(*args, precision="float64").status
+    whole = ipm_rows.certify_rows(*args, precision="float64")
+    first = whole.status
     ok, bad = np.flatnonzero(first == "optimal"), np.flatnonzero(first == "infeasible")
     pick = np.concatenate([np.resize(ok, 18), bad[:3]])  # 21 rows, padded to 32; 3 infeasible, alone padded to 8
     sizes, solve = [], ipm_rows.solve_batch
@@ -208,6 +209,13 @@ def test_an_infeasible_rows_relaxations_run_the_batchs_own_program(monkeypatch):
     out = ipm_rows.certify_rows(*(a[pick] for a in args), precision="float64")
     assert list(out.status) == list(first[pick])
     assert len(sizes) == 4 and set(sizes) == {32}, sizes  # the batch, then its three relaxations
+    # A batch larger than a block (here blocks of 32 rows) runs as blocks of it, relaxations too: the same answers.
+    monkeypatch.setattr(ipm_rows, "CPU_BLOCK", 32)
+    sizes.clear()
+    pick = np.concatenate([np.arange(S), np.resize(ok, 30), bad[:6]])  # 60 rows: two blocks; 6 + 18 infeasible
+    out = ipm_rows.certify_rows(*(a[pick] for a in args), precision="float64")
+    assert list(out.status) == list(first[pick]) and list(out.reason) == list(whole.reason[pick])
+    assert np.allclose(out.psi_star, whole.psi_star[pick], rtol=1e-12, equal_nan=True) and set(sizes) == {32}, sizes
 
 
 def test_batches_are_padded_to_few_sizes_and_at_most_an_eighth_above_1024_rows():

@@ -1,6 +1,7 @@
 """The host-side row API of the fixed-layout interior point: rows of NumPy inputs certified in batches.
 
-:func:`certify_rows` pads a batch of rows to one of few sizes (:func:`bucket`), builds their cone
+:func:`certify_rows` pads a batch of rows to one of few sizes (:func:`bucket`; on a CPU, blocks of at most
+:data:`CPU_BLOCK` rows, :func:`block_size`), builds their cone
 programs (:func:`jaxgrasp.solvers.ipm.build`), solves them (:func:`solve_rows`: phase II alone, the
 few left unconverged again with phase I) and returns each row's verdict, Ψ*, reason and certificate
 (:data:`PROOF_FIELDS`). An infeasible row's reason is the first relaxation of the chain (range(G),
@@ -17,12 +18,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..numerics import bucket, sub_bucket
+from ..numerics import bucket
 from .certificate import CODE
 from .conic import COMPACT_SHARE, to_float64
 from .ipm import Problem, Solution, build, solve_batch
 
 LOOSE = 1e3  # N: stands for "no limit" in the relaxations that name an infeasibility's reason
+CPU_BLOCK = 1024  # rows a CPU certifies a call: a larger batch runs in blocks of this one compiled program
+
+
+def block_size(S: int) -> int:
+    """How many rows :func:`certify_rows` certifies a call: :func:`bucket` ``(S)``, on a CPU at most
+    :data:`CPU_BLOCK`. A CPU's time a row is the same in a block of 1,024 as in one of 16,384, so a sweep's
+    large chunks, its small ones and the infeasible rows' relaxations share one program there."""
+    b = bucket(S)
+    return min(b, CPU_BLOCK) if jax.default_backend() == "cpu" else b
 
 
 @functools.partial(jax.jit, static_argnames=("actuators",))
@@ -57,10 +67,11 @@ def _put(a, idx, b):
 
 
 def _row_args(G, wrench, radius, friction, grasp_limit, manipulation_limit, min_normal, weights, effort_map,
-              effort_limit):
-    """The rows' inputs (float64), padded to :func:`bucket`'s size, and whether any actuator limit is finite."""
+              effort_limit, size: int | None = None):
+    """The rows' inputs (float64), padded to ``size`` rows (:func:`bucket`'s size by default), and whether any
+    actuator limit is finite."""
     S = G.shape[0]
-    idx = np.minimum(np.arange(bucket(S)), S - 1)
+    idx = np.minimum(np.arange(size or bucket(S)), S - 1)
     elim = np.asarray(effort_limit, float)
     return ([np.asarray(a, float)[idx] for a in (G, wrench, radius, friction, grasp_limit, manipulation_limit,
                                                  min_normal, weights, effort_map, elim)],
@@ -112,19 +123,22 @@ def certify_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, m
     S = G.shape[0]
     if S == 0:
         return RowCertificates(np.zeros(0, "<U10"), np.zeros(0), np.zeros(0, np.int8), np.zeros(0), {})
+    block = block_size(S)
+    size = -(-S // block) * block
     args, actuators = _row_args(G, wrench, radius, friction, grasp_limit, manipulation_limit, min_normal, weights,
-                                effort_map, effort_limit)
+                                effort_map, effort_limit, size)
     with jax.enable_x64(True):
         dt = jnp.float64 if precision == "float64" else jnp.float32
-        cast = [jnp.asarray(a, dt) for a in args]
-        sol = solve_rows(_build_rows(*cast, actuators=actuators), S, polish=precision == "float32")
+        sols = [solve_rows(_build_rows(*[jnp.asarray(a[lo:lo + block], dt) for a in args], actuators=actuators),
+                           min(block, S - lo), polish=precision == "float32") for lo in range(0, size, block)]
+        sol = sols[0] if len(sols) == 1 else jax.tree.map(lambda *a: np.concatenate(a), *sols)
         code = np.asarray(sol.status[:S])
         status = np.select([code == 0, code == 1], ["optimal", "infeasible"], "error")
         psi = np.where(code == 0, np.asarray(sol.psi[:S], np.float64), np.nan)
         reasons = np.where(code == 1, CODE["infeasible"], np.where(code == 0, CODE[""], CODE["unconverged"]))
         bad = np.flatnonzero(code == 1)
         if len(bad):
-            reasons[bad] = _reason_codes(args, bad, sol, dt)
+            reasons[bad] = _reason_codes(args, bad, sol, dt, block)
     proof = {k: np.asarray(getattr(sol, k)[:S], np.float64) for k in PROOF_FIELDS}
     return RowCertificates(status, psi, reasons.astype(np.int8), np.asarray(sol.range_residual[:S], np.float64), proof)
 
@@ -132,25 +146,25 @@ def certify_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, m
 PROOF_FIELDS = ("x", "y", "z_l", "z_q")  # a row's certificate, as :class:`Solution` holds it
 
 
-def _reason_codes(args, bad, sol, dt):
-    """The first relaxation that is still infeasible names the reason (as the Clarabel certificate), every
-    infeasible row's relaxation in one batch."""
+def _reason_codes(args, bad, sol, dt, block: int):
+    """The first relaxation that is still infeasible names the reason (as the Clarabel certificate): each
+    relaxation of every infeasible row, in blocks of the certificate's own ``block`` rows (its compiled program:
+    the padded rows of a block cost less than a compilation)."""
     G, w, r, mu, fg, fm, fmin, q, E, lim = args
+    bad = np.asarray(bad)
     n_bad = len(bad)
-    # The relaxations run the batch's own program where its padded rows cost less than a compilation: on an
-    # accelerator a padded row costs about a microsecond (16,384 rows in 0.018 s on an H100), on a CPU
-    # about 50 µs, so there only batches of at most 64 rows share it.
-    B = sub_bucket(n_bad, G.shape[0], 64 if jax.default_backend() == "cpu" else 1 << 20)
-    sel = np.asarray(bad)[np.minimum(np.arange(B), n_bad - 1)]
-    part = [jnp.asarray(a[sel], dt) for a in args]
-    loose = np.full(B, LOOSE)
+    loose = np.full(G.shape[0], LOOSE)
 
-    def infeasible(fg_, fm_, fmin_, act):
-        pr = _build_rows(*part[:4], jnp.asarray(fg_, dt), jnp.asarray(fm_, dt), jnp.asarray(fmin_, dt), part[7],
-                         part[8], part[9], actuators=act)
-        return solve_rows(pr, n_bad, polish=dt == jnp.float32).status[:n_bad] == 1
+    def infeasible(fg_, fm_, fmin_):
+        out = np.zeros(n_bad, bool)
+        for c0 in range(0, n_bad, block):
+            m = min(block, n_bad - c0)
+            sel = bad[np.minimum(np.arange(c0, c0 + block), n_bad - 1)]
+            cols = (G, w, r, mu, fg_, fm_, fmin_, q, E, lim)
+            pr = _build_rows(*[jnp.asarray(c[sel], dt) for c in cols], actuators=False)
+            out[c0:c0 + m] = solve_rows(pr, m, polish=dt == jnp.float32).status[:m] == 1
+        return out
 
     outside = sol.range_residual[bad] > 1e-6 * (1.0 + np.linalg.norm(w[bad], axis=-1))  # float64's test
-    return np.select([outside, infeasible(loose, loose, -loose, False), infeasible(fg[sel], fm[sel], -loose, False),
-                      infeasible(fg[sel], fm[sel], fmin[sel], False)],
+    return np.select([outside, infeasible(loose, loose, -loose), infeasible(fg, fm, -loose), infeasible(fg, fm, fmin)],
                      [CODE["range"], CODE["friction"], CODE["bruise"], CODE["min_normal"]], CODE["actuator"])
