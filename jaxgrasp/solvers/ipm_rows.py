@@ -109,7 +109,7 @@ def certify_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, m
     infeasible one): ``"optimal"`` with Ψ* proven by the dual bound,
     ``"infeasible"`` with a Farkas certificate and the reason's code (the relaxation chain of
     :func:`jaxgrasp.solvers.certificate.certify`: range(G), friction, bruise limits, f_min,
-    actuator limits, every infeasible row's relaxations in one batch each; worded by
+    actuator limits, every infeasible row's relaxations in the certificate's own blocks; worded by
     :func:`~jaxgrasp.solvers.certificate.reason_text`), or ``"error"`` (code ``unconverged``) when the
     method did not converge within :data:`~jaxgrasp.solvers.conic.ITERATIONS`.
     ``precision``: ``"float64"`` (the default) or ``"float32"`` (float32 iterations, then a float64 polish of
