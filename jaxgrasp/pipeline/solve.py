@@ -3,8 +3,9 @@
 1. :func:`build_scenarios` turns a :class:`~jaxgrasp.pipeline.config.Config` into a batch of
    :class:`~jaxgrasp.model.problem.Scenario` (one per stage) and a static
    :class:`~jaxgrasp.model.problem.Spec`; a hand contributes actuator effort maps from IK.
-2. :func:`batch_solver` compiles one vmapped run per (Spec, settings) and reuses it.
-3. :func:`solve_batch` runs it, applies the optax polish, certifies every answer with
+2. :func:`batch_solver` compiles one vmapped run per (Spec, settings) and reuses it: each row's search,
+   then the Newton polish of its answer (:mod:`jaxgrasp.solvers.refine`).
+3. :func:`solve_batch` runs it, certifies every answer with
    the SOCP optimum Ψ* and classifies it as ``feasible`` / ``infeasible`` / ``unsolved``
    (:func:`classify`); :func:`robust_plans` replaces the rows' forces by their robust plans.
 
