@@ -110,6 +110,46 @@ def test_a_second_batch_of_other_radii_does_not_recompile():
     assert fn._cache_size() == n
 
 
+def test_a_batchs_models_are_each_rows_own_mjx_model(monkeypatch):
+    """batch_models reads each row's MJX model from its MjModel, without put_model: every leaf is
+    what put_model gives that row (spheres off their aim points, other sizes and frictions, an
+    ellipsoid), and a row of another structure (fewer fingers) is refused as put_model's would be."""
+    import jax
+    import mujoco
+    from mujoco import mjx
+
+    from jaxgrasp.model.layout import surface_layout
+    from jaxgrasp.sim.scene import batch_models
+
+    opt = SimOptions()
+    lat, lon = np.radians([0.0, 0.0, 0.0]), np.radians([0.0, 120.0, 240.0])
+    axes = np.stack([np.cos(lon), np.sin(lon), np.zeros(3)], 1)
+    rows = [dict(radius=r, mass=m, friction=mu, normals=-axes, centre=np.array(c) * 1e-3)
+            for r, m, mu, c in ((0.03, 0.1, 0.5, (0, 0, 0)), (0.041, 0.2, 0.8, (1.0, -0.5, 0.3)),
+                                (0.022, 0.05, 0.3, (-1.2, 0.4, 0)))]
+    scale = np.array([1.0, 0.8, 1.2])
+    for r in (0.03, 0.036):
+        p, R = (np.asarray(a) for a in surface_layout(r, scale, lat, lon, "ellipsoid"))
+        rows.append(dict(radius=r, mass=0.1, friction=0.5, normals=-R[:, :, 2], points=p, semi_axes=r * scale))
+    put, calls = mjx.put_model, []
+    monkeypatch.setattr(mjx, "put_model", lambda *a, **kw: calls.append(1) or put(*a, **kw))
+    for part in (rows[:3], rows[3:]):
+        calls.clear()
+        mx, _ = batch_models(part, opt)
+        assert len(calls) == 1  # the first row's, for the structure
+        got = jax.tree.leaves(mx)
+        with jax.default_device(jax.devices("cpu")[0]):
+            each = [jax.tree.leaves(mjx.put_model(mujoco.MjModel.from_xml_string(scene_xml(
+                r["radius"], r["mass"], r["friction"], r["normals"], opt, centre=r.get("centre"),
+                semi_axes=r.get("semi_axes"), points=r.get("points"))), impl="jax")) for r in part]
+        assert len(got) == len(each[0]) == 124
+        for i, leaf in enumerate(got):
+            ref = np.stack([np.asarray(e[i]) for e in each])
+            assert leaf.dtype == ref.dtype and np.array_equal(np.asarray(leaf), ref), i
+    with pytest.raises(ValueError):
+        batch_models([rows[0], dict(rows[1], normals=-axes[:2])], opt)
+
+
 def test_malformed_rows_get_per_row_errors_and_the_rest_is_simulated(tmp_path):
     from jaxgrasp.pipeline.config import ConfigError
     from jaxgrasp.sim.validate import run_validate

@@ -25,6 +25,7 @@ keep them inside.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass
@@ -157,28 +158,71 @@ def batch_models(rows, opt: SimOptions, xml=None):
                                       tips=r.get("tips")))
     # Models are converted and stacked on the host, then sent to the device once: per-row
     # device arrays and a device-side stack of every leaf cost about 4x more (CPU, 256 rows).
+    models = [mujoco.MjModel.from_xml_string(xml(r)) for r in rows]
     with jax.default_device(jax.devices("cpu")[0]):
-        mxs = [mjx.put_model(mujoco.MjModel.from_xml_string(xml(r)), impl="jax") for r in rows]
-        # MJX keeps geom_rbound_hfield as static (hashed) metadata: models of different radii
-        # would neither stack nor share a compiled rollout with the next batch. It only bounds
-        # height-field collisions, and these scenes have none: one constant for every model.
-        mxs = [m.replace(_impl=m._impl.replace(geom_rbound_hfield=np.zeros_like(m._impl.geom_rbound_hfield)))
-               for m in mxs]
-        # Likewise a mesh's vertices, normals, graph and position: MJX reads them only in put_model,
-        # to build the convex hull it collides (mesh_convex, device arrays), and to cast rays, which
-        # nothing here does. Meshes of other sizes then stack, provided their hulls have one structure.
-        if mxs[0].nmesh:
-            hull = [jax.tree.map(np.shape, m._impl.mesh_convex) for m in mxs]
-            if any(h != hull[0] for h in hull):
-                raise ValueError("the fruit mesh's convex hull has another structure at another size; "
-                                 "simulate these rows in batches of one size")
-            static = ("mesh_vert", "mesh_normal", "mesh_graph", "mesh_pos")
-            mxs = [m.replace(**{f: np.zeros_like(getattr(m, f)) for f in static}) for m in mxs]
-        mx = jax.tree.map(lambda *a: np.stack([np.asarray(x) for x in a]), *mxs)
-        dx0 = mjx.make_data(mxs[0], impl="jax")
+        first = _hfield_free(mjx.put_model(models[0], impl="jax"))
+        mx = _stacked_like(first, models)
+        if mx is None:  # a model put_model derives more of than values (a mesh, a tendon's wrap): each its own
+            mxs = [first] + [_hfield_free(mjx.put_model(m, impl="jax")) for m in models[1:]]
+            # Likewise a mesh's vertices, normals, graph and position: MJX reads them only in put_model,
+            # to build the convex hull it collides (mesh_convex, device arrays), and to cast rays, which
+            # nothing here does. Meshes of other sizes then stack, provided their hulls have one structure.
+            if first.nmesh:
+                hull = [jax.tree.map(np.shape, m._impl.mesh_convex) for m in mxs]
+                if any(h != hull[0] for h in hull):
+                    raise ValueError("the fruit mesh's convex hull has another structure at another size; "
+                                     "simulate these rows in batches of one size")
+                static = ("mesh_vert", "mesh_normal", "mesh_graph", "mesh_pos")
+                mxs = [m.replace(**{f: np.zeros_like(getattr(m, f)) for f in static}) for m in mxs]
+            mx = jax.tree.map(lambda *a: np.stack([np.asarray(x) for x in a]), *mxs)
+        dx0 = mjx.make_data(first, impl="jax")
     mx = jax.device_put(mx)
     dx0 = jax.device_put(dx0)
     return mx, jax.tree.map(lambda a: jnp.broadcast_to(a, (len(rows),) + a.shape), dx0)
+
+
+def _hfield_free(mx):
+    """MJX keeps geom_rbound_hfield as static (hashed) metadata: models of different radii would
+    neither stack nor share a compiled rollout with the next batch. It only bounds height-field
+    collisions, and these scenes have none: one constant for every model."""
+    return mx.replace(_impl=mx._impl.replace(geom_rbound_hfield=np.zeros_like(mx._impl.geom_rbound_hfield)))
+
+
+def _stacked_like(first, models):
+    """The MJX models of ``models`` stacked on a leading axis, read straight from each ``MjModel``
+    by the names of ``first``'s leaves (``first``: ``put_model(models[0])``), or None where that
+    would not be what ``put_model`` gives: a model with meshes or tendon wraps (whose MJX fields
+    put_model computes), a leaf of ``first`` that is not its ``MjModel``'s field of that name,
+    or a model whose static (hashed) fields differ from the first's (another structure).
+
+    ``put_model`` converts every field to a device array and back, about 20 ms a model; read
+    this way, a model is its XML's compilation (about 2 ms).
+    """
+    m0 = models[0]
+    if m0.nmesh or m0.nwrap:
+        return None
+    flat, treedef = jax.tree_util.tree_flatten_with_path(first)
+    names = [tuple(k.name for k in path if k.name != "_impl") for path, _ in flat]
+
+    def read(m, name, leaf):
+        v = m
+        for n in name:
+            v = getattr(v, n)
+        return np.asarray(v, dtype=leaf.dtype).reshape(leaf.shape)
+
+    if not all(np.array_equal(read(m0, n, leaf), np.asarray(leaf)) for n, (_, leaf) in zip(names, flat)):
+        return None
+    static = {f.name: getattr(first, f.name) for f in dataclasses.fields(first)
+              if f.name not in ("opt", "stat", "_impl") and not isinstance(getattr(first, f.name), jax.Array)}
+    impl = first._impl
+    for m in models[1:]:
+        if any(hasattr(m, f) and not np.array_equal(np.asarray(getattr(m, f)), np.asarray(v)) for f, v in static.items()):
+            return None
+        if not (np.array_equal(m.dof_frictionloss > 0, impl.dof_hasfrictionloss)
+                and np.array_equal(m.tendon_frictionloss > 0, impl.tendon_hasfrictionloss)):
+            return None
+    return jax.tree_util.tree_unflatten(treedef, [np.stack([read(m, n, leaf) for m in models])
+                                                  for n, (_, leaf) in zip(names, flat)])
 
 
 def rotation_deg(quat):
