@@ -3,6 +3,7 @@
     python -m benchmarks.end_to_end [--out benchmarks/results/end_to_end_cpu_DATE.json] [--budget 8x5]
                                     [--grid 112x49] [--only main,large,trial] [--certificates off,jax,clarabel]
                                     [--main-certificates auto,off,jax] [--warm jax] [--trials N]
+                                    [--trial-batches default,256]
 
 * ``main``: the README's main job (``experiments/peach_sweep.toml``, 63 rows) with the NSGA-II budget
   ``--budget`` (population × generations; ``seed`` runs the config's own 120 × 2000), run twice
@@ -12,7 +13,9 @@
   (112 × 49: 16,464 rows), once per ``--certificates`` mode, each against its own cold cache, and the
   ``--warm`` modes a second time against it.
 * ``trial`` (not by default: the simulation needs a GPU to be quick): ``jaxgrasp trial
-  experiments/peach_trial.toml`` (``--trials`` peaches), its planning and simulation seconds.
+  experiments/peach_trial.toml`` (``--trials`` peaches) at each of ``--trial-batches`` (picks a rollout;
+  ``default``: the config's), the first cold then warm, the others warm: its planning and simulation
+  seconds (with the models' building on the host).
 
 Each run's wall time is measured around the command; its ``summary.json`` gives the compile, solve,
 certificate and write seconds, and the rest (start-up, building the rows) is the difference. Prints one
@@ -100,6 +103,8 @@ def main(argv=None) -> int:
                    help="certificate modes of the main job (auto: the config's, Clarabel on CPU), each cold then warm")
     p.add_argument("--warm", default="jax", help="certificate modes whose large sweep is run again, warm")
     p.add_argument("--trials", type=int, default=None, help="peaches of the trial (default: its config's)")
+    p.add_argument("--trial-batches", default="default",
+                   help="[trial] batch values (default: the config's); the first run cold then warm, the others warm")
     a = p.parse_args(argv)
     budget = None if a.budget == "seed" else tuple(int(v) for v in a.budget.split("x"))
     grid = tuple(int(v) for v in a.grid.split("x"))
@@ -160,14 +165,21 @@ def main(argv=None) -> int:
                 record(f"{grid[0] * grid[1] * 3:,}-row sweep, certificate {mode}, warm cache", cmd, phases(out, wall))
     if "trial" in only:
         env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(work / "cache_trial"))
-        out = work / "trial"
-        cmd = ["trial", str(ROOT / "experiments" / "peach_trial.toml"), "--out", str(out), "--quiet",
-               *(["--trials", str(a.trials)] if a.trials else [])]
-        wall, _ = run(cmd, env)
-        t = json.loads((out / "trials.json").read_text())
-        record("trial, cold cache", cmd, {"wall_s": round(wall, 2), "trials": t["trials"],
-                                          "plan_s": round(t["seconds"]["plan"], 2),
-                                          "simulate_s": round(t["seconds"]["simulate"], 2)})
+        src = tomllib.loads((ROOT / "experiments" / "peach_trial.toml").read_text())
+        for i, b in enumerate(a.trial_batches.split(",")):
+            if b != "default":
+                src["trial"]["batch"] = int(b)
+            cfg = work / f"trial_{b}.toml"
+            cfg.write_text(toml_dump(src))
+            for when in (("cold", "warm") if i == 0 else ("warm",)):  # the later batches against the warm cache
+                out = work / f"trial_{b}_{when}"
+                cmd = ["trial", str(cfg), "--out", str(out), "--quiet", *(["--trials", str(a.trials)] if a.trials else [])]
+                wall, _ = run(cmd, env)
+                t = json.loads((out / "trials.json").read_text())
+                record(f"trial, batch {t['options']['batch']}, {when} cache", cmd,
+                       {"wall_s": round(wall, 2), "trials": t["trials"], "batch": t["options"]["batch"],
+                        **{f"{k}_s": round(v, 2) for k, v in t["seconds"].items()},
+                        "steps_per_second": round(t["env_steps_per_second"])})
     out = Path(a.out) if a.out else ROOT / "benchmarks" / "results" / (
         f"end_to_end_{result.get('platform', 'cpu')}_{result['date']}.json")
     out.write_text(json.dumps(result, indent=1) + "\n")

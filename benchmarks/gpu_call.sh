@@ -19,6 +19,9 @@
 #                                          # jax (jax cold and warm), then the 200-peach trial (at most 560 s)
 #   bash benchmarks/gpu_call.sh OUTDIR e2  # benchmarks.end_to_end's large sweep at 448 radii × 98 frictions (131,712 rows,
 #                                          # one chunk), certificate jax, cold cache (at most 520 s)
+#   bash benchmarks/gpu_call.sh OUTDIR t   # the 200-peach trial at the configs' budgets: cold and warm at its own batch,
+#                                          # then warm at 256 picks a rollout (at most 400 s)
+#   bash benchmarks/gpu_call.sh OUTDIR p   # the main job cold, then warm under cProfile: where a warm run's time goes (at most 200 s)
 #   bash benchmarks/gpu_call.sh OUTDIR r   # the roofline on the GPU (its measured ceilings, NSGA-II, JADE,
 #                                          # MJX), then a profile at 4,096 with the kernel (at most 290 s)
 set -u
@@ -99,5 +102,18 @@ case "$PART" in
   e2) export PYTHONPATH=$PYTHONPATH:$PWD/hardware
      timeout 520 python3 -m benchmarks.end_to_end --budget seed --only large --grid 448x98 --certificates jax \
        --warm none --out "$OUT/end_to_end_gpu_131k.json" ;;
-  *) echo "part must be k, k0, a2, b, c, e, e2, i, i2 or r" >&2; exit 2 ;;
+  t) export PYTHONPATH=$PYTHONPATH:$PWD/hardware
+     timeout 400 python3 -m benchmarks.end_to_end --budget seed --only trial --trial-batches default,256 \
+       --out "$OUT/end_to_end_gpu_trial.json" ;;
+  p) export PYTHONPATH=$PYTHONPATH:$PWD/hardware JAX_COMPILATION_CACHE_DIR=/tmp/cache_p
+     timeout 100 python3 -m jaxgrasp.cli sweep experiments/peach_sweep.toml --out /tmp/p_cold --quiet  # fills the cache
+     timeout 100 python3 -c "
+import cProfile, logging, sys
+logging.basicConfig(level=logging.WARNING, format='%(name)s: %(message)s')
+logging.getLogger('jaxgrasp.programs').setLevel(logging.DEBUG)
+from jaxgrasp.cli import main
+cProfile.run(\"main(['sweep', 'experiments/peach_sweep.toml', '--out', '/tmp/p_warm', '--quiet'])\", '$OUT/main_warm.prof')"
+     cp /tmp/p_warm/summary.json "$OUT/main_warm_summary.json"
+     python3 -c "import pstats; pstats.Stats('$OUT/main_warm.prof').sort_stats('cumulative').print_stats(60)" | tail -75 ;;
+  *) echo "part must be k, k0, a2, b, c, e, e2, i, i2, p, r or t" >&2; exit 2 ;;
 esac

@@ -101,7 +101,7 @@ class TrialOptions:
     stage_s: float = 0.15
     ramp_s: float = 0.05
     seed: int = 0
-    batch: int = 128
+    batch: int | None = None  # picks a vmapped rollout: default_batch() where unset
     modes: tuple = MODES
     lat_offsets_deg: tuple = (0.0,)
 
@@ -139,7 +139,8 @@ def trial_options(cfg: Config) -> TrialOptions:
     kw["closing_speed"] = number("trial", "closing_speed", t.get("closing_speed", closing_speed(cfg)), lo=1, hi=1000,
                                  integer=True)
     kw["seed"] = number("trial", "seed", t.get("seed", cfg.solver.seed), lo=0, integer=True)
-    kw["batch"] = number("trial", "batch", t.get("batch", o.batch), lo=1, hi=10**6, integer=True)
+    if "batch" in t:
+        kw["batch"] = number("trial", "batch", t["batch"], lo=1, hi=10**6, integer=True)
     modes = t.get("modes", [m for m in MODES if m != "robust" or cfg.robust is not None])
     if isinstance(modes, list) and "robust" in modes and cfg.robust is None:
         raise ConfigError("[trial] modes: 'robust' needs a [robust] section (docs/config.md)")
@@ -154,6 +155,13 @@ def trial_options(cfg: Config) -> TrialOptions:
         raise ConfigError("[contacts] search = true: a trial needs a fixed layout (the fingers cannot move "
                           "between stages); set lat_deg/lon_deg")
     return replace(o, **kw)
+
+
+def default_batch() -> int:
+    """Picks simulated in one vmapped rollout where ``[trial] batch`` is unset: 256 on a CPU, where a
+    rollout's time grows with its batch; 4,096 on an accelerator, where a batch of a few hundred leaves it
+    waiting on each of the rollout's steps."""
+    return 256 if jax.default_backend() == "cpu" else 4096
 
 
 def closing_speed(cfg: Config) -> int:
@@ -449,12 +457,15 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print, pla
                for (t, m), f in cmd.items() if f is None]
     win = max(1, int(round(0.005 / sim.timestep)))
     t1 = time.perf_counter()
-    for b0 in range(0, len(jobs), to.batch):
-        part = jobs[b0:b0 + to.batch]
+    t_models = 0.0
+    batch = to.batch or default_batch()
+    for b0 in range(0, len(jobs), batch):
+        part = jobs[b0:b0 + batch]
         # batches of one size (a power of two up to [trial] batch), so that runs share the compiled rollout
-        size = min(to.batch, 1 << max(0, len(jobs) - 1).bit_length())
+        size = min(batch, 1 << max(0, len(jobs) - 1).bit_length())
         pad = part + [part[-1]] * (size - len(part))
         key = tuple(t for t, _ in pad)
+        t2 = time.perf_counter()
         if models is not None and key in models:
             mx, dx = models[key]
         else:
@@ -462,6 +473,7 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print, pla
                                         centre=fruits["centre"][t], **scenes[t]) for t, _ in pad], sim)
             if models is not None:
                 models[key] = (mx, dx)
+        t_models += time.perf_counter() - t2
         servo = jnp.asarray([m == "position" for _, m in pad])
         F = np.array([cmd[j] for j in pad])
         units = np.clip(np.rint((F - b_cal) / a_cal), 0, 1000)
@@ -490,11 +502,11 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print, pla
                                   non_destructive=bool(peak_n < fg and peak_t < cfg.fruit.manipulation_limit),
                                   peak_normal_N=peak_n, peak_sensor_N=peak_fsr, peak_tangential_N=peak_t,
                                   max_slip_mm=float(np.nanmax(slip)), max_rotation_deg=float(np.nanmax(rot))))
-        log(f"  simulated {min(b0 + to.batch, len(jobs))}/{len(jobs)} picks")
+        log(f"  simulated {min(b0 + batch, len(jobs))}/{len(jobs)} picks")
     records.sort(key=lambda r: (r["trial"], MODES.index(r["mode"])))
     t_sim = time.perf_counter() - t1
     outputs.write_csv(out / "trials.csv", records)
-    summary = {"trials": to.trials, "options": to.__dict__, "seconds": {"plan": t_plan, "simulate": t_sim},
+    summary = {"trials": to.trials, "options": {**to.__dict__, "batch": batch}, "seconds": {"plan": t_plan, "simulate": t_sim, "models": t_models},
                "env_steps_per_second": len(jobs) * steps / max(t_sim, 1e-9), "steps_per_pick": steps, "modes": {}}
     for m in to.modes:
         rs = [r for r in records if r["mode"] == m]
