@@ -8,7 +8,11 @@ over the internal forces λ at its layout (equilibrium stays exact) by minimisin
 for a falling sequence t = 10⁻², 10⁻³, … (``stages`` values), each with ``iters``
 damped Newton steps (gradient and Hessian by autodiff, d × d with d = 3k − 6) and a
 backtracking line search that keeps every iterate strictly feasible and satisfies
-Armijo's condition (Boyd & Vandenberghe 2004, §11.3). s is the scenario's force
+Armijo's condition (Boyd & Vandenberghe 2004, §11.3): steps 1, 1/2, … 1/128 tried at once, the
+longest that passes taken, none where none does. Steps down to 2⁻²³ (24 tried) cost the polish 1.6×
+its time on a CPU and lower Ψ little: on the 16,464 rows of ``peach_sweep_1000.toml`` at 112 radii ×
+49 frictions (NSGA-II 8 × 5, 2026-12-24), by 1.4·10⁻⁴ N² on average, by more than 10⁻³ N² on 36 of
+5,813 feasible rows and at most by 0.17 N² (0.3 %); the main job's Ψ is the same. s is the scenario's force
 scale. Ψ and every constraint are convex in λ at a fixed layout, so this follows the
 central path to the global optimum; the evolutionary answer supplies the strictly
 feasible start a barrier needs (an infeasible answer is returned unchanged). A
@@ -34,7 +38,7 @@ from ..numerics import solve_small
 
 
 def refine(x0: jnp.ndarray, sc: Scenario, eq: Equilibrium, spec: Spec, *, stages: int = 6, iters: int = 12,
-           t_start: float = 1e-2, halvings: int = 24):
+           t_start: float = 1e-2, halvings: int = 8):
     """Polish one nullspace decision vector ``x0 (D,)`` of a fixed-layout scenario.
 
     Returns ``(x, Evaluation, improved)``: the better of ``x0`` and the polished
