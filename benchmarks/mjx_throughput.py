@@ -1,6 +1,7 @@
 """MJX validation rollouts per second over batch size (environment steps per second).
 
     python -m benchmarks.mjx_throughput --batches 64,1024,4096
+    python -m benchmarks.mjx_throughput --models 256   # building the models: read from each MjModel vs put_model
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgrasp.sim.validate import SimOptions, batch_models, rollout_fn
+from jaxgrasp.sim.scene import SimOptions, batch_models, rollout_fn
 
 
 def rows(n, seed=0):
@@ -46,13 +47,43 @@ def inputs(b, opt, unique=256):
     return mx, dx, ctrl, load
 
 
+def time_models(n, rounds, opt):
+    """Seconds to build ``n`` stacked models of the 200-peach trial's scenes, each way."""
+    from pathlib import Path
+
+    from jaxgrasp.pipeline.config import load_config
+    from jaxgrasp.sim import trial
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "experiments" / "peach_trial.toml")
+    to = trial.trial_options(cfg)
+    fr = trial.draw(cfg, to)
+    k = cfg.contacts.count
+    lat, lon = np.zeros((to.trials, k)), np.tile(np.radians(cfg.contacts.lon_deg), (to.trials, 1))
+    scenes = trial._scenes(cfg, fr, lat, lon, opt.pad_radius)
+    r = [dict(radius=fr["radius"][t], mass=fr["mass"][t], friction=fr["friction"][t], centre=fr["centre"][t],
+              **scenes[t]) for t in (i % to.trials for i in range(n))]
+    batch_models(r[:8], opt)  # imports and the first put_model
+    out = {"read": [], "put_model": []}
+    for _ in range(rounds):
+        for way in out:
+            t0 = time.perf_counter()
+            jax.block_until_ready(batch_models(r, opt, read=way == "read"))
+            out[way].append(round(time.perf_counter() - t0, 3))
+    print(json.dumps({"models": n, "seconds": out}), flush=True)
+
+
 def main():
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--batches", default="16,64")
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--models", type=int, default=0, metavar="N",
+                    help="only time batch_models on N of peach_trial.toml's scenes, read from each MjModel and "
+                         "through mjx.put_model, alternating --repeats + 1 rounds")
     args = ap.parse_args()
     opt = SimOptions()
+    if args.models:
+        return time_models(args.models, args.repeats + 1, opt)
     fn = rollout_fn(opt, 3)
     d = jax.devices()[0]
     print(json.dumps({"device": d.platform, "kind": d.device_kind, "steps_per_rollout": opt.steps}), flush=True)

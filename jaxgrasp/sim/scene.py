@@ -141,14 +141,15 @@ def scene_xml(radius: float, mass: float, friction: float, contact_normals, opt:
 </mujoco>"""
 
 
-def batch_models(rows, opt: SimOptions, xml=None):
+def batch_models(rows, opt: SimOptions, xml=None, read: bool = True):
     """Stacked MJX models and their initial data ``(mx, dx)``, leading axis len(rows).
 
     Each row: ``radius``, ``mass``, ``friction``, ``normals (k, 3)`` and optionally ``centre``
     (the fruit's offset from where the fingers aim, see :func:`scene_xml`), or ``semi_axes`` and
     the contact ``points (k, 3)`` of an ellipsoid. ``xml(row)`` builds
     another scene instead (the hand's, :mod:`jaxgrasp.sim.validate_hand`); its models must differ
-    only in values, not in structure.
+    only in values, not in structure. Each row's model is read from its ``MjModel``
+    (:func:`_stacked_like`) where it can be; ``read=False`` puts every one through ``mjx.put_model``.
     """
     import mujoco
     mjx = import_mjx()
@@ -161,8 +162,8 @@ def batch_models(rows, opt: SimOptions, xml=None):
     models = [mujoco.MjModel.from_xml_string(xml(r)) for r in rows]
     with jax.default_device(jax.devices("cpu")[0]):
         first = _hfield_free(mjx.put_model(models[0], impl="jax"))
-        mx = _stacked_like(first, models)
-        if mx is None:  # a model put_model derives more of than values (a mesh, a tendon's wrap): each its own
+        mx = _stacked_like(first, models) if read else None
+        if mx is None:  # each through put_model, as a model it derives more of than values must (a mesh, a wrap)
             mxs = [first] + [_hfield_free(mjx.put_model(m, impl="jax")) for m in models[1:]]
             # Likewise a mesh's vertices, normals, graph and position: MJX reads them only in put_model,
             # to build the convex hull it collides (mesh_convex, device arrays), and to cast rays, which
