@@ -163,9 +163,9 @@ def batch_models(rows, opt: SimOptions, xml=None, read: bool = True):
     with jax.default_device(jax.devices("cpu")[0]):
         first = _hfield_free(mjx.put_model(models[0], impl="jax"))
         mx = _stacked_like(first, models) if read else None
-        if mx is None:  # each through put_model, as a model it derives more of than values must (a mesh, a wrap)
+        if mx is None:  # every model through put_model: meshes and tendon wraps, whose MJX fields it computes
             mxs = [first] + [_hfield_free(mjx.put_model(m, impl="jax")) for m in models[1:]]
-            # Likewise a mesh's vertices, normals, graph and position: MJX reads them only in put_model,
+            # A mesh's vertices, normals, graph and position are static metadata too: MJX reads them only in put_model,
             # to build the convex hull it collides (mesh_convex, device arrays), and to cast rays, which
             # nothing here does. Meshes of other sizes then stack, provided their hulls have one structure.
             if first.nmesh:
@@ -196,8 +196,9 @@ def _stacked_like(first, models):
     put_model computes), a leaf of ``first`` that is not its ``MjModel``'s field of that name,
     or a model whose static (hashed) fields differ from the first's (another structure).
 
-    ``put_model`` converts every field to a device array and back, about 20 ms a model; read
-    this way, a model is its XML's compilation (about 2 ms).
+    ``put_model`` converts every field to a device array and back, 15–23 ms a model on the 2-core
+    CPU; read this way, a model costs about 2.5 ms, most of it its XML's compilation
+    (``python -m benchmarks.mjx_throughput --models 256``).
     """
     m0 = models[0]
     if m0.nmesh or m0.nwrap:

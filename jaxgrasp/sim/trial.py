@@ -159,8 +159,9 @@ def trial_options(cfg: Config) -> TrialOptions:
 
 def default_batch() -> int:
     """Picks simulated in one vmapped rollout where ``[trial] batch`` is unset: 256 on a CPU, where a
-    rollout's time grows with its batch; 4,096 on an accelerator, where a batch of a few hundred leaves it
-    waiting on each of the rollout's steps."""
+    rollout's time grows with its batch; 4,096 on an accelerator, where a step takes about as long at
+    any batch up to thousands (an H100's validation rollouts: 3.1 ms a step at 4,096, 3.6 ms at 16,384,
+    docs/performance.md), so that a trial's picks run in few rollouts."""
     return 256 if jax.default_backend() == "cpu" else 4096
 
 
@@ -506,7 +507,8 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print, pla
     records.sort(key=lambda r: (r["trial"], MODES.index(r["mode"])))
     t_sim = time.perf_counter() - t1
     outputs.write_csv(out / "trials.csv", records)
-    summary = {"trials": to.trials, "options": {**to.__dict__, "batch": batch}, "seconds": {"plan": t_plan, "simulate": t_sim, "models": t_models},
+    summary = {"trials": to.trials, "options": {**to.__dict__, "batch": batch},
+               "seconds": {"plan": t_plan, "simulate": t_sim, "models": t_models},
                "env_steps_per_second": len(jobs) * steps / max(t_sim, 1e-9), "steps_per_pick": steps, "modes": {}}
     for m in to.modes:
         rs = [r for r in records if r["mode"] == m]
