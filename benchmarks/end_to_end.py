@@ -2,16 +2,16 @@
 
     python -m benchmarks.end_to_end [--out benchmarks/results/end_to_end_cpu_DATE.json] [--budget 8x5]
                                     [--grid 112x49] [--only main,large,trial] [--certificates off,jax,clarabel]
-                                    [--main-certificates auto,off,jax] [--warm jax] [--trials N]
+                                    [--main-certificates auto,off,jax] [--warm jax] [--repeats 1] [--trials N]
                                     [--trial-batches default,256]
 
 * ``main``: the README's main job (``experiments/peach_sweep.toml``, 63 rows) with the NSGA-II budget
-  ``--budget`` (population × generations; ``seed`` runs the config's own 120 × 2000), run twice
-  against a fresh JAX compilation cache for each of ``--main-certificates``: cold, then warm; then
+  ``--budget`` (population × generations; ``seed`` runs the config's own 120 × 2000), against a
+  fresh JAX compilation cache for each of ``--main-certificates``: cold, then warm (``--repeats`` times); then
   ``jaxgrasp validate`` on the first mode's warm run, twice.
 * ``large``: ``experiments/peach_sweep_1000.toml`` widened to ``--grid`` radii × frictions × 3 stages
   (112 × 49: 16,464 rows), once per ``--certificates`` mode, each against its own cold cache, and the
-  ``--warm`` modes a second time against it.
+  ``--warm`` modes again against it (``--repeats`` times).
 * ``trial`` (not by default: the simulation needs a GPU to be quick): ``jaxgrasp trial
   experiments/peach_trial.toml`` (``--trials`` peaches) at each of ``--trial-batches`` (picks a rollout;
   ``default``: the config's), the first cold then warm, the others warm: its planning and simulation
@@ -102,6 +102,9 @@ def main(argv=None) -> int:
     p.add_argument("--main-certificates", default="auto",
                    help="certificate modes of the main job (auto: the config's, Clarabel on CPU), each cold then warm")
     p.add_argument("--warm", default="jax", help="certificate modes whose large sweep is run again, warm")
+    p.add_argument("--repeats", type=int, default=1,
+                   help="warm runs of the main job and of the --warm sweeps, each recorded (this CPU's speed moves by "
+                        "a third from run to run)")
     p.add_argument("--trials", type=int, default=None, help="peaches of the trial (default: its config's)")
     p.add_argument("--trial-batches", default="default",
                    help="[trial] batch values (default: the config's); the first run cold then warm, the others warm")
@@ -134,9 +137,9 @@ def main(argv=None) -> int:
             cfg.write_text(toml_dump(main_src))
             env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(work / f"cache_main_{mode}"))
             label = "" if mode == "auto" else f", certificate {mode}"
-            for i, when in enumerate(("cold", "warm")):
-                out = work / f"main_{mode}_{i}"
-                cmd = ["sweep", str(cfg), "--out", str(out), "--quiet"]
+            for i, when in enumerate(("cold",) + ("warm",) * a.repeats):
+                out = work / f"main_{mode}_{min(i, 1)}"
+                cmd = ["sweep", str(cfg), "--out", str(out), "--quiet", *(["--force"] if i > 1 else [])]
                 wall, _ = run(cmd, env)
                 record(f"main job{label}, {when} cache", cmd, phases(out, wall))
         first = a.main_certificates.split(",")[0]
@@ -159,7 +162,7 @@ def main(argv=None) -> int:
             cmd = ["sweep", str(cfg), "--out", str(out), "--quiet"]
             wall, _ = run(cmd, env)
             record(f"{grid[0] * grid[1] * 3:,}-row sweep, certificate {mode}, cold cache", cmd, phases(out, wall))
-            if mode in a.warm.split(","):  # the same sweep again: its programs from the compile cache
+            for _ in range(a.repeats if mode in a.warm.split(",") else 0):  # again: its programs from the cache
                 cmd = ["sweep", str(cfg), "--out", str(out), "--force", "--quiet"]
                 wall, _ = run(cmd, env)
                 record(f"{grid[0] * grid[1] * 3:,}-row sweep, certificate {mode}, warm cache", cmd, phases(out, wall))
