@@ -403,12 +403,21 @@ COMPACT_ROUND = 2  # ... iterated this many times before the next gathering
 COMPACT_MIN = 64  # a smaller batch iterates in one loop: gathering saves it little, and doubles the program
 
 
-def run_compacted(lane, make_step, st, iterations):
+def compacts() -> bool:
+    """Whether the fixed-layout certificate's batches on the default device compact their stragglers
+    (:func:`run_compacted`): not on a CPU, where one loop runs a block of 1,024 rows as fast and compiles one copy of
+    the step, not two (the 16,464-row sweep's certificate phase, 2-core CPU, 2026-12-24: cold 4.8–6.6 s against
+    10.1–12.0 s, warm 1.2–1.7 s against 1.5–1.6 s, the same verdicts; docs/performance.md). The robust program
+    keeps them compacted: one loop gained nothing measurable on the main job's robust plans."""
+    return jax.default_backend() != "cpu"
+
+
+def run_compacted(lane, make_step, st, iterations, compact: bool = True):
     """Iterate a batch: :data:`COMPACT_AFTER` iterations of every scenario, then rounds, until none is
     left running, in which the first ``M = B / COMPACT_SHARE`` scenarios still running are gathered and
     take :data:`COMPACT_ROUND` iterations, so finished scenarios drop out of the work within two
     iterations and a straggler does not step the whole batch. A batch of fewer than :data:`COMPACT_MIN`
-    scenarios iterates in one loop. In the compiled program; the
+    scenarios, or any batch with ``compact=False``, iterates in one loop. In the compiled program; the
     iterates of :func:`run_lane` up to rounding (each scenario's iteration depends on itself alone)."""
     running = lambda s: ~s.done & (s.it < iterations)  # noqa: E731
     step = jax.vmap(lambda ln, s: make_step(ln)(s))
@@ -420,7 +429,7 @@ def run_compacted(lane, make_step, st, iterations):
 
     B = st.done.shape[0]
     M = max(min(B, 8), B // COMPACT_SHARE)
-    if M >= B or B < COMPACT_MIN:  # one loop, one copy of the step in the program
+    if not compact or M >= B or B < COMPACT_MIN:  # one loop, one copy of the step in the program
         return jax.lax.while_loop(lambda s: jnp.any(running(s)), lambda s: vstep(lane, s), st)
 
     def first(carry):
@@ -440,21 +449,23 @@ def run_compacted(lane, make_step, st, iterations):
     return jax.lax.while_loop(lambda s: jnp.any(running(s)), round_, st)
 
 
-def _phase_two(problems, st0, farkas_margin, iterations: int, tol: float, rolled: bool = False):
+def _phase_two(problems, st0, farkas_margin, iterations: int, tol: float, rolled: bool = False,
+               compact: bool = True):
     return run_compacted((problems, farkas_margin),
                           lambda lane: stepper(lane[0], lane[0].c, tol, rolled=rolled, proven=True,
-                                               farkas_margin=lane[1]), st0, iterations)
+                                               farkas_margin=lane[1]), st0, iterations, compact)
 
 
-def iterate(problems, x0, farkas_margin, iterations: int, tol: float | None = None, rolled: bool = False) -> State:
+def iterate(problems, x0, farkas_margin, iterations: int, tol: float | None = None, rolled: bool = False,
+            compact: bool = True) -> State:
     """Phase II of a batch of problems of any structure (each with its ``operators()``; the leading axis
     is the batch) from ``x0``: each scenario stops once its iterate is primal feasible and proven by
     its dual bound, or once its normalised Farkas margin passes ``farkas_margin``; the stragglers
-    compacted (:func:`run_compacted`). Returns the final states (``x, y, s, z, done, it``); their
+    compacted (:func:`run_compacted`; ``compact=False``: one loop). Returns the final states (``x, y, s, z, done, it``); their
     :func:`certificates` and :func:`proves` make the verdicts; ``rolled``: the operators' factorisations
     as loops (``operators(rolled=True)``). Call it inside ``jit``."""
     tol = TOL[str(jnp.dtype(problems.w.dtype))] if tol is None else tol
-    return _phase_two(problems, jax.vmap(start)(problems, x0), farkas_margin, iterations, tol, rolled)
+    return _phase_two(problems, jax.vmap(start)(problems, x0), farkas_margin, iterations, tol, rolled, compact)
 
 
 # The float64 polish of float32 iterates: at most this many float64 iterations (on the first 1,024
@@ -482,7 +493,8 @@ def polish_start(st: State, skip) -> State:
     return st._replace(s_q=_inset(st.s_q), z_q=_inset(st.z_q), done=jnp.asarray(skip), it=jnp.zeros_like(st.it))
 
 
-def polish(problems, st, farkas_margin, skip, iterations: int = POLISH_ITERATIONS, rolled: bool = False) -> State:
+def polish(problems, st, farkas_margin, skip, iterations: int = POLISH_ITERATIONS, rolled: bool = False,
+           compact: bool = True) -> State:
     """Phase II of a batch of float64 problems of any structure from their float32 iterates ``st``
     (:func:`iterate`'s, converged or not): the verdicts and optima of float64 at a fraction of its
     iterations (``rolled``: the operators' factorisations as loops). Needs ``jax_enable_x64``; call it
@@ -490,4 +502,4 @@ def polish(problems, st, farkas_margin, skip, iterations: int = POLISH_ITERATION
     if st.x.dtype != jnp.float32 or not jax.config.jax_enable_x64:
         raise ValueError("polish: float32 iterates, and jax_enable_x64 on")
     st0 = jax.vmap(polish_start)(st, skip)
-    return _phase_two(problems, st0, farkas_margin, iterations, TOL["float64"], rolled)
+    return _phase_two(problems, st0, farkas_margin, iterations, TOL["float64"], rolled, compact)

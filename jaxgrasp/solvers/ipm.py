@@ -429,10 +429,11 @@ def _epilogue(pr: Problem, pre: _Pre, it1, s2, farkas, ray) -> Solution:
 
 
 def _solve(pr: Problem, iterations: int, tol, phase_one: bool, rolled: bool, vm, run,
-           polished: bool = False) -> Solution:
+           polished: bool = False, compact: bool = True) -> Solution:
     """The two phases on one scenario (``vm`` the identity, ``run`` :func:`run_lane`) or on a batch
     (``vm = jax.vmap``, ``run`` :func:`run_compacted`): one program for both. ``polished``: phase II's
-    float32 iterates continued in float64 (:func:`polish`); the answer is float64's."""
+    float32 iterates continued in float64 (:func:`polish`, its stragglers compacted with ``compact``); the answer
+    is float64's."""
     dt = pr.G.dtype
     tol = TOL[str(jnp.dtype(dt))] if tol is None else tol
     pre = vm(lambda p: _prelude(p, tol, rolled))(pr)
@@ -451,7 +452,7 @@ def _solve(pr: Problem, iterations: int, tol, phase_one: bool, rolled: bool, vm,
             raise ValueError("polish: phase II alone")
         it1, pr = s2.it, to_float64(pr)
         pre = vm(lambda p: _prelude(p, TOL["float64"], rolled))(pr)
-        s2 = polish(pr, s2, pre.margin_tol, pre.outside, rolled=rolled)
+        s2 = polish(pr, s2, pre.margin_tol, pre.outside, rolled=rolled, compact=compact)
     if not phase_one:
         farkas, ray = vm(normalised_farkas)(pr, s2)
     return vm(_epilogue)(pr, pre, it1, s2, farkas, ray)
@@ -470,11 +471,12 @@ def solve(pr: Problem, iterations: int = ITERATIONS, tol: float | None = None, p
     return _solve(pr, iterations, tol, phase_one, rolled, lambda f: f, run_lane)
 
 
-@programs.jit(static_argnames=("iterations", "phase_one", "polish", "rolled"))
+@programs.jit(static_argnames=("iterations", "phase_one", "polish", "rolled", "compact"))
 def solve_batch(problems: Problem, iterations: int = ITERATIONS, phase_one: bool = False,
-                polish: bool = False, rolled: bool = False) -> Solution:
+                polish: bool = False, rolled: bool = False, compact: bool = True) -> Solution:
     """:func:`solve` over a batch of problems (leading axis), compiled once per shape and dtype, every
-    loop's stragglers compacted (:func:`run_compacted`).
+    loop's stragglers compacted (:func:`run_compacted`; ``compact=False``: one loop, as the pipeline runs on a
+    CPU, :func:`~jaxgrasp.solvers.conic.compacts`).
 
     By default phase II alone (``phase_one=False``: each scenario stopped at its proven optimum or at
     its first Farkas certificate); :func:`certify_rows` solves the few it leaves unconverged again
@@ -484,7 +486,8 @@ def solve_batch(problems: Problem, iterations: int = ITERATIONS, phase_one: bool
     :data:`jaxgrasp.numerics.HIGHEST`). ``rolled``: the KKT matrix's LU as a loop
     (:func:`_kkt_factor`), in the iterations and the polish: half the compilation, a slower run.
     """
-    return _solve(problems, iterations, None, phase_one, rolled, jax.vmap, run_compacted, polish)
+    return _solve(problems, iterations, None, phase_one, rolled, jax.vmap,
+                  functools.partial(run_compacted, compact=compact), polish, compact)
 
 
 def reason(sol_groups, outside: bool) -> str:

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..numerics import bucket
 from .certificate import CODE
-from .conic import COMPACT_SHARE, to_float64
+from .conic import COMPACT_SHARE, compacts, to_float64
 from .ipm import Problem, Solution, build, solve_batch
 
 LOOSE = 1e3  # N: stands for "no limit" in the relaxations that name an infeasibility's reason
@@ -48,14 +48,16 @@ def solve_rows(pr: Problem, n: int, polish: bool = False) -> Solution:
     ``polish``: float32 problems polished in float64 (:func:`solve_batch`), the few left solved again
     in float64; their float32 LU is rolled (``solve_batch(rolled=True)``: the polished program compiles in half
     the time for 14 % more run time on a CPU, and on a GPU in a third, 2026-12-24, docs/performance.md)."""
-    sol = jax.tree.map(np.asarray, solve_batch(pr, polish=polish, rolled=polish))
+    compact = compacts()  # the stragglers gathered into sub-batches on accelerators; one loop on a CPU
+    sol = jax.tree.map(np.asarray, solve_batch(pr, polish=polish, rolled=polish, compact=compact))
     again = np.flatnonzero(sol.status[:n] == 2)
     m = max(8, sol.status.shape[0] // COMPACT_SHARE)
     full = to_float64(pr) if polish and len(again) else pr
     for c0 in range(0, len(again), m):
         part = again[c0:c0 + m]
         sel = part[np.minimum(np.arange(m), len(part) - 1)]
-        redo = jax.tree.map(np.asarray, solve_batch(jax.tree.map(lambda a: a[sel], full), phase_one=True))
+        redo = jax.tree.map(np.asarray, solve_batch(jax.tree.map(lambda a: a[sel], full), phase_one=True,
+                                                    compact=compact))
         sol = jax.tree.map(lambda a, b: _put(a, part, b[:len(part)]), sol, redo)
     return sol
 
