@@ -2,8 +2,6 @@
 and the MJX validation, against references that do not use the library's geometry."""
 
 import csv
-import subprocess
-import sys
 from pathlib import Path
 
 import jax
@@ -64,10 +62,13 @@ def reference_optimum(G, w, mu, fg, fm, fmin=0.0):
 
 
 def run_sweep_cli(config_text, d):
-    """``jaxgrasp sweep`` of ``config_text`` in a fresh process; the run's folder."""
+    """``jaxgrasp sweep`` of ``config_text``, its entry point called in this process; the run's folder."""
+    from entry import call
+
+    from jaxgrasp.cli import main
+
     (d / "c.toml").write_text(config_text)
-    r = subprocess.run([sys.executable, "-m", "jaxgrasp.cli", "sweep", str(d / "c.toml"), "--out", str(d / "run"),
-                        "--quiet"], capture_output=True, text=True, timeout=900)
+    r = call(main, ["sweep", str(d / "c.toml"), "--out", str(d / "run"), "--quiet"])
     assert r.returncode == 0, r.stderr
     return d / "run"
 

@@ -230,8 +230,9 @@ def test_a_solve_is_the_sweep_of_its_one_combination(reference, tmp_path):
     one = tmp_path / "one.toml"
     one.write_text(CONFIG.split("[sweep]")[0].replace("radius = 0.031", "radius = 0.026")
                    .replace("mass = 0.112", "density = 900.0").replace("friction = 0.51", "friction = 0.41"))
-    r = subprocess.run([sys.executable, "-m", "jaxgrasp.cli", "solve", str(one), "--out", str(tmp_path / "one"),
-                        "--quiet"], capture_output=True, text=True, timeout=600)
+    from jaxgrasp.cli import main
+
+    r = call(main, ["solve", str(one), "--out", str(tmp_path / "one"), "--quiet"])
     assert r.returncode == 0, r.stderr
     assert read(tmp_path / "one").splitlines() == read(d / "ref").splitlines()[:3]
 
