@@ -406,7 +406,7 @@ COMPACT_MIN = 64  # a smaller batch iterates in one loop: gathering saves it lit
 def compacts() -> bool:
     """Whether the fixed-layout certificate's batches on the default device compact their stragglers
     (:func:`run_compacted`): not on a CPU, where one loop runs a block of 1,024 rows as fast and compiles one copy of
-    the step, not two (the 16,464-row sweep's certificate phase, 2-core CPU, 2026-12-24: cold 4.8–6.6 s against
+    the step, not two (the 16,464-row sweep's certificate phase, 2-core CPU, 2026-12-24: cold 4.8–7.4 s against
     10.1–12.0 s, warm 1.2–1.7 s against 1.5–1.6 s, the same verdicts; docs/performance.md). The robust program
     keeps them compacted: one loop gained nothing measurable on the main job's robust plans."""
     return jax.default_backend() != "cpu"
