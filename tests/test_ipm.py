@@ -64,7 +64,7 @@ def test_a_scenario_solves_the_same_alone_and_in_a_batch():
     np.testing.assert_allclose(np.asarray(one.force[0, :, 2]), np.asarray(full.force[j, :, 2]), rtol=1e-5, atol=1e-7)
 
 
-def test_a_batchs_stragglers_gathered_or_in_one_loop_get_the_same_answers(x64):
+def test_a_batchs_stragglers_gathered_or_in_one_loop_get_the_same_answers():
     """Accelerators gather a batch's stragglers into sub-batches (``compact=True``); a CPU iterates the batch in
     one loop (``conic.compacts()``): the same verdicts and optima at 64 scenarios, where gathering starts."""
     pr = batch(cases(3, 64, 5))
