@@ -1,7 +1,8 @@
 """The batched JAX interior point (``jaxgrasp.solvers.ipm``) against cvxpy + Clarabel, side by side.
 
     python -m benchmarks.ipm_certificates [--n 10000] [--batch 1024] [--contacts 3,5]
-        [--reference 2000] [--precision float64,float32] [--out benchmarks/results/ipm_DEVICE_DATE.json]
+        [--reference 2000] [--precision float64,float32] [--compact off[,on]]
+        [--out benchmarks/results/ipm_DEVICE_DATE.json]
 
 Random fixed-layout scenarios (contacts at random latitudes and longitudes on spheres of 2–6 cm,
 μ 0.3–0.9, f_g 3–10 N, f_m 1–5 N, f_min 0–0.5 N, random wrenches: about a third feasible):
@@ -15,7 +16,9 @@ Random fixed-layout scenarios (contacts at random latitudes and longitudes on sp
   phase I for any it leaves unconverged; compiled once, timed on a second call), batch by batch on
   the same scenarios one after the other; the ratio is the median of the batches' ratios
   (``speedup_range``: their smallest and largest). ``--reference 0`` on a machine without cvxpy: ``--no-clarabel`` times the interior
-  point alone.
+  point alone;
+* ``--compact off,on``: each loop in one (the default) and with its stragglers gathered
+  (``ipm.solve_batch(compact=True)``), each's compilation and run on the same scenarios.
 """
 
 from __future__ import annotations
@@ -53,9 +56,11 @@ def main(argv=None):
     ap.add_argument("--contacts", default="3,5")
     ap.add_argument("--reference", type=int, default=2000, help="Clarabel solves per contact count (0: all)")
     ap.add_argument("--precision", default="float64,float32")
+    ap.add_argument("--compact", default="off", help="off, on or both (off,on): the loops gathered or not")
     ap.add_argument("--no-clarabel", action="store_true")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
+    compacts = [{"off": False, "on": True}[c] for c in args.compact.split(",")]
 
     import jax
     import jax.numpy as jnp
@@ -75,28 +80,29 @@ def main(argv=None):
 
             certify(d["G"][0], d["w"][0], d["mu"][0], d["fg"][0], d["fm"][0], d["fmin"][0], diagnose=False)  # build
         ref, t_ref = [], []
-        runs = {p: dict(status=[], psi=[], t=[], compile_s=None) for p in precs}
+        variants = [(p, c) for p in precs for c in compacts]
+        runs = {v: dict(status=[], psi=[], t=[], compile_s=None) for v in variants}
         build = jax.jit(jax.vmap(ipm.build))
         # Batch by batch: the interior point in each precision, then Clarabel on the same scenarios, so
         # the ratio of each batch compares runs made within seconds of each other on this machine.
         for b0 in range(0, args.n, args.batch):
             idx = np.minimum(np.arange(b0, b0 + args.batch), args.n - 1)
             keep = min(args.batch, args.n - b0)
-            for prec in precs:
-                r = runs[prec]
+            for prec, compact in variants:
+                r = runs[prec, compact]
                 with jax.enable_x64(True):  # float32 is polished in float64, as certify_rows runs it
                     dt = jnp.float64 if prec == "float64" else jnp.float32
                     polish = prec == "float32"
                     pr = build(*[jnp.asarray(d[c][idx], dt) for c in ("G", "w", "r", "mu", "fg", "fm", "fmin")])
                     if r["compile_s"] is None:
                         t0 = time.perf_counter()
-                        ipm.solve_batch.lower(pr, polish=polish, rolled=polish).compile()
+                        ipm.solve_batch.lower(pr, polish=polish, rolled=polish, compact=compact).compile()
                         r["compile_s"] = time.perf_counter() - t0
                     # What certify_rows runs: the batch, then phase I for any it leaves unconverged
                     # (a first call compiles that for the sub-batch's size; the second is timed).
-                    ipm_rows.solve_rows(pr, keep, polish)
+                    ipm_rows.solve_rows(pr, keep, polish, compact)
                     t0 = time.perf_counter()
-                    sol = ipm_rows.solve_rows(pr, keep, polish)
+                    sol = ipm_rows.solve_rows(pr, keep, polish, compact)
                     r["t"].append((time.perf_counter() - t0) / args.batch)
                     r["status"] += list(np.asarray(sol.status)[:keep])
                     r["psi"] += list(np.asarray(sol.psi, float)[:keep])
@@ -106,10 +112,10 @@ def main(argv=None):
                 ref += [certify(d["G"][i], d["w"][i], d["mu"][i], d["fg"][i], d["fm"][i], d["fmin"][i],
                                 diagnose=False) for i in todo]
                 t_ref.append((time.perf_counter() - t0) / len(todo))
-        for prec in precs:
-            r = runs[prec]
+        for prec, compact in variants:
+            r = runs[prec, compact]
             status = np.asarray(r["status"])
-            run = dict(contacts=k, precision=prec, compile_s=r["compile_s"],
+            run = dict(contacts=k, precision=prec, compact=compact, compile_s=r["compile_s"],
                        ipm_s_per_scenario=float(np.median(r["t"])),
                        optimal=int(np.sum(status == 0)), infeasible=int(np.sum(status == 1)),
                        not_converged=int(np.sum(status == 2)))

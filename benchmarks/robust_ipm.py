@@ -2,7 +2,8 @@
 Clarabel (``jaxgrasp.solvers.robust.solve_robust``), side by side.
 
     python -m benchmarks.robust_ipm [--rows 256] [--contacts 3,5] [--reference 256]
-        [--precision float64] [--no-clarabel] [--out benchmarks/results/robust_ipm_DEVICE_DATE.json]
+        [--precision float64] [--compact off[,on]] [--no-clarabel]
+        [--out benchmarks/results/robust_ipm_DEVICE_DATE.json]
 
 Random robust programs: contacts at random latitudes and longitudes on spheres of 2–5 cm, μ 0.4–0.9,
 friction error 0–30 %, placement σ 0–2 mm with the default sample count for the contact count
@@ -10,6 +11,8 @@ friction error 0–30 %, placement σ 0–2 mm with the default sample count for
 (about a third feasible). Per contact count: the same verdict, Ψ* relative error and the interior
 point's own dual gap; seconds per row of Clarabel (row by row, as ``certificate = "clarabel"``
 runs it) and of the interior point (every row in one call, compiled once, timed on a second call).
+``--compact off,on``: each loop in one (the default) and with its stragglers gathered
+(``robust_ipm.solve_batch(compact=True)``), each's first call (its compilation) and run on the same rows.
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ def main(argv=None):
     ap.add_argument("--contacts", default="3,5")
     ap.add_argument("--reference", type=int, default=256, help="Clarabel solves per contact count")
     ap.add_argument("--precision", default="float64")
+    ap.add_argument("--compact", default="off", help="off, on or both (off,on): the loops gathered or not")
     ap.add_argument("--no-clarabel", action="store_true")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
@@ -65,9 +69,9 @@ def main(argv=None):
         cs = cases(k, args.rows, seed=k)
         reals = [c["real"] for c in cs]
         col = lambda key: np.array([c[key] for c in cs])  # noqa: E731
-        call = lambda prec: solve_robust_rows(reals, col("fg"), col("fm"), col("fmin"), None, col("headroom"),  # noqa: E731
-                                              friction=col("friction"), precision=prec, diagnose=False,
-                                              fallback=False)
+        call = lambda prec, compact: solve_robust_rows(  # noqa: E731
+            reals, col("fg"), col("fm"), col("fmin"), None, col("headroom"), friction=col("friction"), precision=prec,
+            diagnose=False, fallback=False, compact=compact)
         ref = None
         m = min(args.reference, args.rows)
         if not args.no_clarabel:
@@ -75,15 +79,16 @@ def main(argv=None):
             ref = [R.solve_robust(c["real"], c["fg"], c["fm"], c["fmin"], None, c["headroom"], diagnose=False)
                    for c in cs[:m]]
             t_ref = (time.perf_counter() - t0) / m
-        for prec in args.precision.split(","):
+        for prec, compact in [(p, c) for p in args.precision.split(",") for c in args.compact.split(",")]:
+            compact = {"off": False, "on": True}[compact]
             t0 = time.perf_counter()
-            call(prec)
+            call(prec, compact)
             t_first = time.perf_counter() - t0
             t0 = time.perf_counter()
-            plans = call(prec)
+            plans = call(prec, compact)
             t_ipm = (time.perf_counter() - t0) / args.rows
             opt = [p for p in plans if p.status == "optimal"]
-            run = dict(contacts=k, realisations=int(reals[0].grasp.shape[0]), precision=prec,
+            run = dict(contacts=k, realisations=int(reals[0].grasp.shape[0]), precision=prec, compact=compact,
                        first_call_s=t_first, ipm_s_per_row=t_ipm,
                        optimal=len(opt), infeasible=sum(p.status == "infeasible" for p in plans),
                        not_converged=sum(p.status == "error" for p in plans),

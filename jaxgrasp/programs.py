@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import inspect
 import logging
 import os
 import pickle
@@ -181,17 +182,22 @@ def _store(path: Path, loaded) -> None:
 
 def jit(fn=None, *, static_argnames=()):
     """``jax.jit(fn, static_argnames=...)`` whose compiled programs are :class:`Program`\\ s, one per value of
-    the static arguments (passed by keyword); the other arguments are positional."""
+    the static arguments (passed by keyword; one left out is its default, so that passing the default shares the
+    program); the other arguments are positional."""
     if fn is None:
         return functools.partial(jit, static_argnames=static_argnames)
     name = f"{fn.__module__}.{fn.__qualname__}"
     programs: dict = {}
+    params = inspect.signature(fn).parameters
+    defaults = {a: params[a].default for a in static_argnames
+                if a in params and params[a].default is not inspect.Parameter.empty}
 
     @functools.wraps(fn)
     def call(*args, **static):
         unknown = set(static) - set(static_argnames)
         if unknown:
             raise TypeError(f"{name}: {sorted(unknown)} are not static arguments; pass array arguments by position")
+        static = defaults | static
         key = tuple(sorted(static.items()))
         if key not in programs:
             programs[key] = Program(functools.partial(fn, **static), name, key)

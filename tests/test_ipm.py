@@ -8,7 +8,7 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as hst
 
 from jaxgrasp.model.layout import layout_grasp
-from jaxgrasp.solvers import conic, ipm, ipm_rows
+from jaxgrasp.solvers import ipm, ipm_rows
 from jaxgrasp.solvers.certificate import certify
 
 pytestmark = pytest.mark.usefixtures("x64")
@@ -65,8 +65,8 @@ def test_a_scenario_solves_the_same_alone_and_in_a_batch():
 
 
 def test_a_batchs_stragglers_gathered_or_in_one_loop_get_the_same_answers():
-    """Accelerators gather a batch's stragglers into sub-batches (``compact=True``); a CPU iterates the batch in
-    one loop (``conic.compacts()``): the same verdicts and optima at 64 scenarios, where gathering starts."""
+    """A batch iterated in one loop (the default) and with its stragglers gathered into sub-batches
+    (``compact=True``): the same verdicts and optima at 64 scenarios, where gathering starts."""
     pr = batch(cases(3, 64, 5))
     gathered, looped = (jax.tree.map(np.asarray, ipm.solve_batch(pr, compact=c)) for c in (True, False))
     assert set(gathered.status) == {0, 1} and list(gathered.status) == list(looped.status)
@@ -192,7 +192,7 @@ def test_float32_polished_in_float64_gives_float64s_answers_and_chunks_reuse_the
     padded, actuators = ipm_rows._row_args(*args)
     with jax.enable_x64(True):
         pr32 = ipm_rows._build_rows(*[jnp.asarray(a, jnp.float32) for a in padded], actuators=actuators)
-        pol = ipm.solve_batch(pr32, polish=True, rolled=True, compact=conic.compacts())
+        pol = ipm.solve_batch(pr32, polish=True, rolled=True)
     assert ipm.solve_batch._cache_size() == n
     opt = np.flatnonzero(np.asarray(pol.status)[:S] == 0)
     assert pol.psi.dtype == jnp.float64 and len(opt) == np.sum(st64 == "optimal")

@@ -102,3 +102,17 @@ def test_inside_another_trace_a_program_is_a_nested_jit(cache):
     assert np.array_equal(jax.jit(lambda x: prog(x)["y"] + 1.0)(jnp.ones(3)), np.full(3, 3.0))
     assert np.array_equal(jax.vmap(lambda x: prog(x)["y"])(jnp.ones((2, 3))), np.full((2, 3), 2.0))
     assert prog._cache_size() == 0 and not list(cache.glob("*.bin"))  # nothing compiled or stored on its own
+
+
+def test_a_static_argument_passed_at_its_default_shares_the_program(cache):
+    traces = []
+
+    @programs.jit(static_argnames=("power", "shift"))
+    def f(x, power: int = 2, shift: float = 0.0):
+        traces.append(1)
+        return x**power + shift
+
+    x = jnp.arange(3.0)
+    assert np.array_equal(f(x), [0.0, 1.0, 4.0]) and np.array_equal(f(x, power=2, shift=0.0), [0.0, 1.0, 4.0])
+    assert len(traces) == 1 and f._cache_size() == 1
+    assert np.array_equal(f(x, power=3), [0.0, 1.0, 8.0]) and len(traces) == 2 and f._cache_size() == 2

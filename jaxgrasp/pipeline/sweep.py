@@ -33,6 +33,7 @@ import json
 import math
 import shutil
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import jax
@@ -621,14 +622,21 @@ def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks,
     if all(p is not None for p in proofs):
         proof = {k: np.concatenate([p[k] for p in proofs]) for k in proofs[0]}
     table, cert = tabled(scenarios, res, rows, proof, extra, names, spec, np.arange(n) // S)
-    write_csv(out / "forces.csv", table)
-    outputs.write_parquet(out / "forces.parquet", table)
-    if cert is not None:
-        outputs.write_certificates(out / "certificates.npz", cert)
-    outputs.write_npz(out / "fronts.npz", stage=np.array(names), scenario=np.arange(n) // S,
-                      objectives=res.front_objectives, mask=res.front_mask, best_psi=res.best_psi)
-    outputs.write_json(out / "config.json", cfg.source)
-    sweep_plots(out, table, res, cfg)
+
+    def files():
+        write_csv(out / "forces.csv", table)
+        outputs.write_parquet(out / "forces.parquet", table)
+        if cert is not None:
+            outputs.write_certificates(out / "certificates.npz", cert)
+        outputs.write_npz(out / "fronts.npz", stage=np.array(names), scenario=np.arange(n) // S,
+                          objectives=res.front_objectives, mask=res.front_mask, best_psi=res.best_psi)
+        outputs.write_json(out / "config.json", cfg.source)
+
+    # The tables are written (by Arrow and zlib, outside the GIL) while the figures are drawn; each file atomically.
+    with ThreadPoolExecutor(1) as pool:
+        written = pool.submit(files)
+        sweep_plots(out, table, res, cfg)
+        written.result()
     prover = table.column("prover").to_numpy(zero_copy_only=False).astype(str)
     return {"config_sha256": cfg.digest(), "scenarios": len(combos), "stages": [s.name for s in cfg.stages],
             "rows": n, "chunk": chunk, "counts": outputs.status_counts(table),

@@ -12,7 +12,7 @@ Mehrotra's correction, as CVXOPT's ``coneqp``, Vandenberghe 2010); the certifica
 carries (the box-Lagrangian lower bound :func:`lagrangian_bound`, exact whatever the dual residual,
 and the Farkas margin of normalised multipliers :func:`normalised_farkas`) and the test that a bound
 proves an objective (:func:`proves`); a primal point's residuals (:func:`primal_standing`); a batch
-iterated with its stragglers compacted (:func:`run_compacted`, :func:`iterate`) and float32 iterates
+iterated in one loop or with its stragglers gathered (:func:`run_compacted`, :func:`iterate`) and float32 iterates
 polished in float64 (:func:`polish`). All of it jit-compiled and vmapped; no host round trip.
 """
 
@@ -403,22 +403,15 @@ COMPACT_ROUND = 2  # ... iterated this many times before the next gathering
 COMPACT_MIN = 64  # a smaller batch iterates in one loop: gathering saves it little, and doubles the program
 
 
-def compacts() -> bool:
-    """Whether the fixed-layout certificate's batches on the default device compact their stragglers
-    (:func:`run_compacted`): not on a CPU, where one loop runs a block of 1,024 rows as fast and compiles one copy of
-    the step, not two (the 16,464-row sweep's certificate phase, 2-core CPU, 2026-12-24: cold 4.8–7.4 s against
-    10.1–12.0 s, warm 1.2–1.7 s against 1.5–1.6 s, the same verdicts; docs/performance.md). The robust program
-    keeps them compacted: one loop gained nothing measurable on the main job's robust plans."""
-    return jax.default_backend() != "cpu"
-
-
-def run_compacted(lane, make_step, st, iterations, compact: bool = True):
-    """Iterate a batch: :data:`COMPACT_AFTER` iterations of every scenario, then rounds, until none is
-    left running, in which the first ``M = B / COMPACT_SHARE`` scenarios still running are gathered and
-    take :data:`COMPACT_ROUND` iterations, so finished scenarios drop out of the work within two
-    iterations and a straggler does not step the whole batch. A batch of fewer than :data:`COMPACT_MIN`
-    scenarios, or any batch with ``compact=False``, iterates in one loop. In the compiled program; the
-    iterates of :func:`run_lane` up to rounding (each scenario's iteration depends on itself alone)."""
+def run_compacted(lane, make_step, st, iterations, compact: bool = False):
+    """Iterate a batch in one loop until no scenario is left running (a finished one is left as it is), or with
+    ``compact=True``: :data:`COMPACT_AFTER` iterations of every scenario, then rounds, until none is left running,
+    in which the first ``M = B / COMPACT_SHARE`` scenarios still running are gathered and take
+    :data:`COMPACT_ROUND` iterations, so finished scenarios drop out of the work within two iterations and a
+    straggler does not step the whole batch. Gathering puts a second copy of the step into the program, for two
+    to three times its compilation; a batch of fewer than :data:`COMPACT_MIN` scenarios iterates in one loop
+    either way. In the compiled program; the iterates of :func:`run_lane` up to rounding (each scenario's
+    iteration depends on itself alone)."""
     running = lambda s: ~s.done & (s.it < iterations)  # noqa: E731
     step = jax.vmap(lambda ln, s: make_step(ln)(s))
 
@@ -450,18 +443,18 @@ def run_compacted(lane, make_step, st, iterations, compact: bool = True):
 
 
 def _phase_two(problems, st0, farkas_margin, iterations: int, tol: float, rolled: bool = False,
-               compact: bool = True):
+               compact: bool = False):
     return run_compacted((problems, farkas_margin),
                           lambda lane: stepper(lane[0], lane[0].c, tol, rolled=rolled, proven=True,
                                                farkas_margin=lane[1]), st0, iterations, compact)
 
 
 def iterate(problems, x0, farkas_margin, iterations: int, tol: float | None = None, rolled: bool = False,
-            compact: bool = True) -> State:
+            compact: bool = False) -> State:
     """Phase II of a batch of problems of any structure (each with its ``operators()``; the leading axis
     is the batch) from ``x0``: each scenario stops once its iterate is primal feasible and proven by
-    its dual bound, or once its normalised Farkas margin passes ``farkas_margin``; the stragglers
-    compacted (:func:`run_compacted`; ``compact=False``: one loop). Returns the final states (``x, y, s, z, done, it``); their
+    its dual bound, or once its normalised Farkas margin passes ``farkas_margin``; in one loop, or with the
+    stragglers gathered (:func:`run_compacted`'s ``compact``). Returns the final states (``x, y, s, z, done, it``); their
     :func:`certificates` and :func:`proves` make the verdicts; ``rolled``: the operators' factorisations
     as loops (``operators(rolled=True)``). Call it inside ``jit``."""
     tol = TOL[str(jnp.dtype(problems.w.dtype))] if tol is None else tol
@@ -494,7 +487,7 @@ def polish_start(st: State, skip) -> State:
 
 
 def polish(problems, st, farkas_margin, skip, iterations: int = POLISH_ITERATIONS, rolled: bool = False,
-           compact: bool = True) -> State:
+           compact: bool = False) -> State:
     """Phase II of a batch of float64 problems of any structure from their float32 iterates ``st``
     (:func:`iterate`'s, converged or not): the verdicts and optima of float64 at a fraction of its
     iterations (``rolled``: the operators' factorisations as loops). Needs ``jax_enable_x64``; call it

@@ -429,10 +429,10 @@ def _epilogue(pr: Problem, pre: _Pre, it1, s2, farkas, ray) -> Solution:
 
 
 def _solve(pr: Problem, iterations: int, tol, phase_one: bool, rolled: bool, vm, run,
-           polished: bool = False, compact: bool = True) -> Solution:
+           polished: bool = False, compact: bool = False) -> Solution:
     """The two phases on one scenario (``vm`` the identity, ``run`` :func:`run_lane`) or on a batch
     (``vm = jax.vmap``, ``run`` :func:`run_compacted`): one program for both. ``polished``: phase II's
-    float32 iterates continued in float64 (:func:`polish`, its stragglers compacted with ``compact``); the answer
+    float32 iterates continued in float64 (:func:`polish`, its stragglers gathered with ``compact``); the answer
     is float64's."""
     dt = pr.G.dtype
     tol = TOL[str(jnp.dtype(dt))] if tol is None else tol
@@ -473,10 +473,10 @@ def solve(pr: Problem, iterations: int = ITERATIONS, tol: float | None = None, p
 
 @programs.jit(static_argnames=("iterations", "phase_one", "polish", "rolled", "compact"))
 def solve_batch(problems: Problem, iterations: int = ITERATIONS, phase_one: bool = False,
-                polish: bool = False, rolled: bool = False, compact: bool = True) -> Solution:
-    """:func:`solve` over a batch of problems (leading axis), compiled once per shape and dtype, every
-    loop's stragglers compacted (:func:`run_compacted`; ``compact=False``: one loop, as the pipeline runs on a
-    CPU, :func:`~jaxgrasp.solvers.conic.compacts`).
+                polish: bool = False, rolled: bool = False, compact: bool = False) -> Solution:
+    """:func:`solve` over a batch of problems (leading axis), compiled once per shape and dtype, each loop
+    in one (``compact=True``: its stragglers gathered into sub-batches, :func:`run_compacted`, for two to three
+    times the compilation).
 
     By default phase II alone (``phase_one=False``: each scenario stopped at its proven optimum or at
     its first Farkas certificate); :func:`certify_rows` solves the few it leaves unconverged again

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..numerics import bucket
 from .certificate import CODE
-from .conic import COMPACT_SHARE, compacts, to_float64
+from .conic import COMPACT_SHARE, to_float64
 from .ipm import Problem, Solution, build, solve_batch
 
 LOOSE = 1e3  # N: stands for "no limit" in the relaxations that name an infeasibility's reason
@@ -41,14 +41,13 @@ def _build_rows(G, wrench, radius, friction, fg, fm, fmin, weights, effort_map, 
     return jax.vmap(one)(G, wrench, radius, friction, fg, fm, fmin, weights, effort_map, effort_limit)
 
 
-def solve_rows(pr: Problem, n: int, polish: bool = False) -> Solution:
+def solve_rows(pr: Problem, n: int, polish: bool = False, compact: bool = False) -> Solution:
     """:func:`solve_batch` of a batch (NumPy out); of its first ``n`` scenarios, those it leaves
     unconverged in phase II alone are solved again with phase I, then phase II, in sub-batches of
     one size per batch size (``B /`` :data:`COMPACT_SHARE`, at least 8: one more compilation).
     ``polish``: float32 problems polished in float64 (:func:`solve_batch`), the few left solved again
     in float64; their float32 LU is rolled (``solve_batch(rolled=True)``: the polished program compiles in half
     the time for 14 % more run time on a CPU, and on a GPU in a third, 2026-12-24, docs/performance.md)."""
-    compact = compacts()  # the stragglers gathered into sub-batches on accelerators; one loop on a CPU
     sol = jax.tree.map(np.asarray, solve_batch(pr, polish=polish, rolled=polish, compact=compact))
     again = np.flatnonzero(sol.status[:n] == 2)
     m = max(8, sol.status.shape[0] // COMPACT_SHARE)

@@ -238,11 +238,11 @@ def _finish(pr: RobustProblem, st, margin):
     return RobustSolution(status, st.x, psi, jnp.where(infeasible, farkas, bound), st.it)
 
 
-@programs.jit(static_argnames=("iterations", "polish", "rolled"))
+@programs.jit(static_argnames=("iterations", "polish", "rolled", "compact"))
 def solve_batch(problems: RobustProblem, iterations: int = ITERATIONS, polish: bool = False,
-                rolled: bool = True) -> RobustSolution:
+                rolled: bool = True, compact: bool = True) -> RobustSolution:
     """Solve and certify a batch of robust programs (leading axis), compiled once per shape and dtype,
-    the stragglers compacted as :func:`jaxgrasp.solvers.ipm.solve_batch`'s. ``polish`` (float32
+    the stragglers gathered (``compact``, as :func:`jaxgrasp.solvers.ipm.solve_batch` can). ``polish`` (float32
     problems, ``jax_enable_x64`` on): the float32 iterates continued in float64
     (:func:`jaxgrasp.solvers.conic.polish`), the answer in float64. ``rolled`` (the
     default): the LU factorisations as loops, which about halves the compilation (2026-12-24: the main job's
@@ -250,12 +250,13 @@ def solve_batch(problems: RobustProblem, iterations: int = ITERATIONS, polish: b
     float64 13.5 s → 9.3 s, answers within 2e-13) for up to a third more run time on a CPU."""
     tol = conic.TOL[str(jnp.dtype(problems.w.dtype))]
     margin = jax.vmap(lambda p: _margin_tol(p, tol))(problems)
-    st = conic.iterate(problems, jax.vmap(_start_point)(problems), margin, iterations, tol, rolled=rolled)
+    st = conic.iterate(problems, jax.vmap(_start_point)(problems), margin, iterations, tol, rolled=rolled,
+                       compact=compact)
     if polish:
         problems = conic.to_float64(problems)
         margin = jax.vmap(lambda p: _margin_tol(p, conic.TOL["float64"]))(problems)
         it = st.it
-        st = conic.polish(problems, st, margin, jnp.zeros_like(st.done), rolled=rolled)
+        st = conic.polish(problems, st, margin, jnp.zeros_like(st.done), rolled=rolled, compact=compact)
         st = st._replace(it=it + st.it)
     return jax.vmap(_finish)(problems, st, margin)
 
@@ -277,7 +278,7 @@ def _rows_of(reals, members) -> Realisations:
     return Realisations(grasp, wrench, mu, lat, lon, rows[0].sampled)
 
 
-def _reasons(group: Realisations, sampled, bad, mu_nominal, limits, actuators: bool, dt, precision):
+def _reasons(group: Realisations, sampled, bad, mu_nominal, limits, actuators: bool, dt, precision, compact=True):
     """Why the robust programs of rows ``bad`` (of the padded batch ``group``, its rows' masks ``sampled (B, R)``)
     are infeasible, as :func:`jaxgrasp.solvers.robust.infeasibility_reason` words it: the first of its relaxations
     (the nominal realisation alone at the nominal μ without and with the headroom, at the lowered μ, the
@@ -311,7 +312,8 @@ def _reasons(group: Realisations, sampled, bad, mu_nominal, limits, actuators: b
                 head[sel], emap[r], elim[r]]
         with jax.enable_x64(True):
             pr = _build_rows(*[jnp.asarray(c, dt) for c in cols], actuators=actuators)
-            st[c0:c0 + B] = np.asarray(solve_batch(pr, polish=precision == "float32").status)[:len(row) - c0]
+            st[c0:c0 + B] = np.asarray(solve_batch(pr, polish=precision == "float32",
+                                                   compact=compact).status)[:len(row) - c0]
     tests = [st[rel == i] for i in range(len(chain))]
     words = [np.full(len(j), "infeasible at the nominal friction and wrench (see the certificate's reason)"),
              np.char.add(np.char.add("force_headroom: f_z ≤ ", np.char.mod("%.4g", fg[j] * (1 - hr[j]))),
@@ -331,7 +333,7 @@ def _reasons(group: Realisations, sampled, bad, mu_nominal, limits, actuators: b
 
 def solve_robust_rows(reals, grasp_limit, manipulation_limit, min_normal, weights, headroom,
                       effort_map=None, effort_limit=None, friction=None, precision: str = "float64",
-                      diagnose: bool = True, fallback: bool = True, batch: int = 0):
+                      diagnose: bool = True, fallback: bool = True, batch: int = 0, compact: bool = True):
     """The robust plans of a batch of rows (:func:`jaxgrasp.model.uncertainty.realisations_batch`, or a list of
     one :class:`Realisations` each; NumPy per-row arrays for the rest; ``effort_map (S, k, a, 3)`` /
     ``effort_limit (S, k, a)`` or None), as :func:`jaxgrasp.solvers.robust.solve_robust` gives them one by one:
@@ -342,7 +344,8 @@ def solve_robust_rows(reals, grasp_limit, manipulation_limit, min_normal, weight
     instead. ``precision="float32"``: float32 iterations polished in float64 (:func:`solve_batch`'s ``polish``).
     Returns the plans as one :class:`~jaxgrasp.solvers.robust.RobustPlan` of arrays (a leading row axis) for a
     batch of realisations, a list of plans for a list. ``batch``: the least size the rows are padded to (a caller's
-    batches of different row counts then share one compiled program), else :func:`bucket` of their count."""
+    batches of different row counts then share one compiled program), else :func:`bucket` of their count.
+    ``compact``: :func:`solve_batch`'s, for the rows and their relaxations."""
     if precision not in ("float32", "float64"):
         raise ValueError(f"precision = {precision!r}: allowed 'float32', 'float64'")
     batched = isinstance(reals, Realisations)
@@ -371,7 +374,7 @@ def solve_robust_rows(reals, grasp_limit, manipulation_limit, min_normal, weight
             dt = jnp.float64 if precision == "float64" else jnp.float32
             cols = [group.grasp, group.wrench, group.friction, fg[sel], fm[sel], fmin[sel], qg[sel], hr[sel], emap, elim]
             pr = _build_rows(*[jnp.asarray(c, dt) for c in cols], actuators=actuators)
-            sol = jax.tree.map(np.asarray, solve_batch(pr, polish=precision == "float32"))
+            sol = jax.tree.map(np.asarray, solve_batch(pr, polish=precision == "float32", compact=compact))
         n = len(members)
         x = sol.x[:n].astype(float)
         found = plan_at(_rows_of(group, np.arange(n)), x[:, :k], x[:, k:].reshape(n, R, k, 2), qg[sel[:n]], fm[sel[:n]],
@@ -386,7 +389,7 @@ def solve_robust_rows(reals, grasp_limit, manipulation_limit, min_normal, weight
             sampled = (np.broadcast_to(reals.sampled, (B, R)) if batched
                        else np.stack([np.asarray(reals[s].sampled, bool) for s in sel]))
             mu = group.friction if friction is None else np.asarray(friction, float)[sel]
-            reason[bad], unresolved = _reasons(group, sampled, bad, mu, cols[3:], actuators, dt, precision)
+            reason[bad], unresolved = _reasons(group, sampled, bad, mu, cols[3:], actuators, dt, precision, compact)
             ask[bad[unresolved]] = True
         lost = code != 0  # no plan: NaN forces and measures
         nan = lambda a: np.where(lost.reshape((-1,) + (1,) * (np.ndim(a) - 1)), np.nan, a)  # noqa: E731
