@@ -23,6 +23,8 @@
 #                                          # then warm at 256 picks a rollout (at most 400 s)
 #   bash benchmarks/gpu_call.sh OUTDIR p   # the main job cold, then warm under cProfile: where a warm run's time goes (at most 200 s)
 #   bash benchmarks/gpu_call.sh OUTDIR pt  # the 200-peach trial's planning twice in one process, the second under cProfile (at most 150 s)
+#   bash benchmarks/gpu_call.sh OUTDIR pw  # the trial's planning with the compilation cache: cold in one process, then warm in
+#                                          # another under cProfile (where a warm process's planning goes; at most 200 s)
 #   bash benchmarks/gpu_call.sh OUTDIR ab  # the interior points' loops, one against stragglers gathered: the fixed layout at 16,384
 #                                          # (float64), the robust program at 1,024 rows (5 contacts, float64) (at most 250 s)
 #   bash benchmarks/gpu_call.sh OUTDIR r   # the roofline on the GPU (its measured ceilings, NSGA-II, JADE,
@@ -118,7 +120,8 @@ logging.getLogger('jaxgrasp.programs').setLevel(logging.DEBUG)
 from jaxgrasp.cli import main
 cProfile.run(\"main(['sweep', 'experiments/peach_sweep.toml', '--out', '/tmp/p_warm', '--quiet'])\", '$OUT/main_warm.prof')"
      cp /tmp/p_warm/summary.json "$OUT/main_warm_summary.json"
-     python3 -c "import pstats; pstats.Stats('$OUT/main_warm.prof').sort_stats('cumulative').print_stats(60)" | tail -75 ;;
+     python3 -c "import pstats; pstats.Stats('$OUT/main_warm.prof').sort_stats('cumulative').print_stats(60)" | tail -75
+     python3 -c "import pstats; pstats.Stats('$OUT/main_warm.prof').sort_stats('tottime').print_stats(25)" | tail -35 ;;
   pt) export PYTHONPATH=$PYTHONPATH:$PWD/hardware
      timeout 150 python3 -c "
 import cProfile, pstats, time
@@ -137,9 +140,29 @@ for i in range(2):
     print('planning', 'warm' if i else 'first', round(time.perf_counter() - t, 2), 's')
 pr.dump_stats('$OUT/trial_plan_warm.prof')
 pstats.Stats(pr).sort_stats('cumulative').print_stats(45)" | cut -c1-180 | tail -62 ;;
+  pw) export PYTHONPATH=$PYTHONPATH:$PWD/hardware JAX_COMPILATION_CACHE_DIR=/tmp/cache_pw
+     for W in cold warm; do timeout 100 python3 -c "
+import cProfile, pstats, time
+from jaxgrasp.cli import compile_cache
+compile_cache()
+from jaxgrasp.pipeline.config import load_config
+from jaxgrasp.sim import trial
+cfg = load_config('experiments/peach_trial.toml')
+to = trial.trial_options(cfg)
+fruits = trial.draw(cfg, to)
+pr = cProfile.Profile()
+t = time.perf_counter()
+pr.enable()
+trial.plan(cfg, fruits, log=lambda m: None, to=to)
+pr.disable()
+print('planning $W', round(time.perf_counter() - t, 2), 's')
+pr.dump_stats('$OUT/trial_plan_$W.prof')
+if '$W' == 'warm':
+    pstats.Stats(pr).sort_stats('tottime').print_stats(30)
+    pstats.Stats(pr).sort_stats('cumulative').print_stats(30)" | cut -c1-170 | tail -75; done ;;
   ab) timeout 120 python3 -m benchmarks.ipm_certificates --no-clarabel --n 16384 --batch 16384 --contacts 3 \
        --precision float64 --compact off,on --out "$OUT/ipm_16384_loops.json" | tail -3
      timeout 130 python3 -m benchmarks.robust_ipm --no-clarabel --rows 1024 --contacts 5 --precision float64 \
        --compact off,on --out "$OUT/robust_ipm_1024_loops.json" | tail -3 ;;
-  *) echo "part must be ab, k, k0, a2, b, c, e, e2, i, i2, p, pt, r or t" >&2; exit 2 ;;
+  *) echo "part must be ab, k, k0, a2, b, c, e, e2, i, i2, p, pt, pw, r or t" >&2; exit 2 ;;
 esac
