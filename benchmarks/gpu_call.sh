@@ -42,6 +42,9 @@ case "$PART" in
        --target /tmp/site .whl/*.whl || exit 1
      export PYTHONPATH=/tmp/site:$PWD ;;
 esac
+# Byte-compiled as a user's install is, so that no process compiles the sources again (1 s a process on an H200 host)
+[ -f /tmp/site/.compiled ] || { python3 -m compileall -q -j 0 /tmp/site jaxgrasp hardware > /dev/null 2>&1; \
+  mkdir -p /tmp/site && touch /tmp/site/.compiled; }
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 nvidia-smi --query-gpu=name,memory.total,clocks.max.sm --format=csv | tee "$OUT/gpu_$PART.txt"
 TIMEFORMAT="%R s"

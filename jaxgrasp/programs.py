@@ -11,8 +11,9 @@ package and of the hand driver (``jaxgrasp_hand``), the versions of jax, jaxlib,
 the backend, JAX's x64 flag and default matmul precision, the caller's ``static`` settings, and the
 arguments' pytree structure, shapes and dtypes (:func:`program_key`). Without a
 compilation cache directory (``--no-compile-cache``), or where a program cannot be exported or its settings
-cannot be pickled, the program is traced and compiled as ``jax.jit`` would. The directory is trusted as
-JAX's own cache is: its files are programs.
+cannot be pickled, the program is traced and compiled as ``jax.jit`` would. Pallas' Triton kernels are
+exported too (their custom calls are stable within one jax and jaxlib, which the key holds). The directory is
+trusted as JAX's own cache is: its files are programs.
 """
 
 from __future__ import annotations
@@ -31,6 +32,9 @@ import jax
 _PACKAGE = Path(__file__).resolve().parent
 _log = logging.getLogger(__name__)
 _VERSIONS = ("jax", "jaxlib", "numpy", "mujoco", "mujoco-mjx", "evosax")
+# Pallas' Triton kernels (NSGA-II's selection on an NVIDIA GPU) are custom calls that jax.export refuses by
+# default, their form being stable only within one jax and jaxlib; a stored program is keyed by both versions.
+_KERNEL_CALLS = [jax.export.DisabledSafetyCheck.custom_call(t) for t in ("__gpu$xla.gpu.triton", "triton_kernel_call_ffi")]
 try:
     from jax.core import Tracer as _Tracer
 except ImportError:  # a jax that no longer exports it there
@@ -140,7 +144,7 @@ class Program:
 
             flat.__name__ = self.name.replace(".", "_")  # what JAX's logs and profiles call it
             try:
-                exported = jax.export.export(jax.jit(flat))(*leaves)
+                exported = jax.export.export(jax.jit(flat), disabled_checks=_KERNEL_CALLS)(*leaves)
             except Exception as e:  # noqa: BLE001  (not exportable here, e.g. a custom call without a stable form)
                 _log.debug("%s: not exported (%s); traced as jax.jit would", self.name, e)
                 return self._jitted.lower(*args).compile()
