@@ -284,8 +284,8 @@ def load_increase(real: Realisations):
     compliant in every direction, the load ``w`` the contacts take changes their forces by the least-norm
     ``G⁺ w`` (to first order); its normal components, where positive, add to what each finger was
     commanded. 0 where no load presses a finger. A float for one row, ``(S,)`` for a batch. ``G⁺ w`` is
-    ``Gᵀ (G Gᵀ)⁺ w``: the 6 × 6 Gram matrices' pseudo-inverses, not the 6 × 3k SVDs (the 600 × 230 realisations of
-    ``experiments/peach_trial.toml``'s plans: 0.5 s against 1.7 s on a CPU core, the same to 4e-14)."""
+    ``Gᵀ (G Gᵀ)⁺ w``: the 6 × 6 Gram matrices' pseudo-inverses, not the 6 × 3k SVDs (600 × 230 random 6 × 15
+    matrices, as many as ``experiments/peach_trial.toml``'s plans: 0.5 s against 1.7 s on a CPU core, within 4e-14)."""
     G = np.asarray(real.grasp, float)
     gram_inv = np.linalg.pinv(G @ np.swapaxes(G, -1, -2), hermitian=True)
     dz = (np.swapaxes(G, -1, -2) @ (gram_inv @ np.asarray(real.wrench, float)[..., None]))[..., 0][..., 2::3]
