@@ -26,7 +26,7 @@
 #   bash benchmarks/gpu_call.sh OUTDIR pw  # the trial's planning with the compilation cache: cold in one process, then warm in
 #                                          # another under cProfile (where a warm process's planning goes; at most 200 s)
 #   bash benchmarks/gpu_call.sh OUTDIR ab  # the interior points' loops, one against stragglers gathered: the fixed layout at 16,384
-#                                          # (float64), the robust program at 1,024 rows (5 contacts, float64) (at most 250 s)
+#                                          # (float64), the robust program at 1,024 and 64 rows (5 contacts, float64) (at most 330 s)
 #   bash benchmarks/gpu_call.sh OUTDIR r   # the roofline on the GPU (its measured ceilings, NSGA-II, JADE,
 #                                          # MJX), then a profile at 4,096 with the kernel (at most 290 s)
 set -u
@@ -166,6 +166,9 @@ if '$W' == 'warm':
   ab) timeout 120 python3 -m benchmarks.ipm_certificates --no-clarabel --n 16384 --batch 16384 --contacts 3 \
        --precision float64 --compact off,on --out "$OUT/ipm_16384_loops.json" | tail -3
      timeout 130 python3 -m benchmarks.robust_ipm --no-clarabel --rows 1024 --contacts 5 --precision float64 \
-       --compact off,on --out "$OUT/robust_ipm_1024_loops.json" | tail -3 ;;
+       --compact off,on --out "$OUT/robust_ipm_1024_loops.json" | tail -3
+     # the main job's size (64 rows, conic.COMPACT_MIN): whether gathering pays on an accelerator there
+     timeout 80 python3 -m benchmarks.robust_ipm --no-clarabel --rows 64 --contacts 5 --precision float64 \
+       --compact off,on --out "$OUT/robust_ipm_64_loops.json" | tail -3 ;;
   *) echo "part must be ab, k, k0, a2, b, c, e, e2, i, i2, p, pt, pw, r or t" >&2; exit 2 ;;
 esac
