@@ -408,9 +408,9 @@ def run_compacted(lane, make_step, st, iterations, compact: bool = False):
     ``compact=True``: :data:`COMPACT_AFTER` iterations of every scenario, then rounds, until none is left running,
     in which the first ``M = B / COMPACT_SHARE`` scenarios still running are gathered and take
     :data:`COMPACT_ROUND` iterations, so finished scenarios drop out of the work within two iterations and a
-    straggler does not step the whole batch. Gathering puts a second copy of the step into the program, for two
-    to three times its compilation; a batch of fewer than :data:`COMPACT_MIN` scenarios iterates in one loop
-    either way. In the compiled program; the iterates of :func:`run_lane` up to rounding (each scenario's
+    straggler does not step the whole batch. Gathering puts a second copy of the step into the program (on a
+    CPU about twice the compilation; docs/performance.md); a batch of fewer than :data:`COMPACT_MIN` scenarios
+    iterates in one loop either way. In the compiled program; the iterates of :func:`run_lane` up to rounding (each scenario's
     iteration depends on itself alone)."""
     running = lambda s: ~s.done & (s.it < iterations)  # noqa: E731
     step = jax.vmap(lambda ln, s: make_step(ln)(s))

@@ -475,8 +475,9 @@ def solve(pr: Problem, iterations: int = ITERATIONS, tol: float | None = None, p
 def solve_batch(problems: Problem, iterations: int = ITERATIONS, phase_one: bool = False,
                 polish: bool = False, rolled: bool = False, compact: bool = False) -> Solution:
     """:func:`solve` over a batch of problems (leading axis), compiled once per shape and dtype, each loop
-    in one (``compact=True``: its stragglers gathered into sub-batches, :func:`run_compacted`, for two to three
-    times the compilation).
+    in one (``compact=True``: its stragglers gathered into sub-batches, :func:`run_compacted`; the pipeline's
+    certificates run one loop, whose 16,464-row certificate phase compiled in about half the time on a CPU and
+    ran as fast, docs/performance.md).
 
     By default phase II alone (``phase_one=False``: each scenario stopped at its proven optimum or at
     its first Farkas certificate); :func:`certify_rows` solves the few it leaves unconverged again

@@ -242,7 +242,8 @@ def _finish(pr: RobustProblem, st, margin):
 def solve_batch(problems: RobustProblem, iterations: int = ITERATIONS, polish: bool = False,
                 rolled: bool = True, compact: bool = True) -> RobustSolution:
     """Solve and certify a batch of robust programs (leading axis), compiled once per shape and dtype,
-    the stragglers gathered (``compact``, as :func:`jaxgrasp.solvers.ipm.solve_batch` can). ``polish`` (float32
+    the stragglers gathered (``compact``, :func:`jaxgrasp.solvers.conic.run_compacted`: 1,024 rows of 5 contacts
+    ran in 0.97 ms a row against one loop's 1.17 ms on an H200, 2026-12-24, docs/performance.md). ``polish`` (float32
     problems, ``jax_enable_x64`` on): the float32 iterates continued in float64
     (:func:`jaxgrasp.solvers.conic.polish`), the answer in float64. ``rolled`` (the
     default): the LU factorisations as loops, which about halves the compilation (2026-12-24: the main job's
