@@ -2,7 +2,7 @@
 Clarabel (``jaxgrasp.solvers.robust.solve_robust``), side by side.
 
     python -m benchmarks.robust_ipm [--rows 256] [--contacts 3,5] [--reference 256]
-        [--precision float64] [--compact off[,on]] [--no-clarabel]
+        [--precision float64] [--compact [off,]on] [--no-clarabel]
         [--out benchmarks/results/robust_ipm_DEVICE_DATE.json]
 
 Random robust programs: contacts at random latitudes and longitudes on spheres of 2–5 cm, μ 0.4–0.9,
@@ -11,8 +11,8 @@ friction error 0–30 %, placement σ 0–2 mm with the default sample count for
 (about a third feasible). Per contact count: the same verdict, Ψ* relative error and the interior
 point's own dual gap; seconds per row of Clarabel (row by row, as ``certificate = "clarabel"``
 runs it) and of the interior point (every row in one call, compiled once, timed on a second call).
-``--compact off,on``: each loop in one (the default) and with its stragglers gathered
-(``robust_ipm.solve_batch(compact=True)``), each's first call (its compilation) and run on the same rows.
+``--compact off,on``: each loop in one and with its stragglers gathered (``robust_ipm.solve_batch(compact=True)``,
+the default, as the pipeline runs it), each's first call (its compilation) and run on the same rows.
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ def main(argv=None):
     ap.add_argument("--contacts", default="3,5")
     ap.add_argument("--reference", type=int, default=256, help="Clarabel solves per contact count")
     ap.add_argument("--precision", default="float64")
-    ap.add_argument("--compact", default="off", help="off, on or both (off,on): the loops gathered or not")
+    ap.add_argument("--compact", default="on", help="on, off or both (off,on): the loops gathered or not")
     ap.add_argument("--no-clarabel", action="store_true")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
