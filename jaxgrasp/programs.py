@@ -187,7 +187,8 @@ def _store(path: Path, loaded) -> None:
 def jit(fn=None, *, static_argnames=()):
     """``jax.jit(fn, static_argnames=...)`` whose compiled programs are :class:`Program`\\ s, one per value of
     the static arguments (passed by keyword; one left out is its default, so that passing the default shares the
-    program); the other arguments are positional."""
+    program); the other arguments are positional. ``compile(*args, **static)`` compiles (or loads) the program for
+    those arguments' shapes without running it."""
     if fn is None:
         return functools.partial(jit, static_argnames=static_argnames)
     name = f"{fn.__module__}.{fn.__qualname__}"
@@ -196,8 +197,7 @@ def jit(fn=None, *, static_argnames=()):
     defaults = {a: params[a].default for a in static_argnames
                 if a in params and params[a].default is not inspect.Parameter.empty}
 
-    @functools.wraps(fn)
-    def call(*args, **static):
+    def program(static) -> Program:
         unknown = set(static) - set(static_argnames)
         if unknown:
             raise TypeError(f"{name}: {sorted(unknown)} are not static arguments; pass array arguments by position")
@@ -205,8 +205,13 @@ def jit(fn=None, *, static_argnames=()):
         key = tuple(sorted(static.items()))
         if key not in programs:
             programs[key] = Program(functools.partial(fn, **static), name, key)
-        return programs[key](*args)
+        return programs[key]
 
+    @functools.wraps(fn)
+    def call(*args, **static):
+        return program(static)(*args)
+
+    call.compile = lambda *args, **static: program(static).compile(*args)
     traced = jax.jit(fn, static_argnames=static_argnames)
     call.lower = traced.lower  # traced afresh: for inspection
     call._cache_size = lambda: sum(p._cache_size() for p in programs.values())

@@ -229,6 +229,21 @@ def test_an_infeasible_rows_relaxations_run_the_batchs_own_program(monkeypatch):
     assert np.allclose(out.psi_star, whole.psi_star[pick], rtol=1e-12, equal_nan=True) and set(sizes) == {32}, sizes
 
 
+def test_precompile_compiles_the_program_certify_rows_then_runs():
+    """A sweep compiles the certificate's program beside its solver's (``ipm_rows.precompile``): the program
+    certify_rows then runs, so that it compiles nothing more (4 contacts, 12 rows: a shape of this test's own)."""
+    cs = cases(4, 12, 3)
+    cols = {key: np.array([c[key] for c in cs]) for key in ("G", "w", "r", "mu", "fg", "fm", "fmin")}
+    S = len(cs)
+    args = (cols["G"], cols["w"], cols["r"], cols["mu"], cols["fg"], cols["fm"], cols["fmin"], np.ones((S, 4)),
+            np.zeros((S, 4, 1, 3)), np.full((S, 4, 1), np.inf))
+    n0 = ipm.solve_batch._cache_size()
+    ipm_rows.precompile(S, 4, 1, actuators=False)
+    assert ipm.solve_batch._cache_size() == n0 + 1
+    out = ipm_rows.certify_rows(*args, precision="float64")
+    assert set(out.status) <= {"optimal", "infeasible"} and ipm.solve_batch._cache_size() == n0 + 1
+
+
 def test_batches_are_padded_to_few_sizes_and_at_most_an_eighth_above_1024_rows():
     n = np.arange(1, 70_000)
     b = np.array([ipm_rows.bucket(int(m)) for m in n])

@@ -147,6 +147,18 @@ def certify_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, m
 PROOF_FIELDS = ("x", "y", "z_l", "z_q")  # a row's certificate, as :class:`Solution` holds it
 
 
+def precompile(S: int, k: int, a: int, actuators: bool) -> None:
+    """Compile (or load from the compilation cache) the program :func:`certify_rows` runs on ``S`` float64 rows of
+    ``k`` contacts and ``a`` actuator rows a contact (``actuators``: whether any limit is finite), without solving:
+    a caller overlaps it with other work (a sweep, with its solver's compilation). Its relaxations and the phase-I
+    sub-batches compile where they are needed."""
+    B = block_size(S)
+    shapes = [(B, 6, 3 * k), (B, 6), (B,), (B,), (B,), (B,), (B,), (B, k), (B, k, a, 3), (B, k, a)]
+    with jax.enable_x64(True):
+        pr = _build_rows(*[jnp.ones(sh, jnp.float64) for sh in shapes], actuators=actuators)
+        solve_batch.compile(pr, polish=False, rolled=False)
+
+
 def _reason_codes(args, bad, sol, dt, block: int):
     """The first relaxation that is still infeasible names the reason (as the Clarabel certificate): each
     relaxation of every infeasible row, in blocks of the certificate's own ``block`` rows (its compiled program:
