@@ -24,6 +24,7 @@ import dataclasses
 import functools
 import math
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -315,6 +316,27 @@ def certificate_mode(certificate) -> str:
         raise ConfigError(f"[solver] certificate = {certificate!r}: allowed {', '.join(map(repr, CERTIFICATES))}, "
                           "true or false")
     return certificate
+
+
+def certificate_ahead(mode: str, rows: int, effort_limit):
+    """With ``mode`` ``"jax"``, the interior point's program for a first certificate of ``rows`` rows
+    (:func:`~jaxgrasp.solvers.ipm_rows.precompile`; ``effort_limit (rows, k, a)`` gives its shape) compiled in a
+    thread, so that it compiles beside the solver's program (XLA compiles outside the GIL): the future to wait on
+    before that certificate, else None. A failure there is dropped; the certificate meets and reports it."""
+    if mode != "jax" or rows < 1:
+        return None
+    k, a = np.shape(effort_limit)[1:]
+
+    def compile_quietly():
+        try:
+            ipm_rows.precompile(rows, k, a, bool(np.isfinite(np.asarray(effort_limit)).any()))
+        except Exception:  # noqa: BLE001  (reported by the certificate itself)
+            pass
+
+    pool = ThreadPoolExecutor(1)
+    future: Future = pool.submit(compile_quietly)
+    pool.shutdown(wait=False)
+    return future
 
 
 PROVER_IPM = "jax interior point"

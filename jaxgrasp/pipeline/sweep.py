@@ -45,7 +45,6 @@ from ..model.kinematics import rpy_matrix
 from ..model.problem import Evaluation, Scenario, Spec, stage_wrench
 from ..numerics import solver_compiler_options
 from ..plots import plot_fronts, sweep_plots
-from ..solvers import ipm_rows
 from . import distributed, outputs
 from .config import Config, ConfigError, expand_sweep
 from .outputs import atomic_write, device_info, force_table, write_csv
@@ -55,6 +54,7 @@ from .solve import (
     Settings,
     batch_solver,
     build_scenarios,
+    certificate_ahead,
     certificate_mode,
     classify_with_proofs,
     memory_estimate,
@@ -426,16 +426,10 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
         log(f"  {label}: {rows_before + rows_new * nproc}/{n} rows, {rate:.2f} rows/s"
             + (" in this process" if nproc > 1 else "") + f", ETA {_fmt(eta)}")
 
-    ahead_cert = None
-    if todo and nproc == 1 and cert_on == "jax":
-        # The interior point's program compiles (XLA, outside the GIL) while the solver's does and the first chunk
-        # solves; the first certificate waits for it.
+    ahead_cert = None  # the interior point's program, compiled beside the solver's; the first certificate waits
+    if todo and nproc == 1:
         lo, hi = todo[0] * chunk, min(n, (todo[0] + 1) * chunk)
-        k_, a_ = scenarios.effort_limit.shape[1:]
-        pool = ThreadPoolExecutor(1)
-        ahead_cert = pool.submit(_quietly, ipm_rows.precompile, hi - lo, k_, a_,
-                                 bool(np.isfinite(np.asarray(scenarios.effort_limit)[lo:hi]).any()))
-        pool.shutdown(wait=False)
+        ahead_cert = certificate_ahead(cert_on, hi - lo, np.asarray(scenarios.effort_limit)[lo:hi])
     if todo and nproc == 1 and hasattr(fn, "compile"):  # one device: compiled ahead of the chunks, timed on its own
         log(f"  compiling the solver for chunks of {chunk} rows")
         tc = time.perf_counter()
@@ -518,15 +512,6 @@ def _sync(nproc: int, name: str) -> None:
         from jax.experimental import multihost_utils
 
         multihost_utils.sync_global_devices(name)
-
-
-def _quietly(f, *args):
-    """``f(*args)``, its errors dropped: work done ahead (a program compiled early) whose failure the real call
-    meets again and reports."""
-    try:
-        f(*args)
-    except Exception:  # noqa: BLE001
-        pass
 
 
 def _fmt(s: float) -> str:

@@ -220,7 +220,16 @@ def plan(cfg: Config, fruits, log=print, to: TrialOptions | None = None):
 
 
 def _plan_layout(cfg: Config, fruits, log):
-    from ..pipeline.solve import Settings, batch_solver, classify, robust_plans, rows_that_fit, scenario_keys
+    from ..pipeline.solve import (
+        Settings,
+        batch_solver,
+        certificate_ahead,
+        certificate_mode,
+        classify,
+        robust_plans,
+        rows_that_fit,
+        scenario_keys,
+    )
     from ..pipeline.sweep import build_rows
 
     combos = [dict(radius=float(r), mass=float(m)) for r, m in zip(fruits["radius"], fruits["mass"])]
@@ -236,6 +245,9 @@ def _plan_layout(cfg: Config, fruits, log):
     kinds = ("optimised",) + (("robust",) if cfg.robust is not None else ())
     fz = {m: np.zeros((n, spec.num_contacts)) for m in kinds}
     status = {m: [] for m in kinds}
+    # the certificate's program compiles beside the solver's; the first certificate waits for it
+    ahead = certificate_ahead(certificate_mode(cfg.solver.certificate), min(chunk, n),
+                              np.asarray(scen.effort_limit)[:min(chunk, n)])
     for lo in range(0, n, chunk):
         idx = np.minimum(np.arange(lo, lo + chunk), n - 1)
         part = jax.tree.map(lambda a: jnp.asarray(a[idx]), scen)
@@ -243,6 +255,8 @@ def _plan_layout(cfg: Config, fruits, log):
         m = min(chunk, n - lo)
         res = jax.tree.map(lambda a: a[:m], res)
         part = jax.tree.map(lambda a: np.asarray(a)[:m], part)
+        if ahead is not None:
+            ahead.result()
         rows = classify(res, part, spec, cfg.solver.certificate)
         fz["optimised"][lo:lo + m] = np.maximum(res.evaluation.force_contact[:, :, 2], 0.0)
         status["optimised"].append(rows.column("status").to_numpy(zero_copy_only=False).astype(str))
