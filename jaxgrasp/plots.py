@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -28,16 +29,40 @@ PHI_RESOLUTION = 1e-3  # Φ within this of the cone edge is drawn as 0
 ANNOTATE_CELLS = 64  # heat maps with at most this many cells print each cell's value
 
 
-def columns(table) -> dict:
+class Columns(Mapping):
+    """Named columns, each made (converted from Arrow, or selected from other columns) when first read and kept:
+    a figure reads a few of a forces table's fifty columns."""
+
+    def __init__(self, names, make):
+        self._names, self._make, self._made = list(names), make, {}
+
+    def __getitem__(self, name):
+        if name not in self._made:
+            if name not in self._names:
+                raise KeyError(name)
+            self._made[name] = self._make(name)
+        return self._made[name]
+
+    def __contains__(self, name):
+        return name in self._names
+
+    def __iter__(self):
+        return iter(self._names)
+
+    def __len__(self):
+        return len(self._names)
+
+
+def columns(table) -> Mapping:
     """A forces table as NumPy columns: an Arrow table (:func:`jaxgrasp.pipeline.outputs.force_table`, a Parquet file
     read back), rows as dicts (a CSV read back: numbers as text are read as numbers), or columns already."""
     import pyarrow as pa
 
-    if isinstance(table, dict):
+    if isinstance(table, Mapping):
         return table
     if isinstance(table, list):
         table = pa.Table.from_pylist(table)
-    return {c: table.column(c).to_numpy(zero_copy_only=False) for c in table.column_names}
+    return Columns(table.column_names, lambda c: table.column(c).to_numpy(zero_copy_only=False))
 
 
 def _num(cols, key, default=np.nan) -> np.ndarray:
@@ -50,12 +75,12 @@ def _num(cols, key, default=np.nan) -> np.ndarray:
     return np.asarray(v, float)
 
 
-def _take(cols, mask) -> dict:
-    return {c: v[mask] for c, v in cols.items()}
+def _take(cols, mask) -> Columns:
+    return Columns(cols, lambda c: cols[c][mask])
 
 
 def _len(cols) -> int:
-    return len(next(iter(cols.values()))) if cols else 0
+    return len(cols[next(iter(cols))]) if len(cols) else 0
 
 
 def _feasible(cols) -> np.ndarray:
@@ -97,8 +122,8 @@ def _is_grid(cols, keys) -> bool:
                                == _len(cols))
 
 
-def _row(cols, i) -> dict:
-    return {c: v[i] for c, v in cols.items()}
+def _row(cols, i) -> Columns:
+    return Columns(cols, lambda c: cols[c][i])
 
 
 def _describe(row, keys):
@@ -359,39 +384,55 @@ def shape_figure(table, stages):
     return fig
 
 
-def with_shape(table) -> dict:
+def with_shape(table) -> Mapping:
     """A table's columns with an ellipsoid's ``aspect_ratio`` c / a (a sphere's columns unchanged)."""
     cols = columns(table)
     if "semi_axis_a" not in cols:
         return cols
     ratio = _num(cols, "semi_axis_c") / _num(cols, "semi_axis_a")  # of float32 inputs: to 5 digits
-    return {**cols, "aspect_ratio": np.char.mod("%.5g", ratio).astype(float)}
+    return Columns([*cols, "aspect_ratio"], lambda c: np.char.mod("%.5g", ratio).astype(float) if c == "aspect_ratio"
+                   else cols[c])
 
 
-def sweep_plots(out: Path, table, res, cfg) -> list[Path]:
+def sweep_plots(out: Path, table, res, cfg, workers=None) -> list[Path]:
     """Write ``sweep_fingers.png``, ``sweep_fronts.png`` and ``sweep_convergence.png``; ``sweep_maps.png`` where
-    two inputs are swept on a grid, and ``sweep_shape.png`` where the fruit's aspect ratio was swept."""
-    table = with_shape(table)
+    two inputs are swept on a grid, and ``sweep_shape.png`` where the fruit's aspect ratio was swept. ``workers``: a
+    :class:`~jaxgrasp.plot_workers.PlotWorkers` that draws them side by side (the same files), else drawn here."""
+    if isinstance(table, list):  # rows as dicts: made columns once, for every figure
+        import pyarrow as pa
+
+        table = pa.Table.from_pylist(table)
+    cols = with_shape(table)
     k = cfg.contacts.count
     stages = [s.name for s in cfg.stages]
-    fg = float(np.max(_num(table, "grasp_limit")))  # the colour scale's top: the largest bruise limit swept
-    fronts = {"objectives": res.front_objectives, "mask": res.front_mask, "best_psi": res.best_psi}
+    fg = float(np.max(_num(cols, "grasp_limit")))  # the colour scale's top: the largest bruise limit swept
+    S = len(stages)
+    # the fronts of the rows the fronts and convergence figures show (the first, median and last scenario)
+    shown = [j * S + s for j in _default_picks(_len(cols) // S) for s in range(S)]
+    fronts = {name: {i: np.asarray(a[i]) for i in shown} for name, a in
+              (("objectives", res.front_objectives), ("mask", res.front_mask), ("best_psi", res.best_psi))}
     hand = getattr(cfg, "hand", None)
     fingers = hand.fingers if hand is not None else None
     sw = getattr(cfg, "source", {}).get("sweep", {}) if isinstance(getattr(cfg, "source", None), dict) else {}
-    keys = _varying(table, derived=("mass",) if "density" in sw else ())
-    figs = {"sweep_maps.png": maps_figure(table, stages, k, fg, keys),
-            "sweep_fingers.png": fingers_figure(table, stages, k, fg, fingers, keys),
-            "sweep_fronts.png": fronts_figure(table, fronts, stages),
-            "sweep_convergence.png": convergence_figure(table, fronts, stages)}
+    keys = _varying(cols, derived=("mass",) if "density" in sw else ())
+    figs = {"sweep_maps.png": (maps_figure, (stages, k, fg, keys)),
+            "sweep_fingers.png": (fingers_figure, (stages, k, fg, fingers, keys)),
+            "sweep_fronts.png": (fronts_figure, (fronts, stages)),
+            "sweep_convergence.png": (convergence_figure, (fronts, stages))}
     if "aspect_ratio" in keys:
-        figs["sweep_shape.png"] = shape_figure(table, stages)
-    figs = {name: fig for name, fig in figs.items() if fig is not None}
-    written = []
-    for name, fig in figs.items():
-        save_figure(out / name, fig, dpi=100)
-        written.append(out / name)
-    return written
+        figs["sweep_shape.png"] = (shape_figure, (stages,))
+    jobs = [(_draw, (out / name, fn, table, args)) for name, (fn, args) in figs.items()]
+    drawn = workers.run(jobs) if workers is not None and len(workers) else [f(*a) for f, a in jobs]
+    return [p for p in drawn if p is not None]
+
+
+def _draw(path: Path, figure, table, args, dpi: int = 100) -> Path | None:
+    """``figure(table's columns, *args)`` written to ``path``; None where the figure does not apply."""
+    fig = figure(with_shape(table), *args)
+    if fig is None:
+        return None
+    save_figure(path, fig, dpi=dpi)
+    return path
 
 
 def _edges(v):

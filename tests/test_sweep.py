@@ -472,6 +472,51 @@ def test_sweep_plots_read_right(reference):
     assert labels and all(lab.startswith("r ") and " cm, μ " in lab for lab in labels)
 
 
+def test_figures_drawn_by_worker_processes_are_the_files_the_sweep_wrote(reference, tmp_path):
+    """The sweep's figures drawn by two drawing processes, byte for byte those the sweep drew itself."""
+    from types import SimpleNamespace
+
+    import numpy as np
+    import pyarrow.parquet as pq
+
+    from jaxgrasp.pipeline.config import load_config
+    from jaxgrasp.plot_workers import PlotWorkers
+    from jaxgrasp.plots import sweep_plots
+
+    cfg, d = reference
+    z = np.load(d / "ref" / "fronts.npz")
+    res = SimpleNamespace(front_objectives=z["objectives"], front_mask=z["mask"], best_psi=z["best_psi"])
+    workers = PlotWorkers.start(2)
+    try:
+        assert len(workers) == 2
+        written = sweep_plots(tmp_path, pq.read_table(d / "ref" / "forces.parquet"), res, load_config(cfg), workers)
+    finally:
+        workers.close()
+    names = sorted(p.name for p in (d / "ref").glob("sweep_*.png"))
+    assert sorted(p.name for p in written) == names and len(names) == 4
+    for name in names:
+        assert (tmp_path / name).read_bytes() == (d / "ref" / name).read_bytes(), name
+
+
+def test_a_job_whose_drawing_process_is_gone_or_failed_runs_in_the_caller():
+    """Results in the jobs' order; a dead process's jobs run here, and a job that fails there raises here."""
+    import operator
+
+    from jaxgrasp.plot_workers import PlotWorkers
+
+    workers = PlotWorkers.start(2)
+    try:
+        assert workers.run([(operator.add, (i, 1)) for i in range(5)]) == [1, 2, 3, 4, 5]
+        with pytest.raises(ValueError, match="invalid literal"):
+            workers.run([(operator.add, (1, 1)), (int, ("not a number",))])
+        for p in workers._procs:
+            p.kill()
+            p.wait()
+        assert workers.run([(operator.mul, (i, 2)) for i in range(3)]) == [0, 2, 4]
+    finally:
+        workers.close()
+
+
 def test_a_robust_sweep_resumes_with_its_unchanged_config_and_chunk_0_is_refused(tmp_path):
     """The manifest compares as JSON reads it back (the robust margins a list, not a tuple)."""
     cfg = tmp_path / "c.toml"

@@ -44,6 +44,7 @@ from .. import __version__
 from ..model.kinematics import rpy_matrix
 from ..model.problem import Evaluation, Scenario, Spec, stage_wrench
 from ..numerics import solver_compiler_options
+from ..plot_workers import PlotWorkers
 from ..plots import plot_fronts, sweep_plots
 from . import distributed, outputs
 from .config import Config, ConfigError, expand_sweep
@@ -383,6 +384,8 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
         f"{settings.algorithm} {settings.population} × {settings.generations} on {where}"
         + (f"; resuming with {len(done)} chunks done" if done and not merge else "")
         + ("; merging" if merge else ""))
+    # the figures' processes start now, loading matplotlib while the chunks compute (one process writes the tables)
+    workers = PlotWorkers.start() if nproc == 1 else None
     fn = distributed.runner(batch_solver(spec, settings), devs, solver_compiler_options(spec.search_layout))
     t_compile = t_solve = t_cert = t_write = 0.0
     rows_before = sum(min(chunk, n - c * chunk) for c in done)
@@ -490,7 +493,11 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
             f"saved in {out}/checkpoints; write the tables with: jaxgrasp sweep CONFIG --out {out} --merge")
         return None
     tw = time.perf_counter()
-    summary = _assemble(cfg, out, ck_dir, scenarios, spec, combos, num_chunks, chunk, n)
+    try:
+        summary = _assemble(cfg, out, ck_dir, scenarios, spec, combos, num_chunks, chunk, n, workers)
+    finally:
+        if workers is not None:
+            workers.close()
     t_write += time.perf_counter() - tw
     summary["seconds"] = {"compile_this_run": t_compile, "solve_this_run": t_solve, "certificate_this_run": t_cert,
                           "write_this_run": t_write, "total_this_run": time.perf_counter() - t_start}
@@ -612,7 +619,8 @@ def _concat(tables):
     return pa.concat_tables(tables, promote_options="permissive")
 
 
-def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks, chunk, n) -> dict:
+def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks, chunk, n, workers=None) -> dict:
+    """The chunks' tables as one, checked and written with the figures (``workers``: the processes that draw them)."""
     rounds: dict = {}
     try:
         parts = [_load_chunk(ck_dir, c, rounds) for c in range(num_chunks)]
@@ -642,7 +650,7 @@ def _assemble(cfg, out: Path, ck_dir: Path, scenarios, spec, combos, num_chunks,
     # The tables are written (by Arrow and zlib, outside the GIL) while the figures are drawn; each file atomically.
     with ThreadPoolExecutor(1) as pool:
         written = pool.submit(files)
-        sweep_plots(out, table, res, cfg)
+        sweep_plots(out, table, res, cfg, workers)
         written.result()
     prover = table.column("prover").to_numpy(zero_copy_only=False).astype(str)
     return {"config_sha256": cfg.digest(), "scenarios": len(combos), "stages": [s.name for s in cfg.stages],
