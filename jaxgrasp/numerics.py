@@ -40,6 +40,22 @@ _CPU_SOLVER_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
 _GPU_SOLVER_OPTIONS = {"xla_gpu_autotune_level": 0}
 
 
+try:
+    from jax.core import Tracer as _Tracer
+except ImportError:  # a jax that no longer exports it there
+    from jax._src.core import Tracer as _Tracer
+
+
+def traced(*trees) -> bool:
+    """Whether any leaf of ``trees`` is being traced (inside ``jax.jit``, ``jax.vmap``, ``jax.eval_shape``)."""
+    return any(isinstance(x, _Tracer) for t in trees for x in jax.tree.leaves(t))
+
+
+def host_floats(v) -> np.ndarray:
+    """``v`` as JAX holds floats (float32 unless x64 is on, rounded as JAX rounds), a NumPy array on the host."""
+    return np.asarray(v, dtype=jax.dtypes.canonicalize_dtype(float))
+
+
 def bucket(n: int) -> int:
     """The batch size ``n`` rows are padded to: a power of two up to 1,024 (at least 8), above it a
     multiple of 1/16 of the power of two above ``n`` (eight sizes an octave, at most 12.5 % padding:

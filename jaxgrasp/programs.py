@@ -29,16 +29,14 @@ from pathlib import Path
 
 import jax
 
+from .numerics import traced
+
 _PACKAGE = Path(__file__).resolve().parent
 _log = logging.getLogger(__name__)
 _VERSIONS = ("jax", "jaxlib", "numpy", "mujoco", "mujoco-mjx", "evosax")
 # Pallas' Triton kernels (NSGA-II's selection on an NVIDIA GPU) are custom calls that jax.export refuses by
 # default, their form being stable only within one jax and jaxlib; a stored program is keyed by both versions.
 _KERNEL_CALLS = [jax.export.DisabledSafetyCheck.custom_call(t) for t in ("__gpu$xla.gpu.triton", "triton_kernel_call_ffi")]
-try:
-    from jax.core import Tracer as _Tracer
-except ImportError:  # a jax that no longer exports it there
-    from jax._src.core import Tracer as _Tracer
 
 
 @functools.lru_cache(maxsize=1)
@@ -110,7 +108,7 @@ class Program:
         self._nested = jax.jit(fn)
 
     def __call__(self, *args):
-        if any(isinstance(x, _Tracer) for x in jax.tree.leaves(args)):
+        if traced(args):
             return self._nested(*args)  # inside another trace (jit, vmap, eval_shape): a nested jit, inlined there
         return self.compile(*args)(*args)
 
@@ -212,7 +210,6 @@ def jit(fn=None, *, static_argnames=()):
         return program(static)(*args)
 
     call.compile = lambda *args, **static: program(static).compile(*args)
-    traced = jax.jit(fn, static_argnames=static_argnames)
-    call.lower = traced.lower  # traced afresh: for inspection
+    call.lower = jax.jit(fn, static_argnames=static_argnames).lower  # traced afresh: for inspection
     call._cache_size = lambda: sum(p._cache_size() for p in programs.values())
     return call

@@ -33,8 +33,9 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from ..numerics import HIGHEST, mm
+from ..numerics import HIGHEST, host_floats, mm, traced
 from . import objectives as obj
 from .contact import (
     angular_separation,
@@ -152,35 +153,47 @@ class Scenario(NamedTuple):
     axis_scale: jnp.ndarray  # (3,) an ellipsoid's semi-axes over ``radius`` (product 1; ones: the sphere)
 
 
-def stage_wrench(wrench, mass, include_gravity) -> jnp.ndarray:
-    """``w ← w + (0, 0, m g, 0, 0, 0)`` when gravity is included (z up, SPEC §3)."""
-    w = jnp.asarray(wrench, dtype=float)
-    g = jnp.asarray(include_gravity, dtype=w.dtype) * jnp.asarray(mass) * GRAVITY
-    return w.at[..., 2].add(g)
+def stage_wrench(wrench, mass, include_gravity):
+    """``w ← w + (0, 0, m g, 0, 0, 0)`` when gravity is included (z up, SPEC §3), in JAX's float dtype (float32 unless
+    x64 is on): NumPy on the host (no device call), JAX arrays where traced."""
+    if traced(wrench, mass, include_gravity):
+        w = jnp.asarray(wrench, dtype=float)
+        g = jnp.asarray(include_gravity, dtype=w.dtype) * jnp.asarray(mass) * GRAVITY
+        return w.at[..., 2].add(g)
+    w = np.array(host_floats(wrench))
+    dt = w.dtype  # each product rounded to it, as JAX's float32 ops round
+    g = (np.asarray(include_gravity, dt) * host_floats(mass)).astype(dt) * dt.type(GRAVITY)
+    w[..., 2] += g.astype(dt)
+    return w
 
 
 def make_scenario(*, radius, mass, friction, grasp_limit, manipulation_limit, wrench, lat, lon,
                   min_normal=0.0, weights=None, include_gravity=False, lat_bounds=None, lon_bounds=None,
                   min_separation=0.0, effort_map=None, effort_limit=None, axis_scale=None) -> Scenario:
-    """Build one unbatched :class:`Scenario` from plain numbers (radians)."""
-    lat = jnp.asarray(lat, dtype=float)
-    lon = jnp.asarray(lon, dtype=float)
+    """Build one unbatched :class:`Scenario` from plain numbers (radians): NumPy arrays in JAX's float dtype (a
+    config's scenarios are built on the host, without a device call each), JAX arrays where traced (a vmapped
+    builder)."""
+    xp = jnp if traced(radius, mass, friction, grasp_limit, manipulation_limit, wrench, lat, lon, min_normal, weights,
+                       lat_bounds, lon_bounds, min_separation, effort_map, effort_limit, axis_scale) else np
+    dt = jax.dtypes.canonicalize_dtype(float)
+    f = lambda v: xp.asarray(v, dtype=dt)  # noqa: E731
+    lat = f(lat)
+    lon = f(lon)
     k = lat.shape[-1]
-    f = lambda v: jnp.asarray(v, dtype=float)  # noqa: E731
     lat_lo, lat_hi = lat_bounds if lat_bounds is not None else (lat, lat)
     lon_lo, lon_hi = lon_bounds if lon_bounds is not None else (lon, lon)
+    full = lambda v: xp.array(xp.broadcast_to(f(v), (k,)))  # noqa: E731
     return Scenario(
         radius=f(radius), mass=f(mass), friction=f(friction), grasp_limit=f(grasp_limit),
         manipulation_limit=f(manipulation_limit), min_normal=f(min_normal),
-        weights=f(jnp.ones(k) if weights is None else weights),
+        weights=f(xp.ones(k) if weights is None else weights),
         wrench=stage_wrench(wrench, mass, include_gravity),
         lat=lat, lon=lon,
-        lat_lower=jnp.broadcast_to(f(lat_lo), (k,)), lat_upper=jnp.broadcast_to(f(lat_hi), (k,)),
-        lon_lower=jnp.broadcast_to(f(lon_lo), (k,)), lon_upper=jnp.broadcast_to(f(lon_hi), (k,)),
+        lat_lower=full(lat_lo), lat_upper=full(lat_hi), lon_lower=full(lon_lo), lon_upper=full(lon_hi),
         min_separation=f(min_separation),
-        effort_map=f(jnp.zeros((k, 1, 3)) if effort_map is None else effort_map),
-        effort_limit=f(jnp.full((k, 1), jnp.inf) if effort_limit is None else effort_limit),
-        axis_scale=f(jnp.ones(3) if axis_scale is None else axis_scale),
+        effort_map=f(xp.zeros((k, 1, 3)) if effort_map is None else effort_map),
+        effort_limit=f(xp.full((k, 1), xp.inf) if effort_limit is None else effort_limit),
+        axis_scale=f(xp.ones(3) if axis_scale is None else axis_scale),
     )
 
 

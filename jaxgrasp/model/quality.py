@@ -95,8 +95,8 @@ def layout_quality(radius, axis_scale, lat, lon, friction, surface="sphere", num
     measures): ``(S,), (S,)`` NumPy. ε is computed once per distinct torque-scaled grasp matrix and friction
     (a sweep at a fixed layout has one per friction), and left NaN when there are more than ``max_hulls``
     of them (a random sweep of frictions): compute those with :func:`ferrari_canny`."""
-    sig, Gs = (np.asarray(a, float) for a in _layout_measures(jnp.asarray(radius), jnp.asarray(axis_scale),
-                                                              jnp.asarray(lat), jnp.asarray(lon), surface=surface))
+    sig, Gs = (np.asarray(a, float) for a in _layout_measures(*jax.device_put((radius, axis_scale, lat, lon)),
+                                                              surface=surface))
     mu = np.asarray(friction, float)
     # Rows with the same bytes of G (to 5 decimals: a sphere's torque-scaled G is the same at every radius but for
     # float32 rounding) and of μ (to 7) share one hull, computed at the first of them.

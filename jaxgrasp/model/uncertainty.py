@@ -270,8 +270,9 @@ def realisations_batch(radius, lat, lon, wrench, friction, spec: RobustSpec, sha
         radius, lat, lon, axis_scale = radius[pad], lat[pad], lon[pad], axis_scale[pad]
     LAT, LON, offsets, sampled = realisation_layouts(radius, lat, lon, spec, shape, axis_scale)
     with jax.enable_x64(True):
-        G = np.asarray(_grasp_rows(jnp.asarray(radius), jnp.asarray(LAT), jnp.asarray(LON), shape,
-                                   jnp.asarray(axis_scale, jnp.float64)), np.float64)
+        # device_put, not jnp.asarray: a transfer, without a compiled copy per shape
+        r, la, lo, ax = jax.device_put((radius, LAT, LON, np.asarray(axis_scale, np.float64)))
+        G = np.asarray(_grasp_rows(r, la, lo, shape, ax), np.float64)
     if n:
         G, LAT, LON = G[:n], LAT[:n], LON[:n]
     w = np.asarray(wrench, float)[..., None, :] + offsets

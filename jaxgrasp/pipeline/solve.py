@@ -147,7 +147,7 @@ def build_scenarios(cfg: Config, check_holdable: bool = True):
             wrench=st.wrench, include_gravity=st.include_gravity, lat=lat0, lon=lon0, lat_bounds=latb,
             lon_bounds=lonb, min_separation=np.deg2rad(ct.min_separation_deg) if ct.search else 0.0,
             effort_map=emap, effort_limit=elim, axis_scale=fr.axis_scale))
-    batch = jax.tree.map(lambda *a: jnp.stack(a), *scs)
+    batch = jax.tree.map(lambda *a: np.stack(a), *scs)  # on the host, as the rows are built
     # The search carries the robust constraints only where it chooses a layout for them; at a fixed layout the
     # robust plan is the exact convex program (robust_plans), whatever the search found.
     spec = Spec(num_contacts=k, num_actuators=num_act, search_layout=ct.search, formulation=cfg.solver.formulation,
@@ -295,8 +295,13 @@ def rows_that_fit(settings: Settings, spec: Spec, rows: int) -> int:
 
 def scenario_keys(seed: int, indices) -> jnp.ndarray:
     """Key of scenario i = fold_in(key(seed), i): independent of batch and chunking."""
+    return _scenario_keys(int(seed), jax.device_put(np.asarray(indices, np.uint32)))
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _scenario_keys(seed, indices):  # one compiled call, not one per random op
     base = jax.random.key(seed)
-    return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.asarray(indices, dtype=jnp.uint32))
+    return jax.vmap(lambda i: jax.random.fold_in(base, i))(indices)
 
 
 @functools.partial(jax.jit, static_argnames=("shape",))
@@ -407,7 +412,7 @@ def classify_with_proofs(result: BatchResult, scenarios: Scenario, spec: Spec, c
     proof = None
     if mode != "off":  # every row's grasp matrix in one compiled call, then every certificate
         with jax.enable_x64(True):  # the certificate's G in float64 from the rows' inputs, as the solver held them
-            f64 = lambda a: jnp.asarray(np.asarray(a, np.float64))  # noqa: E731
+            f64 = lambda a: jax.device_put(np.asarray(a, np.float64))  # noqa: E731
             Gs = np.asarray(_grasp_matrices(jax.tree.map(f64, scenarios), f64(ev.lat), f64(ev.lon), spec.surface))
         cert_status_all, cert_psi, cert_reason, cert_prover, proof = certificates(Gs, scenarios, mode)
     ok = np.all(np.asarray(ev.constraints) <= FEASIBILITY_TOL, axis=-1)

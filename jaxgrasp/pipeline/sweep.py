@@ -393,7 +393,7 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
     def chunk_inputs(c):
         lo, hi = c * chunk, min(n, (c + 1) * chunk)
         idx = np.minimum(np.arange(lo, lo + chunk), hi - 1)  # pad the last chunk: same shapes, one compilation
-        return lo, hi, idx, jax.tree.map(lambda a: jnp.asarray(a[idx]), scenarios)
+        return lo, hi, idx, jax.device_put(jax.tree.map(lambda a: np.asarray(a)[idx], scenarios))
 
     def dispatch(c):
         """Chunk ``c``'s solve, enqueued (JAX's async dispatch): the device works on it while the host goes on."""

@@ -178,8 +178,8 @@ def batch_models(rows, opt: SimOptions, xml=None, read: bool = True):
             mx = jax.tree.map(lambda *a: np.stack([np.asarray(x) for x in a]), *mxs)
         dx0 = mjx.make_data(first, impl="jax")
     mx = jax.device_put(mx)
-    dx0 = jax.device_put(dx0)
-    return mx, jax.tree.map(lambda a: jnp.broadcast_to(a, (len(rows),) + a.shape), dx0)
+    # every row's initial data broadcast on the host and sent once (an eager broadcast compiles a program per leaf)
+    return mx, jax.device_put(jax.tree.map(lambda a: np.broadcast_to(np.asarray(a), (len(rows),) + a.shape), dx0))
 
 
 def _hfield_free(mx):
@@ -283,8 +283,8 @@ def validate_rows(rows, opt: SimOptions = SimOptions(), batch: int = 256, log=No
         # stage's plan; 0 and 1e-3 N were fine). One NaN row also keeps the whole batch's
         # constraint solver at its iteration limit: the 1,008-row validation took 417 s, not 158 s.
         fz = np.asarray([np.asarray(r["fz"], float) for r in pad])
-        ctrl = jnp.asarray(np.where(fz < MIN_CONTROL_N, 0.0, fz), jnp.float32)
-        load = -jnp.asarray([np.asarray(r["wrench"], float) for r in pad], jnp.float32)
+        ctrl = jax.device_put(np.where(fz < MIN_CONTROL_N, 0.0, fz).astype(np.float32))
+        load = jax.device_put(-np.asarray([np.asarray(r["wrench"], float) for r in pad], np.float32))
         qpos, normal = jax.block_until_ready(fn(mx, dx, ctrl, load))
         qpos, normal = np.asarray(qpos), np.asarray(normal)
         for j, r in enumerate(part):

@@ -250,7 +250,7 @@ def _plan_layout(cfg: Config, fruits, log):
                               np.asarray(scen.effort_limit)[:min(chunk, n)])
     for lo in range(0, n, chunk):
         idx = np.minimum(np.arange(lo, lo + chunk), n - 1)
-        part = jax.tree.map(lambda a: jnp.asarray(a[idx]), scen)
+        part = jax.device_put(jax.tree.map(lambda a: np.asarray(a)[idx], scen))
         res = jax.tree.map(np.asarray, fn(scenario_keys(cfg.solver.seed, idx), part))
         m = min(chunk, n - lo)
         res = jax.tree.map(lambda a: a[:m], res)
@@ -301,7 +301,8 @@ def rollout_fn(sim: SimOptions, to: TrialOptions, k: int, S: int):
 
 def closing_args(speed: int, sim: SimOptions):
     """The rollout's ``closing`` argument at ``speed``: the tip's travel a step (m) and k(speed)."""
-    return jnp.asarray([float(closing.tip_speed(speed)) * sim.timestep, float(closing.overshoot(speed))], jnp.float32)
+    return jax.device_put(np.asarray([float(closing.tip_speed(speed)) * sim.timestep, float(closing.overshoot(speed))],
+                                     np.float32))
 
 
 @functools.lru_cache(maxsize=4)
@@ -489,13 +490,15 @@ def run_trial(cfg: Config, out_dir, *, trials: int | None = None, log=print, pla
             if models is not None:
                 models[key] = (mx, dx)
         t_models += time.perf_counter() - t2
-        servo = jnp.asarray([m == "position" for _, m in pad])
         F = np.array([cmd[j] for j in pad])
         units = np.clip(np.rint((F - b_cal) / a_cal), 0, 1000)
-        load = jnp.asarray(wrench[[t for t, _ in pad]], jnp.float32)
-        kp = jnp.asarray([fruits["stiffness"][t] for t, _ in pad], jnp.float32)
-        drift = jnp.asarray(fruits["drift"][[t for t, _ in pad]], jnp.float32)
-        qpos, normal, tang = jax.block_until_ready(fn(mx, dx, servo, jnp.asarray(units, jnp.float32), load, kp, drift,
+        # the batch's inputs sent as they are (device_put: no compiled conversion per input)
+        servo, units, load, kp, drift = jax.device_put((
+            np.asarray([m == "position" for _, m in pad]), units.astype(np.float32),
+            np.asarray(wrench[[t for t, _ in pad]], np.float32),
+            np.asarray([fruits["stiffness"][t] for t, _ in pad], np.float32),
+            np.asarray(fruits["drift"][[t for t, _ in pad]], np.float32)))
+        qpos, normal, tang = jax.block_until_ready(fn(mx, dx, servo, units, load, kp, drift,
                                                       closing_args(to.closing_speed, sim)))
         qpos, normal, tang = np.asarray(qpos), np.asarray(normal), np.asarray(tang)
         for j, (t, m) in enumerate(part):
