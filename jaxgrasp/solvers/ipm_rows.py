@@ -155,7 +155,7 @@ def precompile(S: int, k: int, a: int, actuators: bool) -> None:
     B = block_size(S)
     shapes = [(B, 6, 3 * k), (B, 6), (B,), (B,), (B,), (B,), (B,), (B, k), (B, k, a, 3), (B, k, a)]
     with jax.enable_x64(True):
-        pr = _build_rows(*[jnp.ones(sh, jnp.float64) for sh in shapes], actuators=actuators)
+        pr = _build_rows(*jax.device_put([np.ones(sh, np.float64) for sh in shapes]), actuators=actuators)
         solve_batch.compile(pr, polish=False, rolled=False)
 
 
