@@ -236,8 +236,15 @@ samples = 30
     assert spec.num_constraints == dataclasses.replace(spec, robust=None).num_constraints + 10
     res, rows, _ = S.solve_batch(sc, spec, S.Settings.from_config(cfg))
     exact, extra = (t.to_pylist() for t in S.robust_plans(res, rows, sc, spec, cfg.robust, certificate="clarabel")[1:])
+    # A sweep compiles the robust program of a small chunk's plans beside its solver (robust_ahead): the plans then
+    # run it, compiling no other.
+    from jaxgrasp.solvers.robust_ipm import solve_batch
+
+    S.robust_ahead("jax", sc, spec, cfg.robust).result()
+    compiled = solve_batch._cache_size()
     exact_jax, extra_jax = (t.to_pylist() for t in S.robust_plans(res, rows, sc, spec, cfg.robust,
                                                                     certificate="jax")[1:])
+    assert solve_batch._cache_size() == compiled
     for e, x, ej, xj in zip(exact, extra, exact_jax, extra_jax):  # the batched interior point's plans are Clarabel's
         assert ej["status"] == e["status"] and xj["robust_cost"] == pytest.approx(x["robust_cost"], rel=1e-6)
         assert 0 <= xj["robust_dual_gap"] <= 1e-6 * xj["robust_cost"] * xj["psi_nominal"]

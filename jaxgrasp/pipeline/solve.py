@@ -338,10 +338,51 @@ def certificate_ahead(mode: str, rows: int, effort_limit):
         except Exception:  # noqa: BLE001  (reported by the certificate itself)
             pass
 
+    return _in_thread(compile_quietly)
+
+
+def _in_thread(fn) -> Future:
     pool = ThreadPoolExecutor(1)
-    future: Future = pool.submit(compile_quietly)
+    future: Future = pool.submit(fn)
     pool.shutdown(wait=False)
     return future
+
+
+def robust_ahead(certificate, scenarios: Scenario, spec: Spec, robust):
+    """The robust program (:mod:`~jaxgrasp.solvers.robust_ipm`) for the robust plans of a chunk of at most 64
+    ``scenarios`` (NumPy rows), compiled in a thread beside the solver's: the future to wait on before those plans,
+    else None (no ``robust``, plans by Clarabel, or a larger chunk, whose planned rows' padded size is known only
+    after the solve: :func:`robust_plans`). It plans every row at its nominal layout, once, with the shapes, robust
+    settings and actuator limits the chunk's plans will have. A failure there is dropped; the plans meet it."""
+    mode = certificate_mode(certificate)
+    n = len(np.asarray(scenarios.radius))
+    if (robust is None or (mode if mode != "off" else certificate_mode("auto")) != "jax" or n < 1
+            or sub_bucket(1, bucket(n)) != sub_bucket(n, bucket(n))):
+        return None
+    if spec.search_layout:
+        robust = dataclasses.replace(robust, seed=robust.seed + 1)  # as robust_plans does
+
+    def plan_quietly():
+        try:
+            sc = jax.tree.map(lambda a: np.asarray(a, np.float64), scenarios)
+            reals = realisations_batch(sc.radius, sc.lat, sc.lon, sc.wrench, sc.friction, robust, spec.surface,
+                                       sc.axis_scale)
+            emap, elim = _effort_limits(sc)
+            solve_robust_rows(reals, sc.grasp_limit, sc.manipulation_limit, sc.min_normal, sc.weights,
+                              robust.force_headroom, emap, elim, friction=sc.friction, batch=bucket(n),
+                              diagnose=False, fallback=False)
+        except Exception:  # noqa: BLE001  (met and reported by the plans themselves)
+            pass
+
+    return _in_thread(plan_quietly)
+
+
+def _effort_limits(sc):
+    """The robust program's ``(effort_map, effort_limit)`` of rows ``sc``: None, None where no row has a finite limit."""
+    limited = np.isfinite(sc.effort_limit).any((1, 2))
+    if not limited.any():
+        return None, None
+    return sc.effort_map, np.where(limited[:, None, None], sc.effort_limit, np.inf)
 
 
 PROVER_IPM = "jax interior point"
@@ -529,8 +570,7 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
         # an effective f_g for the program, f_g − increase / (1 − h).
         rise = load_increase(reals) if robust.load_headroom else rise
         cap_limit = sc.grasp_limit - rise / (1.0 - robust.force_headroom)
-        emap = sc.effort_map if limited.any() else None
-        elim = np.where(limited[:, None, None], sc.effort_limit, np.inf) if limited.any() else None
+        emap, elim = _effort_limits(sc)
         if mode == "jax":
             if log:
                 log(f"  robust plans: {len(t)} rows in one interior-point call")

@@ -59,6 +59,7 @@ from .solve import (
     certificate_mode,
     classify_with_proofs,
     memory_estimate,
+    robust_ahead,
     robust_plans,
     rows_that_fit,
     scenario_keys,
@@ -407,8 +408,9 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
         res = jax.tree.map(np.asarray, jax.block_until_ready(out))
         t_solve += time.perf_counter() - ts
         tc = time.perf_counter()
-        if ahead_cert is not None:
-            ahead_cert.result()  # the certificate's program, compiled beside the solver's
+        for ahead_ in (ahead_cert, ahead_robust):
+            if ahead_ is not None:
+                ahead_.result()  # the certificate's and robust plans' programs, compiled beside the solver's
         res_k = jax.tree.map(lambda a: a[: hi - lo], res)
         part_k = jax.tree.map(lambda a: np.asarray(a)[: hi - lo], part)
         res_k, rows, proof, extra = classified(res_k, part_k, spec, cert_on, cfg.robust)
@@ -429,10 +431,12 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
         log(f"  {label}: {rows_before + rows_new * nproc}/{n} rows, {rate:.2f} rows/s"
             + (" in this process" if nproc > 1 else "") + f", ETA {_fmt(eta)}")
 
-    ahead_cert = None  # the interior point's program, compiled beside the solver's; the first certificate waits
+    # the interior points' programs, compiled beside the solver's; the first chunk's certificate and plans wait
+    ahead_cert = ahead_robust = None
     if todo and nproc == 1:
         lo, hi = todo[0] * chunk, min(n, (todo[0] + 1) * chunk)
         ahead_cert = certificate_ahead(cert_on, hi - lo, np.asarray(scenarios.effort_limit)[lo:hi])
+        ahead_robust = robust_ahead(cert_on, jax.tree.map(lambda a: np.asarray(a)[lo:hi], scenarios), spec, cfg.robust)
     if todo and nproc == 1 and hasattr(fn, "compile"):  # one device: compiled ahead of the chunks, timed on its own
         log(f"  compiling the solver for chunks of {chunk} rows")
         tc = time.perf_counter()
