@@ -17,6 +17,7 @@
 #   bash benchmarks/gpu_call.sh OUTDIR e   # benchmarks.end_to_end at the configs' own budgets: the main job cold and
 #                                          # warm, its validation, the 16,464-row sweep with the certificate off and
 #                                          # jax (jax cold and warm), then the 200-peach trial (at most 560 s)
+#   bash benchmarks/gpu_call.sh OUTDIR m   # benchmarks.end_to_end's main job alone, cold and warm (at most 150 s)
 #   bash benchmarks/gpu_call.sh OUTDIR e2  # benchmarks.end_to_end's large sweep at 448 radii × 98 frictions (131,712 rows,
 #                                          # one chunk), certificate jax, cold cache (at most 520 s)
 #   bash benchmarks/gpu_call.sh OUTDIR t   # the 200-peach trial at the configs' budgets: cold and warm at its own batch,
@@ -108,6 +109,8 @@ case "$PART" in
      timeout 360 python3 -m benchmarks.end_to_end --budget seed --certificates off,jax \
        --out "$OUT/end_to_end_gpu.json"
      timeout 190 python3 -m benchmarks.end_to_end --budget seed --only trial --out "$OUT/end_to_end_gpu_trial.json" ;;
+  m) export PYTHONPATH=$PYTHONPATH:$PWD/hardware  # the main job alone, cold and warm (an A/B of one setting)
+     timeout 150 python3 -m benchmarks.end_to_end --budget seed --only main --out "$OUT/end_to_end_gpu_main.json" ;;
   e2) export PYTHONPATH=$PYTHONPATH:$PWD/hardware
      timeout 520 python3 -m benchmarks.end_to_end --budget seed --only large --grid 448x98 --certificates jax \
        --warm none --out "$OUT/end_to_end_gpu_131k.json" ;;
@@ -170,5 +173,5 @@ if '$W' == 'warm':
      # the main job's size (64 rows, conic.COMPACT_MIN): whether gathering pays on an accelerator there
      timeout 80 python3 -m benchmarks.robust_ipm --no-clarabel --rows 64 --contacts 5 --precision float64 \
        --compact off,on --out "$OUT/robust_ipm_64_loops.json" | tail -3 ;;
-  *) echo "part must be ab, k, k0, a2, b, c, e, e2, i, i2, p, pt, pw, r or t" >&2; exit 2 ;;
+  *) echo "part must be ab, k, k0, a2, b, c, e, e2, m, i, i2, p, pt, pw, r or t" >&2; exit 2 ;;
 esac

@@ -400,7 +400,16 @@ def run_lane(lane, make_step, st, iterations):
 COMPACT_AFTER = 2  # iterations the whole batch takes before the unfinished scenarios are gathered
 COMPACT_SHARE = 16  # ... into a sub-batch of 1/COMPACT_SHARE of the batch (at least 8 scenarios),
 COMPACT_ROUND = 2  # ... iterated this many times before the next gathering
-COMPACT_MIN = 64  # a smaller batch iterates in one loop: gathering saves it little, and doubles the program
+# A smaller batch iterates in one loop: gathering saves it little, and doubles the program. On a CPU from 64 rows;
+# on an accelerator from 1,024 (64 rows of 3 contacts on an H100: one loop compiled in 4.7 s against 8.1 s and ran
+# 0.72 ms a row against 1.69 ms; 1,024 rows of 5 contacts on an H200: 1.17 ms against 0.97 ms; docs/performance.md).
+COMPACT_MIN = {"cpu": 64}
+COMPACT_MIN_ACCELERATOR = 1024
+
+
+def compact_min(backend: str | None = None) -> int:
+    """The least batch whose stragglers :func:`run_compacted` gathers on ``backend`` (this process's by default)."""
+    return COMPACT_MIN.get(backend or jax.default_backend(), COMPACT_MIN_ACCELERATOR)
 
 
 def run_compacted(lane, make_step, st, iterations, compact: bool = False):
@@ -409,7 +418,7 @@ def run_compacted(lane, make_step, st, iterations, compact: bool = False):
     in which the first ``M = B / COMPACT_SHARE`` scenarios still running are gathered and take
     :data:`COMPACT_ROUND` iterations, so finished scenarios drop out of the work within two iterations and a
     straggler does not step the whole batch. Gathering puts a second copy of the step into the program (on a
-    CPU about twice the compilation; docs/performance.md); a batch of fewer than :data:`COMPACT_MIN` scenarios
+    CPU about twice the compilation; docs/performance.md); a batch of fewer than :func:`compact_min` scenarios
     iterates in one loop either way. In the compiled program; the iterates of :func:`run_lane` up to rounding (each scenario's
     iteration depends on itself alone)."""
     running = lambda s: ~s.done & (s.it < iterations)  # noqa: E731
@@ -422,7 +431,7 @@ def run_compacted(lane, make_step, st, iterations, compact: bool = False):
 
     B = st.done.shape[0]
     M = max(min(B, 8), B // COMPACT_SHARE)
-    if not compact or M >= B or B < COMPACT_MIN:  # one loop, one copy of the step in the program
+    if not compact or M >= B or B < compact_min():  # one loop, one copy of the step in the program
         return jax.lax.while_loop(lambda s: jnp.any(running(s)), lambda s: vstep(lane, s), st)
 
     def first(carry):
