@@ -176,5 +176,22 @@ def main(argv=None) -> int:
     return 0
 
 
+def entry() -> None:
+    """The ``jaxgrasp`` command: :func:`main`, then the process ends without the interpreter's teardown of its
+    modules and XLA's runtime (about 1 s on a 2-core CPU, after every file is written). What a normal exit does
+    first is done: the exit handlers run and the standard streams are flushed. An exception is raised as usual."""
+    code = main()
+    import atexit
+    import os
+
+    atexit._run_exitfuncs()  # logging's flush, jax.distributed's shutdown, …
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing more to say there
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

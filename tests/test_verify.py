@@ -1,6 +1,7 @@
 """``jaxgrasp verify``: the independent checker passes every certificate a run writes, and fails bent ones."""
 
 import csv
+import os
 import shutil
 import subprocess
 import sys
@@ -52,8 +53,11 @@ def run(tmp_path_factory):
 
 
 def cli(*args):
+    """``jaxgrasp verify ARGS`` in a process of its own, its output block-buffered as in any pipe (no
+    PYTHONUNBUFFERED): what it prints must reach the pipe before the command ends its process."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
     return subprocess.run([sys.executable, "-m", "jaxgrasp.cli", "verify", *map(str, args)], capture_output=True,
-                          text=True, timeout=300)
+                          text=True, timeout=300, env=env)
 
 
 def rows(run_dir):
