@@ -101,7 +101,7 @@ class PlotWorkers:
                 try:
                     _send(proc.stdin, jobs[i])
                     ok, value = _receive(proc.stdout)
-                except (OSError, EOFError, pickle.PickleError, ValueError):
+                except Exception:  # noqa: BLE001  (a broken pipe, a reply cut short or unreadable: run it here)
                     ok, value = False, None
                 if not ok:  # this process is no longer trusted with jobs
                     here.append(i)
