@@ -408,8 +408,8 @@ def sweep_plots(out: Path, table, res, cfg, workers=None) -> list[Path]:
     fg = float(np.max(_num(cols, "grasp_limit")))  # the colour scale's top: the largest bruise limit swept
     S = len(stages)
     # the fronts of the rows the fronts and convergence figures show (the first, median and last scenario)
-    shown = [j * S + s for j in _default_picks(_len(cols) // S) for s in range(S)]
-    fronts = {name: {i: np.asarray(a[i]) for i in shown} for name, a in
+    shown = (np.asarray(_default_picks(_len(cols) // S))[:, None] * S + np.arange(S)).ravel().tolist()
+    fronts = {name: dict(zip(shown, np.asarray(a)[shown])) for name, a in
               (("objectives", res.front_objectives), ("mask", res.front_mask), ("best_psi", res.best_psi))}
     hand = getattr(cfg, "hand", None)
     fingers = hand.fingers if hand is not None else None

@@ -412,7 +412,7 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
             if ahead_ is not None:
                 ahead_.result()  # the certificate's and robust plans' programs, compiled beside the solver's
         res_k = jax.tree.map(lambda a: a[: hi - lo], res)
-        part_k = jax.tree.map(lambda a: np.asarray(a)[: hi - lo], part)
+        part_k = jax.tree.map(lambda a: np.asarray(a)[lo:hi], scenarios)  # the host's rows, not the device's copy
         res_k, rows, proof, extra = classified(res_k, part_k, spec, cert_on, cfg.robust)
         if extra is not None:  # the rows' commanded forces became their robust plans (saved as such)
             res = jax.tree.map(lambda full, part_: np.concatenate([part_, full[hi - lo:]]), res, res_k)

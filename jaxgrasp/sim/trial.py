@@ -254,7 +254,7 @@ def _plan_layout(cfg: Config, fruits, log):
         res = jax.tree.map(np.asarray, fn(scenario_keys(cfg.solver.seed, idx), part))
         m = min(chunk, n - lo)
         res = jax.tree.map(lambda a: a[:m], res)
-        part = jax.tree.map(lambda a: np.asarray(a)[:m], part)
+        part = jax.tree.map(lambda a: np.asarray(a)[lo:lo + m], scen)  # the host's rows, not the device's copy
         if ahead is not None:
             ahead.result()
         rows = classify(res, part, spec, cfg.solver.certificate)

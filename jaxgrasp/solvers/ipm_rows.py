@@ -87,7 +87,7 @@ def problem_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, m
     args, actuators = _row_args(G, wrench, radius, friction, grasp_limit, manipulation_limit, min_normal, weights,
                                 effort_map, effort_limit)
     with jax.enable_x64(True):
-        pr = _build_rows(*[jnp.asarray(a, jnp.float64) for a in args], actuators=actuators)
+        pr = _build_rows(*jax.device_put([np.asarray(a, np.float64) for a in args]), actuators=actuators)
         return jax.tree.map(lambda a: np.asarray(a)[:S], pr)
 
 
@@ -130,7 +130,7 @@ def certify_rows(G, wrench, radius, friction, grasp_limit, manipulation_limit, m
                                 effort_map, effort_limit, size)
     with jax.enable_x64(True):
         dt = jnp.float64 if precision == "float64" else jnp.float32
-        sols = [solve_rows(_build_rows(*[jnp.asarray(a[lo:lo + block], dt) for a in args], actuators=actuators),
+        sols = [solve_rows(_build_rows(*jax.device_put([np.asarray(a[lo:lo + block], dt) for a in args]), actuators=actuators),
                            min(block, S - lo), polish=precision == "float32") for lo in range(0, size, block)]
         sol = sols[0] if len(sols) == 1 else jax.tree.map(lambda *a: np.concatenate(a), *sols)
         code = np.asarray(sol.status[:S])
@@ -174,7 +174,7 @@ def _reason_codes(args, bad, sol, dt, block: int):
             m = min(block, n_bad - c0)
             sel = bad[np.minimum(np.arange(c0, c0 + block), n_bad - 1)]
             cols = (G, w, r, mu, fg_, fm_, fmin_, q, E, lim)
-            pr = _build_rows(*[jnp.asarray(c[sel], dt) for c in cols], actuators=False)
+            pr = _build_rows(*jax.device_put([np.asarray(c[sel], dt) for c in cols]), actuators=False)
             out[c0:c0 + m] = solve_rows(pr, m, polish=dt == jnp.float32).status[:m] == 1
         return out
 

@@ -312,7 +312,7 @@ def _reasons(group: Realisations, sampled, bad, mu_nominal, limits, actuators: b
                 np.take_along_axis(group.wrench[r], keep[sel][:, :, None], 1), mu[sel], fg[r], fm[r], fmin[r], qg[r],
                 head[sel], emap[r], elim[r]]
         with jax.enable_x64(True):
-            pr = _build_rows(*[jnp.asarray(c, dt) for c in cols], actuators=actuators)
+            pr = _build_rows(*jax.device_put([np.asarray(c, dt) for c in cols]), actuators=actuators)
             st[c0:c0 + B] = np.asarray(solve_batch(pr, polish=precision == "float32",
                                                    compact=compact).status)[:len(row) - c0]
     tests = [st[rel == i] for i in range(len(chain))]
@@ -374,7 +374,7 @@ def solve_robust_rows(reals, grasp_limit, manipulation_limit, min_normal, weight
         with jax.enable_x64(True):
             dt = jnp.float64 if precision == "float64" else jnp.float32
             cols = [group.grasp, group.wrench, group.friction, fg[sel], fm[sel], fmin[sel], qg[sel], hr[sel], emap, elim]
-            pr = _build_rows(*[jnp.asarray(c, dt) for c in cols], actuators=actuators)
+            pr = _build_rows(*jax.device_put([np.asarray(c, dt) for c in cols]), actuators=actuators)
             sol = jax.tree.map(np.asarray, solve_batch(pr, polish=precision == "float32", compact=compact))
         n = len(members)
         x = sol.x[:n].astype(float)
