@@ -43,9 +43,15 @@ case "$PART" in
        --target /tmp/site .whl/*.whl || exit 1
      export PYTHONPATH=/tmp/site:$PWD ;;
 esac
-# Byte-compiled as a user's install is, so that no process compiles the sources again (1 s a process on an H200 host)
+# Byte-compiled as a user's install is, so that no process compiles the sources again (1 s a process on an H200 host);
+# the bytecode of every module, the machine's own packages' too, in a cache that this user can write (the machine
+# writes none of its own: 161 modules, 0.45 s, compiled again in each process)
+unset PYTHONDONTWRITEBYTECODE
+export PYTHONPYCACHEPREFIX=/tmp/pycache
 [ -f /tmp/site/.compiled ] || { python3 -m compileall -q -j 0 /tmp/site jaxgrasp hardware > /dev/null 2>&1; \
-  mkdir -p /tmp/site && touch /tmp/site/.compiled; }
+  PYTHONPATH=$PYTHONPATH:$PWD/hardware python3 -c "import jaxgrasp.cli, jaxgrasp.pipeline.sweep, jaxgrasp.sim.trial, \
+jaxgrasp.sim.validate, jaxgrasp.plots, orbax.checkpoint, pyarrow.parquet, scipy.spatial, matplotlib.pyplot, cvxpy, \
+clarabel, mujoco.mjx" > /dev/null 2>&1; mkdir -p /tmp/site && touch /tmp/site/.compiled; }
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 nvidia-smi --query-gpu=name,memory.total,clocks.max.sm --format=csv | tee "$OUT/gpu_$PART.txt"
 TIMEFORMAT="%R s"

@@ -8,6 +8,8 @@ singular, so that neither its value nor its derivative is NaN there.
 from __future__ import annotations
 
 import functools
+import os
+from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import jax.numpy as jnp
@@ -54,6 +56,20 @@ def traced(*trees) -> bool:
 def host_floats(v) -> np.ndarray:
     """``v`` as JAX holds floats (float32 unless x64 is on, rounded as JAX rounds), a NumPy array on the host."""
     return np.asarray(v, dtype=jax.dtypes.canonicalize_dtype(float))
+
+
+def in_threads(fn, a: np.ndarray, least: int = 4096) -> np.ndarray:
+    """``fn(a)`` for a NumPy ``fn`` that maps a stack of matrices ``a (..., m, n)`` matrix by matrix (NumPy's
+    batched LAPACK calls), run on up to 8 of the host's cores: the stack is split into parts of at least ``least``
+    matrices, one a thread (those calls release the GIL). Each matrix's result is the one ``fn`` gives it alone."""
+    lead, m = a.shape[:-2], a.shape[-2:]
+    flat = a.reshape((-1,) + m)
+    parts = min(os.cpu_count() or 1, 8, len(flat) // least)
+    if parts < 2:
+        return fn(a)
+    with ThreadPoolExecutor(parts) as pool:
+        out = np.concatenate(list(pool.map(fn, np.array_split(flat, parts))))
+    return out.reshape(lead + out.shape[1:])
 
 
 def bucket(n: int) -> int:

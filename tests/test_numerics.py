@@ -107,3 +107,29 @@ def test_compiled_solvers_hold_no_two_lapack_calls(config):
     G = jnp.asarray(np.random.default_rng(0).normal(size=(6, 9)), jnp.float32)
     pr = jax.tree.map(lambda a: a[None], ipm.build(G, jnp.zeros(6), 0.03, 0.5, 7.5, 3.5, 0.1))
     assert _lapack_calls(ipm.solve_batch.lower(pr)) == []
+
+
+def test_a_stack_mapped_in_threads_is_each_matrix_mapped_alone():
+    """in_threads splits a stack of Gram matrices into parts: every pseudo-inverse is the one NumPy gives that
+    matrix alone (bit for bit), the stack's shape kept; a small stack is mapped whole."""
+    import os
+
+    from jaxgrasp.numerics import in_threads
+
+    g = np.random.default_rng(3).normal(size=(3, 50, 6, 9))
+    gram = g @ np.swapaxes(g, -1, -2)
+    parts = []
+
+    def pinv(a):
+        parts.append(a.shape)
+        return np.linalg.pinv(a, hermitian=True)
+
+    out = in_threads(pinv, gram, least=16)
+    assert out.shape == gram.shape
+    split = min(os.cpu_count() or 1, 8, 150 // 16)
+    assert parts == [gram.shape] if split < 2 else (len(parts) == split and sum(p[0] for p in parts) == 150)
+    for i, j in ((0, 0), (1, 17), (2, 49)):
+        assert np.array_equal(out[i, j], np.linalg.pinv(gram[i, j], hermitian=True))
+    parts.clear()
+    assert np.array_equal(in_threads(pinv, gram[0, :10], least=16), np.linalg.pinv(gram[0, :10], hermitian=True))
+    assert parts == [(10, 6, 6)]

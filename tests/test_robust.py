@@ -236,14 +236,15 @@ samples = 30
     assert spec.num_constraints == dataclasses.replace(spec, robust=None).num_constraints + 10
     res, rows, _ = S.solve_batch(sc, spec, S.Settings.from_config(cfg))
     exact, extra = (t.to_pylist() for t in S.robust_plans(res, rows, sc, spec, cfg.robust, certificate="clarabel")[1:])
-    # A sweep compiles the robust program of a small chunk's plans beside its solver (robust_ahead): the plans then
-    # run it, compiling no other.
+    # A sweep, and a trial on an accelerator, compile the robust program of the plans beside their solver
+    # (robust_ahead), at the size the planned rows are padded to (here 16 for 2 rows): the plans then run it,
+    # compiling no other, and get Clarabel's plans from the padded batch.
     from jaxgrasp.solvers.robust_ipm import solve_batch
 
-    S.robust_ahead("jax", sc, spec, cfg.robust).result()
+    S.robust_ahead("jax", sc, spec, cfg.robust, batch=16).result()
     compiled = solve_batch._cache_size()
     exact_jax, extra_jax = (t.to_pylist() for t in S.robust_plans(res, rows, sc, spec, cfg.robust,
-                                                                    certificate="jax")[1:])
+                                                                    certificate="jax", batch=16)[1:])
     assert solve_batch._cache_size() == compiled
     for e, x, ej, xj in zip(exact, extra, exact_jax, extra_jax):  # the batched interior point's plans are Clarabel's
         assert ej["status"] == e["status"] and xj["robust_cost"] == pytest.approx(x["robust_cost"], rel=1e-6)

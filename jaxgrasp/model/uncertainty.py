@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..numerics import HIGHEST, bucket, solve_small
+from ..numerics import HIGHEST, bucket, in_threads, solve_small
 from .grasp import grasp_matrix, sphere_grasp_matrix
 from .layout import displaced_layout, surface_layout
 
@@ -286,9 +286,10 @@ def load_increase(real: Realisations):
     ``G⁺ w`` (to first order); its normal components, where positive, add to what each finger was
     commanded. 0 where no load presses a finger. A float for one row, ``(S,)`` for a batch. ``G⁺ w`` is
     ``Gᵀ (G Gᵀ)⁺ w``: the 6 × 6 Gram matrices' pseudo-inverses, not the 6 × 3k SVDs (600 × 230 random 6 × 15
-    matrices, as many as ``experiments/peach_trial.toml``'s plans: 0.5 s against 1.7 s on a CPU core, within 4e-14)."""
+    matrices, as many as ``experiments/peach_trial.toml``'s plans: 0.5 s against 1.7 s on a CPU core, within 4e-14),
+    on several cores (:func:`~jaxgrasp.numerics.in_threads`)."""
     G = np.asarray(real.grasp, float)
-    gram_inv = np.linalg.pinv(G @ np.swapaxes(G, -1, -2), hermitian=True)
+    gram_inv = in_threads(lambda g: np.linalg.pinv(g, hermitian=True), G @ np.swapaxes(G, -1, -2))
     dz = (np.swapaxes(G, -1, -2) @ (gram_inv @ np.asarray(real.wrench, float)[..., None]))[..., 0][..., 2::3]
     rise = np.maximum(dz.max(axis=(-2, -1)), 0.0)
     return float(rise) if rise.ndim == 0 else rise

@@ -348,16 +348,18 @@ def _in_thread(fn) -> Future:
     return future
 
 
-def robust_ahead(certificate, scenarios: Scenario, spec: Spec, robust):
-    """The robust program (:mod:`~jaxgrasp.solvers.robust_ipm`) for the robust plans of a chunk of at most 64
-    ``scenarios`` (NumPy rows), compiled in a thread beside the solver's: the future to wait on before those plans,
-    else None (no ``robust``, plans by Clarabel, or a larger chunk, whose planned rows' padded size is known only
-    after the solve: :func:`robust_plans`). It plans every row at its nominal layout, once, with the shapes, robust
-    settings and actuator limits the chunk's plans will have. A failure there is dropped; the plans meet it."""
+def robust_ahead(certificate, scenarios: Scenario, spec: Spec, robust, batch: int | None = None):
+    """The robust program (:mod:`~jaxgrasp.solvers.robust_ipm`) for the robust plans of a chunk of ``scenarios``
+    (NumPy rows), compiled in a thread beside the solver's: the future to wait on before those plans, else None (no
+    ``robust``, or plans by Clarabel). ``batch``: the size :func:`robust_plans` is told to pad the planned rows to;
+    without it, only a chunk of at most 64 rows is compiled ahead (its planned rows are padded to the chunk's size;
+    a larger chunk's size is known only after the solve). It plans every row at its nominal layout, once, with the
+    shapes, robust settings and actuator limits the chunk's plans will have. A failure there is dropped; the plans
+    meet it."""
     mode = certificate_mode(certificate)
     n = len(np.asarray(scenarios.radius))
     if (robust is None or (mode if mode != "off" else certificate_mode("auto")) != "jax" or n < 1
-            or sub_bucket(1, bucket(n)) != sub_bucket(n, bucket(n))):
+            or (batch is None and sub_bucket(1, bucket(n)) != sub_bucket(n, bucket(n)))):
         return None
     if spec.search_layout:
         robust = dataclasses.replace(robust, seed=robust.seed + 1)  # as robust_plans does
@@ -369,7 +371,7 @@ def robust_ahead(certificate, scenarios: Scenario, spec: Spec, robust):
                                        sc.axis_scale)
             emap, elim = _effort_limits(sc)
             solve_robust_rows(reals, sc.grasp_limit, sc.manipulation_limit, sc.min_normal, sc.weights,
-                              robust.force_headroom, emap, elim, friction=sc.friction, batch=bucket(n),
+                              robust.force_headroom, emap, elim, friction=sc.friction, batch=batch or bucket(n),
                               diagnose=False, fallback=False)
         except Exception:  # noqa: BLE001  (met and reported by the plans themselves)
             pass
@@ -522,7 +524,8 @@ def _frames_and_phi(radius, axis_scale, lat, lon, force_contact, friction, surfa
     return surface_layout(radius, axis_scale, lat, lon, surface)[1], stability(force_contact, friction)
 
 
-def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust, log=None, certificate="auto"):
+def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust, log=None, certificate="auto",
+                 batch: int | None = None):
     """Each row's forces replaced by its robust plan (:mod:`jaxgrasp.solvers.robust`, SPEC §11).
 
     The commanded normal forces are the robust program's shared ``f_z``; the tangential forces
@@ -531,7 +534,8 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
     realisations are built at once; the program is solved by the batched interior point
     (:mod:`jaxgrasp.solvers.robust_ipm`, every row in one call) where ``certificate`` resolves to
     ``"jax"`` (:func:`certificate_mode`; ``"off"`` counts as its default), else by Clarabel row by
-    row; the plans are checked, framed and scored in one pass. ``rows``: :func:`classify`'s table. Returns
+    row; the plans are checked, framed and scored in one pass. ``rows``: :func:`classify`'s table. ``batch``: the
+    size the planned rows are padded to (at least the rows' count; :func:`robust_ahead` compiles it). Returns
     ``(res, rows, extra)``, Arrow tables, ``extra`` the robust columns of every row (:data:`ROBUST_COLUMNS`).
     """
     if spec.search_layout:
@@ -561,7 +565,7 @@ def robust_plans(res: BatchResult, rows, scenarios: Scenario, spec: Spec, robust
     planned = np.zeros(n, bool)
     # The rows planned are padded to the chunk's size where it is small, so that chunks and runs whose
     # counts of rows to plan differ share the compiled programs (sub_bucket).
-    size = sub_bucket(len(t), bucket(n))
+    size = sub_bucket(len(t), bucket(n)) if batch is None else max(batch, bucket(len(t)))
     if len(t):
         reals = realisations_batch(sc.radius, lat, lon, sc.wrench, sc.friction, robust, spec.surface,
                                    sc.axis_scale)  # at the found layout

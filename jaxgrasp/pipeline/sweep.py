@@ -40,7 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import __version__
+from .. import __version__, prefetch
 from ..model.kinematics import rpy_matrix
 from ..model.problem import Evaluation, Scenario, Spec, stage_wrench
 from ..numerics import solver_compiler_options
@@ -437,6 +437,8 @@ def run_sweep(cfg: Config, out_dir, *, resume: bool = False, chunk: int | None =
         lo, hi = todo[0] * chunk, min(n, (todo[0] + 1) * chunk)
         ahead_cert = certificate_ahead(cert_on, hi - lo, np.asarray(scenarios.effort_limit)[lo:hi])
         ahead_robust = robust_ahead(cert_on, jax.tree.map(lambda a: np.asarray(a)[lo:hi], scenarios), spec, cfg.robust)
+    if todo:
+        prefetch.start()  # the checkpoints', tables' and hulls' modules, imported while the solver compiles
     if todo and nproc == 1 and hasattr(fn, "compile"):  # one device: compiled ahead of the chunks, timed on its own
         log(f"  compiling the solver for chunks of {chunk} rows")
         tc = time.perf_counter()

@@ -55,6 +55,7 @@ import numpy as np
 from jaxgrasp_hand import closing
 from jaxgrasp_hand.safety import Calibration, SafetyError, gate
 
+from ..numerics import bucket
 from ..pipeline import outputs
 from ..pipeline.config import Config, ConfigError, number
 from ..programs import Program
@@ -226,6 +227,7 @@ def _plan_layout(cfg: Config, fruits, log):
         certificate_ahead,
         certificate_mode,
         classify,
+        robust_ahead,
         robust_plans,
         rows_that_fit,
         scenario_keys,
@@ -245,9 +247,14 @@ def _plan_layout(cfg: Config, fruits, log):
     kinds = ("optimised",) + (("robust",) if cfg.robust is not None else ())
     fz = {m: np.zeros((n, spec.num_contacts)) for m in kinds}
     status = {m: [] for m in kinds}
-    # the certificate's program compiles beside the solver's; the first certificate waits for it
-    ahead = certificate_ahead(certificate_mode(cfg.solver.certificate), min(chunk, n),
-                              np.asarray(scen.effort_limit)[:min(chunk, n)])
+    # the certificate's program compiles beside the solver's, and on an accelerator the robust plans' (their rows
+    # padded to the call's size, whatever the count the solve leaves to plan); the first call's wait for them
+    first = min(chunk, n)
+    ahead = certificate_ahead(certificate_mode(cfg.solver.certificate), first, np.asarray(scen.effort_limit)[:first])
+    plan_batch = bucket(first) if jax.default_backend() != "cpu" else None
+    ahead_robust = None if plan_batch is None else robust_ahead(
+        cfg.solver.certificate, jax.tree.map(lambda a: np.asarray(a)[:first], scen), spec, cfg.robust,
+        batch=plan_batch)
     for lo in range(0, n, chunk):
         idx = np.minimum(np.arange(lo, lo + chunk), n - 1)
         part = jax.device_put(jax.tree.map(lambda a: np.asarray(a)[idx], scen))
@@ -255,13 +262,15 @@ def _plan_layout(cfg: Config, fruits, log):
         m = min(chunk, n - lo)
         res = jax.tree.map(lambda a: a[:m], res)
         part = jax.tree.map(lambda a: np.asarray(a)[lo:lo + m], scen)  # the host's rows, not the device's copy
-        if ahead is not None:
-            ahead.result()
+        for f in (ahead, ahead_robust):
+            if f is not None:
+                f.result()
         rows = classify(res, part, spec, cfg.solver.certificate)
         fz["optimised"][lo:lo + m] = np.maximum(res.evaluation.force_contact[:, :, 2], 0.0)
         status["optimised"].append(rows.column("status").to_numpy(zero_copy_only=False).astype(str))
         if cfg.robust is not None:
-            rres, rrows, _ = robust_plans(res, rows, part, spec, cfg.robust, certificate=cfg.solver.certificate)
+            rres, rrows, _ = robust_plans(res, rows, part, spec, cfg.robust, certificate=cfg.solver.certificate,
+                                          batch=plan_batch)
             fz["robust"][lo:lo + m] = np.maximum(rres.evaluation.force_contact[:, :, 2], 0.0)
             status["robust"].append(rrows.column("status").to_numpy(zero_copy_only=False).astype(str))
         log(f"  planned {lo + m}/{n} trial stages")
