@@ -1,7 +1,9 @@
 """Every file a command writes: the forces table's schema and atomic writers for CSV, Parquet, NPZ, JSON and PNG.
 
 A file is written to ``NAME.tmp`` beside its target and renamed into place, so a reader (or a resumed
-run) never sees half a file. ``solve``, ``sweep``, ``validate`` and ``trial`` write through here.
+run) never sees half a file. ``solve``, ``sweep``, ``validate`` and ``trial`` write through here. JAX is
+imported by the two functions that use it: the figures' processes (:mod:`jaxgrasp.plot_workers`) write through
+this module and start without it (1.3 s a process on a CPU).
 """
 
 from __future__ import annotations
@@ -13,7 +15,6 @@ import math
 import platform
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from .. import __version__
@@ -210,6 +211,8 @@ def certificate_arrays(scenarios, lat, lon, rows, proof, spec) -> dict:
     if spec.shape == "ellipsoid":
         arrays["semi_axes"] = arrays["radius"][:, None] * f64(scenarios.axis_scale)
     elif spec.shape != "sphere":  # a mesh: the contacts as the solver placed them on its surface
+        import jax
+
         from ..model.layout import surface_layout
 
         with jax.enable_x64(True):
@@ -270,6 +273,8 @@ def save_figure(path: Path, fig, dpi: int = 110) -> None:
 
 
 def device_info() -> dict:
+    import jax
+
     d = jax.devices()[0]
     return {"platform": d.platform, "device": str(d.device_kind), "count": jax.device_count(),
             "host": platform.node(), "jax": jax.__version__, "jaxgrasp": __version__}
