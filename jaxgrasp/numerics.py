@@ -58,17 +58,27 @@ def host_floats(v) -> np.ndarray:
     return np.asarray(v, dtype=jax.dtypes.canonicalize_dtype(float))
 
 
+def thread_map(fn, items, least: int = 1) -> list:
+    """``[fn(x) for x in items]``, in order, on up to 8 of the host's cores where there are at least ``2 * least``
+    items (``fn``: work that releases the GIL, NumPy's LAPACK calls or SciPy's Qhull; every item alone)."""
+    items = list(items)
+    workers = min(os.cpu_count() or 1, 8, len(items) // max(least, 1))
+    if workers < 2:
+        return [fn(x) for x in items]
+    with ThreadPoolExecutor(workers) as pool:
+        return list(pool.map(fn, items))
+
+
 def in_threads(fn, a: np.ndarray, least: int = 4096) -> np.ndarray:
     """``fn(a)`` for a NumPy ``fn`` that maps a stack of matrices ``a (..., m, n)`` matrix by matrix (NumPy's
-    batched LAPACK calls), run on up to 8 of the host's cores: the stack is split into parts of at least ``least``
-    matrices, one a thread (those calls release the GIL). Each matrix's result is the one ``fn`` gives it alone."""
+    batched LAPACK calls), on up to 8 of the host's cores (:func:`thread_map`): the stack is split into parts of at
+    least ``least`` matrices. Each matrix's result is the one ``fn`` gives it alone."""
     lead, m = a.shape[:-2], a.shape[-2:]
     flat = a.reshape((-1,) + m)
     parts = min(os.cpu_count() or 1, 8, len(flat) // least)
     if parts < 2:
         return fn(a)
-    with ThreadPoolExecutor(parts) as pool:
-        out = np.concatenate(list(pool.map(fn, np.array_split(flat, parts))))
+    out = np.concatenate(thread_map(fn, np.array_split(flat, parts)))
     return out.reshape(lead + out.shape[1:])
 
 

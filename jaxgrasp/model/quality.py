@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import programs
+from ..numerics import thread_map
 from .grasp import grasp_matrix
 from .layout import surface_layout
 
@@ -107,6 +108,7 @@ def layout_quality(radius, axis_scale, lat, lon, friction, surface="sphere", num
     key = np.ascontiguousarray(key).view(np.dtype((np.void, key.shape[1] * key.itemsize)))[:, 0]  # a row's bytes
     _, first, which = np.unique(key, return_index=True, return_inverse=True)
     if len(first) <= max_hulls:
-        hull = np.array([ferrari_canny(Gs[i], float(mu[i]), num_edges, 1.0) for i in first])  # one per distinct
+        # one per distinct, in threads (Qhull releases the GIL)
+        hull = np.array(thread_map(lambda i: ferrari_canny(Gs[i], float(mu[i]), num_edges, 1.0), first, least=16))
         eps = hull[which.reshape(-1)]
     return sig, eps
