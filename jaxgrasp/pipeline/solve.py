@@ -52,7 +52,7 @@ from ..model.problem import (
 from ..model.uncertainty import load_increase, realisations_batch
 from ..numerics import bucket, solver_compiler_options, sub_bucket
 from ..programs import Program
-from ..solvers import ade, base, bilevel, ipm_rows, nsga2
+from ..solvers import ade, base, bilevel, ipm_rows, nsga2, robust_ipm
 from ..solvers.certificate import CODE, certify, clarabel_proof, reason_text, relative_gap
 from ..solvers.refine import refine as refine_one
 from ..solvers.robust import solve_robust, stack_plans
@@ -353,9 +353,9 @@ def robust_ahead(certificate, scenarios: Scenario, spec: Spec, robust, batch: in
     (NumPy rows), compiled in a thread beside the solver's: the future to wait on before those plans, else None (no
     ``robust``, or plans by Clarabel). ``batch``: the size :func:`robust_plans` is told to pad the planned rows to;
     without it, only a chunk of at most 64 rows is compiled ahead (its planned rows are padded to the chunk's size;
-    a larger chunk's size is known only after the solve). It plans every row at its nominal layout, once, with the
-    shapes, robust settings and actuator limits the chunk's plans will have. A failure there is dropped; the plans
-    meet it."""
+    a larger chunk's size is known only after the solve). It compiles for every row at its nominal layout, with the
+    shapes, robust settings and actuator limits the chunk's plans will have, and solves nothing. A failure there is
+    dropped; the plans meet it."""
     mode = certificate_mode(certificate)
     n = len(np.asarray(scenarios.radius))
     if (robust is None or (mode if mode != "off" else certificate_mode("auto")) != "jax" or n < 1
@@ -370,9 +370,8 @@ def robust_ahead(certificate, scenarios: Scenario, spec: Spec, robust, batch: in
             reals = realisations_batch(sc.radius, sc.lat, sc.lon, sc.wrench, sc.friction, robust, spec.surface,
                                        sc.axis_scale)
             emap, elim = _effort_limits(sc)
-            solve_robust_rows(reals, sc.grasp_limit, sc.manipulation_limit, sc.min_normal, sc.weights,
-                              robust.force_headroom, emap, elim, friction=sc.friction, batch=batch or bucket(n),
-                              diagnose=False, fallback=False)
+            robust_ipm.precompile(reals, sc.grasp_limit, sc.manipulation_limit, sc.min_normal, sc.weights,
+                                  robust.force_headroom, emap, elim, batch=batch or bucket(n))
         except Exception:  # noqa: BLE001  (met and reported by the plans themselves)
             pass
 

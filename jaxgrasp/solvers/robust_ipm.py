@@ -332,6 +332,38 @@ def _reasons(group: Realisations, sampled, bad, mu_nominal, limits, actuators: b
     return out, unresolved
 
 
+def _padded_rows(reals, members, fg, fm, fmin, weights, hr, effort_map, effort_limit, batch: int, precision: str):
+    """Rows ``members`` of ``reals`` padded to ``B = max(bucket(len(members)), batch)`` rows (the last repeated), and
+    their robust programs: ``(B, sel, qg, actuators, emap, elim, group, cols, problems)``."""
+    S = len(fg)
+    k = reals.grasp.shape[-1] // 3 if isinstance(reals, Realisations) else reals[members[0]].grasp.shape[-1] // 3
+    B = max(bucket(len(members)), batch)
+    sel = np.asarray(members)[np.minimum(np.arange(B), len(members) - 1)]
+    qg = np.ones((S, k)) if weights is None else np.broadcast_to(np.asarray(weights, float), (S, k))
+    actuators = effort_map is not None and bool(np.isfinite(np.asarray(effort_limit, float)[sel]).any())
+    emap = np.asarray(effort_map, float)[sel] if actuators else np.zeros((B, k, 1, 3))
+    elim = np.asarray(effort_limit, float)[sel] if actuators else np.full((B, k, 1), np.inf)
+    group = _rows_of(reals, sel)
+    with jax.enable_x64(True):
+        dt = jnp.float64 if precision == "float64" else jnp.float32
+        cols = [group.grasp, group.wrench, group.friction, fg[sel], fm[sel], fmin[sel], qg[sel], hr[sel], emap, elim]
+        pr = _build_rows(*jax.device_put([np.asarray(c, dt) for c in cols]), actuators=actuators)
+    return B, sel, qg, actuators, emap, elim, group, cols, pr
+
+
+def precompile(reals: Realisations, grasp_limit, manipulation_limit, min_normal, weights, headroom, effort_map=None,
+               effort_limit=None, batch: int = 0, compact: bool = True) -> None:
+    """Compile (or load from the compilation cache) the program :func:`solve_robust_rows` runs on the batch of rows
+    ``reals`` padded to ``batch`` (the same arguments, float64), without solving: a caller overlaps it with other
+    work (a sweep or a trial, with its solver's compilation)."""
+    S = len(reals.grasp)
+    fg, fm, fmin, hr = (np.broadcast_to(np.asarray(a, float), (S,))
+                        for a in (grasp_limit, manipulation_limit, min_normal, headroom))
+    *_, pr = _padded_rows(reals, list(range(S)), fg, fm, fmin, weights, hr, effort_map, effort_limit, batch, "float64")
+    with jax.enable_x64(True):
+        solve_batch.compile(pr, compact=compact)
+
+
 def solve_robust_rows(reals, grasp_limit, manipulation_limit, min_normal, weights, headroom,
                       effort_map=None, effort_limit=None, friction=None, precision: str = "float64",
                       diagnose: bool = True, fallback: bool = True, batch: int = 0, compact: bool = True):
@@ -364,17 +396,10 @@ def solve_robust_rows(reals, grasp_limit, manipulation_limit, min_normal, weight
     for shape, members in groups.items():
         R, _, k3 = shape
         k = k3 // 3
-        B = max(bucket(len(members)), batch)
-        sel = np.asarray(members)[np.minimum(np.arange(B), len(members) - 1)]
-        qg = np.ones((S, k)) if weights is None else np.broadcast_to(np.asarray(weights, float), (S, k))
-        actuators = effort_map is not None and bool(np.isfinite(np.asarray(effort_limit, float)[sel]).any())
-        emap = np.asarray(effort_map, float)[sel] if actuators else np.zeros((B, k, 1, 3))
-        elim = np.asarray(effort_limit, float)[sel] if actuators else np.full((B, k, 1), np.inf)
-        group = _rows_of(reals, sel)
+        B, sel, qg, actuators, emap, elim, group, cols, pr = _padded_rows(
+            reals, members, fg, fm, fmin, weights, hr, effort_map, effort_limit, batch, precision)
         with jax.enable_x64(True):
             dt = jnp.float64 if precision == "float64" else jnp.float32
-            cols = [group.grasp, group.wrench, group.friction, fg[sel], fm[sel], fmin[sel], qg[sel], hr[sel], emap, elim]
-            pr = _build_rows(*jax.device_put([np.asarray(c, dt) for c in cols]), actuators=actuators)
             sol = jax.tree.map(np.asarray, solve_batch(pr, polish=precision == "float32", compact=compact))
         n = len(members)
         x = sol.x[:n].astype(float)
