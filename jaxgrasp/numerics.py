@@ -69,16 +69,18 @@ def thread_map(fn, items, least: int = 1) -> list:
         return list(pool.map(fn, items))
 
 
-def in_threads(fn, a: np.ndarray, least: int = 4096) -> np.ndarray:
-    """``fn(a)`` for a NumPy ``fn`` that maps a stack of matrices ``a (..., m, n)`` matrix by matrix (NumPy's
-    batched LAPACK calls), on up to 8 of the host's cores (:func:`thread_map`): the stack is split into parts of at
-    least ``least`` matrices. Each matrix's result is the one ``fn`` gives it alone."""
-    lead, m = a.shape[:-2], a.shape[-2:]
-    flat = a.reshape((-1,) + m)
-    parts = min(os.cpu_count() or 1, 8, len(flat) // least)
+def in_threads(fn, *stacks: np.ndarray, least: int = 4096) -> np.ndarray:
+    """``fn(*stacks)`` for a NumPy ``fn`` that maps stacks of matrices ``(..., m, n)`` (their leading axes the same)
+    matrix by matrix, on up to 8 of the host's cores (:func:`thread_map`; NumPy's batched LAPACK and matmul loops
+    release the GIL): the stacks are split into parts of at least ``least`` matrices. Each matrix's result is the
+    one ``fn`` gives it alone."""
+    lead = stacks[0].shape[:-2]
+    flat = [a.reshape((-1,) + a.shape[-2:]) for a in stacks]
+    parts = min(os.cpu_count() or 1, 8, len(flat[0]) // least)
     if parts < 2:
-        return fn(a)
-    out = np.concatenate(thread_map(fn, np.array_split(flat, parts)))
+        return fn(*stacks)
+    cuts = np.array_split(np.arange(len(flat[0])), parts)
+    out = np.concatenate(thread_map(lambda c: fn(*(a[c[0]:c[-1] + 1] for a in flat)), cuts))
     return out.reshape(lead + out.shape[1:])
 
 

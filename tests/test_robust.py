@@ -294,3 +294,9 @@ def test_realisations_of_many_rows_are_each_rows_own():
                             (one.grasp, one.wrench, one.lat, one.lon, one.sampled)):
                 assert a.dtype == b.dtype and np.array_equal(a, b)
         assert np.array_equal(U.load_increase(batch), [U.load_increase(batch.row(s)) for s in range(5)])
+        # the rise is the least-norm load share G⁺ w's largest normal component, here from LAPACK's least squares
+        # (to 1e-10: the Gram matrices square G's condition number, about 150 here)
+        for s in range(5):
+            r = batch.row(s)
+            dz = np.stack([np.linalg.lstsq(G, w, rcond=None)[0][2::3] for G, w in zip(r.grasp, r.wrench)])
+            assert U.load_increase(r) == pytest.approx(max(dz.max(), 0.0), rel=1e-10, abs=1e-14)

@@ -279,18 +279,29 @@ def realisations_batch(radius, lat, lon, wrench, friction, spec: RobustSpec, sha
     return Realisations(G, w, friction * (1.0 - spec.friction_rel_error), LAT, LON, sampled)
 
 
+def _least_norm(G, w):
+    """``G⁺ w`` for stacks ``G (..., 6, n)`` and ``w (..., 6, 1)``: ``Gᵀ (G Gᵀ)⁺ w``, the Gram matrices' pseudo-inverses
+    from their eigenvalues (those below 1e-15 of the largest cut, as ``np.linalg.pinv`` cuts them)."""
+    Gt = np.swapaxes(G, -1, -2)
+    lam, V = np.linalg.eigh(G @ Gt)
+    s = np.abs(lam)
+    inv = np.divide(1.0, lam, out=np.zeros_like(lam), where=s > 1e-15 * s.max(-1, keepdims=True))
+    return Gt @ (V @ (inv[..., None] * (np.swapaxes(V, -1, -2) @ w)))
+
+
 def load_increase(real: Realisations):
     """The largest rise of a normal force (N) that a stage's load brings to a grasp whose fingers hold their
     positions once they have closed, over the realisations: with the fruit rigid and every contact equally
     compliant in every direction, the load ``w`` the contacts take changes their forces by the least-norm
     ``G⁺ w`` (to first order); its normal components, where positive, add to what each finger was
     commanded. 0 where no load presses a finger. A float for one row, ``(S,)`` for a batch. ``G⁺ w`` is
-    ``Gᵀ (G Gᵀ)⁺ w``: the 6 × 6 Gram matrices' pseudo-inverses, not the 6 × 3k SVDs (600 × 230 random 6 × 15
-    matrices, as many as ``experiments/peach_trial.toml``'s plans: 0.5 s against 1.7 s on a CPU core, within 4e-14),
-    on several cores (:func:`~jaxgrasp.numerics.in_threads`)."""
+    ``Gᵀ (G Gᵀ)⁺ w`` (:func:`_least_norm`): the 6 × 6 Gram matrices' eigenvalues, not the 6 × 3k SVDs nor
+    ``np.linalg.pinv`` (600 × 234 random 6 × 15 matrices, as many as ``experiments/peach_trial.toml``'s plans, on a
+    CPU core: 0.53 s against 1.17 s with ``pinv(hermitian=True)``, within 9e-16), on several cores where NumPy lets
+    them (:func:`~jaxgrasp.numerics.in_threads`). The Gram matrices square G's condition number: the rises are
+    within 1e-10 of LAPACK's least squares at a condition number of 150."""
     G = np.asarray(real.grasp, float)
-    gram_inv = in_threads(lambda g: np.linalg.pinv(g, hermitian=True), G @ np.swapaxes(G, -1, -2))
-    dz = (np.swapaxes(G, -1, -2) @ (gram_inv @ np.asarray(real.wrench, float)[..., None]))[..., 0][..., 2::3]
+    dz = in_threads(_least_norm, G, np.asarray(real.wrench, float)[..., None])[..., 0][..., 2::3]
     rise = np.maximum(dz.max(axis=(-2, -1)), 0.0)
     return float(rise) if rise.ndim == 0 else rise
 
