@@ -60,28 +60,13 @@ def host_floats(v) -> np.ndarray:
 
 def thread_map(fn, items, least: int = 1) -> list:
     """``[fn(x) for x in items]``, in order, on up to 8 of the host's cores where there are at least ``2 * least``
-    items (``fn``: work that releases the GIL, NumPy's LAPACK calls or SciPy's Qhull; every item alone)."""
+    items (``fn``: work that releases the GIL, such as SciPy's Qhull; every item alone)."""
     items = list(items)
     workers = min(os.cpu_count() or 1, 8, len(items) // max(least, 1))
     if workers < 2:
         return [fn(x) for x in items]
     with ThreadPoolExecutor(workers) as pool:
         return list(pool.map(fn, items))
-
-
-def in_threads(fn, *stacks: np.ndarray, least: int = 4096) -> np.ndarray:
-    """``fn(*stacks)`` for a NumPy ``fn`` that maps stacks of matrices ``(..., m, n)`` (their leading axes the same)
-    matrix by matrix, on up to 8 of the host's cores (:func:`thread_map`; NumPy's batched LAPACK and matmul loops
-    release the GIL): the stacks are split into parts of at least ``least`` matrices. Each matrix's result is the
-    one ``fn`` gives it alone."""
-    lead = stacks[0].shape[:-2]
-    flat = [a.reshape((-1,) + a.shape[-2:]) for a in stacks]
-    parts = min(os.cpu_count() or 1, 8, len(flat[0]) // least)
-    if parts < 2:
-        return fn(*stacks)
-    cuts = np.array_split(np.arange(len(flat[0])), parts)
-    out = np.concatenate(thread_map(lambda c: fn(*(a[c[0]:c[-1] + 1] for a in flat)), cuts))
-    return out.reshape(lead + out.shape[1:])
 
 
 def bucket(n: int) -> int:

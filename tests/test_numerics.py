@@ -109,27 +109,19 @@ def test_compiled_solvers_hold_no_two_lapack_calls(config):
     assert _lapack_calls(ipm.solve_batch.lower(pr)) == []
 
 
-def test_a_stack_mapped_in_threads_is_each_matrix_mapped_alone():
-    """in_threads splits a stack of Gram matrices into parts: every pseudo-inverse is the one NumPy gives that
-    matrix alone (bit for bit), the stack's shape kept; a small stack is mapped whole."""
-    import os
+def test_a_map_in_threads_is_each_item_mapped_alone_in_order():
+    """thread_map, as the layout quality's hulls use it: the results in the items' order, each the one ``fn`` gives
+    that item alone; fewer than twice ``least`` items are mapped in the caller."""
+    import threading
 
-    from jaxgrasp.numerics import in_threads
+    from jaxgrasp.model.quality import ferrari_canny
+    from jaxgrasp.numerics import thread_map
 
-    g = np.random.default_rng(3).normal(size=(3, 50, 6, 9))
-    gram = g @ np.swapaxes(g, -1, -2)
-    parts = []
-
-    def pinv(a):
-        parts.append(a.shape)
-        return np.linalg.pinv(a, hermitian=True)
-
-    out = in_threads(pinv, gram, least=16)
-    assert out.shape == gram.shape
-    split = min(os.cpu_count() or 1, 8, 150 // 16)
-    assert parts == [gram.shape] if split < 2 else (len(parts) == split and sum(p[0] for p in parts) == 150)
-    for i, j in ((0, 0), (1, 17), (2, 49)):
-        assert np.array_equal(out[i, j], np.linalg.pinv(gram[i, j], hermitian=True))
-    parts.clear()
-    assert np.array_equal(in_threads(pinv, gram[0, :10], least=16), np.linalg.pinv(gram[0, :10], hermitian=True))
-    assert parts == [(10, 6, 6)]
+    rng = np.random.default_rng(3)
+    Gs = [np.asarray(sphere_grasp_matrix(1.0, np.zeros(3), np.deg2rad([0, 120, 240]) + rng.normal(0, 0.2, 3)), float)
+          for _ in range(40)]
+    mus = rng.uniform(0.3, 0.8, 40)
+    one = lambda i: ferrari_canny(Gs[i], mus[i])  # noqa: E731
+    assert thread_map(one, range(40), least=4) == [one(i) for i in range(40)]
+    where = thread_map(lambda i: threading.get_ident(), range(7), least=4)
+    assert set(where) == {threading.get_ident()}

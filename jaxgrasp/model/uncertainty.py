@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..numerics import HIGHEST, bucket, in_threads, solve_small
+from ..numerics import HIGHEST, bucket, solve_small
 from .grasp import grasp_matrix, sphere_grasp_matrix
 from .layout import displaced_layout, surface_layout
 
@@ -297,11 +297,10 @@ def load_increase(real: Realisations):
     commanded. 0 where no load presses a finger. A float for one row, ``(S,)`` for a batch. ``G⁺ w`` is
     ``Gᵀ (G Gᵀ)⁺ w`` (:func:`_least_norm`): the 6 × 6 Gram matrices' eigenvalues, not the 6 × 3k SVDs nor
     ``np.linalg.pinv`` (600 × 234 random 6 × 15 matrices, as many as ``experiments/peach_trial.toml``'s plans, on a
-    CPU core: 0.53 s against 1.17 s with ``pinv(hermitian=True)``, within 9e-16), on several cores where NumPy lets
-    them (:func:`~jaxgrasp.numerics.in_threads`). The Gram matrices square G's condition number: the rises are
-    within 1e-10 of LAPACK's least squares at a condition number of 150."""
+    CPU core: 0.53 s against 1.17 s with ``pinv(hermitian=True)``, within 9e-16). The Gram matrices square G's
+    condition number: the rises are within 1e-10 of LAPACK's least squares at a condition number of 150."""
     G = np.asarray(real.grasp, float)
-    dz = in_threads(_least_norm, G, np.asarray(real.wrench, float)[..., None])[..., 0][..., 2::3]
+    dz = _least_norm(G, np.asarray(real.wrench, float)[..., None])[..., 0][..., 2::3]
     rise = np.maximum(dz.max(axis=(-2, -1)), 0.0)
     return float(rise) if rise.ndim == 0 else rise
 
