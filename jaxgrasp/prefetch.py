@@ -3,13 +3,16 @@
 Importing runs Python and holds the GIL, but the first seconds of a run are mostly XLA compiling or loading
 its programs and the device solving, which do not: the imports fill that time. A module that the run itself
 reaches while it is being imported here waits for that import to finish (Python's per-module import locks),
-so the run is the same, only sooner. An import that fails here is left for the run to meet and report.
+so the run is the same, only sooner. An import that fails here is left for the run to meet and report. On a host
+of fewer than four cores nothing is imported ahead: there XLA's compilation already keeps every core busy.
 """
 
 from __future__ import annotations
 
 import importlib
 import threading
+
+from .plot_workers import available_cpus
 
 # What a sweep, a trial or a validation imports after its solver: the checkpoints (orbax-checkpoint), the
 # Parquet writer, the layout quality's hulls (SciPy's Qhull) and the robust plans' sparse programs.
@@ -31,8 +34,10 @@ def _run(names) -> None:
         pass
 
 
-def start(names=AFTER_THE_SOLVER) -> threading.Thread:
-    """Import ``names`` in a daemon thread, started now; returns the thread."""
+def start(names=AFTER_THE_SOLVER) -> threading.Thread | None:
+    """Import ``names`` in a daemon thread, started now; returns the thread (None on fewer than four cores)."""
+    if available_cpus() < 4:
+        return None
     t = threading.Thread(target=_run, args=(tuple(names),), name="jaxgrasp-prefetch", daemon=True)
     t.start()
     return t

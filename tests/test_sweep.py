@@ -597,3 +597,21 @@ def test_every_sweep_figure_answers_what_forces_for_which_fruit():
     fig = fingers_figure(rand, stages, 3, 7.5, None, keys)
     bars = [a for a in fig.axes if a.get_label() == "<colorbar>"]
     assert len(bars) == 1 and bars[0].get_ylabel() == "friction μ"
+
+
+def test_the_modules_a_run_needs_after_its_solver_are_imported_ahead_where_cores_are_spare():
+    """jaxgrasp.prefetch, in a fresh process: with four cores or more the thread imports the modules (a name that is
+    not there is passed over); with fewer it starts nothing."""
+    code = (
+        "import sys\n"
+        "import jaxgrasp.prefetch as p\n"
+        "p.available_cpus = lambda: 2\n"
+        "assert p.start() is None\n"
+        "p.available_cpus = lambda: 8\n"
+        "names = ('no_such_module_here',) + p.AFTER_THE_SOLVER\n"
+        "assert not any(n in sys.modules for n in p.AFTER_THE_SOLVER)\n"
+        "t = p.start(names)\n"
+        "t.join(60)\n"
+        "print(not t.is_alive() and all(n in sys.modules for n in p.AFTER_THE_SOLVER))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "True", r.stderr[-2000:]
