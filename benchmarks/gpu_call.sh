@@ -26,6 +26,9 @@
 #   bash benchmarks/gpu_call.sh OUTDIR pt  # the 200-peach trial's planning twice in one process, the second under cProfile (at most 150 s)
 #   bash benchmarks/gpu_call.sh OUTDIR pw  # the trial's planning with the compilation cache: cold in one process, then warm in
 #                                          # another under cProfile (where a warm process's planning goes; at most 200 s)
+#   bash benchmarks/gpu_call.sh OUTDIR vs BASE.tar  # the main job (cold, warm, its validation) and the trial (cold, warm),
+#                                          # each at BASE (a `git archive` of the commit to compare with) and at this
+#                                          # tree on the same machine: base, this; this, base (at most 560 s)
 #   bash benchmarks/gpu_call.sh OUTDIR ab  # the interior points' loops, one against stragglers gathered: the fixed layout at 16,384
 #                                          # (float64), the robust program at 1,024 and 64 rows (5 contacts, float64) (at most 330 s)
 #   bash benchmarks/gpu_call.sh OUTDIR r   # the roofline on the GPU (its measured ceilings, NSGA-II, JADE,
@@ -172,6 +175,17 @@ pr.dump_stats('$OUT/trial_plan_$W.prof')
 if '$W' == 'warm':
     pstats.Stats(pr).sort_stats('tottime').print_stats(30)
     pstats.Stats(pr).sort_stats('cumulative').print_stats(30)" | cut -c1-170 | tail -75; done ;;
+  vs) BASE=${3:?the baseline tree, a git archive tar}
+     mkdir -p /tmp/base && tar -xf "$BASE" -C /tmp/base && (cd /tmp/base && python3 -m compileall -q -j 0 jaxgrasp hardware > /dev/null 2>&1)
+     e2e() {  # e2e TREE NAME ARGS...: benchmarks.end_to_end of TREE
+       local tree=$1 name=$2; shift 2
+       (cd "$tree" && PYTHONPATH=/tmp/site:$tree:$tree/hardware timeout 170 python3 -m benchmarks.end_to_end --budget seed \
+          "$@" --out "$OUT/$name.json" > "$OUT/log_$name.txt" 2>&1)
+     }
+     e2e /tmp/base base_main --only main
+     e2e "$PWD" main --only main
+     e2e "$PWD" trial --only trial
+     e2e /tmp/base base_trial --only trial ;;
   ab) timeout 120 python3 -m benchmarks.ipm_certificates --no-clarabel --n 16384 --batch 16384 --contacts 3 \
        --precision float64 --compact off,on --out "$OUT/ipm_16384_loops.json" | tail -3
      timeout 130 python3 -m benchmarks.robust_ipm --no-clarabel --rows 1024 --contacts 5 --precision float64 \
@@ -179,5 +193,5 @@ if '$W' == 'warm':
      # the main job's size (64 rows, conic.COMPACT_MIN): whether gathering pays on an accelerator there
      timeout 80 python3 -m benchmarks.robust_ipm --no-clarabel --rows 64 --contacts 5 --precision float64 \
        --compact off,on --out "$OUT/robust_ipm_64_loops.json" | tail -3 ;;
-  *) echo "part must be ab, k, k0, a2, b, c, e, e2, m, i, i2, p, pt, pw, r or t" >&2; exit 2 ;;
+  *) echo "part must be ab, k, k0, a2, b, c, e, e2, m, i, i2, p, pt, pw, r, t or vs" >&2; exit 2 ;;
 esac
