@@ -14,8 +14,8 @@ import threading
 
 from .plot_workers import available_cpus
 
-# What a sweep, a trial or a validation imports after its solver: the checkpoints (orbax-checkpoint), the
-# Parquet writer, the layout quality's hulls (SciPy's Qhull) and the robust plans' sparse programs.
+# What a sweep imports after its solver: the checkpoints (orbax-checkpoint), the Parquet writer, the layout
+# quality's hulls (SciPy's Qhull) and the robust plans' sparse programs.
 AFTER_THE_SOLVER = ("orbax.checkpoint", "pyarrow.parquet", "scipy.spatial", "scipy.sparse")
 
 

@@ -248,7 +248,7 @@ def _plan_layout(cfg: Config, fruits, log):
     fz = {m: np.zeros((n, spec.num_contacts)) for m in kinds}
     status = {m: [] for m in kinds}
     # the certificate's program compiles beside the solver's, and on an accelerator the robust plans' (their rows
-    # padded to the call's size, whatever the count the solve leaves to plan); the first call's wait for them
+    # padded to the call's size, whatever count the solve leaves to plan); the first call waits for them
     first = min(chunk, n)
     ahead = certificate_ahead(certificate_mode(cfg.solver.certificate), first, np.asarray(scen.effort_limit)[:first])
     plan_batch = bucket(first) if jax.default_backend() != "cpu" else None
