@@ -7,6 +7,8 @@ traceback); an infeasible scenario is a row of the output, not an error.
 from __future__ import annotations
 
 import argparse
+import atexit
+import os
 import sys
 from pathlib import Path
 
@@ -77,8 +79,6 @@ def compile_cache(enabled: bool = True):
     (``~/.cache/jaxgrasp/jax``). ``--no-compile-cache`` or ``JAXGRASP_COMPILE_CACHE=0`` turns it off.
     Every compilation is kept, however short (a run's few hundred small ones add up to seconds), and the
     programs' lowerings go to its ``exported/`` (:mod:`jaxgrasp.programs`). Returns the directory used, or None."""
-    import os
-
     if not enabled or os.environ.get("JAXGRASP_COMPILE_CACHE", "1") == "0":
         return None
     path = os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.path.join(
@@ -181,9 +181,6 @@ def entry() -> None:
     modules and XLA's runtime (about 1 s on a 2-core CPU, after every file is written). What a normal exit does
     first is done: the exit handlers run and the standard streams are flushed. An exception is raised as usual."""
     code = main()
-    import atexit
-    import os
-
     atexit._run_exitfuncs()  # logging's flush, jax.distributed's shutdown, …
     for stream in (sys.stdout, sys.stderr):
         try:
