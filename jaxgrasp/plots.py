@@ -26,7 +26,8 @@ INPUTS = {"radius": ("fruit radius [cm]", 100.0, "r {:.3g} cm"), "friction": ("f
           "aspect_ratio": ("aspect ratio c / a (same volume)", 1.0, "c/a {:.3g}")}
 FORCE_RESOLUTION_N = 1e-3  # forces below this are drawn as 0 (the plan's solver tolerance is 1e-6 N)
 PHI_RESOLUTION = 1e-3  # Φ within this of the cone edge is drawn as 0
-ANNOTATE_CELLS = 64  # heat maps with at most this many cells print each cell's value
+ANNOTATE_CELLS = 64  # heat maps with at most this many cells print each cell's value and cross its infeasible cells
+NO_PLAN_GREY = "0.72"  # a larger heat map's cells without a feasible plan: grey, which neither viridis nor magma holds
 
 
 class Columns(Mapping):
@@ -141,11 +142,23 @@ def _grid_panel(fig, ax, cols, keys, value, vmin, vmax, cmap, unit, resolution):
         fx, fy = INPUTS[xk][1], INPUTS[yk][1]
         x, y = _num(cols, xk), _num(cols, yk)
         xs, ys = np.unique(x), np.unique(y)
-        if len(xs) * len(ys) == len(x):  # a grid: a heat map
+        grid = len(xs) * len(ys) == len(x)
+        small = len(xs) * len(ys) <= ANNOTATE_CELLS
+        if grid:  # a heat map
             Z = np.full((len(ys), len(xs)), np.nan)
             Z[np.searchsorted(ys, y[ok]), np.searchsorted(xs, x[ok])] = shown[ok]
             im = ax.pcolormesh(_edges(xs * fx), _edges(ys * fy), Z, shading="flat", cmap=cmap, vmin=vmin, vmax=vmax)
-            if len(xs) * len(ys) <= ANNOTATE_CELLS:  # a small grid: the value in each cell
+            if not small and bad.any():  # a large grid: its cells without a plan grey, each the size of a cell
+                from matplotlib.colors import ListedColormap
+                from matplotlib.patches import Patch
+
+                N = np.full(Z.shape, np.nan)
+                N[np.searchsorted(ys, y[bad]), np.searchsorted(xs, x[bad])] = 1.0
+                ax.pcolormesh(_edges(xs * fx), _edges(ys * fy), N, shading="flat", cmap=ListedColormap([NO_PLAN_GREY]),
+                              vmin=0.0, vmax=1.0)
+                ax.legend(handles=[Patch(facecolor=NO_PLAN_GREY, label=f"no feasible plan ({bad.sum()})")],
+                          fontsize=6, loc="upper right", framealpha=0.8)
+            if small:  # a small grid: the value in each cell
                 for (iy, ix), z in np.ndenumerate(Z):
                     if np.isfinite(z):
                         dark = (z - vmin) / (vmax - vmin) < 0.6
@@ -157,7 +170,7 @@ def _grid_panel(fig, ax, cols, keys, value, vmin, vmax, cmap, unit, resolution):
         cb.set_label(unit, fontsize=7)
         cb.formatter.set_useOffset(False)
         cb.update_ticks()
-        if bad.any():
+        if bad.any() and (small or not grid):  # crossed where the crosses stay apart: few cells, or samples
             ax.scatter(x[bad] * fx, y[bad] * fy, marker="x", c="red", s=22, label=f"no feasible plan ({bad.sum()})")
             ax.legend(fontsize=6, loc="upper right", framealpha=0.8)
         ax.set_xlabel(INPUTS[xk][0])
@@ -179,8 +192,9 @@ def _grid_panel(fig, ax, cols, keys, value, vmin, vmax, cmap, unit, resolution):
 
 def maps_figure(table, stages, k, grasp_limit, keys=None):
     """``sweep_maps.png``, for a grid over two swept inputs: per stage with a load, the largest commanded normal
-    force and, where it varies, Φ, as heat maps (values printed in the cells of a small grid; cells without a
-    feasible plan as red crosses, counted in the legend). None where fewer than two inputs are swept on a grid.
+    force and, where it varies, Φ, as heat maps (on a grid of at most :data:`ANNOTATE_CELLS` cells, values printed in
+    the cells and cells without a feasible plan crossed in red; on a larger one, those cells grey; counted in the
+    legend). None where fewer than two inputs are swept on a grid.
 
     Forces are coloured on 0 … f_g (N) and Φ on its physical range −1 … 0, so colours compare across
     panels and stages; values below the stated resolutions are drawn as 0.

@@ -565,6 +565,50 @@ def _synthetic(radii, frictions, stages=("hold", "pull", "carry"), loads=(0.0, -
     return rows
 
 
+def test_a_large_grids_cells_without_a_plan_are_grey_cells_and_the_others_keep_their_colour():
+    """On a heat map of more than ANNOTATE_CELLS cells, a cell without a feasible plan is drawn grey, the size of its
+    cell (crosses would cover their neighbours), and counted in the legend; a feasible cell keeps its force's colour.
+    Read from the rendered pixels at the cells' centres."""
+    import numpy as np
+    from matplotlib import colormaps
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.colors import to_rgb
+
+    from jaxgrasp.plots import ANNOTATE_CELLS, NO_PLAN_GREY, _varying, maps_figure
+
+    radii, frictions = np.linspace(0.03, 0.06, 12), np.linspace(0.3, 0.75, 10)
+    assert len(radii) * len(frictions) > ANNOTATE_CELLS
+    grid = _synthetic(radii, frictions)
+    fig = maps_figure(grid, ["hold", "pull", "carry"], 3, 7.5, _varying(grid, derived=("mass",)))
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    pixels = np.asarray(canvas.buffer_rgba())[..., :3] / 255.0
+    pull = next(a for a in fig.axes if a.get_title().startswith("pull: largest normal force"))
+
+    legend = pull.get_legend().get_window_extent()
+
+    def colour(r, mu):
+        px, py = pull.transData.transform((r * 100, mu))
+        return None if legend.contains(px, py) else pixels[int(round(pixels.shape[0] - py)), int(round(px))]
+
+    n_bad, seen = 0, 0
+    for r in radii:
+        for mu in frictions:
+            n_bad += mu < 0.5
+            if colour(r, mu) is None:  # under the legend
+                continue
+            seen += 1
+            if mu < 0.5:  # the pull is infeasible there
+                assert np.allclose(colour(r, mu), to_rgb(NO_PLAN_GREY), atol=0.02)
+            else:  # its largest normal force, 1 + 150 r, on the 0 … 7.5 N scale
+                want = colormaps["viridis"]((1 + 150 * r) / 7.5)[:3]
+                assert np.allclose(colour(r, mu), want, atol=0.03)
+    assert seen > 100
+    assert [t.get_text() for t in pull.get_legend().get_texts()] == [f"no feasible plan ({n_bad})"]
+    carry = next(a for a in fig.axes if a.get_title().startswith("carry: largest normal force"))
+    assert carry.get_legend() is None  # every cell feasible
+
+
 def test_every_sweep_figure_answers_what_forces_for_which_fruit():
     """The figures of a 2-D grid, a 1-D sweep and a random sample: panels, labels, legends and scales."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
