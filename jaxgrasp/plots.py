@@ -147,15 +147,15 @@ def _grid_panel(fig, ax, cols, keys, value, vmin, vmax, cmap, unit, resolution):
         if grid:  # a heat map
             Z = np.full((len(ys), len(xs)), np.nan)
             Z[np.searchsorted(ys, y[ok]), np.searchsorted(xs, x[ok])] = shown[ok]
-            im = ax.pcolormesh(_edges(xs * fx), _edges(ys * fy), Z, shading="flat", cmap=cmap, vmin=vmin, vmax=vmax)
+            ex, ey = _edges(xs * fx), _edges(ys * fy)
+            im = ax.pcolormesh(ex, ey, Z, shading="flat", cmap=cmap, vmin=vmin, vmax=vmax)
             if not small and bad.any():  # a large grid: its cells without a plan grey, each the size of a cell
                 from matplotlib.colors import ListedColormap
                 from matplotlib.patches import Patch
 
                 N = np.full(Z.shape, np.nan)
                 N[np.searchsorted(ys, y[bad]), np.searchsorted(xs, x[bad])] = 1.0
-                ax.pcolormesh(_edges(xs * fx), _edges(ys * fy), N, shading="flat", cmap=ListedColormap([NO_PLAN_GREY]),
-                              vmin=0.0, vmax=1.0)
+                ax.pcolormesh(ex, ey, N, shading="flat", cmap=ListedColormap([NO_PLAN_GREY]), vmin=0.0, vmax=1.0)
                 ax.legend(handles=[Patch(facecolor=NO_PLAN_GREY, label=f"no feasible plan ({bad.sum()})")],
                           fontsize=6, loc="upper right", framealpha=0.8)
             if small:  # a small grid: the value in each cell

@@ -584,7 +584,6 @@ def test_a_large_grids_cells_without_a_plan_are_grey_cells_and_the_others_keep_t
     canvas.draw()
     pixels = np.asarray(canvas.buffer_rgba())[..., :3] / 255.0
     pull = next(a for a in fig.axes if a.get_title().startswith("pull: largest normal force"))
-
     legend = pull.get_legend().get_window_extent()
 
     def colour(r, mu):
@@ -595,14 +594,15 @@ def test_a_large_grids_cells_without_a_plan_are_grey_cells_and_the_others_keep_t
     for r in radii:
         for mu in frictions:
             n_bad += mu < 0.5
-            if colour(r, mu) is None:  # under the legend
+            c = colour(r, mu)
+            if c is None:  # under the legend
                 continue
             seen += 1
             if mu < 0.5:  # the pull is infeasible there
-                assert np.allclose(colour(r, mu), to_rgb(NO_PLAN_GREY), atol=0.02)
+                assert np.allclose(c, to_rgb(NO_PLAN_GREY), atol=0.02)
             else:  # its largest normal force, 1 + 150 r, on the 0 … 7.5 N scale
                 want = colormaps["viridis"]((1 + 150 * r) / 7.5)[:3]
-                assert np.allclose(colour(r, mu), want, atol=0.03)
+                assert np.allclose(c, want, atol=0.03)
     assert seen > 100
     assert [t.get_text() for t in pull.get_legend().get_texts()] == [f"no feasible plan ({n_bad})"]
     carry = next(a for a in fig.axes if a.get_title().startswith("carry: largest normal force"))
